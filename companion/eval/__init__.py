@@ -1,0 +1,1 @@
+"""Evaluation: scenarios, worlds, the fast closed-loop harness, metrics and plots."""

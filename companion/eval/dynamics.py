@@ -1,0 +1,139 @@
+"""Reduced quadrotor model and the emulated AR.Drone-style autopilot of the fast harness.
+
+The model is what the AR.Drone 2.0 firmware exposes: roll/pitch angle commands limited to max tilt,
+a vertical-speed command limited to max vz, a yaw-rate command limited to max yaw rate. Attitude
+follows its command with a first-order lag, collective thrust follows the vertical-speed loop with
+the motors' first-order lag and saturates at the airframe's maximum thrust, drag is linear.
+On top sits the cascaded position -> velocity -> attitude controller that follows the planner's
+setpoint. Scalar math on Python floats: at one vehicle this is several times faster than numpy.
+
+Frames: world ENU, body FLU. Thrust direction R e_z = Rz(yaw) (cos(roll) sin(pitch), -sin(roll),
+cos(roll) cos(pitch)): positive pitch accelerates forward, positive roll to the right.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.airframe import GRAVITY_MPS2, Airframe
+from companion.state import FloatArray, VehicleState
+
+
+def _clip(v: float, lim: float) -> float:
+    return lim if v > lim else -lim if v < -lim else v
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeCommand:
+    """The firmware interface: tilt angles (rad), vertical speed (m/s, up), yaw rate (rad/s, CCW)."""
+
+    roll_rad: float
+    pitch_rad: float
+    vz_mps: float
+    yaw_rate_rad_s: float
+
+
+class QuadModel:
+    """One vehicle's reduced dynamics; mutable simulator state advanced by `step`."""
+
+    __slots__ = ("af", "pitch", "roll", "thrust_n", "vel", "x", "y", "yaw", "z")
+
+    def __init__(self, airframe: Airframe, pos_m: FloatArray, yaw_rad: float = 0.0) -> None:
+        self.af = airframe
+        self.x, self.y, self.z = (float(v) for v in pos_m)
+        self.vel = [0.0, 0.0, 0.0]
+        self.roll = 0.0
+        self.pitch = 0.0
+        self.yaw = float(yaw_rad)
+        self.thrust_n = airframe.mass_kg * GRAVITY_MPS2  # start hovering
+
+    @property
+    def pos(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.z)
+
+    def vehicle_state(self, t_s: float) -> VehicleState:
+        return VehicleState(np.array([self.x, self.y, self.z]), np.array(self.vel), self.yaw, t_s)
+
+    def step(self, cmd: AttitudeCommand, dt_s: float) -> None:
+        """Advance one physics step under a firmware-level command (limits applied here)."""
+        af = self.af
+        roll_c = _clip(cmd.roll_rad, af.max_tilt_rad)
+        pitch_c = _clip(cmd.pitch_rad, af.max_tilt_rad)
+        vz_c = _clip(cmd.vz_mps, af.max_vz_mps)
+        yaw_rate = _clip(cmd.yaw_rate_rad_s, af.max_yaw_rate_rad_s)
+        a_att = dt_s / (af.attitude_time_constant_s + dt_s)
+        self.roll += (roll_c - self.roll) * a_att
+        self.pitch += (pitch_c - self.pitch) * a_att
+        self.yaw = math.remainder(self.yaw + yaw_rate * dt_s, math.tau)
+        cr, sr = math.cos(self.roll), math.sin(self.roll)
+        cp, sp = math.cos(self.pitch), math.sin(self.pitch)
+        cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+        m = af.mass_kg
+        vx, vy, vz = self.vel
+        # firmware vertical-speed loop -> collective thrust, through the motors' lag
+        t_cmd = m * (GRAVITY_MPS2 + af.vz_gain_per_s * (vz_c - vz)) / max(cr * cp, 0.2)
+        t_cmd = min(max(t_cmd, 0.0), af.max_thrust_n)
+        self.thrust_n += (t_cmd - self.thrust_n) * (dt_s / (af.motor_time_constant_s + dt_s))
+        a = self.thrust_n / m
+        bx, by = cr * sp, -sr
+        drag = af.linear_drag_per_s
+        ax = a * (cy * bx - sy * by) - drag * vx
+        ay = a * (sy * bx + cy * by) - drag * vy
+        az = a * cr * cp - GRAVITY_MPS2 - drag * vz
+        vx += ax * dt_s
+        vy += ay * dt_s
+        vz += az * dt_s
+        self.vel = [vx, vy, vz]
+        self.x += vx * dt_s
+        self.y += vy * dt_s
+        self.z += vz * dt_s
+
+
+class PositionController:
+    """Cascaded position/velocity -> attitude controller (the emulated autopilot's outer loops).
+
+    Position error gives a velocity demand (plus an optional feed-forward), limited to max speed;
+    velocity error (PI, with drag feed-forward) gives an acceleration, turned into tilt angles in the
+    heading frame; altitude error gives the vertical-speed command. Yaw is held at yaw_sp_rad.
+    """
+
+    __slots__ = ("af", "ix", "iy", "yaw_sp_rad")
+
+    def __init__(self, airframe: Airframe, yaw_sp_rad: float = 0.0) -> None:
+        self.af = airframe
+        self.ix = 0.0
+        self.iy = 0.0
+        self.yaw_sp_rad = yaw_sp_rad
+
+    def command(self, model: QuadModel, pos_sp: FloatArray | None, vel_ff: FloatArray | None,
+                dt_s: float) -> AttitudeCommand:
+        """Attitude command following pos_sp (None: velocity only) with vel_ff (None: zero)."""
+        af = self.af
+        vx, vy, vz = model.vel
+        fx, fy, fz = (0.0, 0.0, 0.0) if vel_ff is None else (float(vel_ff[0]), float(vel_ff[1]),
+                                                            float(vel_ff[2]))
+        if pos_sp is not None:
+            kp = af.pos_gain_per_s
+            fx += kp * (float(pos_sp[0]) - model.x)
+            fy += kp * (float(pos_sp[1]) - model.y)
+            fz += af.alt_gain_per_s * (float(pos_sp[2]) - model.z)
+        speed = math.hypot(fx, fy)
+        if speed > af.max_speed_mps:
+            fx *= af.max_speed_mps / speed
+            fy *= af.max_speed_mps / speed
+        ex, ey = fx - vx, fy - vy
+        self.ix = _clip(self.ix + ex * dt_s, 1.0)
+        self.iy = _clip(self.iy + ey * dt_s, 1.0)
+        ki, kv, drag = af.vel_integral_per_s2, af.vel_gain_per_s, af.linear_drag_per_s
+        ax = kv * ex + ki * self.ix + drag * fx
+        ay = kv * ey + ki * self.iy + drag * fy
+        cy, sy = math.cos(model.yaw), math.sin(model.yaw)
+        a_fwd = cy * ax + sy * ay
+        a_left = -sy * ax + cy * ay
+        pitch = math.atan2(a_fwd, GRAVITY_MPS2)
+        roll = math.atan2(-a_left * math.cos(pitch), GRAVITY_MPS2)
+        yaw_rate = 2.0 * math.remainder(self.yaw_sp_rad - model.yaw, math.tau)
+        return AttitudeCommand(roll, pitch, fz, yaw_rate)

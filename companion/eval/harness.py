@@ -1,0 +1,149 @@
+"""The fast closed-loop harness (`--sim kinematic`): planner -> autopilot -> reduced quadrotor, at 240 Hz.
+
+Obstacles are moved every physics step, the planner sees them as bounding cylinders with their true
+velocities (perfect knowledge, as in the thesis), and collisions come from the true geometry: the
+vehicle's bounding sphere touching an obstacle's surface or the ground. Deterministic: the same
+scenario, planner and parameters give the same trajectory to the bit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.airframe import Airframe, load_airframe
+from companion.eval.dynamics import PositionController, QuadModel
+from companion.eval.metrics import Metrics, compute_metrics
+from companion.eval.scenario import Scenario
+from companion.planning.apf import PlannerInputError
+from companion.planning.base import Planner
+from companion.state import FloatArray, Obstacles, Setpoint
+
+SETPOINT_MODES = ("position", "position+velocity", "velocity")
+
+
+@dataclass(frozen=True, slots=True)
+class HarnessConfig:
+    physics_hz: float = 240.0
+    planner_hz: float = 240.0
+    setpoint_mode: str = "position"
+    airframe: str = "ardrone2-indoor"
+    max_time_s: float | None = None   # None: the scenario's own limit
+
+    def validate(self) -> HarnessConfig:
+        if not (math.isfinite(self.physics_hz) and self.physics_hz > 0):
+            raise ValueError(f"physics_hz={self.physics_hz!r} must be > 0")
+        if not (math.isfinite(self.planner_hz) and 0 < self.planner_hz <= self.physics_hz):
+            raise ValueError(f"planner_hz={self.planner_hz!r} must be in (0, physics_hz={self.physics_hz}]")
+        if self.setpoint_mode not in SETPOINT_MODES:
+            raise ValueError(f"setpoint_mode={self.setpoint_mode!r} must be one of {SETPOINT_MODES}")
+        if self.max_time_s is not None and not self.max_time_s > 0:
+            raise ValueError(f"max_time_s={self.max_time_s!r} must be > 0")
+        return self
+
+
+@dataclass(slots=True)
+class FlightResult:
+    """Everything one flight produced: per-step samples, per-tick timings, outcome and metrics."""
+
+    t_s: FloatArray
+    pos_m: FloatArray
+    clearance_m: FloatArray
+    obstacle_pos_m: FloatArray          # (T, N, 3) obstacle centres per step
+    closest_index: int                  # step of closest approach (-1 with no obstacle)
+    compute_us: FloatArray
+    metrics: Metrics
+    planner_errors: int = 0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def trajectory(self) -> list[list[float]]:
+        return np.column_stack([self.t_s, self.pos_m]).tolist()
+
+
+def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = None,
+        airframe: Airframe | None = None) -> FlightResult:
+    """Fly `scenario` with `planner` until the goal, a collision or the time limit."""
+    cfg = (config or HarnessConfig()).validate()
+    af = airframe or load_airframe(cfg.airframe)
+    world = scenario.world()
+    goal = scenario.goal
+    dt = 1.0 / cfg.physics_hz
+    max_t = cfg.max_time_s or scenario.max_time_s
+    n_max = int(math.ceil(max_t * cfg.physics_hz))
+    ticks_per_step = cfg.planner_hz / cfg.physics_hz
+    model = QuadModel(af, scenario.start)
+    ctrl = PositionController(af)
+    radius = af.collision_radius_m
+    mode = cfg.setpoint_mode
+    n_obs = len(world)
+
+    ts = np.empty(n_max + 1)
+    ps = np.empty((n_max + 1, 3))
+    clear = np.full(n_max + 1, np.inf)
+    obs_hist = np.empty((n_max + 1, n_obs, 3))
+    compute: list[float] = []
+    sp: Setpoint | None = None
+    hold = scenario.start
+    errors = 0
+    reached = collided = False
+    next_tick = 0.0
+    wall0 = time.perf_counter()
+    i = 0
+    while True:
+        t = i * dt
+        centres = world.centres(t) if n_obs else np.zeros((0, 3))
+        pos = np.array(model.pos)
+        ts[i] = t
+        ps[i] = pos
+        obs_hist[i] = centres
+        if n_obs:
+            d = world.surface_distance(pos, centres)
+            clear[i] = float(d.min())
+            if clear[i] <= radius:
+                collided = True
+        if pos[2] <= radius:
+            collided = True
+        if float(np.linalg.norm(pos - goal)) <= scenario.goal_tolerance_m:
+            reached = True
+        if collided or reached or i >= n_max:
+            break
+        if i >= next_tick:
+            next_tick += 1.0 / ticks_per_step
+            state = model.vehicle_state(t)
+            obstacles = (Obstacles(centres, world.velocities(t), world.bound_radius_m,
+                                   world.bound_half_height_m) if n_obs else Obstacles())
+            c0 = time.perf_counter_ns()
+            try:
+                sp = planner.plan(state, obstacles, goal, sp)
+            except PlannerInputError:
+                errors += 1
+                sp = None
+                hold = pos
+            compute.append((time.perf_counter_ns() - c0) / 1000.0)
+        if sp is None:
+            cmd = ctrl.command(model, hold, None, dt)
+        elif mode == "position":
+            cmd = ctrl.command(model, sp.pos_m, None, dt)
+        elif mode == "position+velocity":
+            cmd = ctrl.command(model, sp.pos_m, sp.vel_mps, dt)
+        else:
+            vel = sp.vel_mps if not sp.arrived else np.zeros(3)
+            cmd = ctrl.command(model, sp.pos_m if sp.arrived else None, vel, dt)
+        model.step(cmd, dt)
+        i += 1
+    wall = time.perf_counter() - wall0
+    n = i + 1
+    ts, ps, clear, obs_hist = ts[:n], ps[:n], clear[:n], obs_hist[:n]
+    cu = np.asarray(compute)
+    metrics = compute_metrics(ts, ps, clear, reached=reached, collided=collided, compute_us=cu)
+    closest = int(np.argmin(clear)) if n_obs else -1
+    return FlightResult(ts, ps, clear, obs_hist, closest, cu, metrics, errors, wall, float(ts[-1]))

@@ -1,0 +1,153 @@
+"""World geometry shared by the fast harness and hil_bridge: boxes, spheres, cylinders, scripted motion.
+
+Each obstacle has a shape (fixed size) and a motion (centre as a function of time). Distances are
+from a point to the true surface (negative inside), vectorised over obstacles, so collisions and the
+closest-approach metric use real geometry while the planner sees bounding cylinders.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from companion.state import FloatArray, Obstacles
+
+
+class Shape(Enum):
+    BOX = "box"
+    SPHERE = "sphere"
+    CYLINDER = "cylinder"  # vertical axis
+
+
+@dataclass(frozen=True, slots=True)
+class Motion:
+    """Scripted centre path: constant velocity, or back-and-forth / looped waypoints at a speed.
+
+    waypoints_m (W, 3) are offsets added to the start; kind 'linear' uses vel_mps, 'pingpong' walks
+    the waypoints forward and back, 'loop' walks them and jumps back to the first.
+    """
+
+    kind: str = "static"           # static | linear | pingpong | loop
+    vel_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    waypoints_m: tuple[tuple[float, float, float], ...] = ()
+    speed_mps: float = 0.0
+
+    def validate(self, where: str) -> None:
+        if self.kind not in ("static", "linear", "pingpong", "loop"):
+            raise ValueError(f"{where}.motion.kind={self.kind!r} must be static, linear, pingpong or loop")
+        if self.kind in ("pingpong", "loop"):
+            if len(self.waypoints_m) < 2:
+                raise ValueError(f"{where}.motion.waypoints needs at least 2 points for {self.kind}")
+            if not self.speed_mps > 0:
+                raise ValueError(f"{where}.motion.speed_mps must be > 0 for {self.kind}")
+
+    def _polyline(self) -> tuple[FloatArray, FloatArray]:
+        pts = np.asarray(self.waypoints_m, dtype=np.float64)
+        if self.kind == "loop":
+            pts = np.vstack([pts, pts[:1]])
+        elif self.kind == "pingpong":
+            pts = np.vstack([pts, pts[-2::-1]])
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        return pts, np.concatenate([[0.0], np.cumsum(seg)])
+
+    def offset(self, t_s: float) -> FloatArray:
+        """Displacement of the centre from its start at time t_s, (3,)."""
+        if self.kind == "static":
+            return np.zeros(3)
+        if self.kind == "linear":
+            return np.asarray(self.vel_mps) * t_s
+        pts, cum = self._polyline()
+        s = math.fmod(self.speed_mps * t_s, cum[-1]) if cum[-1] > 0 else 0.0
+        out: FloatArray = np.stack([np.interp(s, cum, pts[:, j]) for j in range(3)])
+        return out
+
+    def velocity(self, t_s: float, dt_s: float = 1e-3) -> FloatArray:
+        if self.kind == "static":
+            return np.zeros(3)
+        if self.kind == "linear":
+            return np.asarray(self.vel_mps, dtype=np.float64)
+        return (self.offset(t_s + dt_s) - self.offset(t_s)) / dt_s
+
+
+@dataclass(frozen=True, slots=True)
+class WorldObstacle:
+    """One obstacle: shape, start centre, size (box half-extents; sphere radius; cylinder radius and half-height)."""
+
+    shape: Shape
+    centre_m: tuple[float, float, float]
+    half_extents_m: tuple[float, float, float]
+    motion: Motion = Motion()
+    name: str = ""
+
+    @property
+    def moving(self) -> bool:
+        return self.motion.kind != "static"
+
+    def bounding_cylinder(self) -> tuple[float, float]:
+        """(radius, half-height) of the vertical cylinder that bounds the shape (what the planner sees)."""
+        hx, hy, hz = self.half_extents_m
+        if self.shape is Shape.BOX:
+            return math.hypot(hx, hy), hz
+        return hx, hz
+
+
+class World:
+    """All obstacles of a scenario as arrays, for vectorised distance queries over time."""
+
+    def __init__(self, obstacles: list[WorldObstacle]) -> None:
+        self.obstacles = list(obstacles)
+        n = len(self.obstacles)
+        self.start_m = np.array([o.centre_m for o in self.obstacles], dtype=np.float64).reshape(n, 3)
+        self.half_m = np.array([o.half_extents_m for o in self.obstacles], dtype=np.float64).reshape(n, 3)
+        kinds = [o.shape for o in self.obstacles]
+        self.is_box = np.array([k is Shape.BOX for k in kinds], dtype=bool)
+        self.is_sphere = np.array([k is Shape.SPHERE for k in kinds], dtype=bool)
+        self.is_cyl = np.array([k is Shape.CYLINDER for k in kinds], dtype=bool)
+        cyl = np.array([o.bounding_cylinder() for o in self.obstacles], dtype=np.float64).reshape(n, 2)
+        self.bound_radius_m = cyl[:, 0].copy()
+        self.bound_half_height_m = cyl[:, 1].copy()
+        self._moving = [i for i, o in enumerate(self.obstacles) if o.moving]
+
+    def __len__(self) -> int:
+        return len(self.obstacles)
+
+    def centres(self, t_s: float) -> FloatArray:
+        """Obstacle centres at time t_s, (N, 3)."""
+        c = self.start_m.copy()
+        for i in self._moving:
+            c[i] += self.obstacles[i].motion.offset(t_s)
+        return c
+
+    def velocities(self, t_s: float) -> FloatArray:
+        v = np.zeros_like(self.start_m)
+        for i in self._moving:
+            v[i] = self.obstacles[i].motion.velocity(t_s)
+        return v
+
+    def surface_distance(self, point_m: FloatArray, centres_m: FloatArray) -> FloatArray:
+        """Signed distance from point (3,) to each obstacle's true surface, (N,); negative inside."""
+        rel = point_m[None, :] - centres_m                         # (N, 3)
+        out = np.empty(len(self))
+        if self.is_box.any():
+            q = np.abs(rel[self.is_box]) - self.half_m[self.is_box]
+            outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+            inside = np.minimum(q.max(axis=1), 0.0)
+            out[self.is_box] = outside + inside
+        if self.is_sphere.any():
+            out[self.is_sphere] = np.linalg.norm(rel[self.is_sphere], axis=1) - self.half_m[self.is_sphere, 0]
+        if self.is_cyl.any():
+            r = rel[self.is_cyl]
+            h = self.half_m[self.is_cyl]
+            dr = np.hypot(r[:, 0], r[:, 1]) - h[:, 0]
+            dz = np.abs(r[:, 2]) - h[:, 2]
+            out[self.is_cyl] = (np.hypot(np.maximum(dr, 0.0), np.maximum(dz, 0.0))
+                                + np.minimum(np.maximum(dr, dz), 0.0))
+        return out
+
+    def planner_view(self, t_s: float) -> Obstacles:
+        """Ground-truth obstacles as the planner's bounding cylinders (perfect knowledge, as the thesis)."""
+        return Obstacles(self.centres(t_s), self.velocities(t_s), self.bound_radius_m,
+                         self.bound_half_height_m)
