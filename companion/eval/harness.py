@@ -18,11 +18,22 @@ from companion.airframe import Airframe, load_airframe
 from companion.eval.dynamics import PositionController, QuadModel
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.eval.scenario import Scenario
+from companion.eval.world import World
 from companion.planning.apf import PlannerInputError
 from companion.planning.base import Planner
 from companion.state import FloatArray, Obstacles, Setpoint
 
 SETPOINT_MODES = ("position", "position+velocity", "velocity")
+_BATCH = 48  # physics steps per vectorised collision test
+
+
+def _first_contact(world: World, pos: FloatArray, centres: FloatArray, radius: float) -> int:
+    """Index of the first sample where the vehicle's bounding sphere touches an obstacle or the ground."""
+    touch = pos[:, 2] <= radius
+    if len(world):
+        touch |= world.surface_distance(pos, centres).min(axis=1) <= radius
+    idx = np.flatnonzero(touch)
+    return int(idx[0]) if idx.size else -1
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,49 +96,58 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     radius = af.collision_radius_m
     mode = cfg.setpoint_mode
     n_obs = len(world)
-
-    ts = np.empty(n_max + 1)
+    ts = np.arange(n_max + 1) * dt
     ps = np.empty((n_max + 1, 3))
-    clear = np.full(n_max + 1, np.inf)
     obs_hist = np.empty((n_max + 1, n_obs, 3))
     compute: list[float] = []
     sp: Setpoint | None = None
     hold = scenario.start
     errors = 0
-    reached = collided = False
+    reached = False
     next_tick = 0.0
+    gx, gy, gz = scenario.goal_m
+    tol2 = scenario.goal_tolerance_m ** 2
+    static_obstacles = Obstacles(world.start_m, world.velocities(0.0), world.bound_radius_m,
+                                 world.bound_half_height_m) if n_obs and not world.has_moving else None
     wall0 = time.perf_counter()
     i = 0
+    checked = 0          # steps [0, checked) have been tested against the true geometry
+    collision_at = -1
     while True:
         t = i * dt
-        centres = world.centres(t) if n_obs else np.zeros((0, 3))
-        pos = np.array(model.pos)
-        ts[i] = t
-        ps[i] = pos
+        centres = world.centres(t)
+        x, y, z = model.pos
+        ps[i] = (x, y, z)
         obs_hist[i] = centres
-        if n_obs:
-            d = world.surface_distance(pos, centres)
-            clear[i] = float(d.min())
-            if clear[i] <= radius:
-                collided = True
-        if pos[2] <= radius:
-            collided = True
-        if float(np.linalg.norm(pos - goal)) <= scenario.goal_tolerance_m:
+        if (x - gx) ** 2 + (y - gy) ** 2 + (z - gz) ** 2 <= tol2:
             reached = True
-        if collided or reached or i >= n_max:
+        # collisions are tested in batches of steps against the true geometry (one vectorised call);
+        # the flight is cut at the first contact, so the result equals testing every step
+        if reached or i >= n_max or i - checked >= _BATCH or z <= radius:
+            hit = _first_contact(world, ps[checked:i + 1], obs_hist[checked:i + 1], radius)
+            if hit >= 0:
+                collision_at = checked + hit
+                break
+            checked = i + 1
+        if reached or i >= n_max:
             break
         if i >= next_tick:
             next_tick += 1.0 / ticks_per_step
             state = model.vehicle_state(t)
-            obstacles = (Obstacles(centres, world.velocities(t), world.bound_radius_m,
-                                   world.bound_half_height_m) if n_obs else Obstacles())
+            if static_obstacles is not None:
+                obstacles = static_obstacles
+            elif n_obs:
+                obstacles = Obstacles(centres, world.velocities(t), world.bound_radius_m,
+                                      world.bound_half_height_m)
+            else:
+                obstacles = Obstacles()
             c0 = time.perf_counter_ns()
             try:
                 sp = planner.plan(state, obstacles, goal, sp)
             except PlannerInputError:
                 errors += 1
                 sp = None
-                hold = pos
+                hold = state.pos_m
             compute.append((time.perf_counter_ns() - c0) / 1000.0)
         if sp is None:
             cmd = ctrl.command(model, hold, None, dt)
@@ -141,8 +161,13 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
         model.step(cmd, dt)
         i += 1
     wall = time.perf_counter() - wall0
+    collided = collision_at >= 0
+    if collided:
+        i = collision_at
+        reached = False
     n = i + 1
-    ts, ps, clear, obs_hist = ts[:n], ps[:n], clear[:n], obs_hist[:n]
+    ts, ps, obs_hist = ts[:n], ps[:n], obs_hist[:n]
+    clear = (world.surface_distance(ps, obs_hist).min(axis=1) if n_obs else np.full(n, np.inf))
     cu = np.asarray(compute)
     metrics = compute_metrics(ts, ps, clear, reached=reached, collided=collided, compute_us=cu)
     closest = int(np.argmin(clear)) if n_obs else -1

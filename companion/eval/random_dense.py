@@ -69,7 +69,7 @@ def generate(cfg: dict[str, Any], start: tuple[float, ...], goal: tuple[float, .
             out.append(ob)
     for j in range(int(c["n_moving"])):
         r = rng.uniform(c["min_size_m"], c["max_size_m"]) / 2
-        y = rng.uniform(y_lo, y_hi)
+        y = rng.uniform(y_lo + r, y_hi - r)  # it sweeps across x = 0: keep its surface clear of both ends
         x0 = rng.uniform(-c["half_width_m"], c["half_width_m"])
         span = rng.uniform(1.5, 2 * c["half_width_m"])
         speed = rng.uniform(c["moving_speed_min_mps"], c["moving_speed_max_mps"])

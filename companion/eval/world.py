@@ -110,41 +110,55 @@ class World:
         self.bound_radius_m = cyl[:, 0].copy()
         self.bound_half_height_m = cyl[:, 1].copy()
         self._moving = [i for i, o in enumerate(self.obstacles) if o.moving]
+        self._static_vel = np.zeros((n, 3))
 
     def __len__(self) -> int:
         return len(self.obstacles)
 
+    @property
+    def has_moving(self) -> bool:
+        return bool(self._moving)
+
     def centres(self, t_s: float) -> FloatArray:
         """Obstacle centres at time t_s, (N, 3)."""
+        if not self._moving:
+            return self.start_m
         c = self.start_m.copy()
         for i in self._moving:
             c[i] += self.obstacles[i].motion.offset(t_s)
         return c
 
     def velocities(self, t_s: float) -> FloatArray:
+        if not self._moving:
+            return self._static_vel
         v = np.zeros_like(self.start_m)
         for i in self._moving:
             v[i] = self.obstacles[i].motion.velocity(t_s)
         return v
 
-    def surface_distance(self, point_m: FloatArray, centres_m: FloatArray) -> FloatArray:
-        """Signed distance from point (3,) to each obstacle's true surface, (N,); negative inside."""
-        rel = point_m[None, :] - centres_m                         # (N, 3)
-        out = np.empty(len(self))
+    def surface_distance(self, points_m: FloatArray, centres_m: FloatArray) -> FloatArray:
+        """Signed distance from points to each obstacle's true surface; negative inside.
+
+        points_m (..., 3) with centres_m (..., N, 3) broadcast against it: one point (3,) and centres
+        (N, 3) give (N,); K points (K, 3) with per-step centres (K, N, 3) give (K, N).
+        """
+        rel = points_m[..., None, :] - centres_m                   # (..., N, 3)
+        out = np.empty(rel.shape[:-1])
         if self.is_box.any():
-            q = np.abs(rel[self.is_box]) - self.half_m[self.is_box]
-            outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
-            inside = np.minimum(q.max(axis=1), 0.0)
-            out[self.is_box] = outside + inside
+            q = np.abs(rel[..., self.is_box, :]) - self.half_m[self.is_box]
+            outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+            inside = np.minimum(q.max(axis=-1), 0.0)
+            out[..., self.is_box] = outside + inside
         if self.is_sphere.any():
-            out[self.is_sphere] = np.linalg.norm(rel[self.is_sphere], axis=1) - self.half_m[self.is_sphere, 0]
+            out[..., self.is_sphere] = (np.linalg.norm(rel[..., self.is_sphere, :], axis=-1)
+                                        - self.half_m[self.is_sphere, 0])
         if self.is_cyl.any():
-            r = rel[self.is_cyl]
+            r = rel[..., self.is_cyl, :]
             h = self.half_m[self.is_cyl]
-            dr = np.hypot(r[:, 0], r[:, 1]) - h[:, 0]
-            dz = np.abs(r[:, 2]) - h[:, 2]
-            out[self.is_cyl] = (np.hypot(np.maximum(dr, 0.0), np.maximum(dz, 0.0))
-                                + np.minimum(np.maximum(dr, dz), 0.0))
+            dr = np.hypot(r[..., 0], r[..., 1]) - h[:, 0]
+            dz = np.abs(r[..., 2]) - h[:, 2]
+            out[..., self.is_cyl] = (np.hypot(np.maximum(dr, 0.0), np.maximum(dz, 0.0))
+                                     + np.minimum(np.maximum(dr, dz), 0.0))
         return out
 
     def planner_view(self, t_s: float) -> Obstacles:

@@ -86,29 +86,31 @@ class MultipointAPF:
                dirs: FloatArray) -> FloatArray:
         """U / eta at each candidate point, shape (C,). Vectorised over candidates x obstacles.
 
-        Written for few numpy calls per tick (the harness runs it at 240 Hz): the (C, N) arrays are
-        built by broadcasting and then updated in place.
+        Written for few numpy calls per tick (the harness runs it at 240 Hz): coordinates are kept
+        as contiguous rows (3, C) and (3, N), (C, N) arrays are built by outer operations and then
+        updated in place.
         """
         p = self.params
         pos = state.pos_m
-        step = p.r_m * dirs                                     # (C, 3) candidate offsets
-        to_goal = (goal_m - pos) - step                         # (C, 3)
+        step_t = p.r_m * dirs.T                                 # (3, C) candidate offsets
+        to_goal = (goal_m - pos)[:, None] - step_t              # (3, C)
         if self.spec.dims == 2:
-            to_goal[:, 2] = 0.0
+            to_goal[2] = 0.0
         to_goal *= to_goal
-        d2_goal = to_goal.dot(_ONES3)
+        d2_goal = _ONES3 @ to_goal
         d_goal = np.sqrt(d2_goal)                               # (C,)
         rep: FloatArray | None = None
         if self.spec.ground:
-            clear_g = (pos[2] - p.robot_radius_m + step[:, 2]) * p.G_discount
+            clear_g = (pos[2] - p.robot_radius_m) + step_t[2]
+            clear_g *= p.G_discount
             np.maximum(clear_g, MIN_CLEARANCE_M, out=clear_g)
             np.divide(1.0, clear_g, out=clear_g)
             clear_g -= 1.0 / p.d_rep_m
             np.maximum(clear_g, 0.0, out=clear_g)
             rep = clear_g * clear_g
         if len(obstacles):
-            rel = obstacles.pos_m - pos                         # (N, 3) vehicle -> obstacle centre
-            rep_o = self._repulsion(step, rel, obstacles).dot(np.ones(len(obstacles)))
+            rel_t = (obstacles.pos_m - pos).T.copy()            # (3, N) vehicle -> obstacle centre
+            rep_o = self._repulsion(step_t, rel_t, obstacles) @ np.ones(len(obstacles))
             rep = rep_o if rep is None else rep + rep_o
         score = (0.5 * p.A) * d2_goal
         if rep is not None:
@@ -116,33 +118,39 @@ class MultipointAPF:
             rep *= 0.5
             score += rep
         if self.spec.cone and p.C > 0.0 and len(obstacles):
-            score += p.C * self._cone_count(state, obstacles, rel, dirs)
+            score += p.C * self._cone_count(state, obstacles, rel_t, dirs)
         return score
 
-    def _repulsion(self, step: FloatArray, rel: FloatArray, obstacles: Obstacles) -> FloatArray:
+    def _repulsion(self, step_t: FloatArray, rel_t: FloatArray, obstacles: Obstacles) -> FloatArray:
         """(1/d - 1/d_rep)^2 where d <= d_rep, else 0, per candidate and obstacle: (C, N).
 
         d is the clearance from the candidate to the obstacle's bounding cylinder less the vehicle
         radius, clipped at MIN_CLEARANCE_M; max(1/d - 1/d_rep, 0) is zero exactly when d > d_rep.
         """
         p = self.params
-        gap = step[:, 0:1] - rel[:, 0]
-        dy = step[:, 1:2] - rel[:, 1]
+        sub = np.subtract.outer
+        gap = sub(step_t[0], rel_t[0])
+        dy = sub(step_t[1], rel_t[1])
         gap *= gap
         dy *= dy
         gap += dy
         np.sqrt(gap, out=gap)
-        gap -= obstacles.radius_m
-        np.maximum(gap, 0.0, out=gap)                           # radial gap (C, N)
         if self.spec.dims == 2:                                 # candidates share the vehicle's altitude
-            vert = np.abs(rel[:, 2]) - obstacles.half_height_m
+            vert = np.abs(rel_t[2]) - obstacles.half_height_m
             if vert.max() > 0.0:
+                gap -= obstacles.radius_m
+                np.maximum(gap, 0.0, out=gap)
                 np.maximum(vert, 0.0, out=vert)
                 gap *= gap
                 gap += vert * vert
                 np.sqrt(gap, out=gap)
+                gap -= p.robot_radius_m
+            else:                                               # max(max(x - R, 0) - rr, MIN) = max(x - R - rr, MIN)
+                gap -= obstacles.radius_m + p.robot_radius_m
         else:
-            dz = step[:, 2:3] - rel[:, 2]
+            gap -= obstacles.radius_m
+            np.maximum(gap, 0.0, out=gap)
+            dz = sub(step_t[2], rel_t[2])
             np.abs(dz, out=dz)
             dz -= obstacles.half_height_m
             np.maximum(dz, 0.0, out=dz)
@@ -150,7 +158,7 @@ class MultipointAPF:
             gap *= gap
             gap += dz
             np.sqrt(gap, out=gap)
-        gap -= p.robot_radius_m
+            gap -= p.robot_radius_m
         np.maximum(gap, MIN_CLEARANCE_M, out=gap)
         np.divide(1.0, gap, out=gap)
         gap -= 1.0 / p.d_rep_m
@@ -158,46 +166,55 @@ class MultipointAPF:
         gap *= gap
         return gap
 
-    def _cone_count(self, state: VehicleState, obstacles: Obstacles, rel: FloatArray,
+    def _cone_count(self, state: VehicleState, obstacles: Obstacles, rel_t: FloatArray,
                     dirs: FloatArray) -> FloatArray:
         """How many collision cones each candidate's relative velocity lies in, shape (C,).
 
-        Planes are stacked (P = 1 planar: x-y; P = 2 in 3-D: x-y and the vertical plane), so one set
-        of array operations tests every plane. In the cone iff dot = v.rel > 0 and
-        dot^2 >= |v|^2 L^2, written as dot |dot| > |v|^2 L^2 (false for dot <= 0); an obstacle out of
-        sensor range gets L^2 = inf so it never matches.
+        v_ro = s d_i - v_o lies in obstacle o's cone iff v_ro . u_o >= |v_ro| cos(alpha_o), u_o the unit
+        line of sight and cos(alpha_o) = L / D. Expanded, v_ro . u_o = s (d_i . u_o) - v_o . u_o and
+        |v_ro|^2 = s^2 |d_i|^2 - 2 s (d_i . v_o) + |v_o|^2: two matrix products per plane and no
+        (C, N, 2) temporaries. The test dot |dot| > |v_ro|^2 cos^2 is false for dot <= 0. Planes are
+        stacked (P = 1 planar: x-y; P = 2 in 3-D: x-y and the vertical plane); an obstacle out of
+        sensor range gets cos^2 = inf so it never matches.
         """
         p = self.params
         vx, vy, vz = state.vel_mps.tolist()
+        vel_t = obstacles.vel_mps.T
         if self.spec.dims == 3:
             axes = _AXES_3D_Y if abs(vy) > abs(vx) else _AXES_3D_X
             speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-            radius = np.stack([obstacles.radius_m, obstacles.half_height_m])  # (P, N)
+            radius = np.empty((2, len(obstacles)))
+            radius[0] = obstacles.radius_m
+            radius[1] = obstacles.half_height_m
         else:
             axes = _AXES_2D
             speed = math.hypot(vx, vy)
             radius = obstacles.radius_m[None, :]
-        radius = radius + p.robot_radius_m
-        r_pl = rel.T[axes]                                      # (P, 2, N)
-        v_pl = obstacles.vel_mps.T[axes]                        # (P, 2, N)
-        d_pl = dirs.T[axes]                                     # (P, 2, C)
-        l2 = r_pl[:, 0] * r_pl[:, 0] + r_pl[:, 1] * r_pl[:, 1]  # (P, N)
-        far = (np.sqrt(l2[0] + rel[:, 2] ** 2) - radius[0]) > p.d_rep_m
-        l2 -= radius * radius
-        np.maximum(l2, 0.0, out=l2)
-        l2[:, far] = np.inf
-        va = speed * d_pl[:, 0, :, None] - v_pl[:, 0:1, :]      # (P, C, N)
-        vb = speed * d_pl[:, 1, :, None] - v_pl[:, 1:2, :]
-        dot = va * r_pl[:, 0:1, :]
-        dot += vb * r_pl[:, 1:2, :]
-        va *= va
-        vb *= vb
-        va += vb
-        va *= l2[:, None, :]                                    # |v|^2 L^2
+        radius = radius + p.robot_radius_m                      # (P, N)
+        r_pl = rel_t[axes]                                      # (P, 2, N)
+        v_pl = vel_t[axes]                                      # (P, 2, N)
+        d_pl = dirs.T[axes].transpose(0, 2, 1)                  # (P, C, 2)
+        dist2 = r_pl[:, 0] * r_pl[:, 0] + r_pl[:, 1] * r_pl[:, 1]   # (P, N)
+        dist2 = np.maximum(dist2, 1e-18)
+        cos2 = np.maximum(1.0 - radius * radius / dist2, 0.0)   # cos^2(alpha) = L^2 / D^2
+        far = np.sqrt(dist2[0] + rel_t[2] * rel_t[2]) - radius[0] > p.d_rep_m
+        cos2[:, far] = np.inf
+        u_pl = r_pl / np.sqrt(dist2)[:, None, :]                # (P, 2, N) unit line of sight
+        vu = (v_pl * u_pl).sum(axis=1)                          # (P, N)   v_o . u_o
+        vv = (v_pl * v_pl).sum(axis=1)                          # (P, N)   |v_o|^2
+        dd = (d_pl * d_pl).sum(axis=2)                          # (P, C)   |d_i|^2 in the plane
+        dot = np.matmul(d_pl, u_pl)                             # (P, C, N)
+        dot *= speed
+        dot -= vu[:, None, :]
+        v2 = np.matmul(d_pl, v_pl)                              # (P, C, N)
+        v2 *= -2.0 * speed
+        v2 += (speed * speed) * dd[:, :, None]
+        v2 += vv[:, None, :]
+        v2 *= cos2[:, None, :]                                  # |v_ro|^2 cos^2(alpha)
         dot *= np.abs(dot)
-        np.greater(dot, va, out=dot)                            # 1.0 inside, 0.0 outside
-        inside = dot[0] if len(dot) == 1 else dot.sum(axis=0)
-        out: FloatArray = inside.dot(np.ones(inside.shape[1]))
+        np.greater(dot, v2, out=dot)                            # 1.0 inside, 0.0 outside
+        inside = dot[0] if len(dot) == 1 else dot[0] + dot[1]
+        out: FloatArray = inside @ np.ones(inside.shape[1])
         return out
 
     def plan(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,

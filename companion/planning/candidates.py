@@ -42,29 +42,25 @@ _C8, _S8 = math.cos(EXTRA_ANGLE_RAD), math.sin(EXTRA_ANGLE_RAD)
 
 
 def extra_directions(prev_dir: FloatArray, dims: int) -> FloatArray:
-    """Extra candidates around the previous choice: (2, 3) planar, (4, 3) in 3-D.
+    """Extra candidates at exactly pi/8 from the previous choice: (2, 3) planar, (4, 3) in 3-D.
 
-    Planar: prev rotated by +-pi/8 about z. 3-D: +-pi/8 in azimuth (about z) and +-pi/8 in
-    elevation (in the vertical plane through prev). Scalar math: this runs every tick.
+    Each is d cos(pi/8) + w sin(pi/8) for a unit w perpendicular to d: planar, w = +-the horizontal
+    normal (a turn about z); in 3-D also w = +-the "up" tangent (a climb or descent along the great
+    circle through the vertical). Scalar math: this runs every tick.
     """
-    x, y, z = float(prev_dir[0]), float(prev_dir[1]), float(prev_dir[2])
-    if dims == 2:
-        n = math.hypot(x, y)
-        x, y = x / n, y / n
-        return np.array([[x * _C8 - y * _S8, x * _S8 + y * _C8, 0.0],
-                         [x * _C8 + y * _S8, -x * _S8 + y * _C8, 0.0]])
+    x, y, z = float(prev_dir[0]), float(prev_dir[1]), (0.0 if dims == 2 else float(prev_dir[2]))
     n = math.sqrt(x * x + y * y + z * z)
     x, y, z = x / n, y / n, z / n
     h = math.hypot(x, y)
-    az = math.atan2(y, x) if h > 1e-9 else 0.0
-    ca, sa = math.cos(az), math.sin(az)
-    up = (h * _S8 + z * _C8)       # sin(el + pi/8) with cos(el) = h, sin(el) = z
-    up_h = (h * _C8 - z * _S8)     # cos(el + pi/8)
-    dn = (z * _C8 - h * _S8)       # sin(el - pi/8)
-    dn_h = (h * _C8 + z * _S8)     # cos(el - pi/8)
-    return np.array([
-        [x * _C8 - y * _S8, x * _S8 + y * _C8, z],
-        [x * _C8 + y * _S8, -x * _S8 + y * _C8, z],
-        [up_h * ca, up_h * sa, up],
-        [dn_h * ca, dn_h * sa, dn],
-    ])
+    if h > 1e-9:
+        lx, ly = -y / h, x / h                          # horizontal, perpendicular to d
+        ux, uy, uz = -z * x / h, -z * y / h, h          # up tangent: z less its component along d
+    else:                                               # straight up or down: any perpendicular pair
+        lx, ly, ux, uy, uz = 0.0, 1.0, 1.0, 0.0, 0.0
+    cx, cy, cz = x * _C8, y * _C8, z * _C8
+    left = [cx + lx * _S8, cy + ly * _S8, cz]
+    right = [cx - lx * _S8, cy - ly * _S8, cz]
+    if dims == 2:
+        return np.array([left, right])
+    return np.array([left, right, [cx + ux * _S8, cy + uy * _S8, cz + uz * _S8],
+                     [cx - ux * _S8, cy - uy * _S8, cz - uz * _S8]])

@@ -1,0 +1,161 @@
+"""The `companion` command line: evaluate, bench (and, as they land, run, replay, train)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from companion.eval.harness import SETPOINT_MODES, HarnessConfig
+from companion.eval.scenario import ScenarioError, scenario_names
+from companion.planning import ParamError, planner_names
+from companion.planning.params import PARAM_NAMES, preset_names
+
+
+def _param(spec: str) -> tuple[str, float]:
+    name, sep, val = spec.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{spec!r} must look like NAME=VALUE")
+    if name not in PARAM_NAMES:
+        raise argparse.ArgumentTypeError(f"unknown parameter {name!r}; known: {', '.join(PARAM_NAMES)}")
+    try:
+        return name, float(val)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{spec!r}: VALUE must be a number") from None
+
+
+def _write_json(obj: Any, dest: str) -> None:
+    text = json.dumps(obj, allow_nan=False)
+    if dest == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        Path(dest).parent.mkdir(parents=True, exist_ok=True)
+        Path(dest).write_text(text + "\n")
+
+
+def _summary(d: dict[str, Any]) -> str:
+    outcome = "reached goal" if d["reached_goal"] else "COLLIDED" if d["collided"] else "did not reach goal"
+    t = d["path_time_s"] if d["reached_goal"] else d["lifetime_s"] if d["collided"] else None
+    ca = d["closest_approach_m"]
+    parts = [f"{d['planner']} on {d['scenario']} ({d['sim']}): {outcome}",
+             f"time {t:.2f} s" if t is not None else "time -",
+             f"closest approach {ca:.3f} m" if ca is not None else "closest approach -",
+             f"mean curvature {d['mean_curvature']:.3e}", f"path {d['path_length_m']:.2f} m",
+             f"planner {d['compute_us_mean']:.0f} us mean / {d['compute_us_p99']:.0f} us p99"
+             if d["compute_us_mean"] is not None else "planner -",
+             f"real-time factor {d['real_time_factor']:.0f}x" if d.get("real_time_factor") else ""]
+    return ", ".join(p for p in parts if p)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from companion.eval.evaluate import evaluate, format_sweep, sweep
+
+    overrides = dict(p for group in (args.param or []) for p in group)
+    harness = HarnessConfig(planner_hz=args.planner_hz, setpoint_mode=args.setpoint_mode,
+                            airframe=args.airframe, max_time_s=args.max_time)
+    if args.sweep:
+        data = sweep(args.planner, args.scenario or "single-static", args.sweep, preset=args.preset,
+                     overrides=overrides, harness=harness)
+        print(format_sweep(data))
+        if args.json:
+            _write_json(data, args.json)
+        return 0 if data["equal_ratio_identical"] else 1
+    if not args.scenario:
+        raise ValueError("--scenario is required (known: " + ", ".join(scenario_names()) + ")")
+    ev = evaluate(args.planner, args.scenario, sim=args.sim, seed=args.seed, preset=args.preset,
+                  overrides=overrides, harness=harness)
+    out = ev.as_json()
+    if args.plot:
+        from companion.eval.plot import plot_flight
+
+        plot_flight(ev.scenario, ev.result, ev.planner, args.plot)
+    if args.json and args.json != "-":
+        _write_json(out, args.json)
+        print(_summary(out))
+        if args.plot:
+            print(f"plot written to {args.plot}")
+    else:
+        _write_json(out, "-")
+        print(_summary(out), file=sys.stderr)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from companion.bench import bench_planner, format_planner_bench
+
+    if args.what != "planner":
+        raise ValueError(f"unknown benchmark {args.what!r}; available: planner")
+    data = bench_planner(ticks=args.ticks, seed=args.seed)
+    if args.json:
+        _write_json(data, args.json)
+        if args.json != "-":
+            print(format_planner_bench(data))
+    else:
+        print(format_planner_bench(data))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from companion.eval.reproduce import markdown_table, run_case, thesis_cases
+
+    cases = thesis_cases()
+    rows = [run_case(c) for c in cases]
+    table = markdown_table(cases, rows)
+    print(table)
+    if args.markdown:
+        Path(args.markdown).write_text(table + "\n")
+    if args.json:
+        _write_json(rows, args.json)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="companion", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    ev = sub.add_parser("evaluate", help="fly a scenario and report metrics as JSON",
+                        description="Fly one scenario (or a k x eta sweep) and print design.md's JSON.")
+    ev.add_argument("--planner", default="apf", choices=planner_names())
+    ev.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
+    ev.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
+    ev.add_argument("--seed", type=int, default=None, help="seed for generated scenarios (random-dense)")
+    ev.add_argument("--preset", choices=preset_names(), help="a named parameter set from the thesis")
+    ev.add_argument("--param", type=_param, nargs="+", action="append", metavar="NAME=VALUE",
+                    help=f"planner parameter override; names: {', '.join(PARAM_NAMES)} (A sets k = A * eta)")
+    ev.add_argument("--json", metavar="FILE|-", help="write the JSON to FILE (default: stdout)")
+    ev.add_argument("--plot", metavar="FILE.png", help="write a plot of the flight")
+    ev.add_argument("--sweep", nargs="+", metavar="NAME=V1,V2", help="k=... eta=...: the thesis's tables")
+    ev.add_argument("--planner-hz", type=float, default=240.0, help="planner tick rate (default 240)")
+    ev.add_argument("--setpoint-mode", default="position", choices=SETPOINT_MODES)
+    ev.add_argument("--airframe", default="ardrone2-indoor")
+    ev.add_argument("--max-time", type=float, default=None, help="override the scenario's time limit (s)")
+    ev.set_defaults(func=_cmd_evaluate)
+
+    rp = sub.add_parser("reproduce", help="fly the thesis's reported cases; table ours beside theirs")
+    rp.add_argument("--markdown", metavar="FILE", help="also write the table to FILE")
+    rp.add_argument("--json", metavar="FILE|-")
+    rp.set_defaults(func=_cmd_reproduce)
+
+    be = sub.add_parser("bench", help="benchmarks: planner")
+    be.add_argument("what", choices=["planner"])
+    be.add_argument("--json", metavar="FILE|-")
+    be.add_argument("--ticks", type=int, default=2000, help="timed ticks per case")
+    be.add_argument("--seed", type=int, default=0)
+    be.set_defaults(func=_cmd_bench)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.func(args)
+        return code
+    except (ValueError, ScenarioError, ParamError) as e:
+        print(f"companion: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

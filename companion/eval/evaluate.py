@@ -1,0 +1,116 @@
+"""`companion evaluate`: fly one scenario, or a k x eta sweep, and report design.md section 9's JSON."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from companion.eval.harness import FlightResult, HarnessConfig, fly
+from companion.eval.scenario import Scenario, load_scenario
+from companion.planning import make_planner
+
+
+@dataclass(frozen=True, slots=True)
+class Evaluation:
+    planner: str
+    scenario: Scenario
+    sim: str
+    params: dict[str, float]
+    result: FlightResult
+
+    def as_json(self, with_trajectory: bool = True) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "planner": self.planner, "scenario": self.scenario.name, "sim": self.sim,
+            "seed": self.scenario.seed, "params": self.params,
+        }
+        out.update(self.result.metrics.as_dict())
+        out["real_time_factor"] = _finite(self.result.real_time_factor)
+        out["planner_errors"] = self.result.planner_errors
+        out["trajectory_sha256"] = trajectory_digest(self.result)
+        if with_trajectory:
+            out["trajectory"] = self.result.trajectory()
+        return out
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def trajectory_digest(result: FlightResult) -> str:
+    """SHA-256 of the trajectory's raw float64 bytes: equal digests mean equal to the bit."""
+    return hashlib.sha256(result.pos_m.tobytes() + result.t_s.tobytes()).hexdigest()
+
+
+def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int | None = None,
+             preset: str | None = None, overrides: dict[str, float] | None = None,
+             harness: HarnessConfig | None = None) -> Evaluation:
+    if sim != "kinematic":
+        raise ValueError(f"--sim {sim!r}: only 'kinematic' is available in this build; the SITL "
+                         "harness (hil_bridge + service) is tracked in issue 4")
+    sc = load_scenario(scenario, seed)
+    pl = make_planner(planner, preset, overrides)
+    result = fly(sc, pl, harness)
+    return Evaluation(planner, sc, sim, pl.params.as_dict(), result)
+
+
+def parse_values(spec: str) -> tuple[str, list[float]]:
+    """'k=0.1,1,10' -> ('k', [0.1, 1.0, 10.0])."""
+    name, sep, vals = spec.partition("=")
+    if not sep or not vals:
+        raise ValueError(f"--sweep item {spec!r} must look like NAME=V1,V2,...")
+    try:
+        return name.strip(), [float(v) for v in vals.split(",")]
+    except ValueError:
+        raise ValueError(f"--sweep item {spec!r}: values must be numbers") from None
+
+
+def sweep(planner: str, scenario: str, specs: list[str], *, preset: str | None = None,
+          overrides: dict[str, float] | None = None, harness: HarnessConfig | None = None
+          ) -> dict[str, Any]:
+    """Fly every (k, eta) pair; the thesis's tables of time to completion and closest approach."""
+    axes = dict(parse_values(s) for s in specs)
+    if set(axes) != {"k", "eta"}:
+        raise ValueError(f"--sweep needs exactly k=... and eta=..., got {sorted(axes)}")
+    cells: list[dict[str, Any]] = []
+    for k in axes["k"]:
+        for eta in axes["eta"]:
+            ov = {**(overrides or {}), "k": k, "eta": eta}
+            ev = evaluate(planner, scenario, preset=preset, overrides=ov, harness=harness)
+            m = ev.result.metrics
+            cells.append({"k": k, "eta": eta, "A": ev.params["A"],
+                          "time_s": m.path_time_s if m.reached_goal else None,
+                          "reached_goal": m.reached_goal, "collided": m.collided,
+                          "closest_approach_m": m.closest_approach_m,
+                          "trajectory_sha256": trajectory_digest(ev.result)})
+    by_ratio: dict[float, set[str]] = {}
+    for c in cells:
+        by_ratio.setdefault(c["A"], set()).add(c["trajectory_sha256"])
+    return {"planner": planner, "scenario": scenario, "k": axes["k"], "eta": axes["eta"], "cells": cells,
+            "equal_ratio_identical": all(len(v) == 1 for v in by_ratio.values())}
+
+
+def format_sweep(data: dict[str, Any]) -> str:
+    """Two text tables as in the thesis (rows k, columns eta), plus the ratio-invariance verdict."""
+    ks, etas = data["k"], data["eta"]
+    cell = {(c["k"], c["eta"]): c for c in data["cells"]}
+
+    def table(title: str, key: str, fmt: str) -> list[str]:
+        lines = [title, f"{'':>10}" + "".join(f"{'eta=' + format(e, 'g'):>14}" for e in etas)]
+        for k in ks:
+            row = f"{'k=' + format(k, 'g'):>10}"
+            for e in etas:
+                c = cell[(k, e)]
+                v = c[key]
+                tag = "" if c["reached_goal"] else (" (hit)" if c["collided"] else " (no)")
+                row += f"{(format(v, fmt) if v is not None else '-') + tag:>14}"
+            lines.append(row)
+        return lines
+
+    out = [f"{data['planner']} on {data['scenario']}"]
+    out += table("Time to completion (s)", "time_s", ".2f") + [""]
+    out += table("Distance of closest approach (m)", "closest_approach_m", ".3f") + [""]
+    verdict = "yes" if data["equal_ratio_identical"] else "NO"
+    out.append(f"equal k/eta ratios gave bit-identical trajectories: {verdict}")
+    return "\n".join(out)
