@@ -112,7 +112,7 @@ class PositionController:
                 dt_s: float) -> AttitudeCommand:
         """Attitude command following pos_sp (None: velocity only) with vel_ff (None: zero)."""
         af = self.af
-        vx, vy, vz = model.vel
+        vx, vy, _ = model.vel
         fx, fy, fz = (0.0, 0.0, 0.0) if vel_ff is None else (float(vel_ff[0]), float(vel_ff[1]),
                                                             float(vel_ff[2]))
         if pos_sp is not None:

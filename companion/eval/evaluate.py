@@ -109,8 +109,8 @@ def format_sweep(data: dict[str, Any]) -> str:
         return lines
 
     out = [f"{data['planner']} on {data['scenario']}"]
-    out += table("Time to completion (s)", "time_s", ".2f") + [""]
-    out += table("Distance of closest approach (m)", "closest_approach_m", ".3f") + [""]
+    out += [*table("Time to completion (s)", "time_s", ".2f"), ""]
+    out += [*table("Distance of closest approach (m)", "closest_approach_m", ".3f"), ""]
     verdict = "yes" if data["equal_ratio_identical"] else "NO"
     out.append(f"equal k/eta ratios gave bit-identical trajectories: {verdict}")
     return "\n".join(out)

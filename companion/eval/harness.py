@@ -77,7 +77,8 @@ class FlightResult:
         return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
 
     def trajectory(self) -> list[list[float]]:
-        return np.column_stack([self.t_s, self.pos_m]).tolist()
+        rows: list[list[float]] = np.column_stack([self.t_s, self.pos_m]).tolist()
+        return rows
 
 
 def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = None,
@@ -89,14 +90,14 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     goal = scenario.goal
     dt = 1.0 / cfg.physics_hz
     max_t = cfg.max_time_s or scenario.max_time_s
-    n_max = int(math.ceil(max_t * cfg.physics_hz))
+    n_max = math.ceil(max_t * cfg.physics_hz)
     ticks_per_step = cfg.planner_hz / cfg.physics_hz
     model = QuadModel(af, scenario.start)
     ctrl = PositionController(af)
     radius = af.collision_radius_m
     mode = cfg.setpoint_mode
     n_obs = len(world)
-    ts = np.arange(n_max + 1) * dt
+    ts: FloatArray = np.arange(n_max + 1, dtype=np.float64) * dt
     ps = np.empty((n_max + 1, 3))
     obs_hist = np.empty((n_max + 1, n_obs, 3))
     compute: list[float] = []

@@ -12,21 +12,21 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.patches import Circle, Patch, Rectangle  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.axes import Axes
+from matplotlib.patches import Circle, Patch, Rectangle
 
-from companion.eval.harness import FlightResult  # noqa: E402
-from companion.eval.scenario import Scenario  # noqa: E402
-from companion.eval.world import Shape, WorldObstacle  # noqa: E402
-from companion.state import FloatArray  # noqa: E402
+from companion.eval.harness import FlightResult
+from companion.eval.scenario import Scenario
+from companion.eval.world import Shape, WorldObstacle
+from companion.state import FloatArray
 
 
 def _patch(ob: WorldObstacle, centre: FloatArray, axes: tuple[int, int], **style: object) -> Patch:
     a, b = axes
     h = ob.half_extents_m
     if ob.shape is Shape.SPHERE or (ob.shape is Shape.CYLINDER and axes == (0, 1)):
-        return Circle((centre[a], centre[b]), h[0], **style)  # type: ignore[arg-type]
+        return Circle((centre[a], centre[b]), h[0], **style)
     return Rectangle((centre[a] - h[a], centre[b] - h[b]), 2 * h[a], 2 * h[b], **style)  # type: ignore[arg-type]
 
 

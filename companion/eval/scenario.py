@@ -58,7 +58,7 @@ def scenario_names() -> list[str]:
     return sorted(p.stem for p in _scenario_dir().glob("*.toml"))
 
 
-def _vec(d: dict[str, Any], key: str, where: str, n: int = 3) -> tuple[float, ...]:
+def _vec(d: dict[str, Any], key: str, where: str, n: int = 3) -> tuple[float, float, float]:
     if key not in d:
         raise ScenarioError(f"{where}: missing field {key!r}")
     v = d[key]
@@ -66,7 +66,7 @@ def _vec(d: dict[str, Any], key: str, where: str, n: int = 3) -> tuple[float, ..
         raise ScenarioError(f"{where}.{key} must be a list of {n} numbers, got {v!r}")
     if not all(math.isfinite(float(x)) for x in v):
         raise ScenarioError(f"{where}.{key} must be finite, got {v!r}")
-    return tuple(float(x) for x in v)
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def _pos(d: dict[str, Any], key: str, where: str) -> float:
@@ -101,7 +101,7 @@ def _obstacle(d: dict[str, Any], where: str) -> WorldObstacle:
     motion = Motion(
         kind=str(m.get("kind", "static")),
         vel_mps=_vec(m, "vel_mps", f"{where}.motion") if "vel_mps" in m else (0.0, 0.0, 0.0),
-        waypoints_m=tuple(tuple(float(c) for c in w) for w in m.get("waypoints_m", [])),
+        waypoints_m=tuple(_vec({"w": w}, "w", f"{where}.motion.waypoints_m") for w in m.get("waypoints_m", [])),
         speed_mps=float(m.get("speed_mps", 0.0)),
     )
     try:
@@ -123,8 +123,8 @@ def parse_scenario(data: dict[str, Any], where: str, seed: int | None = None) ->
     goal = _vec(data, "goal_m", where)
     max_time = _pos(data, "max_time_s", where) if "max_time_s" in data else 120.0
     tol = _pos(data, "goal_tolerance_m", where) if "goal_tolerance_m" in data else 0.1
-    common = {"name": name, "description": str(data.get("description", "")), "dims": int(dims),
-              "max_time_s": max_time, "goal_tolerance_m": tol, "thesis": str(data.get("thesis", ""))}
+    common: dict[str, Any] = {"name": name, "description": str(data.get("description", "")), "dims": int(dims),
+                              "max_time_s": max_time, "goal_tolerance_m": tol, "thesis": str(data.get("thesis", ""))}
     gen = data.get("generator")
     if gen is not None:
         if gen != "random-dense":
@@ -135,15 +135,14 @@ def parse_scenario(data: dict[str, Any], where: str, seed: int | None = None) ->
         if not isinstance(rnd, dict):
             raise ScenarioError(f"{where}.random must be a table")
         use_seed = int(data.get("seed", 0)) if seed is None else int(seed)
-        obstacles = generate(rnd, start, goal, use_seed, f"{where}.random")
-        return Scenario(start_m=(start[0], start[1], start[2]), goal_m=(goal[0], goal[1], goal[2]),
-                        obstacles=tuple(obstacles), seed=use_seed, extra={"random": rnd}, **common)
+        generated = generate(rnd, start, goal, use_seed, f"{where}.random")
+        return Scenario(start_m=start, goal_m=goal, obstacles=tuple(generated), seed=use_seed,
+                        extra={"random": rnd}, **common)
     raw = data.get("obstacle", [])
     if not isinstance(raw, list):
         raise ScenarioError(f"{where}.obstacle must be an array of tables ([[obstacle]])")
     obstacles = tuple(_obstacle(o, f"{where}.obstacle[{i}]") for i, o in enumerate(raw))
-    return Scenario(start_m=(start[0], start[1], start[2]), goal_m=(goal[0], goal[1], goal[2]),
-                    obstacles=obstacles, seed=None, **common)
+    return Scenario(start_m=start, goal_m=goal, obstacles=obstacles, seed=None, **common)
 
 
 def load_scenario(name_or_path: str, seed: int | None = None) -> Scenario:

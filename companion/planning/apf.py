@@ -129,7 +129,7 @@ class MultipointAPF:
         """
         p = self.params
         sub = np.subtract.outer
-        gap = sub(step_t[0], rel_t[0])
+        gap: FloatArray = sub(step_t[0], rel_t[0])
         dy = sub(step_t[1], rel_t[1])
         gap *= gap
         dy *= dy
@@ -214,7 +214,7 @@ class MultipointAPF:
         dot *= np.abs(dot)
         np.greater(dot, v2, out=dot)                            # 1.0 inside, 0.0 outside
         inside = dot[0] if len(dot) == 1 else dot[0] + dot[1]
-        out: FloatArray = inside @ np.ones(inside.shape[1])
+        out: FloatArray = np.asarray(inside @ np.ones(inside.shape[1]), dtype=np.float64)
         return out
 
     def plan(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,
