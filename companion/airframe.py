@@ -25,6 +25,7 @@ class Airframe:
     max_thrust_per_motor_n: float
     yaw_torque_per_thrust_m: float
     motor_time_constant_s: float
+    max_rotor_speed_rad_s: float
     linear_drag_per_s: float
     collision_radius_m: float
     max_tilt_rad: float

@@ -95,7 +95,8 @@ class QuadModel:
 class PositionController:
     """Cascaded position/velocity -> attitude controller (the emulated autopilot's outer loops).
 
-    Position error gives a velocity demand (plus an optional feed-forward), limited to max speed;
+    Position error gives a velocity demand (plus an optional feed-forward), limited to max speed and
+    to what can still be stopped within the remaining distance;
     velocity error (PI, with drag feed-forward) gives an acceleration, turned into tilt angles in the
     heading frame; altitude error gives the vertical-speed command. Yaw is held at yaw_sp_rad.
     """
@@ -111,29 +112,41 @@ class PositionController:
     def command(self, model: QuadModel, pos_sp: FloatArray | None, vel_ff: FloatArray | None,
                 dt_s: float) -> AttitudeCommand:
         """Attitude command following pos_sp (None: velocity only) with vel_ff (None: zero)."""
+        return self.command_from(model.pos, model.vel, model.yaw, pos_sp, vel_ff, dt_s)
+
+    def command_from(self, pos: tuple[float, float, float] | list[float], vel: tuple[float, float, float] | list[float],
+                     yaw: float, pos_sp: FloatArray | None, vel_ff: FloatArray | None,
+                     dt_s: float) -> AttitudeCommand:
+        """The same from a raw state (ENU position, velocity, yaw): used by hil_bridge's autopilot."""
         af = self.af
-        vx, vy, _ = model.vel
+        px, py, pz = pos
+        vx, vy, _ = vel
         fx, fy, fz = (0.0, 0.0, 0.0) if vel_ff is None else (float(vel_ff[0]), float(vel_ff[1]),
                                                             float(vel_ff[2]))
+        limit = af.max_speed_mps
         if pos_sp is not None:
             kp = af.pos_gain_per_s
-            fx += kp * (float(pos_sp[0]) - model.x)
-            fy += kp * (float(pos_sp[1]) - model.y)
-            fz += af.alt_gain_per_s * (float(pos_sp[2]) - model.z)
+            ex, ey = float(pos_sp[0]) - px, float(pos_sp[1]) - py
+            fx += kp * ex
+            fy += kp * ey
+            fz += af.alt_gain_per_s * (float(pos_sp[2]) - pz)
+            # never faster than can be stopped within the distance left at half the tilt-limited deceleration
+            brake = 0.5 * GRAVITY_MPS2 * math.tan(af.max_tilt_rad)
+            limit = min(limit, math.sqrt(2.0 * brake * math.hypot(ex, ey)) + 0.1)
         speed = math.hypot(fx, fy)
-        if speed > af.max_speed_mps:
-            fx *= af.max_speed_mps / speed
-            fy *= af.max_speed_mps / speed
+        if speed > limit:
+            fx *= limit / speed
+            fy *= limit / speed
         ex, ey = fx - vx, fy - vy
         self.ix = _clip(self.ix + ex * dt_s, 1.0)
         self.iy = _clip(self.iy + ey * dt_s, 1.0)
         ki, kv, drag = af.vel_integral_per_s2, af.vel_gain_per_s, af.linear_drag_per_s
         ax = kv * ex + ki * self.ix + drag * fx
         ay = kv * ey + ki * self.iy + drag * fy
-        cy, sy = math.cos(model.yaw), math.sin(model.yaw)
+        cy, sy = math.cos(yaw), math.sin(yaw)
         a_fwd = cy * ax + sy * ay
         a_left = -sy * ax + cy * ay
         pitch = math.atan2(a_fwd, GRAVITY_MPS2)
         roll = math.atan2(-a_left * math.cos(pitch), GRAVITY_MPS2)
-        yaw_rate = 2.0 * math.remainder(self.yaw_sp_rad - model.yaw, math.tau)
+        yaw_rate = 2.0 * math.remainder(self.yaw_sp_rad - yaw, math.tau)
         return AttitudeCommand(roll, pitch, fz, yaw_rate)

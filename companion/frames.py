@@ -1,0 +1,86 @@
+"""The one place that converts between the project's frames and MAVLink's.
+
+World: ENU inside the project (x east, y north, z up) and NED on MAVLink (x north, y east, z down):
+(x_n, y_n, z_n) = (y_e, x_e, -z_e), an involution. Body: FLU inside, FRD on MAVLink:
+(x, y, z)_frd = (x, -y, -z)_flu. Heading: ENU yaw is counter-clockwise from east, NED yaw clockwise
+from north: yaw_ned = pi/2 - yaw_enu (wrapped to (-pi, pi]). Quaternions are (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.state import FloatArray
+
+_SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])   # ENU <-> NED
+_FLIP = np.array([1.0, -1.0, -1.0])                                       # FLU <-> FRD
+# q_ned_frd = Q_ENU_NED^-1 * q_enu_flu * Q_FLU_FRD with the fixed frame rotations below
+_Q_NED_TO_ENU = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])     # 180 deg about (1, 1, 0)/sqrt2
+_Q_FRD_TO_FLU = np.array([0.0, 1.0, 0.0, 0.0])                          # 180 deg about x
+
+
+def enu_to_ned(v: FloatArray) -> FloatArray:
+    """Vector(s) (..., 3) from ENU to NED; also NED to ENU (the map is its own inverse)."""
+    out: FloatArray = np.asarray(v, dtype=np.float64) @ _SWAP.T
+    return out
+
+
+ned_to_enu = enu_to_ned
+
+
+def flu_to_frd(v: FloatArray) -> FloatArray:
+    """Body vector(s) (..., 3) from FLU to FRD; also FRD to FLU."""
+    out: FloatArray = np.asarray(v, dtype=np.float64) * _FLIP
+    return out
+
+
+frd_to_flu = flu_to_frd
+
+
+def yaw_enu_to_ned(yaw_rad: float) -> float:
+    """Heading: ENU (CCW from east) <-> NED (CW from north); its own inverse."""
+    return math.remainder(math.pi / 2 - yaw_rad, math.tau)
+
+
+yaw_ned_to_enu = yaw_enu_to_ned
+
+
+def quat_mul(a: FloatArray, b: FloatArray) -> FloatArray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def quat_conj(q: FloatArray) -> FloatArray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def quat_enu_flu_to_ned_frd(q: FloatArray) -> FloatArray:
+    """Attitude of body FLU in world ENU -> attitude of body FRD in world NED (w, x, y, z)."""
+    out = quat_mul(quat_conj(_Q_NED_TO_ENU), quat_mul(np.asarray(q, dtype=np.float64), _Q_FRD_TO_FLU))
+    return out if out[0] >= 0 else -out
+
+
+def quat_ned_frd_to_enu_flu(q: FloatArray) -> FloatArray:
+    out = quat_mul(_Q_NED_TO_ENU, quat_mul(np.asarray(q, dtype=np.float64), quat_conj(_Q_FRD_TO_FLU)))
+    return out if out[0] >= 0 else -out
+
+
+def quat_to_euler(q: FloatArray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of a (w, x, y, z) quaternion, aerospace ZYX order."""
+    w, x, y, z = (float(c) for c in q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def euler_to_quat(roll: float, pitch: float, yaw: float) -> FloatArray:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])

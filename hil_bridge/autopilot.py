@@ -1,0 +1,265 @@
+"""Emulated PX4-style autopilot over the AR.Drone 2.0 firmware interface.
+
+Cascade: position -> velocity -> attitude (companion.eval.dynamics.PositionController, the same
+outer loops the fast harness flies) -> the firmware layer here: tilt, vertical-speed and yaw-rate
+limits, attitude -> body-rate -> torque, collective from the vertical-speed loop -> mixer.
+Modes are a table (hil_bridge.modes): what each mode flies is `_FLY[mode]`, what entering it needs
+is `ENTRY_GUARDS[mode]`. Offboard entry needs a stream for COM_OF_ENTRY_T at COM_OF_MIN_HZ; losing
+it for COM_OF_LOSS_T holds position. A collision disarms and says so.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.airframe import GRAVITY_MPS2, Airframe
+from companion.eval.dynamics import AttitudeCommand, PositionController
+from companion.state import FloatArray
+from hil_bridge.modes import ARMABLE_MODES, ENTRY_GUARDS, Mode
+from hil_bridge.params import ParamStore
+from hil_bridge.physics import BODY_HEIGHT_M, Contact, Physics, RigidState
+
+ATTITUDE_GAIN = 10.0      # 1/s: attitude error -> rate demand (0.1 s, as the harness's attitude lag)
+RATE_GAIN = 40.0          # 1/s: rate error -> angular acceleration
+VZ_GAIN = 5.0             # 1/s: vertical-speed error -> acceleration
+CRASH_SPEED_MPS = 2.0     # touching the ground faster than this is a crash
+
+
+@dataclass(frozen=True, slots=True)
+class OffboardSetpoint:
+    """One offboard setpoint in the internal frame (ENU / FLU), as decoded by the MAVLink face.
+
+    kind: 'pos', 'vel', 'posvel' or 'rates'. Fields not used by the kind are None.
+    """
+
+    kind: str
+    t_s: float
+    pos_m: FloatArray | None = None
+    vel_mps: FloatArray | None = None
+    yaw_rad: float | None = None
+    yaw_rate_rad_s: float | None = None
+    rates_rad_s: FloatArray | None = None
+    thrust: float | None = None
+
+
+@dataclass(slots=True)
+class _Stream:
+    first_t: float = -math.inf
+    last_t: float = -math.inf
+
+
+@dataclass(slots=True)
+class Autopilot:
+    af: Airframe
+    params: ParamStore
+    physics: Physics
+    mode: Mode = Mode.POSCTL
+    armed: bool = False
+    crashed: bool = False
+    landed: bool = True
+    home_m: FloatArray = field(default_factory=lambda: np.zeros(3))
+    hold_m: FloatArray = field(default_factory=lambda: np.zeros(3))
+    hold_yaw: float = 0.0
+    takeoff_alt_m: float = 2.5
+    setpoint: OffboardSetpoint | None = None
+    messages: list[tuple[int, str]] = field(default_factory=list)   # (severity, text) to send
+    armed_at: float = 0.0
+    landed_since: float = 0.0
+    _stream: _Stream = field(default_factory=_Stream)
+    _pc: PositionController | None = None
+
+    def __post_init__(self) -> None:
+        self._pc = PositionController(self.af)
+        st = self.physics.state()
+        self.home_m = np.array([st.pos_m[0], st.pos_m[1], 0.0])
+        self.hold_m = st.pos_m.copy()
+        self.landed = st.pos_m[2] <= BODY_HEIGHT_M
+        if not self.landed:            # a scenario that starts in the air starts armed and holding
+            self.armed = True
+            self.mode = Mode.AUTO_LOITER
+
+    # ---- commands -----------------------------------------------------------------------------
+    def say(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text[:50]))
+
+    def request_mode(self, target: Mode) -> str | None:
+        """Switch modes; None on success, else why not."""
+        refusal = ENTRY_GUARDS[target](self)
+        if refusal is not None:
+            return refusal.reason
+        self._enter(target)
+        return None
+
+    def _enter(self, target: Mode) -> None:
+        st = self.physics.state()
+        if target in (Mode.POSCTL, Mode.AUTO_LOITER, Mode.AUTO_LAND) or target is not self.mode:
+            self.hold_m = st.pos_m.copy()
+            self.hold_yaw = st.euler_rad[2]
+        self.mode = target
+
+    def arm(self, t_s: float) -> str | None:
+        if self.crashed:
+            return "crashed: restart the bridge"
+        if self.mode not in ARMABLE_MODES:
+            return f"cannot arm in {self.mode.value}"
+        if self.armed:
+            return None
+        self.armed = True
+        self.armed_at = t_s
+        self._enter(self.mode)
+        self.say(6, "Armed by external command")
+        return None
+
+    def disarm(self, force: bool = False) -> str | None:
+        if not self.armed:
+            return None
+        if not self.landed and not force:
+            return "in air: disarm refused (force with 21196)"
+        self.armed = False
+        self.say(6, "Disarmed by external command")
+        return None
+
+    def takeoff(self, alt_above_home_m: float | None) -> str | None:
+        if not self.armed:
+            return "arm first"
+        self.takeoff_alt_m = alt_above_home_m if alt_above_home_m is not None else self.params["MIS_TAKEOFF_ALT"]
+        self._enter(Mode.AUTO_TAKEOFF)
+        st = self.physics.state()
+        self.hold_m = np.array([st.pos_m[0], st.pos_m[1], self.home_m[2] + self.takeoff_alt_m])
+        return None
+
+    def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
+        gap = sp.t_s - self._stream.last_t
+        if gap > 1.0 / self.params["COM_OF_MIN_HZ"]:
+            self._stream.first_t = sp.t_s           # the stream (re)starts
+        self._stream.last_t = sp.t_s
+        self.setpoint = sp
+
+    def offboard_stream_ready(self) -> bool:
+        t = self.physics.t_s
+        s = self._stream
+        fresh = t - s.last_t <= 1.0 / self.params["COM_OF_MIN_HZ"]
+        return fresh and s.last_t - s.first_t >= self.params["COM_OF_ENTRY_T"] - 1e-9
+
+    # ---- the loop ------------------------------------------------------------------------------
+    def update(self, st: RigidState, contacts: list[Contact]) -> FloatArray:
+        """Motor thrust commands for this step (zeros while disarmed)."""
+        t = st.t_s
+        self._watch(st, contacts)
+        if not self.armed:
+            return np.zeros(4)
+        if self.mode is Mode.OFFBOARD and t - self._stream.last_t > self.params["COM_OF_LOSS_T"]:
+            self.say(4, "Failsafe: offboard lost, holding position")
+            self._enter(Mode.AUTO_LOITER if self.params["COM_OBL_ACT"] == 1 else Mode.AUTO_LAND)
+        return _FLY[self.mode](self, st)
+
+    def _watch(self, st: RigidState, contacts: list[Contact]) -> None:
+        t = st.t_s
+        for c in contacts:
+            if c.obstacle != "ground" or c.speed_mps > CRASH_SPEED_MPS:
+                if not self.crashed:
+                    self.crashed = True
+                    self.armed = False
+                    self.say(2, f"Crash: collision with {c.obstacle}, disarmed")
+                return
+        on_ground = st.pos_m[2] <= BODY_HEIGHT_M / 2 + 0.03 and abs(st.vel_mps[2]) < 0.3
+        if on_ground and not self.landed:
+            self.landed_since = t
+        self.landed = on_ground and (self.mode is not Mode.AUTO_TAKEOFF or not self.armed)
+        if not self.armed:
+            return
+        if self.landed and self.mode is Mode.AUTO_LAND:
+            d = self.params["COM_DISARM_LAND"]
+            if d >= 0 and t - self.landed_since >= d:
+                self.armed = False
+                self.say(6, "Landing detected, disarmed")
+        elif self.landed and self.mode is not Mode.AUTO_TAKEOFF and self.mode is not Mode.OFFBOARD:
+            d = self.params["COM_DISARM_PRFLT"]
+            if d >= 0 and t - self.armed_at >= d and t - self.landed_since >= d:
+                self.armed = False
+                self.say(6, "Disarmed: no takeoff")
+
+    def _track(self, st: RigidState, pos_sp: FloatArray | None, vel_ff: FloatArray | None,
+               yaw_sp: float, vz_limit: float | None = None) -> FloatArray:
+        assert self._pc is not None
+        self._pc.yaw_sp_rad = yaw_sp
+        cmd = self._pc.command_from(st.pos_m.tolist(), st.vel_mps.tolist(), st.euler_rad[2], pos_sp, vel_ff,
+                                    self.physics.dt)
+        if vz_limit is not None:
+            cmd = AttitudeCommand(cmd.roll_rad, cmd.pitch_rad, max(-vz_limit, min(vz_limit, cmd.vz_mps)),
+                                  cmd.yaw_rate_rad_s)
+        return self.firmware(st, cmd)
+
+    def firmware(self, st: RigidState, cmd: AttitudeCommand) -> FloatArray:
+        """The AR.Drone control interface: limits, attitude and vertical-speed loops, mixer."""
+        tilt = math.radians(self.params["ARD_TILT_MAX"])
+        vz_max = self.params["ARD_VZ_MAX"]
+        yr_max = math.radians(self.params["ARD_YAWRATE_MAX"])
+        roll, pitch, _ = st.euler_rad
+        roll_c = max(-tilt, min(tilt, cmd.roll_rad))
+        pitch_c = max(-tilt, min(tilt, cmd.pitch_rad))
+        rates_sp = np.array([ATTITUDE_GAIN * (roll_c - roll), ATTITUDE_GAIN * (pitch_c - pitch),
+                             max(-yr_max, min(yr_max, cmd.yaw_rate_rad_s))])
+        vz_c = max(-vz_max, min(vz_max, cmd.vz_mps))
+        m = self.af.mass_kg
+        collective = m * (GRAVITY_MPS2 + VZ_GAIN * (vz_c - st.vel_mps[2])) / max(math.cos(roll) * math.cos(pitch), 0.3)
+        return self._rates(st, rates_sp, collective)
+
+    def _rates(self, st: RigidState, rates_sp: FloatArray, collective_n: float) -> FloatArray:
+        torque = np.asarray(self.af.inertia_kgm2) * RATE_GAIN * (rates_sp - st.rates_rad_s)
+        return self.physics.allocate(min(max(collective_n, 0.0), self.af.max_thrust_n), torque)
+
+    def fly_rates(self, st: RigidState, sp: OffboardSetpoint) -> FloatArray:
+        """Body rates + normalised thrust; the firmware's tilt limit still holds."""
+        tilt = math.radians(self.params["ARD_TILT_MAX"])
+        rates = np.array(sp.rates_rad_s if sp.rates_rad_s is not None else np.zeros(3), dtype=np.float64)
+        roll, pitch, _ = st.euler_rad
+        for axis, angle in ((0, roll), (1, pitch)):
+            if abs(angle) >= tilt and rates[axis] * angle > 0:
+                rates[axis] = ATTITUDE_GAIN * (math.copysign(tilt, angle) - angle)
+        yr_max = math.radians(self.params["ARD_YAWRATE_MAX"])
+        rates[2] = max(-yr_max, min(yr_max, rates[2]))
+        thrust = 0.0 if sp.thrust is None else max(0.0, min(1.0, sp.thrust))
+        return self._rates(st, rates, thrust * self.af.max_thrust_n)
+
+
+def _hold(ap: Autopilot, st: RigidState) -> FloatArray:
+    return ap._track(st, ap.hold_m, None, ap.hold_yaw)
+
+
+def _takeoff(ap: Autopilot, st: RigidState) -> FloatArray:
+    if abs(st.pos_m[2] - ap.hold_m[2]) < 0.1:
+        ap._enter(Mode.AUTO_LOITER)
+        ap.hold_m[2] = ap.home_m[2] + ap.takeoff_alt_m
+        return _hold(ap, st)
+    return ap._track(st, ap.hold_m, None, ap.hold_yaw, ap.params["MPC_TKO_SPEED"])
+
+
+def _land(ap: Autopilot, st: RigidState) -> FloatArray:
+    target = np.array([ap.hold_m[0], ap.hold_m[1], st.pos_m[2]])
+    cmd_vel = np.array([0.0, 0.0, -ap.params["MPC_LAND_SPEED"]])
+    return ap._track(st, target, cmd_vel, ap.hold_yaw)
+
+
+def _offboard(ap: Autopilot, st: RigidState) -> FloatArray:
+    sp = ap.setpoint
+    if sp is None:
+        return _hold(ap, st)
+    if sp.kind == "rates":
+        return ap.fly_rates(st, sp)
+    yaw = ap.hold_yaw if sp.yaw_rad is None else sp.yaw_rad
+    pos = sp.pos_m if sp.kind in ("pos", "posvel") else None
+    vel = sp.vel_mps if sp.kind in ("vel", "posvel") else None
+    if pos is None and vel is None:
+        return _hold(ap, st)
+    return ap._track(st, pos, vel, yaw)
+
+
+_FLY: dict[Mode, Callable[[Autopilot, RigidState], FloatArray]] = {
+    Mode.POSCTL: _hold, Mode.AUTO_LOITER: _hold, Mode.AUTO_TAKEOFF: _takeoff,
+    Mode.AUTO_LAND: _land, Mode.OFFBOARD: _offboard,
+}

@@ -1,0 +1,59 @@
+"""The bridge's parameters, served over the MAVLink parameter protocol (PX4 names where PX4 has one)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.airframe import Airframe
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    default: float
+    lo: float
+    hi: float
+    doc: str
+    is_int: bool = False
+
+
+def param_specs(af: Airframe) -> dict[str, ParamSpec]:
+    """Every parameter with its default (the airframe's firmware limits) and allowed range."""
+    return {
+        "MIS_TAKEOFF_ALT": ParamSpec(2.5, 0.5, 20.0, "takeoff altitude above home (m)"),
+        "COM_OF_LOSS_T": ParamSpec(1.0, 0.2, 60.0, "offboard setpoint loss timeout (s)"),
+        "COM_OBL_ACT": ParamSpec(1, 0, 2, "offboard loss action: 0 land, 1 hold, 2 land", is_int=True),
+        "COM_OF_ENTRY_T": ParamSpec(1.0, 0.0, 10.0, "setpoints must stream this long before OFFBOARD (s)"),
+        "COM_OF_MIN_HZ": ParamSpec(2.0, 0.5, 100.0, "minimum setpoint rate to enter and stay in OFFBOARD (Hz)"),
+        "COM_DISARM_PRFLT": ParamSpec(10.0, -1.0, 60.0, "disarm after arming if not taken off (s, <0 off)"),
+        "COM_DISARM_LAND": ParamSpec(2.0, -1.0, 20.0, "disarm after landing (s, <0 off)"),
+        "MPC_LAND_SPEED": ParamSpec(0.5, 0.1, 2.0, "landing descent speed (m/s)"),
+        "MPC_TKO_SPEED": ParamSpec(min(0.7, af.max_vz_mps), 0.1, 3.0, "takeoff climb speed (m/s)"),
+        "ARD_TILT_MAX": ParamSpec(math.degrees(af.max_tilt_rad), 1.0, 35.0, "firmware max tilt (deg)"),
+        "ARD_VZ_MAX": ParamSpec(af.max_vz_mps, 0.2, 2.0, "firmware max vertical speed (m/s)"),
+        "ARD_YAWRATE_MAX": ParamSpec(math.degrees(af.max_yaw_rate_rad_s), 40.0, 350.0,
+                                     "firmware max yaw rate (deg/s)"),
+        "SIM_LOCKSTEP_LEAD": ParamSpec(0.05, 0.005, 1.0, "lockstep: sim time allowed past the client (s)"),
+    }
+
+
+class ParamStore:
+    """Named float parameters with ranges; set() refuses unknown names and out-of-range values."""
+
+    def __init__(self, specs: dict[str, ParamSpec]) -> None:
+        self.specs = specs
+        self.values = {k: float(v.default) for k, v in specs.items()}
+        self.names = list(specs)
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def set(self, name: str, value: float) -> str | None:
+        """Set a parameter; returns None on success or the reason it was refused."""
+        spec = self.specs.get(name)
+        if spec is None:
+            return f"unknown parameter {name!r}"
+        if not math.isfinite(value) or not spec.lo <= value <= spec.hi:
+            return f"{name}={value!r} outside [{spec.lo}, {spec.hi}]"
+        self.values[name] = float(round(value)) if spec.is_int else float(value)
+        return None

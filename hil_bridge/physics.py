@@ -1,0 +1,180 @@
+"""PyBullet world of the bridge: ground, scenario obstacles, and the quadrotor as a rigid body.
+
+DIRECT mode (GUI optional) at the physics rate, 240 Hz by default. The vehicle is a flat cylinder of
+the airframe's collision radius carrying its mass and inertia; four motor thrusts (first-order lag,
+saturating at the airframe's maximum) act at the motor positions along body z, the propellers' drag
+torque about body z, and linear drag on the centre of mass. Obstacles come from the same scenario
+files as the fast harness; moving ones are kinematic bodies placed on their scripted paths each step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.airframe import GRAVITY_MPS2, Airframe
+from companion.eval.scenario import Scenario
+from companion.eval.world import Shape, World
+from companion.state import FloatArray
+
+try:
+    import pybullet as pb
+    from pybullet_utils.bullet_client import BulletClient
+except ImportError as e:  # pragma: no cover - exercised only without the extra
+    raise ImportError("hil_bridge needs PyBullet: pip install 'companion[sim]'") from e
+
+BODY_HEIGHT_M = 0.1
+MAX_RAY_BATCH = 16384   # PyBullet's limit on one rayTestBatch call
+# X layout in body FLU: front-left, front-right, rear-right, rear-left; yaw-torque sign per motor
+MOTOR_DIRS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+MOTOR_SPIN = np.array([1.0, -1.0, 1.0, -1.0])
+
+
+@dataclass(frozen=True, slots=True)
+class RigidState:
+    """Vehicle state read from PyBullet: world ENU, body FLU, quaternion (w, x, y, z)."""
+
+    t_s: float
+    pos_m: FloatArray
+    vel_mps: FloatArray
+    quat: FloatArray
+    rates_rad_s: FloatArray   # body FLU angular velocity
+    euler_rad: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Contact:
+    obstacle: str          # name (or index) of what the vehicle touches; "ground" for the ground plane
+    speed_mps: float       # vehicle speed at contact
+
+
+def mixer_matrix(af: Airframe) -> FloatArray:
+    """(4, 4) map from motor thrusts to [collective, roll torque, pitch torque, yaw torque]."""
+    a = af.arm_m
+    x, y = MOTOR_DIRS[:, 0] * a, MOTOR_DIRS[:, 1] * a
+    return np.stack([np.ones(4), y, -x, MOTOR_SPIN * af.yaw_torque_per_thrust_m])
+
+
+class Physics:
+    """The PyBullet simulation; one instance per bridge. Not thread-safe (PyBullet is not)."""
+
+    def __init__(self, scenario: Scenario, airframe: Airframe, physics_hz: float = 240.0,
+                 gui: bool = False) -> None:
+        self.af = airframe
+        self.dt = 1.0 / physics_hz
+        self.t_s = 0.0
+        self.client = BulletClient(connection_mode=pb.GUI if gui else pb.DIRECT)
+        c = self.client
+        c.setGravity(0.0, 0.0, -GRAVITY_MPS2)
+        c.setTimeStep(self.dt)
+        c.setPhysicsEngineParameter(numSolverIterations=10)
+        self.ground = c.createMultiBody(0, c.createCollisionShape(pb.GEOM_PLANE))
+        self.world = World(list(scenario.obstacles))
+        self.obstacle_ids: list[int] = []
+        self.obstacle_names: dict[int, str] = {}
+        for i, ob in enumerate(scenario.obstacles):
+            hx, hy, hz = ob.half_extents_m
+            if ob.shape is Shape.BOX:
+                col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=[hx, hy, hz])
+            elif ob.shape is Shape.SPHERE:
+                col = c.createCollisionShape(pb.GEOM_SPHERE, radius=hx)
+            else:
+                col = c.createCollisionShape(pb.GEOM_CYLINDER, radius=hx, height=2 * hz)
+            body = c.createMultiBody(0, col, basePosition=list(ob.centre_m))
+            self.obstacle_ids.append(body)
+            self.obstacle_names[body] = ob.name or f"obstacle{i}"
+        self.moving = [(self.obstacle_ids[i], i) for i, ob in enumerate(scenario.obstacles) if ob.moving]
+        col = c.createCollisionShape(pb.GEOM_CYLINDER, radius=airframe.collision_radius_m, height=BODY_HEIGHT_M)
+        start = list(scenario.start_m)
+        self.vehicle = c.createMultiBody(airframe.mass_kg, col, basePosition=start)
+        c.changeDynamics(self.vehicle, -1, localInertiaDiagonal=list(airframe.inertia_kgm2),
+                         linearDamping=0.0, angularDamping=0.0, lateralFriction=0.8)
+        hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
+        start_airborne = scenario.start_m[2] > BODY_HEIGHT_M
+        self.thrust_n = np.full(4, hover if start_airborne else 0.0)
+        self._motor_pos = [[float(dx * airframe.arm_m), float(dy * airframe.arm_m), 0.0] for dx, dy in MOTOR_DIRS]
+        self._mix = mixer_matrix(airframe)
+        self._unmix = np.linalg.inv(self._mix)
+        self._alpha = self.dt / (airframe.motor_time_constant_s + self.dt)
+        self._kf = airframe.max_thrust_per_motor_n / airframe.max_rotor_speed_rad_s ** 2
+
+    @property
+    def rotor_speed_rad_s(self) -> FloatArray:
+        out: FloatArray = np.sqrt(np.maximum(self.thrust_n, 0.0) / self._kf)
+        return out
+
+    def allocate(self, collective_n: float, torque_nm: FloatArray) -> FloatArray:
+        """Motor thrust commands for a collective thrust and body torques, clipped to [0, max]."""
+        cmd = self._unmix @ np.array([collective_n, *torque_nm])
+        out: FloatArray = np.clip(cmd, 0.0, self.af.max_thrust_per_motor_n)
+        return out
+
+    def step(self, motor_cmd_n: FloatArray) -> None:
+        """Advance one physics step with the given motor thrust commands (N, each clipped)."""
+        c = self.client
+        af = self.af
+        cmd = np.clip(np.nan_to_num(motor_cmd_n), 0.0, af.max_thrust_per_motor_n)
+        self.thrust_n += (cmd - self.thrust_n) * self._alpha
+        for i in range(4):
+            c.applyExternalForce(self.vehicle, -1, [0.0, 0.0, float(self.thrust_n[i])], self._motor_pos[i],
+                                 pb.LINK_FRAME)
+        pos, orn = c.getBasePositionAndOrientation(self.vehicle)
+        vel, _ = c.getBaseVelocity(self.vehicle)
+        tau_body = float(MOTOR_SPIN @ self.thrust_n) * af.yaw_torque_per_thrust_m
+        rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        tau_world = rot[:, 2] * tau_body
+        c.applyExternalTorque(self.vehicle, -1, tau_world.tolist(), pb.WORLD_FRAME)
+        drag = -af.linear_drag_per_s * af.mass_kg * np.asarray(vel)
+        c.applyExternalForce(self.vehicle, -1, drag.tolist(), list(pos), pb.WORLD_FRAME)
+        self.t_s += self.dt
+        if self.moving:
+            centres = self.world.centres(self.t_s)
+            for body, i in self.moving:
+                c.resetBasePositionAndOrientation(body, centres[i].tolist(), [0.0, 0.0, 0.0, 1.0])
+        c.stepSimulation()
+
+    def state(self) -> RigidState:
+        c = self.client
+        pos, orn = c.getBasePositionAndOrientation(self.vehicle)
+        vel, ang = c.getBaseVelocity(self.vehicle)
+        rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        rates = rot.T @ np.asarray(ang)
+        x, y, z, w = orn
+        roll, pitch, yaw = c.getEulerFromQuaternion(orn)
+        return RigidState(self.t_s, np.array(pos), np.array(vel), np.array([w, x, y, z]), rates,
+                          (roll, pitch, yaw))
+
+    def contacts(self) -> list[Contact]:
+        pts = self.client.getContactPoints(bodyA=self.vehicle)
+        if not pts:
+            return []
+        vel, _ = self.client.getBaseVelocity(self.vehicle)
+        speed = math.sqrt(sum(v * v for v in vel))
+        seen: dict[int, Contact] = {}
+        for pt in pts:
+            other = pt[2]
+            if other not in seen:
+                name = "ground" if other == self.ground else self.obstacle_names.get(other, str(other))
+                seen[other] = Contact(name, speed)
+        return list(seen.values())
+
+    def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
+        """Hit fractions (K,) of rays from origins to ends (K, 3), 1.0 for no hit; the vehicle is ignored."""
+        parts = []
+        for s in range(0, len(origins), MAX_RAY_BATCH):
+            res = self.client.rayTestBatch(origins[s:s + MAX_RAY_BATCH].tolist(), ends[s:s + MAX_RAY_BATCH].tolist())
+            hit = np.array([(r[0], r[2]) for r in res], dtype=np.float64).reshape(-1, 2)
+            parts.append(np.where((hit[:, 0] >= 0) & (hit[:, 0] != self.vehicle), hit[:, 1], 1.0))
+        out: FloatArray = np.concatenate(parts) if parts else np.ones(0)
+        return out
+
+    def obstacle_centres(self) -> FloatArray:
+        return self.world.centres(self.t_s)
+
+    def close(self) -> None:
+        try:
+            self.client.disconnect()
+        except pb.error:
+            pass
