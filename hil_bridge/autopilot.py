@@ -69,6 +69,7 @@ class Autopilot:
     messages: list[tuple[int, str]] = field(default_factory=list)   # (severity, text) to send
     armed_at: float = 0.0
     landed_since: float = 0.0
+    failsafe_at: float | None = None          # simulated time of the last offboard-loss failsafe
     _stream: _Stream = field(default_factory=_Stream)
     _pc: PositionController | None = None
 
@@ -139,6 +140,10 @@ class Autopilot:
         self._stream.last_t = sp.t_s
         self.setpoint = sp
 
+    @property
+    def last_setpoint_t(self) -> float:
+        return self._stream.last_t
+
     def offboard_stream_ready(self) -> bool:
         t = self.physics.t_s
         s = self._stream
@@ -153,6 +158,7 @@ class Autopilot:
         if not self.armed:
             return np.zeros(4)
         if self.mode is Mode.OFFBOARD and t - self._stream.last_t > self.params["COM_OF_LOSS_T"]:
+            self.failsafe_at = t
             self.say(4, "Failsafe: offboard lost, holding position")
             self._enter(Mode.AUTO_LOITER if self.params["COM_OBL_ACT"] == 1 else Mode.AUTO_LAND)
         return _FLY[self.mode](self, st)

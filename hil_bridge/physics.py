@@ -9,6 +9,7 @@ files as the fast harness; moving ones are kinematic bodies placed on their scri
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -61,7 +62,7 @@ class Physics:
     """The PyBullet simulation; one instance per bridge. Not thread-safe (PyBullet is not)."""
 
     def __init__(self, scenario: Scenario, airframe: Airframe, physics_hz: float = 240.0,
-                 gui: bool = False) -> None:
+                 gui: bool = False, spawn_on_ground: bool = True) -> None:
         self.af = airframe
         self.dt = 1.0 / physics_hz
         self.t_s = 0.0
@@ -87,12 +88,14 @@ class Physics:
             self.obstacle_names[body] = ob.name or f"obstacle{i}"
         self.moving = [(self.obstacle_ids[i], i) for i, ob in enumerate(scenario.obstacles) if ob.moving]
         col = c.createCollisionShape(pb.GEOM_CYLINDER, radius=airframe.collision_radius_m, height=BODY_HEIGHT_M)
-        start = list(scenario.start_m)
+        # on the ground below the scenario's start (the pilot or the service takes off), or at the start itself
+        z0 = BODY_HEIGHT_M / 2 if spawn_on_ground else scenario.start_m[2]
+        start = [scenario.start_m[0], scenario.start_m[1], z0]
         self.vehicle = c.createMultiBody(airframe.mass_kg, col, basePosition=start)
         c.changeDynamics(self.vehicle, -1, localInertiaDiagonal=list(airframe.inertia_kgm2),
                          linearDamping=0.0, angularDamping=0.0, lateralFriction=0.8)
         hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
-        start_airborne = scenario.start_m[2] > BODY_HEIGHT_M
+        start_airborne = start[2] > BODY_HEIGHT_M
         self.thrust_n = np.full(4, hover if start_airborne else 0.0)
         self._motor_pos = [[float(dx * airframe.arm_m), float(dy * airframe.arm_m), 0.0] for dx, dy in MOTOR_DIRS]
         self._mix = mixer_matrix(airframe)
@@ -174,7 +177,5 @@ class Physics:
         return self.world.centres(self.t_s)
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(pb.error):
             self.client.disconnect()
-        except pb.error:
-            pass

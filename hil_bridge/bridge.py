@@ -1,0 +1,96 @@
+"""The bridge: physics, autopilot, sensors, MAVLink face and clock wired into one loop."""
+
+from __future__ import annotations
+
+import select
+import threading
+from dataclasses import dataclass
+
+from companion.airframe import load_airframe
+from companion.eval.scenario import load_scenario
+from hil_bridge.autopilot import Autopilot
+from hil_bridge.clock import SimClock
+from hil_bridge.config import BridgeConfig, ConfigError
+from hil_bridge.groundtruth import GroundTruthLog
+from hil_bridge.mavlink_face import MavlinkFace
+from hil_bridge.mavlink_link import Link
+from hil_bridge.params import ParamStore, param_specs
+from hil_bridge.physics import Physics
+from hil_bridge.sensors import Scan, Sensors
+
+
+@dataclass
+class Bridge:
+    cfg: BridgeConfig
+    physics: Physics
+    autopilot: Autopilot
+    sensors: Sensors
+    face: MavlinkFace
+    clock: SimClock
+    log: GroundTruthLog | None
+    steps: int = 0
+
+    @classmethod
+    def create(cls, cfg: BridgeConfig) -> Bridge:
+        cfg.validate()
+        scenario = load_scenario(cfg.scenario, cfg.seed)
+        af = load_airframe(cfg.airframe)
+        params = ParamStore(param_specs(af))
+        for name, value in cfg.params:
+            why = params.set(name, value)
+            if why:
+                raise ConfigError(f"bridge config: params.{why}")
+        physics = Physics(scenario, af, cfg.physics_hz, cfg.gui, spawn_on_ground=cfg.spawn == "ground")
+        autopilot = Autopilot(af, params, physics)
+        sensors = Sensors(cfg.sensors, physics, af.collision_radius_m)
+        clock = SimClock(1.0 / cfg.physics_hz, cfg.lockstep, params["SIM_LOCKSTEP_LEAD"], cfg.speed)
+        links: list[Link] = []
+        try:
+            links = [Link(lk) for lk in cfg.links]
+        except OSError as e:
+            for lk in links:
+                lk.close()
+            physics.close()
+            raise ConfigError(f"cannot bind a MAVLink port: {e}") from None
+        face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+        log = GroundTruthLog(cfg.ground_truth) if cfg.ground_truth else None
+        return cls(cfg, physics, autopilot, sensors, face, clock, log)
+
+    @property
+    def sensor_every(self) -> int:
+        return max(1, round(self.cfg.physics_hz / self.cfg.sensors.rate_hz))
+
+    def step(self) -> None:
+        """One physics step: publish what is due at t, then advance to t + dt."""
+        st = self.physics.state()
+        scan: Scan | None = self.sensors.scan(st) if self.steps % self.sensor_every == 0 else None
+        self.face.publish(st, scan)
+        contacts = self.physics.contacts()
+        motors = self.autopilot.update(st, contacts)
+        if self.log is not None:
+            self.log.write(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value, self.autopilot.armed,
+                           self.autopilot.setpoint if self.autopilot.mode.name == "OFFBOARD" else None,
+                           ";".join(c.obstacle for c in contacts))
+        self.physics.step(motors)
+        self.clock.advance()
+        self.steps += 1
+
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Serve until `stop` is set, or for cfg.duration_s of simulated time."""
+        stop = stop or threading.Event()
+        end = self.cfg.duration_s
+        socks = self.face.links
+        while not stop.is_set() and (end is None or self.clock.t_s < end - 1e-9):
+            wait = self.clock.wait_s()
+            if wait > 0:
+                select.select(socks, [], [], min(wait, 0.2))
+            self.face.poll()
+            if self.clock.may_step():
+                self.step()
+
+    def close(self) -> None:
+        for link in self.face.links:
+            link.close()
+        if self.log is not None:
+            self.log.close()
+        self.physics.close()

@@ -1,0 +1,64 @@
+"""`hil-bridge`: the simulated PX4-style vehicle over MAVLink (UDP 14540 offboard, 14550 ground station)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+
+from companion.eval.scenario import ScenarioError, scenario_names
+from hil_bridge.config import ConfigError, load_config
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil-bridge", description=__doc__)
+    ap.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
+    ap.add_argument("--seed", type=int, help="seed for generated scenarios")
+    ap.add_argument("--lockstep", action="store_true", default=None,
+                    help="advance simulated time only as fast as the offboard client keeps up")
+    ap.add_argument("--gui", action="store_true", default=None, help="PyBullet GUI (needs a display)")
+    ap.add_argument("--config", help="bridge TOML config")
+    ap.add_argument("--speed", type=float, help="real-time multiple outside lockstep (default 1)")
+    ap.add_argument("--airframe", help="airframe preset (default ardrone2-indoor)")
+    ap.add_argument("--ground-truth", help="per-step ground-truth CSV (default out/ground_truth.csv)")
+    ap.add_argument("--duration", type=float, dest="duration_s", help="stop after this much simulated time (s)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    overrides = {k: v for k, v in vars(args).items() if k != "config"}
+    try:
+        cfg = load_config(args.config, **overrides)
+        from hil_bridge.bridge import Bridge
+
+        bridge = Bridge.create(cfg)
+    except (ConfigError, ScenarioError, ValueError) as e:
+        print(f"hil-bridge: error: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    links = ", ".join(f"{lk.name} {lk.host}:{lk.local_port}->{lk.remote_port}" for lk in cfg.links)
+    print(f"hil-bridge: {cfg.scenario} on {cfg.airframe}, {'lockstep' if cfg.lockstep else 'real time'}; "
+          f"MAVLink {links}", flush=True)
+    wall0 = time.monotonic()
+    try:
+        bridge.run(stop)
+    finally:
+        wall = time.monotonic() - wall0
+        sim = bridge.clock.t_s
+        bridge.close()
+        print(f"hil-bridge: stopped at t={sim:.2f} s after {wall:.2f} s wall "
+              f"({sim / wall if wall > 0 else 0:.1f}x real time)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

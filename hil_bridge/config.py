@@ -1,0 +1,123 @@
+"""The bridge's one config model: frozen dataclasses from one TOML file, CLI flags on top, every field checked."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from hil_bridge.mavlink_link import LinkConfig
+from hil_bridge.sensors import SensorConfig
+
+DEFAULT_LINKS = (
+    LinkConfig("offboard", local_port=14580, remote_port=14540, lockstep_client=True),
+    LinkConfig("gcs", local_port=18570, remote_port=14550),
+)
+
+
+class ConfigError(ValueError):
+    """A bridge config value is wrong; the message names the field."""
+
+
+@dataclass(frozen=True, slots=True)
+class BridgeConfig:
+    scenario: str = "single-static"
+    seed: int | None = None
+    airframe: str = "ardrone2-indoor"
+    physics_hz: float = 240.0
+    lockstep: bool = False
+    speed: float = 1.0
+    gui: bool = False
+    spawn: str = "ground"            # ground: below the scenario start; start: hovering at it
+    ground_truth: str | None = "out/ground_truth.csv"
+    duration_s: float | None = None
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    links: tuple[LinkConfig, ...] = DEFAULT_LINKS
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    params: tuple[tuple[str, float], ...] = ()
+
+    def validate(self) -> BridgeConfig:
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError(f"bridge config: {name}={getattr(self, name)!r} {why}")
+
+        if not (math.isfinite(self.physics_hz) and 50 <= self.physics_hz <= 2000):
+            raise bad("physics_hz", "must be in [50, 2000]")
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise bad("speed", "must be > 0")
+        if self.spawn not in ("ground", "start"):
+            raise bad("spawn", "must be 'ground' or 'start'")
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise bad("duration_s", "must be > 0")
+        if not -90 <= self.home_lat_deg <= 90:
+            raise bad("home_lat_deg", "must be a latitude")
+        if not -180 <= self.home_lon_deg <= 180:
+            raise bad("home_lon_deg", "must be a longitude")
+        ports = [lk.local_port for lk in self.links]
+        if len(set(ports)) != len(ports):
+            raise ConfigError(f"bridge config: links bind the same local port twice: {ports}")
+        try:
+            for lk in self.links:
+                lk.validate()
+                if lk.host != "127.0.0.1" and not lk.host:
+                    raise ConfigError(f"bridge config: links.{lk.name}.host is empty")
+            self.sensors.validate()
+        except ValueError as e:
+            raise ConfigError(f"bridge config: {e}") from None
+        return self
+
+
+def _table(data: dict[str, Any], key: str, cls: type, where: str) -> Any:
+    raw = data.get(key, {})
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: [{key}] must be a table")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(raw) - names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown field(s) {unknown} in [{key}]; known: {sorted(names)}")
+    defaults = cls()
+    for k, v in raw.items():
+        want = type(getattr(defaults, k))
+        if want is float and isinstance(v, int):
+            v = float(v)
+        if not isinstance(v, want):
+            raise ConfigError(f"{where}: {key}.{k}={v!r} must be {want.__name__}")
+    return replace(defaults, **{k: float(v) if isinstance(getattr(defaults, k), float) else v for k, v in raw.items()})
+
+
+def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
+    """Config from a TOML file (or defaults), then keyword overrides from the command line."""
+    data: dict[str, Any] = {}
+    where = "defaults"
+    if path is not None:
+        where = str(path)
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"bridge config file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    top = {f.name for f in fields(BridgeConfig)} - {"links", "sensors", "params"}
+    unknown = sorted(set(data) - top - {"link", "sensors", "params"})
+    if unknown:
+        raise ConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(top | {'link', 'sensors', 'params'})}")
+    kw: dict[str, Any] = {k: data[k] for k in top if k in data}
+    if "link" in data:
+        try:
+            kw["links"] = tuple(LinkConfig(**lk) for lk in data["link"])
+        except TypeError as e:
+            raise ConfigError(f"{where}: [[link]]: {e}") from None
+    kw["sensors"] = _table(data, "sensors", SensorConfig, where)
+    params = data.get("params", {})
+    if not isinstance(params, dict) or not all(isinstance(v, int | float) for v in params.values()):
+        raise ConfigError(f"{where}: [params] must map names to numbers")
+    kw["params"] = tuple((k, float(v)) for k, v in params.items())
+    kw.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        cfg = BridgeConfig(**kw)
+    except TypeError as e:
+        raise ConfigError(f"{where}: {e}") from None
+    return cfg.validate()

@@ -1,0 +1,52 @@
+"""Per-step ground truth as CSV, one line per physics step, line-buffered so a killed run keeps it."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from companion.state import FloatArray
+from hil_bridge.autopilot import OffboardSetpoint
+from hil_bridge.physics import RigidState
+
+COLUMNS = ["t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_mps", "vy_mps", "vz_mps",
+           "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s", "mode", "armed", "sp_kind", "sp_x_m", "sp_y_m",
+           "sp_z_m", "sp_vx_mps", "sp_vy_mps", "sp_vz_mps", "contact"]
+
+
+class GroundTruthLog:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: TextIO = self.path.open("w", newline="", buffering=1)
+        self._w = csv.writer(self._f)
+        self._w.writerow(COLUMNS)
+
+    def write(self, st: RigidState, rotor_speed: FloatArray, mode: str, armed: bool,
+              sp: OffboardSetpoint | None, contact: str) -> None:
+        pos = sp.pos_m if sp is not None and sp.pos_m is not None else (np.nan,) * 3
+        vel = sp.vel_mps if sp is not None and sp.vel_mps is not None else (np.nan,) * 3
+        row = [f"{st.t_s:.6f}", *(f"{v:.6f}" for v in st.pos_m), *(f"{v:.6f}" for v in st.quat),
+               *(f"{v:.6f}" for v in st.vel_mps), *(f"{v:.2f}" for v in rotor_speed), mode, int(armed),
+               "" if sp is None else sp.kind, *(f"{v:.4f}" for v in pos), *(f"{v:.4f}" for v in vel), contact]
+        self._w.writerow(row)
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def read_ground_truth(path: str | Path) -> dict[str, FloatArray]:
+    """Numeric columns of a ground-truth file as arrays (t_s, x_m, ..., armed); rows cut by a kill are skipped."""
+    with Path(path).open() as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], [r for r in rows[1:] if len(r) == len(COLUMNS)]
+    out: dict[str, FloatArray] = {}
+    for j, name in enumerate(head):
+        if name in ("mode", "sp_kind", "contact"):
+            continue
+        out[name] = np.array([float(r[j]) if r[j] else np.nan for r in body])
+    out["contact"] = np.array([r[head.index("contact")] != "" for r in body], dtype=np.float64)
+    return out

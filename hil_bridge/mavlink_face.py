@@ -1,0 +1,230 @@
+"""The bridge's MAVLink face: what MAVSDK, QGroundControl and the companion need of a PX4 vehicle.
+
+Incoming messages are dispatched through tables (`_HANDLERS` by message type, `_COMMANDS` by
+MAV_CMD); every COMMAND_LONG/INT gets a COMMAND_ACK, UNSUPPORTED for commands not in the table.
+Messages for another system or component are ignored; malformed ones are counted and dropped, so no
+input can stop the simulation. Frames are converted at this boundary only (companion.frames).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion import frames
+from hil_bridge.autopilot import Autopilot
+from hil_bridge.clock import SimClock
+from hil_bridge.mavlink_link import Link
+from hil_bridge.modes import Mode, px4_custom_mode
+from hil_bridge.params import ParamStore
+from hil_bridge.physics import RigidState
+from hil_bridge.sensors import Scan
+
+M = mavlink
+UINT16_MAX = 65535
+EARTH_R_M = 6378137.0
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+           | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+# default stream intervals (s of simulated time) per message id
+DEFAULT_INTERVALS = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 0.5, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.02, M.MAVLINK_MSG_ID_ATTITUDE: 0.02,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.02, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.05,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
+}
+SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
+               M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D)
+REQUESTABLE = (*DEFAULT_INTERVALS, *SENSOR_MSGS, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+
+
+@dataclass
+class Stats:
+    ignored_target: int = 0
+    rejected: int = 0
+    handler_errors: int = 0
+    setpoints: int = 0
+
+
+@dataclass
+class MavlinkFace:
+    links: list[Link]
+    autopilot: Autopilot
+    params: ParamStore
+    clock: SimClock
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    stats: Stats = field(default_factory=Stats)
+    after_ack: list[Callable[[], None]] = field(default_factory=list)
+    _state: RigidState | None = None
+
+    def __post_init__(self) -> None:
+        for link in self.links:
+            link.intervals_s.update(DEFAULT_INTERVALS)
+
+    # ---- input ---------------------------------------------------------------------------------
+    def poll(self) -> int:
+        """Read and handle everything waiting on every link; returns how many messages were handled."""
+        n = 0
+        for link in self.links:
+            for msg in link.receive():
+                n += 1
+                if link.cfg.lockstep_client:
+                    self.clock.grant()
+                self.handle(link, msg)
+        return n
+
+    def handle(self, link: Link, msg: Any) -> None:
+        ts = getattr(msg, "target_system", None)
+        tc = getattr(msg, "target_component", None)
+        if (ts is not None and ts not in (0, link.sysid)) or (tc is not None and tc not in (0, link.compid)):
+            self.stats.ignored_target += 1
+            return
+        handler = HANDLERS.get(msg.get_type())
+        if handler is None:
+            return
+        try:
+            handler(self, link, msg)
+        except Exception:   # a hostile field must never stop the simulation
+            self.stats.handler_errors += 1
+
+    def _ack(self, link: Link, msg: Any, result: int) -> None:
+        link.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    # ---- output --------------------------------------------------------------------------------
+    def statustext(self, severity: int, text: str) -> None:
+        for link in self.links:
+            link.mav.statustext_send(severity, text.encode()[:50])
+
+    def publish(self, st: RigidState, scan: Scan | None) -> None:
+        """Send whatever is due on each link at this simulated time; scan is set when sensors ran."""
+        self._state = st
+        ap = self.autopilot
+        for sev, text in ap.messages:
+            self.statustext(sev, text)
+        ap.messages.clear()
+        t = st.t_s
+        for link in self.links:
+            for msg_id, sender in _PERIODIC.items():
+                if link.due(msg_id, t):
+                    sender(self, link, st)
+            if scan is not None:
+                self._send_scan(link, scan)
+
+    def _send_scan(self, link: Link, scan: Scan) -> None:
+        ms = self.clock.time_boot_ms
+        if link.intervals_s.get(M.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1.0) > 0:
+            for value, orient, sid in ((scan.down_m, M.MAV_SENSOR_ROTATION_PITCH_270, 0),
+                                       (scan.up_m, M.MAV_SENSOR_ROTATION_PITCH_90, 1),
+                                       (scan.forward_m, M.MAV_SENSOR_ROTATION_NONE, 2)):
+                if value is None:
+                    continue
+                cm = UINT16_MAX if not math.isfinite(value) or value < 0 else round(value * 100)
+                link.mav.distance_sensor_send(ms, 5, 800, min(cm, UINT16_MAX), M.MAV_DISTANCE_SENSOR_LASER, sid,
+                                              orient, 0)
+        if link.intervals_s.get(M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, 1.0) > 0:
+            max_cm = 4000
+            d = np.where(np.isnan(scan.scan_m), max_cm + 1, np.round(scan.scan_m * 100))
+            d = np.where(scan.scan_m < 0, UINT16_MAX, np.clip(d, 1, max_cm + 1)).astype(int).tolist()
+            d += [UINT16_MAX] * (72 - len(d))
+            link.mav.obstacle_distance_send(self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d,
+                                            int(scan.increment_deg), 10, max_cm, scan.increment_deg, 0.0,
+                                            M.MAV_FRAME_BODY_FRD)
+        if scan.points3d_frd is not None and link.intervals_s.get(M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D, 1.0) > 0:
+            for i, p in enumerate(scan.points3d_frd):
+                if np.all(np.isfinite(p)):
+                    link.mav.obstacle_distance_3d_send(ms, M.MAV_DISTANCE_SENSOR_LASER, M.MAV_FRAME_BODY_FRD, i,
+                                                       float(p[0]), float(p[1]), float(p[2]), 0.1, 20.0)
+
+    def latlon(self, pos_enu: np.ndarray) -> tuple[int, int, int]:
+        lat = self.home_lat_deg + math.degrees(pos_enu[1] / EARTH_R_M)
+        lon = self.home_lon_deg + math.degrees(pos_enu[0] / (EARTH_R_M * math.cos(math.radians(self.home_lat_deg))))
+        return int(lat * 1e7), int(lon * 1e7), int((self.home_alt_m + pos_enu[2]) * 1000)
+
+
+# ---- periodic senders ------------------------------------------------------------------------------
+def _heartbeat(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    ap = f.autopilot
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+    status = (M.MAV_STATE_EMERGENCY if ap.crashed else M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY)
+    link.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, px4_custom_mode(ap.mode), status)
+
+
+def _sys_status(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    health = SENSORS if not f.autopilot.crashed else SENSORS & ~M.MAV_SYS_STATUS_PREARM_CHECK
+    link.mav.sys_status_send(SENSORS, SENSORS, health, 100, 11100, 500, 90, 0, 0, 0, 0, 0, 0)
+
+
+def _extended(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    ap = f.autopilot
+    landed = (M.MAV_LANDED_STATE_ON_GROUND if ap.landed or not ap.armed else
+              M.MAV_LANDED_STATE_TAKEOFF if ap.mode is Mode.AUTO_TAKEOFF else
+              M.MAV_LANDED_STATE_LANDING if ap.mode is Mode.AUTO_LAND else M.MAV_LANDED_STATE_IN_AIR)
+    link.mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+def _local_position(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    p = frames.enu_to_ned(st.pos_m - f.autopilot.home_m)
+    v = frames.enu_to_ned(st.vel_mps)
+    link.mav.local_position_ned_send(f.clock.time_boot_ms, *p.tolist(), *v.tolist())
+
+
+def _attitude(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    r, p, y = frames.quat_to_euler(frames.quat_enu_flu_to_ned_frd(st.quat))
+    w = frames.flu_to_frd(st.rates_rad_s)
+    link.mav.attitude_send(f.clock.time_boot_ms, r, p, y, *w.tolist())
+
+
+def _attitude_q(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    q = frames.quat_enu_flu_to_ned_frd(st.quat)
+    w = frames.flu_to_frd(st.rates_rad_s)
+    link.mav.attitude_quaternion_send(f.clock.time_boot_ms, *q.tolist(), *w.tolist())
+
+
+def _global_position(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    lat, lon, alt = f.latlon(st.pos_m)
+    v = frames.enu_to_ned(st.vel_mps) * 100
+    hdg = int(math.degrees(frames.yaw_enu_to_ned(st.euler_rad[2])) % 360 * 100)
+    rel = int((st.pos_m[2] - f.autopilot.home_m[2]) * 1000)
+    link.mav.global_position_int_send(f.clock.time_boot_ms, lat, lon, alt, rel, int(v[0]), int(v[1]), int(v[2]), hdg)
+
+
+def _home(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    lat, lon, alt = f.latlon(f.autopilot.home_m)
+    link.mav.home_position_send(lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, f.clock.time_usec)
+
+
+def _battery(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    link.mav.battery_status_send(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500,
+                                 [11100] + [UINT16_MAX] * 9, 500, -1, -1, 90)
+
+
+def _gps(f: MavlinkFace, link: Link, st: RigidState) -> None:
+    lat, lon, alt = f.latlon(st.pos_m)
+    speed = int(math.hypot(st.vel_mps[0], st.vel_mps[1]) * 100)
+    link.mav.gps_raw_int_send(f.clock.time_usec, M.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 80, 100, speed, UINT16_MAX, 12)
+
+
+_PERIODIC: dict[int, Callable[[MavlinkFace, Link, RigidState], None]] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat, M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position,
+    M.MAVLINK_MSG_ID_ATTITUDE: _attitude, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _attitude_q,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position, M.MAVLINK_MSG_ID_HOME_POSITION: _home,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: _battery, M.MAVLINK_MSG_ID_GPS_RAW_INT: _gps,
+}
+
+
+from hil_bridge.mavlink_handlers import HANDLERS  # noqa: E402  (the handlers need the classes above)

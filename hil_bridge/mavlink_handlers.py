@@ -1,0 +1,295 @@
+"""Handlers for what the bridge receives, as tables: by message type, and COMMAND_LONG/INT by MAV_CMD."""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion import frames
+from hil_bridge.autopilot import OffboardSetpoint
+from hil_bridge.modes import mode_from_custom, mode_from_px4
+
+if TYPE_CHECKING:
+    from hil_bridge.mavlink_face import MavlinkFace
+    from hil_bridge.mavlink_link import Link
+
+M = mavlink
+FORCE_DISARM = 21196
+ACCEPTED: int = int(M.MAV_RESULT_ACCEPTED)
+DENIED: int = int(M.MAV_RESULT_DENIED)
+UNSUPPORTED: int = int(M.MAV_RESULT_UNSUPPORTED)
+POS_IGNORE = 1 | 2 | 4
+VEL_IGNORE = 8 | 16 | 32
+YAW_IGNORE = 1024
+YAW_RATE_IGNORE = 2048
+ATT_RATES_IGNORE = 1 | 2 | 4
+ATT_IGNORE = 128
+Command = Callable[["MavlinkFace", "Link", Any], int]
+
+
+def _finite(*xs: float) -> bool:
+    return all(math.isfinite(x) for x in xs)
+
+
+# ---- commands ---------------------------------------------------------------------------------------
+def _arm(f: MavlinkFace, link: Link, msg: Any) -> int:
+    if not _finite(msg.param1, msg.param2) or msg.param1 not in (0.0, 1.0):
+        return DENIED
+    ap = f.autopilot
+    why = ap.arm(f.clock.t_s) if msg.param1 == 1.0 else ap.disarm(force=int(msg.param2) == FORCE_DISARM)
+    if why:
+        f.statustext(4, f"Arming denied: {why}" if msg.param1 == 1.0 else f"Disarm denied: {why}")
+        return DENIED
+    return ACCEPTED
+
+
+def _set_mode(f: MavlinkFace, link: Link, msg: Any) -> int:
+    if not _finite(msg.param1, msg.param2, msg.param3):
+        return DENIED
+    if not int(msg.param1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return UNSUPPORTED
+    mode = mode_from_px4(int(msg.param2), int(msg.param3))
+    if mode is None:
+        return UNSUPPORTED
+    why = f.autopilot.request_mode(mode)
+    if why:
+        f.statustext(4, f"Mode {mode.value} denied: {why}")
+        return DENIED
+    return ACCEPTED
+
+
+def _takeoff(f: MavlinkFace, link: Link, msg: Any) -> int:
+    alt = None
+    if math.isfinite(msg.param7):           # PX4: param7 is the absolute (AMSL) altitude
+        alt = msg.param7 - f.home_alt_m
+        if not 0.3 <= alt <= 100.0:
+            return DENIED
+    why = f.autopilot.takeoff(alt)
+    if why:
+        f.statustext(4, f"Takeoff denied: {why}")
+        return DENIED
+    return ACCEPTED
+
+
+def _land(f: MavlinkFace, link: Link, msg: Any) -> int:
+    from hil_bridge.modes import Mode
+
+    return ACCEPTED if f.autopilot.request_mode(Mode.AUTO_LAND) is None else DENIED
+
+
+def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
+    from hil_bridge.mavlink_face import DEFAULT_INTERVALS, REQUESTABLE
+
+    if not _finite(msg.param1, msg.param2):
+        return DENIED
+    mid, us = int(msg.param1), msg.param2
+    if mid not in REQUESTABLE:
+        return UNSUPPORTED
+    if us == -1:
+        link.intervals_s[mid] = 0.0
+    elif us == 0:
+        link.intervals_s[mid] = DEFAULT_INTERVALS.get(mid, 0.05)
+    elif us > 0:
+        link.intervals_s[mid] = max(us * 1e-6, 1.0 / 1000.0)
+        link.next_due_s[mid] = f.clock.t_s
+    else:
+        return DENIED
+    return ACCEPTED
+
+
+def _request_message(f: MavlinkFace, link: Link, msg: Any) -> int:
+    from hil_bridge.mavlink_face import _PERIODIC
+
+    if not math.isfinite(msg.param1):
+        return DENIED
+    mid = int(msg.param1)
+    if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        f.after_ack.append(lambda: _autopilot_version(f, link))
+        return ACCEPTED
+    sender = _PERIODIC.get(mid)
+    state = f._state
+    if sender is None or state is None:
+        return UNSUPPORTED
+    f.after_ack.append(lambda: sender(f, link, state))
+    return ACCEPTED
+
+
+def _capabilities(f: MavlinkFace, link: Link, msg: Any) -> int:
+    f.after_ack.append(lambda: _autopilot_version(f, link))
+    return ACCEPTED
+
+
+def _autopilot_version(f: MavlinkFace, link: Link) -> None:
+    from hil_bridge.mavlink_face import CAPABILITIES
+
+    version = (1 << 24) | (15 << 16) | (0 << 8) | 255   # reported as PX4 v1.15.0 release
+    link.mav.autopilot_version_send(CAPABILITIES, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                    0x00A2D0_0E02)
+
+
+_COMMANDS: dict[int, Command] = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: _arm,
+    M.MAV_CMD_DO_SET_MODE: _set_mode,
+    M.MAV_CMD_NAV_TAKEOFF: _takeoff,
+    M.MAV_CMD_NAV_LAND: _land,
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: _message_interval,
+    M.MAV_CMD_REQUEST_MESSAGE: _request_message,
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
+}
+
+
+def _command(f: MavlinkFace, link: Link, msg: Any) -> None:
+    cmd = _COMMANDS.get(msg.command)
+    result = UNSUPPORTED if cmd is None else cmd(f, link, msg)
+    f._ack(link, msg, result)
+    for send in f.after_ack:            # requested messages follow their ACK
+        send()
+    f.after_ack.clear()
+
+
+def _command_int(f: MavlinkFace, link: Link, msg: Any) -> None:
+    # COMMAND_INT carries params 5/6 as integers (x, y) and 7 as z: map to the COMMAND_LONG shape
+    class _AsLong:
+        command = msg.command
+        param1, param2, param3, param4 = msg.param1, msg.param2, msg.param3, msg.param4
+        param5, param6, param7 = float(msg.x), float(msg.y), msg.z
+
+        @staticmethod
+        def get_srcSystem() -> int:
+            return int(msg.get_srcSystem())
+
+        @staticmethod
+        def get_srcComponent() -> int:
+            return int(msg.get_srcComponent())
+
+    _command(f, link, _AsLong)
+
+
+# ---- setpoints ----------------------------------------------------------------------------------------
+def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
+    st = f._state
+    if st is None:
+        return
+    mask = msg.type_mask
+    use_pos, use_vel = not mask & POS_IGNORE, not mask & VEL_IGNORE
+    if msg.coordinate_frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) or not (use_pos or use_vel):
+        f.stats.rejected += 1
+        return
+    pos = np.array([msg.x, msg.y, msg.z]) if use_pos else None
+    vel = np.array([msg.vx, msg.vy, msg.vz]) if use_vel else None
+    yaw = msg.yaw if not mask & YAW_IGNORE else None
+    for arr in (pos, vel):
+        if arr is not None and not np.all(np.isfinite(arr)):
+            f.stats.rejected += 1
+            return
+    if yaw is not None and not math.isfinite(yaw):
+        yaw = None
+    if msg.coordinate_frame == M.MAV_FRAME_BODY_NED:   # offsets and velocities along the current heading
+        h = frames.yaw_enu_to_ned(st.euler_rad[2])
+        rot = np.array([[math.cos(h), -math.sin(h), 0.0], [math.sin(h), math.cos(h), 0.0], [0.0, 0.0, 1.0]])
+        here = frames.enu_to_ned(st.pos_m - f.autopilot.home_m)
+        pos = None if pos is None else here + rot @ pos
+        vel = None if vel is None else rot @ vel
+        yaw = None if yaw is None else h + yaw
+    kind = "posvel" if pos is not None and vel is not None else "pos" if pos is not None else "vel"
+    f.stats.setpoints += 1
+    f.autopilot.offboard_setpoint(OffboardSetpoint(
+        kind, f.clock.t_s,
+        pos_m=None if pos is None else frames.ned_to_enu(pos) + f.autopilot.home_m,
+        vel_mps=None if vel is None else frames.ned_to_enu(vel),
+        yaw_rad=None if yaw is None else frames.yaw_ned_to_enu(yaw)))
+
+
+def _attitude_target(f: MavlinkFace, link: Link, msg: Any) -> None:
+    mask = msg.type_mask
+    rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
+    if mask & ATT_RATES_IGNORE or not mask & ATT_IGNORE or not np.all(np.isfinite(rates)) \
+            or not math.isfinite(msg.thrust) or not 0.0 <= msg.thrust <= 1.0:
+        f.stats.rejected += 1       # only body rates + thrust are supported, as the GNN sends
+        return
+    f.stats.setpoints += 1
+    f.autopilot.offboard_setpoint(OffboardSetpoint("rates", f.clock.t_s, rates_rad_s=frames.frd_to_flu(rates),
+                                                   thrust=float(msg.thrust)))
+
+
+# ---- parameters and housekeeping ---------------------------------------------------------------------
+def _param_value(f: MavlinkFace, link: Link, name: str) -> None:
+    spec = f.params.specs[name]
+    value = f.params[name]
+    if spec.is_int:   # PX4 sends INT32 parameters bytewise in the float field
+        value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        ptype = M.MAV_PARAM_TYPE_INT32
+    else:
+        ptype = M.MAV_PARAM_TYPE_REAL32
+    link.mav.param_value_send(name.encode(), value, ptype, len(f.params.names), f.params.names.index(name))
+
+
+def _param_list(f: MavlinkFace, link: Link, msg: Any) -> None:
+    for name in f.params.names:
+        _param_value(f, link, name)
+
+
+def _param_name(raw: Any) -> str:
+    return (raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)).rstrip("\x00")
+
+
+def _param_read(f: MavlinkFace, link: Link, msg: Any) -> None:
+    name = _param_name(msg.param_id)
+    if msg.param_index >= 0 and msg.param_index < len(f.params.names):
+        name = f.params.names[msg.param_index]
+    if name in f.params.specs:
+        _param_value(f, link, name)
+
+
+def _param_set(f: MavlinkFace, link: Link, msg: Any) -> None:
+    name = _param_name(msg.param_id)
+    if name not in f.params.specs:
+        f.statustext(4, f"unknown parameter {name}"[:50])
+        return
+    value = msg.param_value
+    if f.params.specs[name].is_int and msg.param_type in (M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_UINT32):
+        value = float(struct.unpack("<i", struct.pack("<f", value))[0])
+    why = f.params.set(name, value)
+    if why:
+        f.statustext(4, why[:50])
+    _param_value(f, link, name)     # echo the value in force, as PX4 does
+
+
+def _ping(f: MavlinkFace, link: Link, msg: Any) -> None:
+    if msg.target_system == 0:
+        link.mav.ping_send(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())
+
+
+def _timesync(f: MavlinkFace, link: Link, msg: Any) -> None:
+    if msg.tc1 == 0:
+        link.mav.timesync_send(int(f.clock.t_s * 1e9) + 1, msg.ts1)
+
+
+def _set_mode_msg(f: MavlinkFace, link: Link, msg: Any) -> None:
+    mode = mode_from_custom(msg.custom_mode)
+    if mode is not None:
+        f.autopilot.request_mode(mode)
+
+
+def _mission_list(f: MavlinkFace, link: Link, msg: Any) -> None:
+    link.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0))
+
+
+HANDLERS: dict[str, Callable[[MavlinkFace, Link, Any], None]] = {
+    "COMMAND_LONG": _command,
+    "COMMAND_INT": _command_int,
+    "SET_POSITION_TARGET_LOCAL_NED": _position_target,
+    "SET_ATTITUDE_TARGET": _attitude_target,
+    "PARAM_REQUEST_LIST": _param_list,
+    "PARAM_REQUEST_READ": _param_read,
+    "PARAM_SET": _param_set,
+    "PING": _ping,
+    "TIMESYNC": _timesync,
+    "SET_MODE": _set_mode_msg,
+    "MISSION_REQUEST_LIST": _mission_list,
+}

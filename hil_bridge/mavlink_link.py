@@ -1,0 +1,108 @@
+"""One MAVLink instance of the bridge: a UDP socket bound on its own loopback port, sending to a
+client's well-known port (14540 offboard API, 14550 ground station), answering whoever writes to it."""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+MAX_DATAGRAM = 65535
+
+
+@dataclass(frozen=True, slots=True)
+class LinkConfig:
+    name: str
+    local_port: int
+    remote_port: int
+    host: str = "127.0.0.1"
+    lockstep_client: bool = False     # this client's messages pace lockstep
+
+    def validate(self) -> LinkConfig:
+        for field_name in ("local_port", "remote_port"):
+            v = getattr(self, field_name)
+            if not isinstance(v, int) or not 1 <= v <= 65535:
+                raise ValueError(f"links.{self.name}.{field_name}={v!r} must be a port number 1-65535")
+        return self
+
+
+class _Sink:
+    """pymavlink writes encoded frames to `file.write`; this sends them to the link's peer."""
+
+    def __init__(self, link: Link) -> None:
+        self.link = link
+
+    def write(self, buf: bytes) -> None:
+        self.link.send_bytes(buf)
+
+
+@dataclass
+class Link:
+    cfg: LinkConfig
+    sysid: int = 1
+    compid: int = 1
+    sock: socket.socket = field(init=False)
+    mav: Any = field(init=False)
+    peer: tuple[str, int] = field(init=False)
+    intervals_s: dict[int, float] = field(default_factory=dict)
+    next_due_s: dict[int, float] = field(default_factory=dict)
+    received: int = 0
+    bad: int = 0
+    send_errors: int = 0
+
+    def __post_init__(self) -> None:
+        self.cfg.validate()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((self.cfg.host, self.cfg.local_port))
+        self.sock.setblocking(False)
+        self.peer = (self.cfg.host, self.cfg.remote_port)
+        self.mav = mavlink.MAVLink(_Sink(self), srcSystem=self.sysid, srcComponent=self.compid)
+        self.mav.robust_parsing = True
+
+    def send_bytes(self, buf: bytes) -> None:
+        try:
+            self.sock.sendto(buf, self.peer)
+        except OSError:
+            self.send_errors += 1      # nobody listening yet: UDP, so keep going
+
+    def receive(self) -> list[Any]:
+        """Every message waiting on the socket, decoded; garbage is counted and dropped."""
+        out: list[Any] = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                return out
+            self.peer = (addr[0], addr[1])            # answer the client where it writes from
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # pymavlink raises on some corrupt frames even when robust
+                self.bad += 1
+                continue
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.bad += 1
+                else:
+                    self.received += 1
+                    out.append(m)
+
+    def due(self, msg_id: int, t_s: float) -> bool:
+        """Whether a periodic message is due at simulated time t_s (and book its next slot)."""
+        interval = self.intervals_s.get(msg_id, 0.0)
+        if interval <= 0.0:
+            return False
+        nxt = self.next_due_s.get(msg_id, 0.0)
+        if t_s + 1e-9 < nxt:
+            return False
+        self.next_due_s[msg_id] = max(nxt + interval, t_s)
+        return True
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()

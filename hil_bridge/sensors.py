@@ -1,0 +1,151 @@
+"""Simulated rangefinders: ray casts batched through PyBullet's rayTestBatch.
+
+- down: one beam straight down the body z axis (DISTANCE_SENSOR, orientation PITCH_270)
+- scan: a horizontal 72-bin scanner, 5 deg bins clockwise from forward in body FRD (OBSTACLE_DISTANCE),
+  range 40 m as the thesis's LIDAR-Lite 3; levelled (yaw only) unless `stabilised = false`
+- up / forward: optional single beams (DISTANCE_SENSOR, PITCH_90 / NONE)
+- scan3d: optional spherical grid; nearest point per sector (OBSTACLE_DISTANCE_3D) and the full
+  range image (Zenoh)
+Gaussian noise and dropout are per beam; a dropped beam reads as "no measurement".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.state import FloatArray
+from hil_bridge.physics import Physics, RigidState
+
+
+@dataclass(frozen=True, slots=True)
+class SensorConfig:
+    rate_hz: float = 20.0
+    scan_bins: int = 72
+    scan_range_m: float = 40.0
+    scan_min_m: float = 0.1
+    stabilised: bool = True
+    down_range_m: float = 8.0
+    up: bool = False
+    forward: bool = False
+    beam_range_m: float = 8.0
+    scan3d: bool = False
+    scan3d_az_bins: int = 72
+    scan3d_el_bins: int = 36
+    scan3d_range_m: float = 20.0
+    scan3d_sectors_az: int = 8
+    scan3d_sectors_el: int = 3
+    noise_std_m: float = 0.0
+    dropout: float = 0.0
+    seed: int = 0
+
+    def validate(self) -> SensorConfig:
+        checks = {"rate_hz": self.rate_hz > 0, "scan_bins": 1 <= self.scan_bins <= 72,
+                  "scan_range_m": 0 < self.scan_range_m <= 655, "scan_min_m": self.scan_min_m >= 0,
+                  "down_range_m": self.down_range_m > 0, "beam_range_m": self.beam_range_m > 0,
+                  "scan3d_az_bins": self.scan3d_az_bins >= 4, "scan3d_el_bins": self.scan3d_el_bins >= 2,
+                  "scan3d_range_m": self.scan3d_range_m > 0, "noise_std_m": self.noise_std_m >= 0,
+                  "dropout": 0 <= self.dropout < 1,
+                  "scan3d_sectors_az": self.scan3d_sectors_az >= 1, "scan3d_sectors_el": self.scan3d_sectors_el >= 1}
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"sensors.{name}={getattr(self, name)!r} is out of range")
+        return self
+
+
+@dataclass(frozen=True, slots=True)
+class Scan:
+    """One scan. Distances in metres; NaN means no return within range, -1 a dropped beam."""
+
+    t_s: float
+    scan_m: FloatArray                 # (bins,) horizontal, bin i at i * 360/bins deg clockwise from forward
+    increment_deg: float
+    down_m: float
+    up_m: float | None = None
+    forward_m: float | None = None
+    points3d_frd: FloatArray | None = None    # (S, 3) nearest point per sector, body FRD; NaN rows empty
+    image3d_m: FloatArray | None = None       # (el_bins, az_bins) range image
+
+
+@dataclass
+class Sensors:
+    cfg: SensorConfig
+    physics: Physics
+    radius_m: float
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.cfg.validate()
+        self.rng = np.random.default_rng(self.cfg.seed)
+        n = self.cfg.scan_bins
+        self.increment_deg = 360.0 / n
+        ang = np.radians(np.arange(n) * self.increment_deg)
+        self._scan_flu = np.stack([np.cos(ang), -np.sin(ang), np.zeros(n)], axis=1)   # FRD clockwise -> FLU
+        c = self.cfg
+        az = np.radians((np.arange(c.scan3d_az_bins) + 0.5) * 360.0 / c.scan3d_az_bins)
+        el = np.radians(-90.0 + (np.arange(c.scan3d_el_bins) + 0.5) * 180.0 / c.scan3d_el_bins)
+        e, a = np.meshgrid(el, az, indexing="ij")
+        self._grid_el, self._grid_az = e, a
+        self._grid_flu = np.stack([np.cos(e) * np.cos(a), -np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
+
+    def _cast(self, origin: FloatArray, dirs_world: FloatArray, max_m: float) -> FloatArray:
+        """Ranges along unit directions (K, 3) from just outside the vehicle; NaN beyond max, -1 dropped."""
+        start = origin + dirs_world * (self.radius_m + 0.01)
+        end = origin + dirs_world * max_m
+        frac = self.physics.ray_test(start, end)
+        rng = (self.radius_m + 0.01) + frac * (max_m - self.radius_m - 0.01)
+        out = np.where(frac < 1.0, rng, np.nan)
+        if self.cfg.noise_std_m > 0:
+            out = out + self.rng.normal(0.0, self.cfg.noise_std_m, out.shape)
+        if self.cfg.dropout > 0:
+            out = np.where(self.rng.uniform(size=out.shape) < self.cfg.dropout, -1.0, out)
+        return out
+
+    def scan(self, st: RigidState) -> Scan:
+        c = self.cfg
+        w, x, y, z = st.quat
+        rot = _rot(w, x, y, z)
+        yaw = st.euler_rad[2]
+        level = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1.0]])
+        scan_rot = level if c.stabilised else rot
+        scan = self._cast(st.pos_m, self._scan_flu @ scan_rot.T, c.scan_range_m)
+        down = float(self._cast(st.pos_m, -rot[:, 2][None, :], c.down_range_m)[0])
+        up = float(self._cast(st.pos_m, rot[:, 2][None, :], c.beam_range_m)[0]) if c.up else None
+        fwd = float(self._cast(st.pos_m, rot[:, 0][None, :], c.beam_range_m)[0]) if c.forward else None
+        pts = img = None
+        if c.scan3d:
+            r = self._cast(st.pos_m, self._grid_flu @ scan_rot.T, c.scan3d_range_m)
+            img = r.reshape(c.scan3d_el_bins, c.scan3d_az_bins)
+            pts = self._sector_nearest(img)
+        return Scan(st.t_s, scan, self.increment_deg, down, up, fwd, pts, img)
+
+    def _sector_nearest(self, img: FloatArray) -> FloatArray:
+        """Nearest return per (elevation, azimuth) sector as body FRD points, (S, 3); NaN rows empty."""
+        c = self.cfg
+        valid = np.where(img > 0, img, np.nan)
+        el_edges = np.linspace(0, c.scan3d_el_bins, c.scan3d_sectors_el + 1).astype(int)
+        az_edges = np.linspace(0, c.scan3d_az_bins, c.scan3d_sectors_az + 1).astype(int)
+        out = np.full((c.scan3d_sectors_el * c.scan3d_sectors_az, 3), np.nan)
+        k = 0
+        for i in range(c.scan3d_sectors_el):
+            for j in range(c.scan3d_sectors_az):
+                block = valid[el_edges[i]:el_edges[i + 1], az_edges[j]:az_edges[j + 1]]
+                if np.isfinite(block).any():
+                    bi, bj = np.unravel_index(np.nanargmin(block), block.shape)
+                    e = self._grid_el[el_edges[i] + bi, az_edges[j] + bj]
+                    a = self._grid_az[el_edges[i] + bi, az_edges[j] + bj]
+                    d = block[bi, bj]
+                    out[k] = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), -d * math.sin(e))
+                k += 1
+        return out
+
+
+def _rot(w: float, x: float, y: float, z: float) -> FloatArray:
+    """Rotation matrix (body FLU -> world ENU) of a (w, x, y, z) quaternion."""
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])

@@ -1,0 +1,68 @@
+"""Test helpers: an in-process bridge on free loopback ports and a pymavlink client beside it."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import replace
+from typing import Any
+
+from pymavlink import mavutil
+
+from hil_bridge.bridge import Bridge
+from hil_bridge.config import BridgeConfig
+from hil_bridge.mavlink_link import LinkConfig
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def running_bridge(**cfg: Any) -> Iterator[tuple[Bridge, int]]:
+    """A bridge serving in a thread; yields it and the client port it sends to (offboard link)."""
+    client_port = free_port()
+    links = (LinkConfig("offboard", free_port(), client_port, lockstep_client=True),)
+    config = replace(BridgeConfig(ground_truth=None), links=links, **cfg).validate()
+    bridge = Bridge.create(config)
+    stop = threading.Event()
+    t = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
+    t.start()
+    try:
+        yield bridge, client_port
+    finally:
+        stop.set()
+        t.join(5)
+        bridge.close()
+
+
+class Client:
+    """A pymavlink GCS-like client bound where the bridge sends."""
+
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=sysid,
+                                               source_component=compid, dialect="ardupilotmega")
+        self.mav = self.conn.mav
+        self.wait("HEARTBEAT", 5)
+
+    def wait(self, mtype: str | list[str], timeout: float = 3.0,
+             cond: Callable[[Any], bool] | None = None) -> Any:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=max(0.01, end - time.monotonic()))
+            if m is not None and (cond is None or cond(m)):
+                return m
+        return None
+
+    def command(self, cmd: int, *params: float, target: int = 1, timeout: float = 2.0) -> Any:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(target, 1, cmd, 0, *p)
+        return self.wait("COMMAND_ACK", timeout, lambda m: m.command == cmd)
+
+    def close(self) -> None:
+        self.conn.close()
