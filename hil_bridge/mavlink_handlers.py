@@ -38,10 +38,11 @@ def _finite(*xs: float) -> bool:
 
 # ---- commands ---------------------------------------------------------------------------------------
 def _arm(f: MavlinkFace, link: Link, msg: Any) -> int:
-    if not _finite(msg.param1, msg.param2) or msg.param1 not in (0.0, 1.0):
+    if not _finite(msg.param1) or msg.param1 not in (0.0, 1.0):
         return DENIED
     ap = f.autopilot
-    why = ap.arm(f.clock.t_s) if msg.param1 == 1.0 else ap.disarm(force=int(msg.param2) == FORCE_DISARM)
+    force = math.isfinite(msg.param2) and int(msg.param2) == FORCE_DISARM     # unused params may be NaN
+    why = ap.arm(f.clock.t_s) if msg.param1 == 1.0 else ap.disarm(force=force)
     if why:
         f.statustext(4, f"Arming denied: {why}" if msg.param1 == 1.0 else f"Disarm denied: {why}")
         return DENIED
@@ -49,8 +50,10 @@ def _arm(f: MavlinkFace, link: Link, msg: Any) -> int:
 
 
 def _set_mode(f: MavlinkFace, link: Link, msg: Any) -> int:
-    if not _finite(msg.param1, msg.param2, msg.param3):
+    if not _finite(msg.param1, msg.param2):
         return DENIED
+    if not math.isfinite(msg.param3):
+        msg.param3 = 0.0
     if not int(msg.param1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return UNSUPPORTED
     mode = mode_from_px4(int(msg.param2), int(msg.param3))
@@ -87,7 +90,7 @@ def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
 
     if not _finite(msg.param1, msg.param2):
         return DENIED
-    mid, us = int(msg.param1), msg.param2
+    mid, us = int(msg.param1), float(msg.param2)
     if mid not in REQUESTABLE:
         return UNSUPPORTED
     if us == -1:
