@@ -23,7 +23,7 @@ from hil_bridge.modes import ARMABLE_MODES, ENTRY_GUARDS, Mode
 from hil_bridge.params import ParamStore
 from hil_bridge.physics import BODY_HEIGHT_M, Contact, Physics, RigidState
 
-ATTITUDE_GAIN = 10.0      # 1/s: attitude error -> rate demand (0.1 s, as the harness's attitude lag)
+ATTITUDE_GAIN = 7.0       # 1/s: attitude error -> rate demand; higher overshoots the tilt limit through the motor lag
 RATE_GAIN = 40.0          # 1/s: rate error -> angular acceleration
 VZ_GAIN = 5.0             # 1/s: vertical-speed error -> acceleration
 CRASH_SPEED_MPS = 2.0     # touching the ground faster than this is a crash

@@ -109,9 +109,23 @@ class Physics:
         return out
 
     def allocate(self, collective_n: float, torque_nm: FloatArray) -> FloatArray:
-        """Motor thrust commands for a collective thrust and body torques, clipped to [0, max]."""
+        """Motor thrust commands for a collective thrust and body torques, within [0, max].
+
+        Attitude keeps priority when motors saturate: the collective part is shifted down (or up)
+        so the torque differences survive, and only if they alone exceed the range are they scaled.
+        """
         cmd = self._unmix @ np.array([collective_n, *torque_nm])
-        out: FloatArray = np.clip(cmd, 0.0, self.af.max_thrust_per_motor_n)
+        top = self.af.max_thrust_per_motor_n
+        hi, lo = float(cmd.max()), float(cmd.min())
+        if hi - lo > top:                       # the torques alone do not fit: scale them
+            mean = float(cmd.mean())
+            cmd = mean + (cmd - mean) * (top / (hi - lo))
+            hi, lo = float(cmd.max()), float(cmd.min())
+        if hi > top:
+            cmd = cmd - (hi - top)
+        elif lo < 0.0:
+            cmd = cmd - lo
+        out: FloatArray = np.clip(cmd, 0.0, top)
         return out
 
     def step(self, motor_cmd_n: FloatArray) -> None:

@@ -1,0 +1,162 @@
+"""hil_bridge physics, firmware limits, collisions, rangefinder geometry and ground truth."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.airframe import GRAVITY_MPS2, load_airframe
+from companion.eval.scenario import parse_scenario
+from hil_bridge.autopilot import Autopilot, OffboardSetpoint
+from hil_bridge.config import BridgeConfig, ConfigError, load_config
+from hil_bridge.groundtruth import read_ground_truth
+from hil_bridge.modes import Mode
+from hil_bridge.params import ParamStore, param_specs
+from hil_bridge.physics import Physics
+from tests.bridge_helpers import Client, running_bridge
+
+AF = load_airframe()
+
+
+def _sim(obstacles: list[dict[str, object]] | None = None, start: tuple[float, ...] = (0.0, 0.0, 1.0)):
+    sc = parse_scenario({"name": "t", "start_m": list(start), "goal_m": [0, 5, 1], "obstacle": obstacles or []}, "t")
+    ph = Physics(sc, AF, spawn_on_ground=False)
+    return ph, Autopilot(AF, ParamStore(param_specs(AF)), ph)
+
+
+def _run(ph: Physics, ap: Autopilot, seconds: float, each=None) -> None:  # type: ignore[no-untyped-def]
+    for _ in range(round(seconds * 240)):
+        st = ph.state()
+        if each is not None:
+            each(st)
+        ph.step(ap.update(st, ph.contacts()))
+
+
+def test_hover_thrust_matches_weight() -> None:
+    ph, ap = _sim()
+    _run(ph, ap, 4.0)
+    st = ph.state()
+    assert np.allclose(st.pos_m, [0, 0, 1], atol=0.01)
+    assert ph.thrust_n.sum() == pytest.approx(AF.mass_kg * GRAVITY_MPS2, rel=0.01)
+    assert ph.rotor_speed_rad_s.max() < AF.max_rotor_speed_rad_s
+
+
+def _offboard(ap: Autopilot, ph: Physics, target: tuple[float, float, float]) -> None:
+    for k in range(int(1.1 * 240)):
+        if k % 12 == 0:
+            ap.offboard_setpoint(OffboardSetpoint("pos", ph.t_s, pos_m=np.array(target)))
+        ph.step(ap.update(ph.state(), ph.contacts()))
+    assert ap.request_mode(Mode.OFFBOARD) is None
+
+
+def test_step_command_respects_tilt_and_vertical_speed_limits() -> None:
+    ph, ap = _sim()
+    _offboard(ap, ph, (0.0, 0.0, 1.0))
+    tilt, vz = [], []
+    target = (8.0, -6.0, 4.0)
+
+    def record(st) -> None:  # type: ignore[no-untyped-def]
+        if ph.t_s % 0.05 < 1 / 240:
+            ap.offboard_setpoint(OffboardSetpoint("pos", st.t_s, pos_m=np.array(target)))
+        tilt.append(max(abs(st.euler_rad[0]), abs(st.euler_rad[1])))
+        vz.append(st.vel_mps[2])
+
+    _run(ph, ap, 8.0, record)
+    assert max(tilt) <= AF.max_tilt_rad + math.radians(1.0)        # 12 deg, within the attitude loop's overshoot
+    assert max(tilt) > 0.9 * AF.max_tilt_rad
+    assert max(vz) <= AF.max_vz_mps + 0.05 and max(vz) > 0.9 * AF.max_vz_mps
+    assert np.linalg.norm(ph.state().pos_m - np.array(target)) < 0.3
+
+
+def test_flying_into_a_box_is_a_collision() -> None:
+    ph, ap = _sim([{"name": "wall", "shape": "box", "centre_m": [0.0, 2.0, 1.0], "size_m": [3.0, 0.3, 2.0]}])
+    _offboard(ap, ph, (0.0, 0.0, 1.0))
+
+    def push(st) -> None:  # type: ignore[no-untyped-def]
+        ap.offboard_setpoint(OffboardSetpoint("pos", st.t_s, pos_m=np.array([0.0, 5.0, 1.0])))
+
+    _run(ph, ap, 6.0, push)
+    assert ap.crashed and not ap.armed
+    assert any("collision with wall" in text for _, text in ap.messages)
+    assert ap.arm(ph.t_s) is not None                                # no re-arming after a crash
+
+
+def test_obstacle_distance_bins_match_known_geometry(tmp_path: Path) -> None:
+    scene = tmp_path / "scene.toml"
+    scene.write_text("""name = "scan-test"
+start_m = [0.0, 0.0, 1.0]
+goal_m = [0.0, 5.0, 1.0]
+[[obstacle]]
+shape = "box"
+centre_m = [3.1, 0.0, 1.0]
+size_m = [0.2, 4.0, 3.0]
+[[obstacle]]
+shape = "cylinder"
+centre_m = [0.0, -2.0, 1.5]
+radius_m = 0.25
+height_m = 3.0
+""")
+    with running_bridge(scenario=str(scene), spawn="start") as (_, port):
+        cl = Client(port)
+        msg = cl.wait("OBSTACLE_DISTANCE", 3)
+        cl.close()
+    assert msg.frame == M.MAV_FRAME_BODY_FRD and msg.increment_f == 5.0 and msg.max_distance == 4000
+    got = np.array(msg.distances[:72], dtype=float)
+    expected = np.full(72, 4001.0)
+    for i in range(72):
+        th = math.radians(5.0 * i)                # FRD: clockwise from forward (east, yaw 0)
+        d = np.array([math.cos(th), -math.sin(th)])
+        hits = []
+        if d[0] > 1e-9:                           # wall face at x = 3.0, |y| <= 2
+            t = 3.0 / d[0]
+            if abs(t * d[1]) <= 2.0:
+                hits.append(t)
+        c = np.array([0.0, -2.0])                 # pole: circle of radius 0.25 at (0, -2)
+        b = d @ c
+        disc = b * b - (c @ c - 0.25**2)
+        if disc >= 0 and b > 0:
+            hits.append(b - math.sqrt(disc))
+        if hits:
+            expected[i] = min(hits) * 100
+    for i in range(72):                           # within one bin and 2 cm
+        near = expected[[(i - 1) % 72, i, (i + 1) % 72]]
+        assert np.min(np.abs(near - got[i])) <= 2.0, (i, got[i], expected[i])
+    assert got[0] == pytest.approx(300, abs=2) and got[18] == pytest.approx(175, abs=2)
+
+
+def test_ground_truth_is_written_every_step(tmp_path: Path) -> None:
+    gt = tmp_path / "gt.csv"
+    with running_bridge(scenario="single-static", ground_truth=str(gt), speed=4.0) as (bridge, port):
+        cl = Client(port)
+        cl.wait("LOCAL_POSITION_NED", 2, lambda m: m.time_boot_ms > 1000)
+        cl.close()
+        steps = bridge.steps
+    data = read_ground_truth(gt)
+    assert len(data["t_s"]) >= steps - 1 and np.allclose(np.diff(data["t_s"]), 1 / 240, atol=1e-5)
+    assert np.all(data["z_m"] < 0.1) and np.all(np.isfinite(data["w1_rad_s"]))
+
+
+def test_config_errors_name_the_field(tmp_path: Path) -> None:
+    bad = tmp_path / "b.toml"
+    bad.write_text('scenario = "single-static"\nphysics_hz = 5\n')
+    with pytest.raises(ConfigError, match="physics_hz"):
+        load_config(bad)
+    bad.write_text('[sensors]\nscan_bins = 500\n')
+    with pytest.raises(ConfigError, match="scan_bins"):
+        load_config(bad)
+    bad.write_text('speedy = 3\n')
+    with pytest.raises(ConfigError, match="speedy"):
+        load_config(bad)
+    bad.write_text('[[link]]\nname = "a"\nlocal_port = 99999\nremote_port = 14540\n')
+    with pytest.raises(ConfigError, match="local_port"):
+        load_config(bad)
+    ok = tmp_path / "ok.toml"
+    ok.write_text('scenario = "head-on"\nlockstep = true\n[params]\nMIS_TAKEOFF_ALT = 1.5\n[sensors]\nrate_hz = 10\n')
+    cfg = load_config(ok, speed=3.0)
+    assert cfg.scenario == "head-on" and cfg.lockstep and cfg.speed == 3.0 and cfg.sensors.rate_hz == 10.0
+    assert dict(cfg.params)["MIS_TAKEOFF_ALT"] == 1.5
+    assert isinstance(BridgeConfig().validate(), BridgeConfig)
