@@ -208,15 +208,20 @@ class Autopilot:
         roll, pitch, _ = st.euler_rad
         roll_c = max(-tilt, min(tilt, cmd.roll_rad))
         pitch_c = max(-tilt, min(tilt, cmd.pitch_rad))
-        rates_sp = np.array([ATTITUDE_GAIN * (roll_c - roll), ATTITUDE_GAIN * (pitch_c - pitch),
-                             max(-yr_max, min(yr_max, cmd.yaw_rate_rad_s))])
+        rates_sp = (ATTITUDE_GAIN * (roll_c - roll), ATTITUDE_GAIN * (pitch_c - pitch),
+                    max(-yr_max, min(yr_max, cmd.yaw_rate_rad_s)))
         vz_c = max(-vz_max, min(vz_max, cmd.vz_mps))
         m = self.af.mass_kg
-        collective = m * (GRAVITY_MPS2 + VZ_GAIN * (vz_c - st.vel_mps[2])) / max(math.cos(roll) * math.cos(pitch), 0.3)
+        collective = m * (GRAVITY_MPS2 + VZ_GAIN * (vz_c - float(st.vel_mps[2]))) / max(
+            math.cos(roll) * math.cos(pitch), 0.3)
         return self._rates(st, rates_sp, collective)
 
-    def _rates(self, st: RigidState, rates_sp: FloatArray, collective_n: float) -> FloatArray:
-        torque = np.asarray(self.af.inertia_kgm2) * RATE_GAIN * (rates_sp - st.rates_rad_s)
+    def _rates(self, st: RigidState, rates_sp: tuple[float, float, float] | FloatArray,
+               collective_n: float) -> FloatArray:
+        ix, iy, iz = self.af.inertia_kgm2
+        p, q, r = st.rates_rad_s.tolist()
+        torque = (ix * RATE_GAIN * (rates_sp[0] - p), iy * RATE_GAIN * (rates_sp[1] - q),
+                  iz * RATE_GAIN * (rates_sp[2] - r))
         return self.physics.allocate(min(max(collective_n, 0.0), self.af.max_thrust_n), torque)
 
     def fly_rates(self, st: RigidState, sp: OffboardSetpoint) -> FloatArray:

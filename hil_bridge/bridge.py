@@ -71,7 +71,7 @@ class Bridge:
             self.log.write(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value, self.autopilot.armed,
                            self.autopilot.setpoint if self.autopilot.mode.name == "OFFBOARD" else None,
                            ";".join(c.obstacle for c in contacts))
-        self.physics.step(motors)
+        self.physics.step(motors, st)
         self.clock.advance()
         self.steps += 1
 
@@ -83,7 +83,9 @@ class Bridge:
         while not stop.is_set() and (end is None or self.clock.t_s < end - 1e-9):
             wait = self.clock.wait_s()
             if wait > 0:
-                select.select(socks, [], [], min(wait, 0.2))
+                ready, _, _ = select.select(socks, [], [], min(wait, 0.2))
+                if not ready and self.clock.lockstep and self.steps:
+                    self.face.repeat_state()    # a client that joins late still hears where we are
             self.face.poll()
             if self.clock.may_step():
                 self.step()

@@ -13,7 +13,7 @@ from hil_bridge.sensors import SensorConfig
 
 DEFAULT_LINKS = (
     LinkConfig("offboard", local_port=14580, remote_port=14540, lockstep_client=True),
-    LinkConfig("gcs", local_port=18570, remote_port=14550),
+    LinkConfig("gcs", local_port=18570, remote_port=14550, profile="gcs"),
 )
 
 

@@ -17,6 +17,10 @@ COLUMNS = ["t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_mps", "vy_mps
            "sp_z_m", "sp_vx_mps", "sp_vy_mps", "sp_vz_mps", "contact"]
 
 
+_NAN3 = [float("nan")] * 3
+_ROW = ",".join(["%.6f"] * 11 + ["%.2f"] * 4 + ["%s", "%d", "%s"] + ["%.4f"] * 6 + ["%s"]) + "\n"
+
+
 class GroundTruthLog:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -27,12 +31,11 @@ class GroundTruthLog:
 
     def write(self, st: RigidState, rotor_speed: FloatArray, mode: str, armed: bool,
               sp: OffboardSetpoint | None, contact: str) -> None:
-        pos = sp.pos_m if sp is not None and sp.pos_m is not None else (np.nan,) * 3
-        vel = sp.vel_mps if sp is not None and sp.vel_mps is not None else (np.nan,) * 3
-        row = [f"{st.t_s:.6f}", *(f"{v:.6f}" for v in st.pos_m), *(f"{v:.6f}" for v in st.quat),
-               *(f"{v:.6f}" for v in st.vel_mps), *(f"{v:.2f}" for v in rotor_speed), mode, int(armed),
-               "" if sp is None else sp.kind, *(f"{v:.4f}" for v in pos), *(f"{v:.4f}" for v in vel), contact]
-        self._w.writerow(row)
+        pos = sp.pos_m.tolist() if sp is not None and sp.pos_m is not None else _NAN3
+        vel = sp.vel_mps.tolist() if sp is not None and sp.vel_mps is not None else _NAN3
+        self._f.write(_ROW % (st.t_s, *st.pos_m.tolist(), *st.quat.tolist(), *st.vel_mps.tolist(),
+                              *rotor_speed.tolist(), mode, int(armed), "" if sp is None else sp.kind, *pos, *vel,
+                              contact))
 
     def close(self) -> None:
         self._f.close()

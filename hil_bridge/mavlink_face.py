@@ -40,11 +40,14 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_C
 # default stream intervals (s of simulated time) per message id
 DEFAULT_INTERVALS = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 0.5, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.02, M.MAVLINK_MSG_ID_ATTITUDE: 0.02,
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.02, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.05,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.02, M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.02, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
     M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
 }
+# a ground station needs far less: state at 10 Hz
+GCS_INTERVALS = {**DEFAULT_INTERVALS, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1, M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
+                 M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.1, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2}
 SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
                M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D)
 REQUESTABLE = (*DEFAULT_INTERVALS, *SENSOR_MSGS, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
@@ -70,10 +73,12 @@ class MavlinkFace:
     stats: Stats = field(default_factory=Stats)
     after_ack: list[Callable[[], None]] = field(default_factory=list)
     _state: RigidState | None = None
+    _ned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    _ned_t: float = -1.0
 
     def __post_init__(self) -> None:
         for link in self.links:
-            link.intervals_s.update(DEFAULT_INTERVALS)
+            link.intervals_s.update(DEFAULT_INTERVALS if link.cfg.profile == "onboard" else GCS_INTERVALS)
 
     # ---- input ---------------------------------------------------------------------------------
     def poll(self) -> int:
@@ -117,12 +122,30 @@ class MavlinkFace:
             self.statustext(sev, text)
         ap.messages.clear()
         t = st.t_s
+        self._ned = None
         for link in self.links:
-            for msg_id, sender in _PERIODIC.items():
-                if link.due(msg_id, t):
+            for msg_id in link.due_now(t):
+                sender = _PERIODIC.get(msg_id)
+                if sender is not None:
                     sender(self, link, st)
             if scan is not None:
                 self._send_scan(link, scan)
+
+    def repeat_state(self) -> None:
+        """Send HEARTBEAT and LOCAL_POSITION_NED again for the current (unchanged) simulated time."""
+        if self._state is None:
+            return
+        for link in self.links:
+            _heartbeat(self, link, self._state)
+            _local_position(self, link, self._state)
+
+    def ned(self, st: RigidState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, quaternion, body rates) in NED / FRD, computed once per step."""
+        if self._ned is None or self._ned_t != st.t_s:
+            self._ned = (frames.enu_to_ned(st.pos_m - self.autopilot.home_m), frames.enu_to_ned(st.vel_mps),
+                         frames.quat_enu_flu_to_ned_frd(st.quat), frames.flu_to_frd(st.rates_rad_s))
+            self._ned_t = st.t_s
+        return self._ned
 
     def _send_scan(self, link: Link, scan: Scan) -> None:
         ms = self.clock.time_boot_ms
@@ -177,20 +200,18 @@ def _extended(f: MavlinkFace, link: Link, st: RigidState) -> None:
 
 
 def _local_position(f: MavlinkFace, link: Link, st: RigidState) -> None:
-    p = frames.enu_to_ned(st.pos_m - f.autopilot.home_m)
-    v = frames.enu_to_ned(st.vel_mps)
+    p, v, _, _ = f.ned(st)
     link.mav.local_position_ned_send(f.clock.time_boot_ms, *p.tolist(), *v.tolist())
 
 
 def _attitude(f: MavlinkFace, link: Link, st: RigidState) -> None:
-    r, p, y = frames.quat_to_euler(frames.quat_enu_flu_to_ned_frd(st.quat))
-    w = frames.flu_to_frd(st.rates_rad_s)
+    _, _, q, w = f.ned(st)
+    r, p, y = frames.quat_to_euler(q)
     link.mav.attitude_send(f.clock.time_boot_ms, r, p, y, *w.tolist())
 
 
 def _attitude_q(f: MavlinkFace, link: Link, st: RigidState) -> None:
-    q = frames.quat_enu_flu_to_ned_frd(st.quat)
-    w = frames.flu_to_frd(st.rates_rad_s)
+    _, _, q, w = f.ned(st)
     link.mav.attitude_quaternion_send(f.clock.time_boot_ms, *q.tolist(), *w.tolist())
 
 

@@ -94,12 +94,11 @@ def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
     if mid not in REQUESTABLE:
         return UNSUPPORTED
     if us == -1:
-        link.intervals_s[mid] = 0.0
+        link.set_interval(mid, 0.0, f.clock.t_s)
     elif us == 0:
-        link.intervals_s[mid] = DEFAULT_INTERVALS.get(mid, 0.05)
+        link.set_interval(mid, DEFAULT_INTERVALS.get(mid, 0.05), f.clock.t_s)
     elif us > 0:
-        link.intervals_s[mid] = max(us * 1e-6, 1.0 / 1000.0)
-        link.next_due_s[mid] = f.clock.t_s
+        link.set_interval(mid, max(us * 1e-6, 1.0 / 1000.0), f.clock.t_s)
     else:
         return DENIED
     return ACCEPTED

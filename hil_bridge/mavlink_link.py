@@ -19,12 +19,15 @@ class LinkConfig:
     remote_port: int
     host: str = "127.0.0.1"
     lockstep_client: bool = False     # this client's messages pace lockstep
+    profile: str = "onboard"          # stream rates: onboard (state at 50 Hz) or gcs (state at 10 Hz)
 
     def validate(self) -> LinkConfig:
         for field_name in ("local_port", "remote_port"):
             v = getattr(self, field_name)
             if not isinstance(v, int) or not 1 <= v <= 65535:
                 raise ValueError(f"links.{self.name}.{field_name}={v!r} must be a port number 1-65535")
+        if self.profile not in ("onboard", "gcs"):
+            raise ValueError(f"links.{self.name}.profile={self.profile!r} must be 'onboard' or 'gcs'")
         return self
 
 
@@ -48,6 +51,7 @@ class Link:
     peer: tuple[str, int] = field(init=False)
     intervals_s: dict[int, float] = field(default_factory=dict)
     next_due_s: dict[int, float] = field(default_factory=dict)
+    earliest_s: float = 0.0
     received: int = 0
     bad: int = 0
     send_errors: int = 0
@@ -90,16 +94,29 @@ class Link:
                     self.received += 1
                     out.append(m)
 
-    def due(self, msg_id: int, t_s: float) -> bool:
-        """Whether a periodic message is due at simulated time t_s (and book its next slot)."""
-        interval = self.intervals_s.get(msg_id, 0.0)
-        if interval <= 0.0:
-            return False
-        nxt = self.next_due_s.get(msg_id, 0.0)
-        if t_s + 1e-9 < nxt:
-            return False
-        self.next_due_s[msg_id] = max(nxt + interval, t_s)
-        return True
+    def set_interval(self, msg_id: int, interval_s: float, t_s: float) -> None:
+        """Stream msg_id every interval_s of simulated time (0 stops it), starting now."""
+        self.intervals_s[msg_id] = interval_s
+        self.next_due_s[msg_id] = t_s
+        self.earliest_s = t_s
+
+    def due_now(self, t_s: float) -> list[int]:
+        """The periodic messages due at simulated time t_s; books each one's next slot."""
+        if t_s + 1e-9 < self.earliest_s:
+            return []
+        out = []
+        earliest = float("inf")
+        for msg_id, interval in self.intervals_s.items():
+            if interval <= 0.0:
+                continue
+            nxt = self.next_due_s.get(msg_id, 0.0)
+            if t_s + 1e-9 >= nxt:
+                out.append(msg_id)
+                nxt = max(nxt + interval, t_s)
+                self.next_due_s[msg_id] = nxt
+            earliest = min(earliest, nxt)
+        self.earliest_s = earliest
+        return out
 
     def fileno(self) -> int:
         return self.sock.fileno()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,6 @@ from companion.state import FloatArray
 
 try:
     import pybullet as pb
-    from pybullet_utils.bullet_client import BulletClient
 except ImportError as e:  # pragma: no cover - exercised only without the extra
     raise ImportError("hil_bridge needs PyBullet: pip install 'companion[sim]'") from e
 
@@ -51,11 +51,29 @@ class Contact:
     speed_mps: float       # vehicle speed at contact
 
 
+def _rot(w: float, x: float, y: float, z: float) -> list[list[float]]:
+    """Rotation matrix (body FLU -> world ENU) of a unit quaternion, as nested lists (scalar math)."""
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+
+
 def mixer_matrix(af: Airframe) -> FloatArray:
     """(4, 4) map from motor thrusts to [collective, roll torque, pitch torque, yaw torque]."""
     a = af.arm_m
     x, y = MOTOR_DIRS[:, 0] * a, MOTOR_DIRS[:, 1] * a
     return np.stack([np.ones(4), y, -x, MOTOR_SPIN * af.yaw_torque_per_thrust_m])
+
+
+class _Client:
+    """Binds a PyBullet client id to the module's functions (set-up calls only; the step loop calls pb directly)."""
+
+    def __init__(self, cid: int) -> None:
+        self.cid = cid
+
+    def __getattr__(self, name: str) -> Any:
+        fn = getattr(pb, name)
+        return lambda *a, **k: fn(*a, physicsClientId=self.cid, **k)
 
 
 class Physics:
@@ -66,8 +84,9 @@ class Physics:
         self.af = airframe
         self.dt = 1.0 / physics_hz
         self.t_s = 0.0
-        self.client = BulletClient(connection_mode=pb.GUI if gui else pb.DIRECT)
-        c = self.client
+        self.cid = pb.connect(pb.GUI if gui else pb.DIRECT)
+        c = _Client(self.cid)
+        self.client = c
         c.setGravity(0.0, 0.0, -GRAVITY_MPS2)
         c.setTimeStep(self.dt)
         c.setPhysicsEngineParameter(numSolverIterations=10)
@@ -97,9 +116,10 @@ class Physics:
         hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
         start_airborne = start[2] > BODY_HEIGHT_M
         self.thrust_n = np.full(4, hover if start_airborne else 0.0)
-        self._motor_pos = [[float(dx * airframe.arm_m), float(dy * airframe.arm_m), 0.0] for dx, dy in MOTOR_DIRS]
         self._mix = mixer_matrix(airframe)
         self._unmix = np.linalg.inv(self._mix)
+        self._unmix_rows = self._unmix.tolist()
+        self._mix_rows = self._mix.tolist()
         self._alpha = self.dt / (airframe.motor_time_constant_s + self.dt)
         self._kf = airframe.max_thrust_per_motor_n / airframe.max_rotor_speed_rad_s ** 2
 
@@ -108,60 +128,71 @@ class Physics:
         out: FloatArray = np.sqrt(np.maximum(self.thrust_n, 0.0) / self._kf)
         return out
 
-    def allocate(self, collective_n: float, torque_nm: FloatArray) -> FloatArray:
+    def allocate(self, collective_n: float, torque_nm: tuple[float, float, float] | FloatArray) -> FloatArray:
         """Motor thrust commands for a collective thrust and body torques, within [0, max].
 
         Attitude keeps priority when motors saturate: the collective part is shifted down (or up)
         so the torque differences survive, and only if they alone exceed the range are they scaled.
+        Scalar math: this runs every physics step.
         """
-        cmd = self._unmix @ np.array([collective_n, *torque_nm])
+        tx, ty, tz = (float(v) for v in torque_nm)
+        u = self._unmix_rows
+        cmd = [r[0] * collective_n + r[1] * tx + r[2] * ty + r[3] * tz for r in u]
         top = self.af.max_thrust_per_motor_n
-        hi, lo = float(cmd.max()), float(cmd.min())
+        hi, lo = max(cmd), min(cmd)
         if hi - lo > top:                       # the torques alone do not fit: scale them
-            mean = float(cmd.mean())
-            cmd = mean + (cmd - mean) * (top / (hi - lo))
-            hi, lo = float(cmd.max()), float(cmd.min())
-        if hi > top:
-            cmd = cmd - (hi - top)
-        elif lo < 0.0:
-            cmd = cmd - lo
-        out: FloatArray = np.clip(cmd, 0.0, top)
-        return out
+            mean = sum(cmd) / 4.0
+            scale = top / (hi - lo)
+            cmd = [mean + (c - mean) * scale for c in cmd]
+            hi, lo = max(cmd), min(cmd)
+        shift = hi - top if hi > top else lo if lo < 0.0 else 0.0
+        return np.array([min(max(c - shift, 0.0), top) for c in cmd])
 
-    def step(self, motor_cmd_n: FloatArray) -> None:
-        """Advance one physics step with the given motor thrust commands (N, each clipped)."""
-        c = self.client
+    def step(self, motor_cmd_n: FloatArray, st: RigidState | None = None) -> None:
+        """Advance one physics step with the given motor thrust commands (N, each clipped).
+
+        The motors' thrust acts as one force along body z at the centre of mass plus the torques
+        their differences make (the mixer's forward map), with linear drag added to the force: two
+        PyBullet calls a step. `st`, when given, is the state read at the start of this step.
+        """
         af = self.af
-        cmd = np.clip(np.nan_to_num(motor_cmd_n), 0.0, af.max_thrust_per_motor_n)
-        self.thrust_n += (cmd - self.thrust_n) * self._alpha
-        for i in range(4):
-            c.applyExternalForce(self.vehicle, -1, [0.0, 0.0, float(self.thrust_n[i])], self._motor_pos[i],
-                                 pb.LINK_FRAME)
-        pos, orn = c.getBasePositionAndOrientation(self.vehicle)
-        vel, _ = c.getBaseVelocity(self.vehicle)
-        tau_body = float(MOTOR_SPIN @ self.thrust_n) * af.yaw_torque_per_thrust_m
-        rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        tau_world = rot[:, 2] * tau_body
-        c.applyExternalTorque(self.vehicle, -1, tau_world.tolist(), pb.WORLD_FRAME)
-        drag = -af.linear_drag_per_s * af.mass_kg * np.asarray(vel)
-        c.applyExternalForce(self.vehicle, -1, drag.tolist(), list(pos), pb.WORLD_FRAME)
+        top, alpha = af.max_thrust_per_motor_n, self._alpha
+        cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motor_cmd_n.tolist()]
+        thrust = [t + (c - t) * alpha for t, c in zip(self.thrust_n.tolist(), cmd, strict=True)]
+        self.thrust_n = np.array(thrust)
+        st = st or self.state()
+        total, tx, ty, tz = (sum(m * t for m, t in zip(row, thrust, strict=True)) for row in self._mix_rows)
+        w, x, y, z = st.quat.tolist()
+        r = _rot(w, x, y, z)
+        k = -af.linear_drag_per_s * af.mass_kg
+        vx, vy, vz = st.vel_mps.tolist()
+        force = [r[0][2] * total + k * vx, r[1][2] * total + k * vy, r[2][2] * total + k * vz]
+        torque = [r[0][0] * tx + r[0][1] * ty + r[0][2] * tz, r[1][0] * tx + r[1][1] * ty + r[1][2] * tz,
+                  r[2][0] * tx + r[2][1] * ty + r[2][2] * tz]
+        cid = self.cid
+        pb.applyExternalForce(self.vehicle, -1, force, st.pos_m.tolist(), pb.WORLD_FRAME, physicsClientId=cid)
+        pb.applyExternalTorque(self.vehicle, -1, torque, pb.WORLD_FRAME, physicsClientId=cid)
         self.t_s += self.dt
         if self.moving:
             centres = self.world.centres(self.t_s)
             for body, i in self.moving:
-                c.resetBasePositionAndOrientation(body, centres[i].tolist(), [0.0, 0.0, 0.0, 1.0])
-        c.stepSimulation()
+                pb.resetBasePositionAndOrientation(body, centres[i].tolist(), [0.0, 0.0, 0.0, 1.0],
+                                                   physicsClientId=cid)
+        pb.stepSimulation(physicsClientId=cid)
 
     def state(self) -> RigidState:
-        c = self.client
-        pos, orn = c.getBasePositionAndOrientation(self.vehicle)
-        vel, ang = c.getBaseVelocity(self.vehicle)
-        rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        rates = rot.T @ np.asarray(ang)
+        cid = self.cid
+        pos, orn = pb.getBasePositionAndOrientation(self.vehicle, physicsClientId=cid)
+        vel, ang = pb.getBaseVelocity(self.vehicle, physicsClientId=cid)
         x, y, z, w = orn
-        roll, pitch, yaw = c.getEulerFromQuaternion(orn)
-        return RigidState(self.t_s, np.array(pos), np.array(vel), np.array([w, x, y, z]), rates,
-                          (roll, pitch, yaw))
+        r = _rot(w, x, y, z)
+        ax, ay, az = ang
+        rates = np.array([r[0][0] * ax + r[1][0] * ay + r[2][0] * az, r[0][1] * ax + r[1][1] * ay + r[2][1] * az,
+                          r[0][2] * ax + r[1][2] * ay + r[2][2] * az])
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return RigidState(self.t_s, np.array(pos), np.array(vel), np.array([w, x, y, z]), rates, (roll, pitch, yaw))
 
     def contacts(self) -> list[Contact]:
         pts = self.client.getContactPoints(bodyA=self.vehicle)
@@ -192,4 +223,4 @@ class Physics:
 
     def close(self) -> None:
         with contextlib.suppress(pb.error):
-            self.client.disconnect()
+            pb.disconnect(physicsClientId=self.cid)
