@@ -34,7 +34,8 @@ import sys, time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 port, until = int(sys.argv[1]), float(sys.argv[2])
-c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=196, dialect="ardupilotmega")
+c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=196,
+                               dialect="ardupilotmega")
 sent = 0
 entered = False
 while True:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import select
 import threading
 from dataclasses import dataclass
@@ -12,7 +13,7 @@ from hil_bridge.autopilot import Autopilot
 from hil_bridge.clock import SimClock
 from hil_bridge.config import BridgeConfig, ConfigError
 from hil_bridge.groundtruth import GroundTruthLog
-from hil_bridge.mavlink_face import MavlinkFace
+from hil_bridge.mavlink_face import DEFAULT_INTERVALS, M, MavlinkFace
 from hil_bridge.mavlink_link import Link
 from hil_bridge.params import ParamStore, param_specs
 from hil_bridge.physics import Physics
@@ -43,7 +44,10 @@ class Bridge:
         physics = Physics(scenario, af, cfg.physics_hz, cfg.gui, spawn_on_ground=cfg.spawn == "ground")
         autopilot = Autopilot(af, params, physics)
         sensors = Sensors(cfg.sensors, physics, af.collision_radius_m)
-        clock = SimClock(1.0 / cfg.physics_hz, cfg.lockstep, params["SIM_LOCKSTEP_LEAD"], cfg.speed)
+        dt = 1.0 / cfg.physics_hz
+        # lockstep needs the next state out before it waits: lead spans at least one state period in steps
+        state_period = math.ceil(DEFAULT_INTERVALS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] / dt - 1e-9) * dt
+        clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCKSTEP_LEAD"], state_period + 1e-9), cfg.speed)
         links: list[Link] = []
         try:
             links = [Link(lk) for lk in cfg.links]
@@ -65,6 +69,7 @@ class Bridge:
         st = self.physics.state()
         scan: Scan | None = self.sensors.scan(st) if self.steps % self.sensor_every == 0 else None
         self.face.publish(st, scan)
+        self.face.apply_due(st.t_s)
         contacts = self.physics.contacts()
         motors = self.autopilot.update(st, contacts)
         if self.log is not None:

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion import frames
-from hil_bridge.autopilot import Autopilot
+from hil_bridge.autopilot import Autopilot, OffboardSetpoint
 from hil_bridge.clock import SimClock
 from hil_bridge.mavlink_link import Link
 from hil_bridge.modes import Mode, px4_custom_mode
@@ -72,6 +72,7 @@ class MavlinkFace:
     home_alt_m: float = 488.0
     stats: Stats = field(default_factory=Stats)
     after_ack: list[Callable[[], None]] = field(default_factory=list)
+    scheduled: list[tuple[float, OffboardSetpoint]] = field(default_factory=list)
     _state: RigidState | None = None
     _ned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
     _ned_t: float = -1.0
@@ -91,6 +92,26 @@ class MavlinkFace:
                     self.clock.grant()
                 self.handle(link, msg)
         return n
+
+    def submit(self, time_boot_ms: int, sp: OffboardSetpoint) -> None:
+        """Hand a setpoint to the autopilot: now, or (lockstep, stamped) at its stamp + lead."""
+        apply_at = self.clock.grant_stamped(time_boot_ms / 1000.0)
+        if apply_at is None:
+            self.autopilot.offboard_setpoint(sp)
+        else:
+            self.scheduled.append((apply_at, replace(sp, t_s=apply_at)))
+
+    def apply_due(self, t_s: float) -> None:
+        """Apply the scheduled setpoints whose time has come (lockstep)."""
+        if not self.scheduled:
+            return
+        keep = []
+        for at, sp in self.scheduled:
+            if at <= t_s + 1e-9:
+                self.autopilot.offboard_setpoint(sp)
+            else:
+                keep.append((at, sp))
+        self.scheduled = keep
 
     def handle(self, link: Link, msg: Any) -> None:
         ts = getattr(msg, "target_system", None)

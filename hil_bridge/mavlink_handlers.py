@@ -200,7 +200,7 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         yaw = None if yaw is None else h + yaw
     kind = "posvel" if pos is not None and vel is not None else "pos" if pos is not None else "vel"
     f.stats.setpoints += 1
-    f.autopilot.offboard_setpoint(OffboardSetpoint(
+    f.submit(msg.time_boot_ms, OffboardSetpoint(
         kind, f.clock.t_s,
         pos_m=None if pos is None else frames.ned_to_enu(pos) + f.autopilot.home_m,
         vel_mps=None if vel is None else frames.ned_to_enu(vel),
@@ -215,7 +215,7 @@ def _attitude_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         f.stats.rejected += 1       # only body rates + thrust are supported, as the GNN sends
         return
     f.stats.setpoints += 1
-    f.autopilot.offboard_setpoint(OffboardSetpoint("rates", f.clock.t_s, rates_rad_s=frames.frd_to_flu(rates),
+    f.submit(msg.time_boot_ms, OffboardSetpoint("rates", f.clock.t_s, rates_rad_s=frames.frd_to_flu(rates),
                                                    thrust=float(msg.thrust)))
 
 

@@ -82,6 +82,7 @@ class Link:
             except OSError:
                 return out
             self.peer = (addr[0], addr[1])            # answer the client where it writes from
+            self._reset_parser()                     # a datagram holds whole frames: garbage never spills over
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some corrupt frames even when robust
@@ -99,6 +100,13 @@ class Link:
         self.intervals_s[msg_id] = interval_s
         self.next_due_s[msg_id] = t_s
         self.earliest_s = t_s
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     def due_now(self, t_s: float) -> list[int]:
         """The periodic messages due at simulated time t_s; books each one's next slot."""
