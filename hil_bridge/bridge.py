@@ -18,6 +18,7 @@ from hil_bridge.mavlink_link import Link
 from hil_bridge.params import ParamStore, param_specs
 from hil_bridge.physics import Physics
 from hil_bridge.sensors import Scan, Sensors
+from hil_bridge.zenoh_pub import ZenohPublisher
 
 
 @dataclass
@@ -29,6 +30,7 @@ class Bridge:
     face: MavlinkFace
     clock: SimClock
     log: GroundTruthLog | None
+    zenoh: ZenohPublisher | None = None
     steps: int = 0
 
     @classmethod
@@ -58,7 +60,8 @@ class Bridge:
             raise ConfigError(f"cannot bind a MAVLink port: {e}") from None
         face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
         log = GroundTruthLog(cfg.ground_truth) if cfg.ground_truth else None
-        return cls(cfg, physics, autopilot, sensors, face, clock, log)
+        zen = ZenohPublisher(cfg.zenoh) if cfg.zenoh.enabled else None
+        return cls(cfg, physics, autopilot, sensors, face, clock, log, zen)
 
     @property
     def sensor_every(self) -> int:
@@ -72,10 +75,15 @@ class Bridge:
         self.face.apply_due(st.t_s)
         contacts = self.physics.contacts()
         motors = self.autopilot.update(st, contacts)
+        contact = ";".join(c.obstacle for c in contacts)
         if self.log is not None:
             self.log.write(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value, self.autopilot.armed,
-                           self.autopilot.setpoint if self.autopilot.mode.name == "OFFBOARD" else None,
-                           ";".join(c.obstacle for c in contacts))
+                           self.autopilot.setpoint if self.autopilot.mode.name == "OFFBOARD" else None, contact)
+        if self.zenoh is not None:
+            self.zenoh.ground_truth(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value,
+                                    self.autopilot.armed, contact)
+            if scan is not None and scan.image3d_m is not None:
+                self.zenoh.range_image(st, scan.image3d_m)
         self.physics.step(motors, st)
         self.clock.advance()
         self.steps += 1
@@ -100,4 +108,6 @@ class Bridge:
             link.close()
         if self.log is not None:
             self.log.close()
+        if self.zenoh is not None:
+            self.zenoh.close()
         self.physics.close()

@@ -10,6 +10,7 @@ from typing import Any
 
 from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.sensors import SensorConfig
+from hil_bridge.zenoh_pub import ZenohConfig
 
 DEFAULT_LINKS = (
     LinkConfig("offboard", local_port=14580, remote_port=14540, lockstep_client=True),
@@ -38,6 +39,7 @@ class BridgeConfig:
     home_alt_m: float = 488.0
     links: tuple[LinkConfig, ...] = DEFAULT_LINKS
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     params: tuple[tuple[str, float], ...] = ()
 
     def validate(self) -> BridgeConfig:
@@ -65,6 +67,7 @@ class BridgeConfig:
                 if lk.host != "127.0.0.1" and not lk.host:
                     raise ConfigError(f"bridge config: links.{lk.name}.host is empty")
             self.sensors.validate()
+            self.zenoh.validate()
         except ValueError as e:
             raise ConfigError(f"bridge config: {e}") from None
         return self
@@ -100,10 +103,11 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
             raise ConfigError(f"bridge config file {path} does not exist") from None
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    top = {f.name for f in fields(BridgeConfig)} - {"links", "sensors", "params"}
-    unknown = sorted(set(data) - top - {"link", "sensors", "params"})
+    tables = {"link", "sensors", "params", "zenoh"}
+    top = {f.name for f in fields(BridgeConfig)} - {"links", "sensors", "params", "zenoh"}
+    unknown = sorted(set(data) - top - tables)
     if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(top | {'link', 'sensors', 'params'})}")
+        raise ConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(top | tables)}")
     kw: dict[str, Any] = {k: data[k] for k in top if k in data}
     if "link" in data:
         try:
@@ -111,6 +115,13 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
         except TypeError as e:
             raise ConfigError(f"{where}: [[link]]: {e}") from None
     kw["sensors"] = _table(data, "sensors", SensorConfig, where)
+    zen = dict(data.get("zenoh", {}))
+    for key in ("listen", "connect"):
+        if key in zen:
+            if not isinstance(zen[key], list):
+                raise ConfigError(f"{where}: zenoh.{key} must be a list of endpoints")
+            zen[key] = tuple(zen[key])
+    kw["zenoh"] = _table({"zenoh": zen}, "zenoh", ZenohConfig, where)
     params = data.get("params", {})
     if not isinstance(params, dict) or not all(isinstance(v, int | float) for v in params.values()):
         raise ConfigError(f"{where}: [params] must map names to numbers")

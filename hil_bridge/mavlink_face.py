@@ -50,6 +50,7 @@ GCS_INTERVALS = {**DEFAULT_INTERVALS, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1, 
                  M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.1, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2}
 SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
                M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D)
+_STAMPED = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 REQUESTABLE = (*DEFAULT_INTERVALS, *SENSOR_MSGS, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
 
 
@@ -72,7 +73,7 @@ class MavlinkFace:
     home_alt_m: float = 488.0
     stats: Stats = field(default_factory=Stats)
     after_ack: list[Callable[[], None]] = field(default_factory=list)
-    scheduled: list[tuple[float, OffboardSetpoint]] = field(default_factory=list)
+    scheduled: list[tuple[float, Callable[[], None]]] = field(default_factory=list)
     _state: RigidState | None = None
     _ned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
     _ned_t: float = -1.0
@@ -83,13 +84,21 @@ class MavlinkFace:
 
     # ---- input ---------------------------------------------------------------------------------
     def poll(self) -> int:
-        """Read and handle everything waiting on every link; returns how many messages were handled."""
+        """Read and handle everything waiting on every link; returns how many messages were handled.
+
+        In stamped lockstep the pacing client's other messages (commands, mode changes) take effect
+        at the current grant boundary, like the setpoint they follow, so runs stay deterministic.
+        """
         n = 0
         for link in self.links:
             for msg in link.receive():
                 n += 1
                 if link.cfg.lockstep_client:
                     self.clock.grant()
+                    if self.clock.stamped and msg.get_type() not in _STAMPED:
+                        at = self.clock.granted_s
+                        self.scheduled.append((at, lambda lk=link, m=msg: self.handle(lk, m)))
+                        continue
                 self.handle(link, msg)
         return n
 
@@ -99,18 +108,19 @@ class MavlinkFace:
         if apply_at is None:
             self.autopilot.offboard_setpoint(sp)
         else:
-            self.scheduled.append((apply_at, replace(sp, t_s=apply_at)))
+            timed = replace(sp, t_s=apply_at)
+            self.scheduled.append((apply_at, lambda: self.autopilot.offboard_setpoint(timed)))
 
     def apply_due(self, t_s: float) -> None:
-        """Apply the scheduled setpoints whose time has come (lockstep)."""
+        """Run the scheduled setpoints and commands whose time has come (lockstep), in arrival order."""
         if not self.scheduled:
             return
         keep = []
-        for at, sp in self.scheduled:
+        for at, action in self.scheduled:
             if at <= t_s + 1e-9:
-                self.autopilot.offboard_setpoint(sp)
+                action()
             else:
-                keep.append((at, sp))
+                keep.append((at, action))
         self.scheduled = keep
 
     def handle(self, link: Link, msg: Any) -> None:
@@ -144,13 +154,14 @@ class MavlinkFace:
         ap.messages.clear()
         t = st.t_s
         self._ned = None
+        encoded = self._encode_scan(scan) if scan is not None else []
         for link in self.links:
             for msg_id in link.due_now(t):
                 sender = _PERIODIC.get(msg_id)
                 if sender is not None:
                     sender(self, link, st)
             if scan is not None:
-                self._send_scan(link, scan)
+                self._send_scan(link, scan, encoded)
 
     def repeat_state(self) -> None:
         """Send HEARTBEAT and LOCAL_POSITION_NED again for the current (unchanged) simulated time."""
@@ -168,30 +179,37 @@ class MavlinkFace:
             self._ned_t = st.t_s
         return self._ned
 
-    def _send_scan(self, link: Link, scan: Scan) -> None:
+    def _encode_scan(self, scan: Scan) -> list[tuple[int, Any]]:
+        """The scan's MAVLink messages, built once per scan for every link: (message id, message)."""
         ms = self.clock.time_boot_ms
-        if link.intervals_s.get(M.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1.0) > 0:
-            for value, orient, sid in ((scan.down_m, M.MAV_SENSOR_ROTATION_PITCH_270, 0),
-                                       (scan.up_m, M.MAV_SENSOR_ROTATION_PITCH_90, 1),
-                                       (scan.forward_m, M.MAV_SENSOR_ROTATION_NONE, 2)):
-                if value is None:
-                    continue
-                cm = UINT16_MAX if not math.isfinite(value) or value < 0 else round(value * 100)
-                link.mav.distance_sensor_send(ms, 5, 800, min(cm, UINT16_MAX), M.MAV_DISTANCE_SENSOR_LASER, sid,
-                                              orient, 0)
-        if link.intervals_s.get(M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, 1.0) > 0:
-            max_cm = 4000
-            d = np.where(np.isnan(scan.scan_m), max_cm + 1, np.round(scan.scan_m * 100))
-            d = np.where(scan.scan_m < 0, UINT16_MAX, np.clip(d, 1, max_cm + 1)).astype(int).tolist()
-            d += [UINT16_MAX] * (72 - len(d))
-            link.mav.obstacle_distance_send(self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d,
-                                            int(scan.increment_deg), 10, max_cm, scan.increment_deg, 0.0,
-                                            M.MAV_FRAME_BODY_FRD)
-        if scan.points3d_frd is not None and link.intervals_s.get(M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D, 1.0) > 0:
-            for i, p in enumerate(scan.points3d_frd):
-                if np.all(np.isfinite(p)):
-                    link.mav.obstacle_distance_3d_send(ms, M.MAV_DISTANCE_SENSOR_LASER, M.MAV_FRAME_BODY_FRD, i,
-                                                       float(p[0]), float(p[1]), float(p[2]), 0.1, 20.0)
+        mav = self.links[0].mav
+        out: list[tuple[int, Any]] = []
+        for value, orient, sid in ((scan.down_m, M.MAV_SENSOR_ROTATION_PITCH_270, 0),
+                                   (scan.up_m, M.MAV_SENSOR_ROTATION_PITCH_90, 1),
+                                   (scan.forward_m, M.MAV_SENSOR_ROTATION_NONE, 2)):
+            if value is None:
+                continue
+            cm = UINT16_MAX if not math.isfinite(value) or value < 0 else min(round(value * 100), UINT16_MAX)
+            out.append((M.MAVLINK_MSG_ID_DISTANCE_SENSOR, mav.distance_sensor_encode(
+                ms, 5, 800, cm, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, 0)))
+        max_cm = 4000
+        d = [UINT16_MAX if v < 0 else max_cm + 1 if v != v else min(max(round(v * 100), 1), max_cm + 1)
+             for v in scan.scan_m.tolist()]
+        d += [UINT16_MAX] * (72 - len(d))
+        out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, mav.obstacle_distance_encode(
+            self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d, int(scan.increment_deg), 10, max_cm,
+            scan.increment_deg, 0.0, M.MAV_FRAME_BODY_FRD)))
+        if scan.points3d_frd is not None:
+            for i, p in enumerate(scan.points3d_frd.tolist()):
+                if all(math.isfinite(c) for c in p):
+                    out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D, mav.obstacle_distance_3d_encode(
+                        ms, M.MAV_DISTANCE_SENSOR_LASER, M.MAV_FRAME_BODY_FRD, i, p[0], p[1], p[2], 0.1, 20.0)))
+        return out
+
+    def _send_scan(self, link: Link, scan: Scan, encoded: list[tuple[int, Any]]) -> None:
+        for msg_id, msg in encoded:
+            if link.intervals_s.get(msg_id, 1.0) > 0:
+                link.mav.send(msg)
 
     def latlon(self, pos_enu: np.ndarray) -> tuple[int, int, int]:
         lat = self.home_lat_deg + math.degrees(pos_enu[1] / EARTH_R_M)

@@ -180,3 +180,27 @@ def test_lockstep_waits_for_the_client() -> None:
             cl.wait("LOCAL_POSITION_NED", 1)
         assert 0.5 < bridge.clock.t_s < 0.05 * 50 + 0.2 and bridge.clock.t_s > t_first
         cl.close()
+
+
+def test_lockstep_is_deterministic(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Two lockstep runs with a client answering every state with a stamped setpoint fly identically."""
+    runs = []
+    for k in range(2):
+        gt = tmp_path / f"gt{k}.csv"
+        with running_bridge(lockstep=True, spawn="start", ground_truth=str(gt)) as (bridge, port):
+            cl = Client(port)
+            entered = False
+            while bridge.clock.t_s < 3.0:
+                m = cl.wait("LOCAL_POSITION_NED", 2)
+                assert m is not None
+                cl.mav.set_position_target_local_ned_send(m.time_boot_ms, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
+                                                          1.5, -0.5, -1.2, 0, 0, 0, 0, 0, 0, 0, 0)
+                if not entered and m.time_boot_ms > 1100:
+                    cl.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, CUSTOM, 6, 0, 0, 0, 0, 0)
+                    entered = True
+            cl.close()
+            assert bridge.autopilot.mode is Mode.OFFBOARD
+        rows = gt.read_text().splitlines()
+        runs.append([r for r in rows[1:] if float(r.split(",")[0]) <= 2.9])
+    assert len(runs[0]) == len(runs[1]) > 600
+    assert runs[0] == runs[1]                          # every step, to the printed digit

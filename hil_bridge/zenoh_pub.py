@@ -1,0 +1,56 @@
+"""The bridge's Zenoh side: ground truth every step and the 3-D scanner's full range image.
+
+Off unless configured ([zenoh] enabled = true); the session listens on a loopback TCP endpoint and
+never scouts (companion.wire.zenoh_config).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.wire import RangeImage, encode_json, ground_truth_key, range_image_key, zenoh_config
+from hil_bridge.physics import RigidState
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohConfig:
+    enabled: bool = False
+    vehicle: str = "sim"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    ground_truth_every: int = 1       # publish ground truth every N physics steps
+
+    def validate(self) -> ZenohConfig:
+        if not self.vehicle or "/" in self.vehicle:
+            raise ValueError(f"zenoh.vehicle={self.vehicle!r} must be a non-empty name without '/'")
+        if self.ground_truth_every < 1:
+            raise ValueError(f"zenoh.ground_truth_every={self.ground_truth_every!r} must be >= 1")
+        return self
+
+
+class ZenohPublisher:
+    def __init__(self, cfg: ZenohConfig) -> None:
+        import zenoh
+
+        self.cfg = cfg.validate()
+        self.session: Any = zenoh.open(zenoh_config(list(cfg.listen), list(cfg.connect)))
+        self._gt = self.session.declare_publisher(ground_truth_key(cfg.vehicle))
+        self._img = self.session.declare_publisher(range_image_key(cfg.vehicle))
+        self._n = 0
+
+    def ground_truth(self, st: RigidState, rotor_speed: np.ndarray, mode: str, armed: bool, contact: str) -> None:
+        self._n += 1
+        if self._n % self.cfg.ground_truth_every:
+            return
+        self._gt.put(encode_json({"t_s": st.t_s, "pos_m": st.pos_m.tolist(), "vel_mps": st.vel_mps.tolist(),
+                                  "quat": st.quat.tolist(), "rotor_speed_rad_s": rotor_speed.tolist(),
+                                  "mode": mode, "armed": armed, "contact": contact}))
+
+    def range_image(self, st: RigidState, ranges_m: np.ndarray) -> None:
+        self._img.put(RangeImage(st.t_s, st.pos_m, st.quat, np.where(ranges_m > 0, ranges_m, np.nan)).encode())
+
+    def close(self) -> None:
+        self.session.close()

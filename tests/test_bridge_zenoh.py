@@ -1,0 +1,72 @@
+"""The bridge on Zenoh: ground truth every step and the 3-D scanner's range image; OBSTACLE_DISTANCE_3D."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import zenoh
+
+from companion.wire import RangeImage, ground_truth_key, range_image_key, zenoh_config
+from hil_bridge.sensors import SensorConfig
+from hil_bridge.zenoh_pub import ZenohConfig
+from tests.bridge_helpers import Client, free_port, running_bridge
+
+
+def test_ground_truth_and_range_image_on_zenoh() -> None:
+    port = free_port()
+    zcfg = ZenohConfig(enabled=True, vehicle="t1", listen=(f"tcp/127.0.0.1:{port}",))
+    sensors = SensorConfig(scan3d=True, rate_hz=10.0)
+    got_gt: list[dict[str, object]] = []
+    got_img: list[RangeImage] = []
+    done = threading.Event()
+
+    def on_gt(sample: zenoh.Sample) -> None:
+        got_gt.append(json.loads(bytes(sample.payload.to_bytes())))
+
+    def on_img(sample: zenoh.Sample) -> None:
+        got_img.append(RangeImage.decode(bytes(sample.payload.to_bytes())))
+        if len(got_img) >= 2:
+            done.set()
+
+    with running_bridge(scenario="single-static", spawn="start", zenoh=zcfg, sensors=sensors) as (_, cport):
+        session = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+        try:
+            session.declare_subscriber(ground_truth_key("t1"), on_gt)
+            session.declare_subscriber(range_image_key("t1"), on_img)
+            assert done.wait(10), "no range image arrived"
+        finally:
+            session.close()
+        cl = Client(cport)
+        pts = [cl.wait("OBSTACLE_DISTANCE_3D", 3) for _ in range(3)]
+        cl.close()
+    assert len(got_gt) > 20
+    t = [float(g["t_s"]) for g in got_gt]       # type: ignore[arg-type]
+    assert np.allclose(np.diff(t), 1 / 240, atol=1e-6)            # every step, in order
+    pos = np.array(got_gt[-1]["pos_m"])
+    assert np.allclose(pos, [0, 0, 1], atol=0.05)
+    img = got_img[-1]
+    assert img.ranges_m.shape == (36, 72)
+    # the lowest elevation row (-87.5 deg) sees the ground 1 m below
+    assert np.nanmedian(img.ranges_m[0]) == pytest.approx(1.0 / math.sin(math.radians(87.5)), abs=0.03)
+    # looking up there is nothing within range
+    assert np.isnan(img.ranges_m[-1]).all()
+    assert all(p is not None for p in pts)
+    down = [p for p in pts if p.z > 0.5]        # FRD: +z is down
+    assert down and all(0.9 < p.z < 1.1 for p in down)
+
+
+def test_zenoh_config_never_scouts_and_rejects_bad_endpoints() -> None:
+    conf = zenoh_config(listen=["tcp/127.0.0.1:1"])
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:1"]
+    assert json.loads(conf.get_json("connect/endpoints")) == []
+    with pytest.raises(ValueError, match="endpoint"):
+        zenoh_config(listen=["127.0.0.1:7447"])
+    with pytest.raises(ValueError, match="vehicle"):
+        replace(ZenohConfig(), vehicle="a/b").validate()
