@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -96,8 +97,7 @@ class MavlinkFace:
                 if link.cfg.lockstep_client:
                     self.clock.grant()
                     if self.clock.stamped and msg.get_type() not in _STAMPED:
-                        at = self.clock.granted_s
-                        self.scheduled.append((at, lambda lk=link, m=msg: self.handle(lk, m)))
+                        self.scheduled.append((self.clock.granted_s, partial(self.handle, link, msg)))
                         continue
                 self.handle(link, msg)
         return n
