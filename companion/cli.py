@@ -82,6 +82,46 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+    import signal
+
+    from companion.config import load_service_config
+    from companion.service import Service
+
+    overrides: dict[str, Any] = {"goal_m": tuple(args.goal) if args.goal else None, "lockstep": args.lockstep}
+    if args.url:
+        overrides["mavlink.url"] = args.url
+    if args.planner:
+        overrides["planner.name"] = args.planner
+    if args.auto_engage:
+        overrides["engage.auto"] = True
+    cfg = load_service_config(args.config, **overrides)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+    async def main() -> None:
+        svc = await Service.create(cfg)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        logging.getLogger("companion").info("companion: %s on %s, planner %s%s", cfg.vehicle, cfg.mavlink.url,
+                                            cfg.planner.name, ", lockstep" if cfg.lockstep else "")
+        await svc.run(stop)
+
+    asyncio.run(main())
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from companion.flightlog import replay
+
+    n, bad = replay(args.log)
+    print(f"replayed {n} ticks: {n - bad} identical, {bad} different")
+    return 0 if bad == 0 and n > 0 else 1
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from companion.bench import bench_planner, format_planner_bench
 
@@ -138,6 +178,19 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", metavar="FILE|-")
     rp.set_defaults(func=_cmd_reproduce)
 
+    ru = sub.add_parser("run", help="the companion service (MAVLink, planner, failsafes)")
+    ru.add_argument("--config", help="service TOML (example: deploy/companion.toml)")
+    ru.add_argument("--url", help="MAVLink URL, e.g. udpin:127.0.0.1:14540, tcp:127.0.0.1:5760, /dev/ttyAMA0:921600")
+    ru.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), help="goal, ENU metres from home")
+    ru.add_argument("--planner", choices=planner_names())
+    ru.add_argument("--lockstep", action="store_true", default=None, help="SITL: tick on each state message")
+    ru.add_argument("--auto-engage", action="store_true", help="SITL: arm, take off and switch mode ourselves")
+    ru.set_defaults(func=_cmd_run)
+
+    rl = sub.add_parser("replay", help="rerun the planner over a flight log and compare setpoints to the bit")
+    rl.add_argument("log")
+    rl.set_defaults(func=_cmd_replay)
+
     be = sub.add_parser("bench", help="benchmarks: planner")
     be.add_argument("what", choices=["planner"])
     be.add_argument("--json", metavar="FILE|-")
@@ -152,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code: int = args.func(args)
         return code
-    except (ValueError, ScenarioError, ParamError) as e:
+    except (ValueError, ScenarioError, ParamError, RuntimeError, TimeoutError) as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return 2
 

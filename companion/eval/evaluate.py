@@ -9,6 +9,7 @@ from typing import Any
 
 from companion.eval.harness import FlightResult, HarnessConfig, fly
 from companion.eval.scenario import Scenario, load_scenario
+from companion.eval.sitl import SitlResult
 from companion.planning import make_planner
 
 
@@ -18,7 +19,7 @@ class Evaluation:
     scenario: Scenario
     sim: str
     params: dict[str, float]
-    result: FlightResult
+    result: FlightResult | SitlResult
 
     def as_json(self, with_trajectory: bool = True) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -38,7 +39,7 @@ def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def trajectory_digest(result: FlightResult) -> str:
+def trajectory_digest(result: FlightResult | SitlResult) -> str:
     """SHA-256 of the trajectory's raw float64 bytes: equal digests mean equal to the bit."""
     return hashlib.sha256(result.pos_m.tobytes() + result.t_s.tobytes()).hexdigest()
 
@@ -46,9 +47,15 @@ def trajectory_digest(result: FlightResult) -> str:
 def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int | None = None,
              preset: str | None = None, overrides: dict[str, float] | None = None,
              harness: HarnessConfig | None = None) -> Evaluation:
+    if sim == "sitl":
+        from companion.eval.sitl import fly_sitl
+
+        res = fly_sitl(scenario, planner, seed=seed, preset=preset, overrides=overrides,
+                       max_time_s=harness.max_time_s if harness else None)
+        pl = make_planner(planner, preset, overrides)
+        return Evaluation(planner, res.scenario, sim, pl.params.as_dict(), res)
     if sim != "kinematic":
-        raise ValueError(f"--sim {sim!r}: only 'kinematic' is available in this build; the SITL "
-                         "harness (hil_bridge + service) is tracked in issue 4")
+        raise ValueError(f"--sim {sim!r} must be kinematic or sitl")
     sc = load_scenario(scenario, seed)
     pl = make_planner(planner, preset, overrides)
     result = fly(sc, pl, harness)

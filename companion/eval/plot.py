@@ -18,6 +18,7 @@ from matplotlib.patches import Circle, Patch, Rectangle
 
 from companion.eval.harness import FlightResult
 from companion.eval.scenario import Scenario
+from companion.eval.sitl import SitlResult
 from companion.eval.world import Shape, WorldObstacle
 from companion.state import FloatArray
 
@@ -30,7 +31,7 @@ def _patch(ob: WorldObstacle, centre: FloatArray, axes: tuple[int, int], **style
     return Rectangle((centre[a] - h[a], centre[b] - h[b]), 2 * h[a], 2 * h[b], **style)  # type: ignore[arg-type]
 
 
-def _draw(ax: Axes, scenario: Scenario, result: FlightResult, axes: tuple[int, int]) -> None:
+def _draw(ax: Axes, scenario: Scenario, result: FlightResult | SitlResult, axes: tuple[int, int]) -> None:
     a, b = axes
     k = result.closest_index if result.closest_index >= 0 else len(result.t_s) - 1
     for j, ob in enumerate(scenario.obstacles):
@@ -57,7 +58,7 @@ def _draw(ax: Axes, scenario: Scenario, result: FlightResult, axes: tuple[int, i
     ax.grid(True, alpha=0.3)
 
 
-def plot_flight(scenario: Scenario, result: FlightResult, planner: str, path: str | Path) -> Path:
+def plot_flight(scenario: Scenario, result: FlightResult | SitlResult, planner: str, path: str | Path) -> Path:
     """Write the flight's plot to `path` (PNG) and return it."""
     views = [(0, 1)] + ([(1, 2)] if scenario.dims == 3 else [])
     fig, axs = plt.subplots(1, len(views), figsize=(6 * len(views), 6), squeeze=False)

@@ -1,0 +1,191 @@
+"""The service's one config model: frozen dataclasses from one TOML file, CLI overrides on top.
+
+Every field is validated with a message that names it (deploy/companion.toml is the example).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from companion.mavlink.link import parse_url
+from companion.perception.tracker import TrackerConfig
+from companion.planning import planner_names
+from companion.planning.params import PARAM_NAMES
+
+
+class ConfigError(ValueError):
+    """A service config value is wrong; the message names the field."""
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkConfig:
+    url: str = "udpin:127.0.0.1:14540"
+    system_id: int = 1
+    component_id: int = 196              # MAV_COMP_ID_OBSTACLE_AVOIDANCE (191: ONBOARD_COMPUTER)
+    autopilot_system: int = 1
+    autopilot_component: int = 1
+    heartbeat_hz: float = 1.0
+    state_hz: float = 50.0
+    scan_hz: float = 20.0
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerConfig:
+    name: str = "apf-cc"
+    preset: str = ""
+    params: tuple[tuple[str, float], ...] = ()
+    setpoint_mode: str = "position"      # position | position+velocity | velocity
+
+
+@dataclass(frozen=True, slots=True)
+class EngageConfig:
+    auto: bool = False                   # SITL/bench: arm, take off, stream, switch mode ourselves
+    takeoff_alt_m: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeConfig:
+    state_timeout_s: float = 0.3
+    range_timeout_s: float = 0.5
+    range_speed_cap_mps: float = 0.0     # > 0: on stale range data cap speed instead of holding
+    link_timeout_s: float = 1.5
+
+
+@dataclass(frozen=True, slots=True)
+class LogConfig:
+    path: str = "out/flight.jsonl"
+    max_bytes: int = 50_000_000
+    backups: int = 3
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceConfig:
+    vehicle: str = "sim"
+    rate_hz: float = 50.0
+    lockstep: bool = False               # SITL: tick on each state message, stamp setpoints with its time
+    goal_m: tuple[float, float, float] | None = None
+    goal_tolerance_m: float = 0.1
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    engage: EngageConfig = field(default_factory=EngageConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    perception: TrackerConfig = field(default_factory=TrackerConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    def validate(self) -> ServiceConfig:
+        def need(ok: bool, name: str, value: object, why: str) -> None:
+            if not ok:
+                raise ConfigError(f"service config: {name}={value!r} {why}")
+
+        need(math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 240.0, "rate_hz", self.rate_hz,
+             "must be in [1, 240]")
+        need(bool(self.vehicle) and "/" not in self.vehicle, "vehicle", self.vehicle, "must be a name without '/'")
+        if self.goal_m is not None:
+            need(len(self.goal_m) == 3 and all(math.isfinite(v) for v in self.goal_m), "goal_m", self.goal_m,
+                 "must be 3 finite numbers (ENU, m)")
+        need(self.goal_tolerance_m > 0, "goal_tolerance_m", self.goal_tolerance_m, "must be > 0")
+        m = self.mavlink
+        try:
+            parse_url(m.url)
+        except ValueError as e:
+            raise ConfigError(f"service config: {e}") from None
+        for name in ("system_id", "autopilot_system"):
+            need(1 <= getattr(m, name) <= 255, f"mavlink.{name}", getattr(m, name), "must be 1-255")
+        for name in ("component_id", "autopilot_component"):
+            need(0 <= getattr(m, name) <= 255, f"mavlink.{name}", getattr(m, name), "must be 0-255")
+        for name in ("heartbeat_hz", "state_hz", "scan_hz"):
+            need(getattr(m, name) > 0, f"mavlink.{name}", getattr(m, name), "must be > 0")
+        p = self.planner
+        need(p.name in planner_names(), "planner.name", p.name, f"must be one of {planner_names()}")
+        need(p.setpoint_mode in ("position", "position+velocity", "velocity"), "planner.setpoint_mode",
+             p.setpoint_mode, "must be position, position+velocity or velocity")
+        for k, _ in p.params:
+            need(k in PARAM_NAMES, "planner.params", k, f"is not a parameter; known: {list(PARAM_NAMES)}")
+        need(0.2 <= self.engage.takeoff_alt_m <= 50, "engage.takeoff_alt_m", self.engage.takeoff_alt_m,
+             "must be in [0.2, 50]")
+        f = self.failsafe
+        for name in ("state_timeout_s", "range_timeout_s", "link_timeout_s"):
+            need(getattr(f, name) > 0, f"failsafe.{name}", getattr(f, name), "must be > 0")
+        need(f.range_speed_cap_mps >= 0, "failsafe.range_speed_cap_mps", f.range_speed_cap_mps, "must be >= 0")
+        need(self.log.max_bytes >= 10_000, "log.max_bytes", self.log.max_bytes, "must be >= 10000")
+        try:
+            self.perception.validate()
+        except ValueError as e:
+            raise ConfigError(f"service config: {e}") from None
+        return self
+
+
+def _section(raw: Any, cls: type, where: str, name: str) -> Any:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: [{name}] must be a table")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise ConfigError(f"{where}: unknown field(s) {unknown} in [{name}]; known: {sorted(known)}")
+    out: dict[str, Any] = {}
+    defaults = cls()
+    for k, v in raw.items():
+        d = getattr(defaults, k)
+        if k == "params" and isinstance(v, dict):
+            if not all(isinstance(x, int | float) for x in v.values()):
+                raise ConfigError(f"{where}: {name}.params values must be numbers")
+            v = tuple((pk, float(pv)) for pk, pv in v.items())
+        elif isinstance(d, bool):
+            if not isinstance(v, bool):
+                raise ConfigError(f"{where}: {name}.{k}={v!r} must be true or false")
+        elif isinstance(d, float):
+            if not isinstance(v, int | float) or isinstance(v, bool):
+                raise ConfigError(f"{where}: {name}.{k}={v!r} must be a number")
+            v = float(v)
+        elif isinstance(d, int):
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise ConfigError(f"{where}: {name}.{k}={v!r} must be an integer")
+        elif isinstance(d, str) and not isinstance(v, str):
+            raise ConfigError(f"{where}: {name}.{k}={v!r} must be a string")
+        out[k] = v
+    return replace(defaults, **out)
+
+
+def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceConfig:
+    """Config from TOML (or defaults) with CLI overrides (None values are ignored)."""
+    data: dict[str, Any] = {}
+    where = "defaults"
+    if path is not None:
+        where = str(path)
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    sections = {"mavlink": MavlinkConfig, "planner": PlannerConfig, "engage": EngageConfig,
+                "failsafe": FailsafeConfig, "perception": TrackerConfig, "log": LogConfig}
+    top = {f.name for f in fields(ServiceConfig)} - set(sections)
+    unknown = sorted(set(data) - top - set(sections))
+    if unknown:
+        raise ConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(top | set(sections))}")
+    kw: dict[str, Any] = {k: data[k] for k in top if k in data}
+    if "goal_m" in kw:
+        g = kw["goal_m"]
+        if not (isinstance(g, list) and len(g) == 3 and all(isinstance(v, int | float) for v in g)):
+            raise ConfigError(f"{where}: goal_m={g!r} must be [x, y, z] (ENU, m)")
+        kw["goal_m"] = (float(g[0]), float(g[1]), float(g[2]))
+    for name, cls in sections.items():
+        kw[name] = _section(data.get(name, {}), cls, where, name)
+    for k, v in overrides.items():
+        if v is None:
+            continue
+        if "." in k:
+            sec, sub = k.split(".", 1)
+            kw[sec] = replace(kw[sec], **{sub: v})
+        else:
+            kw[k] = v
+    try:
+        cfg = ServiceConfig(**kw)
+    except TypeError as e:
+        raise ConfigError(f"{where}: {e}") from None
+    return cfg.validate()

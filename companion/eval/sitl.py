@@ -1,0 +1,226 @@
+"""`companion evaluate --sim sitl`: hil_bridge (lockstep) and the service as separate processes over
+UDP loopback, flying a scenario; the metrics come from the bridge's ground truth.
+
+The service auto-engages (arms, takes off to the scenario's start altitude, streams, switches to
+OFFBOARD) and flies from the bridge's simulated rangefinders. The flight is timed from the moment
+OFFBOARD takes effect; obstacles move on the bridge's clock from its start.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.eval.metrics import Metrics, compute_metrics
+from companion.eval.scenario import Scenario, load_scenario
+from companion.state import FloatArray
+
+GT_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class SitlResult:
+    scenario: Scenario
+    t_s: FloatArray
+    pos_m: FloatArray
+    obstacle_pos_m: FloatArray
+    clearance_m: FloatArray
+    closest_index: int
+    metrics: Metrics
+    wall_s: float
+    sim_s: float
+    engaged_at_s: float | None
+    failsafes: dict[str, int]
+    planner_errors: int = 0
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def trajectory(self) -> list[list[float]]:
+        rows: list[list[float]] = np.column_stack([self.t_s, self.pos_m]).tolist()
+        return rows
+
+
+class _Tail:
+    """Reads complete new lines of a CSV that another process is still writing."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 0
+        self.header: list[str] | None = None
+        self.rest = ""
+
+    def read(self) -> list[list[str]]:
+        if not self.path.exists():
+            return []
+        with self.path.open() as f:
+            f.seek(self.offset)
+            chunk = f.read()
+            self.offset = f.tell()
+        text = self.rest + chunk
+        lines = text.split("\n")
+        self.rest = lines.pop()
+        rows = [ln.split(",") for ln in lines if ln]
+        if self.header is None and rows:
+            self.header = rows.pop(0)
+        return rows
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def _write_toml(path: Path, top: dict[str, Any], tables: dict[str, dict[str, Any]],
+                arrays: dict[str, list[dict[str, Any]]]) -> None:
+    """A small TOML writer for the generated configs: scalars, lists, tables, nested tables, arrays of tables."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in top.items() if v is not None]
+
+    def table(name: str, tab: dict[str, Any]) -> None:
+        lines.append(f"[{name}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in tab.items() if v is not None and not isinstance(v, dict))
+        for k, v in tab.items():
+            if isinstance(v, dict) and v:
+                table(f"{name}.{k}", v)
+
+    for name, tab in tables.items():
+        table(name, tab)
+    for name, items in arrays.items():
+        for it in items:
+            lines.append(f"[[{name}]]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in it.items()]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, preset: str | None = None,
+             overrides: dict[str, float] | None = None, max_time_s: float | None = None,
+             workdir: str | Path | None = None, wall_timeout_s: float = 900.0) -> SitlResult:
+    """Fly one scenario in SITL and measure it from the bridge's ground truth."""
+    scenario = load_scenario(scenario_name, seed)
+    work = Path(workdir or tempfile.mkdtemp(prefix="companion-sitl-"))
+    work.mkdir(parents=True, exist_ok=True)
+    bridge_port, client_port = _free_port(), _free_port()
+    gt = work / "ground_truth.csv"
+    flight = work / "flight.jsonl"
+    scen_ref = scenario_name if not Path(scenario_name).exists() else str(Path(scenario_name).resolve())
+    _write_toml(work / "bridge.toml", {"scenario": scen_ref, "seed": seed, "lockstep": True, "ground_truth": str(gt)},
+                {"params": {"MIS_TAKEOFF_ALT": scenario.start_m[2]}},
+                {"link": [{"name": "offboard", "local_port": bridge_port, "remote_port": client_port,
+                           "lockstep_client": True}]})
+    _write_toml(work / "service.toml", {"lockstep": True, "goal_m": list(scenario.goal_m),
+                                        "goal_tolerance_m": scenario.goal_tolerance_m},
+                {"mavlink": {"url": f"udpin:127.0.0.1:{client_port}"},
+                 "planner": {"name": planner, "preset": preset or "", "params": overrides or {}},
+                 "engage": {"auto": True, "takeoff_alt_m": scenario.start_m[2]},
+                 "log": {"path": str(flight)}}, {})
+    logs = [(work / "bridge.log").open("w"), (work / "service.log").open("w")]
+    procs = [subprocess.Popen([sys.executable, "-m", "hil_bridge", "--config", str(work / "bridge.toml")],
+                              stdout=logs[0], stderr=subprocess.STDOUT),
+             subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(work / "service.toml")],
+                              stdout=logs[1], stderr=subprocess.STDOUT)]
+    limit = max_time_s or scenario.max_time_s
+    tail = _Tail(gt)
+    rows: list[list[str]] = []
+    engaged_at: float | None = None
+    goal = scenario.goal
+    tol2 = scenario.goal_tolerance_m ** 2
+    wall0 = time.monotonic()
+    done = False
+    try:
+        while not done:
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError(f"a SITL process exited early; see {work}/bridge.log and {work}/service.log")
+            if time.monotonic() - wall0 > wall_timeout_s:
+                raise TimeoutError(f"SITL run took over {wall_timeout_s} s of wall time; see {work}")
+            new = tail.read()
+            if not new:
+                time.sleep(0.05)
+                continue
+            assert tail.header is not None
+            h = {name: i for i, name in enumerate(tail.header)}
+            for r in new:
+                rows.append(r)
+                t = float(r[h["t_s"]])
+                if engaged_at is None and r[h["mode"]] == "OFFBOARD":
+                    engaged_at = t
+                contact = r[h["contact"]].strip()
+                if contact and contact != "ground" and engaged_at is not None:
+                    done = True
+                if engaged_at is not None:
+                    here = np.array([float(r[h["x_m"]]), float(r[h["y_m"]]), float(r[h["z_m"]])])
+                    if float(((here - goal) ** 2).sum()) <= tol2 or t - engaged_at >= limit:
+                        done = True
+                if done:
+                    break
+    finally:
+        for p in procs:
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for f in logs:
+            f.close()
+    wall = time.monotonic() - wall0
+    assert tail.header is not None and engaged_at is not None
+    h = {name: i for i, name in enumerate(tail.header)}
+    data = np.array([[float(r[h[c]]) for c in GT_COLUMNS] for r in rows])
+    contacts = [r[h["contact"]].strip() for r in rows]
+    keep = data[:, 0] >= engaged_at
+    t_abs = data[keep, 0]
+    pos = data[keep, 1:4]
+    rotors = data[keep, 4:8]
+    collided = any(c and c != "ground" for c, k in zip(contacts, keep, strict=True) if k)
+    world = scenario.world()
+    centres = np.stack([world.centres(float(t)) for t in t_abs]) if len(world) else np.zeros((len(t_abs), 0, 3))
+    clear = world.surface_distance(pos, centres).min(axis=1) if len(world) else np.full(len(t_abs), np.inf)
+    reached = bool(float(((pos[-1] - goal) ** 2).sum()) <= tol2) and not collided
+    compute = _service_compute_us(flight)
+    metrics = compute_metrics(t_abs - engaged_at, pos, clear, reached=reached, collided=collided,
+                              compute_us=compute, rotor_speed=rotors)
+    failsafes = _service_failsafes(work / "service.log")
+    return SitlResult(scenario, t_abs - engaged_at, pos, centres, clear, int(np.argmin(clear)) if len(world) else -1,
+                      metrics, wall, float(data[-1, 0]), engaged_at, failsafes)
+
+
+def _service_compute_us(flight: Path) -> FloatArray:
+    if not flight.exists():
+        return np.zeros(0)
+    vals = [json.loads(line)["compute_us"] for line in flight.read_text().splitlines() if line]
+    return np.asarray(vals, dtype=np.float64)
+
+
+def _service_failsafes(log: Path) -> dict[str, int]:
+    out: dict[str, int] = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            if "failsafe " in line:
+                key = line.split("failsafe ", 1)[1].split()[0]
+                out[key] = out.get(key, 0) + 1
+    return out

@@ -1,0 +1,74 @@
+"""Flight log: every tick's planner inputs and outputs as one JSON line, flushed, rotated by size.
+
+JSON floats round-trip exactly, so `companion replay LOG` can rerun the planner over the logged
+inputs and compare its setpoints to the bit.
+"""
+
+from __future__ import annotations
+
+import json
+import logging.handlers
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.planning import make_planner
+from companion.state import Obstacles, Setpoint, VehicleState
+
+
+class FlightLog:
+    def __init__(self, path: str | Path, max_bytes: int, backups: int) -> None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self._h = logging.handlers.RotatingFileHandler(path, maxBytes=max_bytes, backupCount=backups, delay=False)
+        self._h.setFormatter(logging.Formatter("%(message)s"))
+
+    def write(self, record: dict[str, Any]) -> None:
+        rec = logging.LogRecord("flight", logging.INFO, "", 0, json.dumps(record, allow_nan=True), None, None)
+        self._h.emit(rec)           # the stream handler flushes after every record
+        self._h.flush()
+
+    def close(self) -> None:
+        self._h.close()
+
+
+def tick_record(t_s: float, planner: dict[str, Any], state: VehicleState, obstacles: Obstacles,
+                goal: np.ndarray, prev: Setpoint | None, sp: Setpoint | None, reason: str,
+                compute_us: float) -> dict[str, Any]:
+    return {
+        "t_s": t_s, "planner": planner, "reason": reason, "compute_us": compute_us,
+        "state": {"pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(), "yaw_rad": state.yaw_rad},
+        "obstacles": {"pos_m": obstacles.pos_m.tolist(), "vel_mps": obstacles.vel_mps.tolist(),
+                      "radius_m": obstacles.radius_m.tolist(), "half_height_m": obstacles.half_height_m.tolist()},
+        "goal_m": goal.tolist(),
+        "prev": None if prev is None else {"dir": prev.dir.tolist(), "arrived": prev.arrived},
+        "setpoint": None if sp is None else {"pos_m": sp.pos_m.tolist(), "vel_mps": sp.vel_mps.tolist(),
+                                             "dir": sp.dir.tolist(), "index": sp.index, "arrived": sp.arrived},
+    }
+
+
+def replay(path: str | Path) -> tuple[int, int]:
+    """Rerun the planner over a flight log; returns (ticks replayed, ticks whose setpoint differs)."""
+    n = bad = 0
+    planners: dict[str, Any] = {}
+    for line in Path(path).read_text().splitlines():
+        rec = json.loads(line)
+        if rec.get("setpoint") is None or rec.get("reason") != "ok":
+            continue
+        spec = rec["planner"]
+        key = json.dumps(spec, sort_keys=True)
+        if key not in planners:
+            planners[key] = make_planner(spec["name"], spec.get("preset") or None, spec.get("params") or None)
+        st = rec["state"]
+        ob = rec["obstacles"]
+        prev = None if rec["prev"] is None else Setpoint(np.zeros(3), np.zeros(3), np.array(rec["prev"]["dir"]),
+                                                         arrived=rec["prev"]["arrived"])
+        obstacles = Obstacles(np.array(ob["pos_m"]).reshape(-1, 3), np.array(ob["vel_mps"]).reshape(-1, 3),
+                              np.array(ob["radius_m"]), np.array(ob["half_height_m"]))
+        sp = planners[key].plan(VehicleState(np.array(st["pos_m"]), np.array(st["vel_mps"]), st["yaw_rad"]),
+                                obstacles, np.array(rec["goal_m"]), prev)
+        n += 1
+        want = rec["setpoint"]
+        if sp.pos_m.tolist() != want["pos_m"] or sp.vel_mps.tolist() != want["vel_mps"] or sp.index != want["index"]:
+            bad += 1
+    return n, bad

@@ -1,0 +1,1 @@
+"""Rangefinder messages -> world-frame points -> obstacles with radii -> tracks with velocities."""

@@ -1,0 +1,106 @@
+"""Points -> obstacles (clusters with radii) -> tracks with velocity estimates and a short memory.
+
+Clustering: points taken in scan order are split where successive points are more than `gap_m`
+apart, and long clusters (walls) are cut into pieces no wider than `max_width_m`, so each obstacle
+is a compact circle as the collision cone assumes. Tracking: each new obstacle is matched to the
+nearest live track within a gate; a matched track's velocity is low-pass filtered from its
+displacement; tracks not seen for `memory_s` are dropped (until then the planner still avoids them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.state import FloatArray, Obstacles
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerConfig:
+    gap_m: float = 0.3
+    max_width_m: float = 0.8
+    min_radius_m: float = 0.05
+    gate_m: float = 0.6
+    velocity_alpha: float = 0.3
+    memory_s: float = 1.0
+    half_height_m: float = 1.5        # a horizontal scan says nothing of height: assume it spans the flight level
+    ground_clear_m: float = 0.15      # points this close to the ground are the ground
+
+    def validate(self) -> TrackerConfig:
+        for name in ("gap_m", "max_width_m", "min_radius_m", "gate_m", "memory_s", "half_height_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"perception.{name}={v!r} must be > 0")
+        if not 0 < self.velocity_alpha <= 1:
+            raise ValueError(f"perception.velocity_alpha={self.velocity_alpha!r} must be in (0, 1]")
+        return self
+
+
+def cluster(points: FloatArray, cfg: TrackerConfig) -> tuple[FloatArray, FloatArray]:
+    """Centres (M, 3) and radii (M,) of the obstacles in one ordered scan of points (K, 3)."""
+    if len(points) == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    step = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    breaks = np.flatnonzero(step > cfg.gap_m) + 1
+    centres, radii = [], []
+    for group in np.split(points, breaks):
+        width = float(np.linalg.norm(group[-1] - group[0])) if len(group) > 1 else 0.0
+        pieces = max(1, int(np.ceil(width / cfg.max_width_m)))
+        for part in np.array_split(group, pieces):
+            if len(part) == 0:
+                continue
+            lo, hi = part.min(axis=0), part.max(axis=0)
+            c = 0.5 * (lo + hi)
+            centres.append(c)
+            radii.append(max(float(np.linalg.norm(part - c, axis=1).max()), cfg.min_radius_m))
+    return np.array(centres), np.array(radii)
+
+
+@dataclass
+class Tracker:
+    cfg: TrackerConfig = field(default_factory=TrackerConfig)
+    pos: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    radius: FloatArray = field(default_factory=lambda: np.zeros(0))
+    seen_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    def update(self, centres: FloatArray, radii: FloatArray, t_s: float) -> None:
+        """Fold one scan's obstacles into the tracks (greedy nearest-neighbour within the gate)."""
+        cfg = self.cfg
+        n_old = len(self.pos)
+        matched = np.zeros(n_old, dtype=bool)
+        new_pos, new_vel, new_rad, new_seen = [], [], [], []
+        if n_old and len(centres):
+            pred = self.pos + self.vel * (t_s - self.seen_s)[:, None]
+            dist = np.linalg.norm(centres[:, None, :2] - pred[None, :, :2], axis=2)
+            for i in np.argsort(dist.min(axis=1)):
+                j = int(np.argmin(np.where(matched, np.inf, dist[i])))
+                if not matched[j] and dist[i, j] <= cfg.gate_m + radii[i]:
+                    matched[j] = True
+                    dt = t_s - self.seen_s[j]
+                    if dt > 1e-6:
+                        v = (centres[i] - self.pos[j]) / dt
+                        self.vel[j] = (1 - cfg.velocity_alpha) * self.vel[j] + cfg.velocity_alpha * v
+                    self.pos[j], self.radius[j], self.seen_s[j] = centres[i], radii[i], t_s
+                else:
+                    new_pos.append(centres[i])
+                    new_vel.append(np.zeros(3))
+                    new_rad.append(radii[i])
+                    new_seen.append(t_s)
+        else:
+            new_pos, new_rad = list(centres), list(radii)
+            new_vel, new_seen = [np.zeros(3)] * len(centres), [t_s] * len(centres)
+        keep = (t_s - self.seen_s) <= cfg.memory_s
+        self.pos = np.vstack([self.pos[keep], np.reshape(new_pos, (-1, 3))])
+        self.vel = np.vstack([self.vel[keep], np.reshape(new_vel, (-1, 3))])
+        self.radius = np.concatenate([self.radius[keep], np.asarray(new_rad, dtype=np.float64)])
+        self.seen_s = np.concatenate([self.seen_s[keep], np.asarray(new_seen, dtype=np.float64)])
+
+    def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
+        """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
+        keep = (t_s - self.seen_s) <= self.cfg.memory_s
+        pos = self.pos[keep] + self.vel[keep] * (t_s - self.seen_s[keep])[:, None]
+        pos[:, 2] = flight_z_m
+        n = len(pos)
+        return Obstacles(pos, self.vel[keep].copy(), self.radius[keep].copy(), np.full(n, self.cfg.half_height_m))

@@ -1,0 +1,350 @@
+"""The companion service: snapshot -> perceive -> plan -> send, every tick, with failsafes.
+
+`Service.create` opens the link (no I/O in __init__); `run` keeps heartbeat, tick and engagement
+tasks in one TaskGroup and shuts down cleanly on cancellation. The tick runs on a timer at
+`rate_hz`, or in lockstep (SITL) on every state message, stamping setpoints with that state's
+time_boot_ms so the bridge stays deterministic. Each failsafe has a reason, a STATUSTEXT (on
+change) and a log line.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion import frames
+from companion.config import ServiceConfig
+from companion.flightlog import FlightLog, tick_record
+from companion.mavlink.link import Link, MavlinkLink
+from companion.perception.tracker import Tracker
+from companion.planning import PlannerInputError, make_planner
+from companion.state import Setpoint
+from companion.vehicle_view import VehicleView
+
+log = logging.getLogger("companion")
+
+
+class Reason(Enum):
+    OK = "ok"
+    NO_GOAL = "no_goal"
+    NOT_ENGAGED = "not_engaged"
+    STATE_STALE = "state_stale"
+    RANGE_STALE = "range_stale"
+    PLANNER_ERROR = "planner_error"
+    NON_FINITE = "non_finite_output"
+    LINK_LOST = "link_lost"
+    ARRIVED = "arrived"
+
+
+class Phase(Enum):
+    """Auto-engagement (SITL, bench): what the service itself does to get into offboard."""
+
+    WAIT = "wait"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    CLIMB = "climb"
+    STREAM = "stream"
+    SWITCH = "switch"
+    ENGAGED = "engaged"
+    RELEASED = "released"        # the pilot took another mode: we stop commanding
+
+
+@dataclass
+class Stats:
+    ticks: int = 0
+    sent: int = 0
+    failsafes: dict[str, int] = field(default_factory=dict)
+    compute_us: list[float] = field(default_factory=list)
+
+
+class Service:
+    def __init__(self, cfg: ServiceConfig, link: Link) -> None:
+        self.cfg = cfg
+        self.link = link
+        self._t0 = time.monotonic()
+        self.view = VehicleView(cfg.mavlink.autopilot_system, cfg.mavlink.autopilot_component,
+                                Tracker(cfg.perception), self.now)
+        p = cfg.planner
+        self.planner_spec = {"name": p.name, "preset": p.preset, "params": dict(p.params)}
+        self.planner = make_planner(p.name, p.preset or None, dict(p.params) or None)
+        self.goal = None if cfg.goal_m is None else np.array(cfg.goal_m)
+        self.prev: Setpoint | None = None
+        self.reason = Reason.NOT_ENGAGED
+        self.phase = Phase.WAIT
+        self.phase_t = 0.0
+        self.stream_t: float | None = None
+        self.hold_m: np.ndarray | None = None
+        self.arrived_said = False
+        self.stats = Stats()
+        self.flightlog = FlightLog(cfg.log.path, cfg.log.max_bytes, cfg.log.backups)
+        self._tick_event = asyncio.Event()
+        self._last_cmd_t = -math.inf
+
+    @classmethod
+    async def create(cls, cfg: ServiceConfig, link: Link | None = None) -> Service:
+        cfg.validate()
+        if link is None:
+            m = cfg.mavlink
+            link = await asyncio.to_thread(MavlinkLink, m.url, m.system_id, m.component_id)
+        svc = cls(cfg, link)
+        if cfg.lockstep:
+            svc.view.on_state = svc._tick_event.set
+        link.start(svc.view.handle)
+        return svc
+
+    def now(self) -> float:
+        """Seconds on the service's clock: the vehicle's time_boot_ms in lockstep, else monotonic."""
+        if self.cfg.lockstep:
+            return self.view.state_ms / 1000.0
+        return time.monotonic() - self._t0
+
+    # ---- sending --------------------------------------------------------------------------------
+    def _command(self, cmd: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        m = self.cfg.mavlink
+        self.link.send(self.link.mav.command_long_encode(m.autopilot_system, m.autopilot_component, cmd, 0, *p))
+
+    def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
+        self.link.send(self.link.mav.statustext_encode(severity, text.encode()[:50]))
+
+    def send_setpoint(self, pos_m: np.ndarray, vel_mps: np.ndarray, mode: str) -> None:
+        d = self.view.dialect
+        if d is None:
+            return
+        mask = {"position": d.mask_pos, "velocity": d.mask_vel, "position+velocity": d.mask_posvel}[mode]
+        p = frames.enu_to_ned(pos_m - np.zeros(3)).tolist()
+        v = frames.enu_to_ned(vel_mps).tolist()
+        m = self.cfg.mavlink
+        msg = self.link.mav.set_position_target_local_ned_encode(
+            self.view.state_ms, m.autopilot_system, m.autopilot_component, M.MAV_FRAME_LOCAL_NED, mask,
+            *p, *v, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.link.send(msg)
+        self.stats.sent += 1
+
+    # ---- the tick ---------------------------------------------------------------------------------
+    def tick(self) -> None:
+        t = self.now()
+        v = self.view
+        self.stats.ticks += 1
+        if v.dialect is None:
+            return
+        if t - v.heartbeat_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
+            self._set_reason(Reason.LINK_LOST, t)   # the autopilot's own offboard-loss failsafe takes over
+            return
+        if self.cfg.engage.auto:
+            self._engage(t)
+        commanding = v.offboard and self.phase is not Phase.RELEASED
+        streaming = self.cfg.engage.auto and self.phase in (Phase.STREAM, Phase.SWITCH)
+        if not (commanding or streaming or self.cfg.lockstep):
+            self._set_reason(Reason.NOT_ENGAGED, t)
+            return
+        pos, vel, reason = self._decide(t, commanding)
+        self._set_reason(reason, t)
+        if commanding or streaming or self.cfg.lockstep:
+            mode = self.cfg.planner.setpoint_mode if reason is Reason.OK else "position"
+            self.send_setpoint(pos, vel, mode)
+
+    def _decide(self, t: float, commanding: bool) -> tuple[np.ndarray, np.ndarray, Reason]:
+        v = self.view
+        f = self.cfg.failsafe
+        hold = self.hold_m if self.hold_m is not None else v.pos_m.copy()
+        if not commanding:
+            self.hold_m = v.pos_m.copy()
+            return self.hold_m, np.zeros(3), Reason.NOT_ENGAGED
+        if t - v.state_t > f.state_timeout_s:
+            self.hold_m = hold
+            return hold, np.zeros(3), Reason.STATE_STALE
+        if self.goal is None:
+            return hold, np.zeros(3), Reason.NO_GOAL
+        range_stale = t - v.range_t > f.range_timeout_s
+        if range_stale and f.range_speed_cap_mps <= 0:
+            self.hold_m = hold
+            return hold, np.zeros(3), Reason.RANGE_STALE
+        state = v.state()
+        obstacles = v.tracker.obstacles(t, float(v.pos_m[2]))
+        c0 = time.perf_counter_ns()
+        try:
+            sp = self.planner.plan(state, obstacles, self.goal, self.prev)
+        except PlannerInputError:
+            self.hold_m = hold
+            return hold, np.zeros(3), Reason.PLANNER_ERROR
+        us = (time.perf_counter_ns() - c0) / 1000.0
+        self.stats.compute_us.append(us)
+        del self.stats.compute_us[:-100_000]
+        if not (np.all(np.isfinite(sp.pos_m)) and np.all(np.isfinite(sp.vel_mps))):
+            self.hold_m = hold
+            return hold, np.zeros(3), Reason.NON_FINITE
+        self.flightlog.write(tick_record(t, self.planner_spec, state, obstacles, self.goal, self.prev, sp, "ok", us))
+        self.prev = sp
+        self.hold_m = None
+        vel = sp.vel_mps
+        if range_stale:          # configured to cap speed rather than hold
+            speed = float(np.linalg.norm(vel))
+            if speed > f.range_speed_cap_mps:
+                vel = vel * (f.range_speed_cap_mps / speed)
+            return sp.pos_m, vel, Reason.RANGE_STALE
+        if sp.arrived and float(np.linalg.norm(v.pos_m - self.goal)) <= self.cfg.goal_tolerance_m:
+            if not self.arrived_said:
+                self.arrived_said = True
+                self.statustext("companion: arrived at goal")
+                log.info("arrived at goal %s", self.goal.tolist())
+            return sp.pos_m, np.zeros(3), Reason.ARRIVED
+        return sp.pos_m, vel, Reason.OK
+
+    def _set_reason(self, reason: Reason, t: float) -> None:
+        if reason is self.reason:
+            return
+        failsafe = reason in (Reason.STATE_STALE, Reason.RANGE_STALE, Reason.PLANNER_ERROR, Reason.NON_FINITE,
+                              Reason.LINK_LOST)
+        if failsafe:
+            self.stats.failsafes[reason.value] = self.stats.failsafes.get(reason.value, 0) + 1
+            self.statustext(f"companion failsafe: {reason.value}", M.MAV_SEVERITY_WARNING)
+            log.warning("failsafe %s at t=%.3f", reason.value, t)
+        elif self.reason is not Reason.NOT_ENGAGED or reason is not Reason.NOT_ENGAGED:
+            log.info("state %s -> %s at t=%.3f", self.reason.value, reason.value, t)
+        self.reason = reason
+
+    # ---- engagement --------------------------------------------------------------------------------
+    def _engage(self, t: float) -> None:
+        v = self.view
+        due = t - self._last_cmd_t >= 1.0
+        step = _PHASES[self.phase]
+        nxt = step(self, t, due)
+        if nxt is not self.phase:
+            log.info("engage %s -> %s at t=%.2f", self.phase.value, nxt.value, t)
+            self.phase, self.phase_t = nxt, t
+        if self.phase is Phase.ENGAGED and not v.offboard:
+            self.phase = Phase.RELEASED
+            self.statustext("companion: pilot took control, standing by")
+
+    def _cmd_once(self, t: float, cmd: int, *params: float) -> None:
+        self._command(cmd, *params)
+        self._last_cmd_t = t
+
+    # ---- tasks -------------------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event | None = None) -> None:
+        stop = stop or asyncio.Event()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._heartbeats(stop))
+                tg.create_task(self._ticks(stop))
+                tg.create_task(self._request_streams(stop))
+                await stop.wait()
+                raise _Stop
+        except* _Stop:
+            pass
+        finally:
+            self.close()
+
+    async def _heartbeats(self, stop: asyncio.Event) -> None:
+        period = 1.0 / self.cfg.mavlink.heartbeat_hz
+        while not stop.is_set():
+            self.link.send(self.link.mav.heartbeat_encode(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0,
+                                                          0, M.MAV_STATE_ACTIVE))
+            await asyncio.sleep(period)
+
+    async def _request_streams(self, stop: asyncio.Event) -> None:
+        """Ask for our streams with SET_MESSAGE_INTERVAL once the autopilot is heard (and again later)."""
+        m = self.cfg.mavlink
+        wanted = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: m.state_hz, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: m.state_hz,
+                  M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: m.scan_hz, M.MAVLINK_MSG_ID_DISTANCE_SENSOR: m.scan_hz,
+                  M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0}
+        for _ in range(3):
+            while self.view.dialect is None and not stop.is_set():
+                await asyncio.sleep(0.1)
+            for mid, hz in wanted.items():
+                self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
+            await asyncio.sleep(5.0)
+
+    async def _ticks(self, stop: asyncio.Event) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while not stop.is_set():
+            if self.cfg.lockstep:
+                await self._tick_event.wait()
+                self._tick_event.clear()
+            else:
+                next_t += period
+                await asyncio.sleep(max(0.0, next_t - loop.time()))
+            self.tick()
+
+    def close(self) -> None:
+        self.link.close()
+        self.flightlog.close()
+
+
+class _Stop(Exception):
+    pass
+
+
+def _phase_wait(s: Service, t: float, due: bool) -> Phase:
+    v = s.view
+    if v.offboard:
+        return Phase.ENGAGED
+    if math.isfinite(v.state_t) and v.dialect is not None:
+        return Phase.ARM if not v.armed else Phase.STREAM if v.pos_m[2] > s.cfg.engage.takeoff_alt_m - 0.15 \
+            else Phase.TAKEOFF
+    return Phase.WAIT
+
+
+def _phase_arm(s: Service, t: float, due: bool) -> Phase:
+    if s.view.armed:
+        return Phase.TAKEOFF
+    if due:
+        s.link.send(s.link.mav.param_set_encode(s.cfg.mavlink.autopilot_system, s.cfg.mavlink.autopilot_component,
+                                                b"MIS_TAKEOFF_ALT", s.cfg.engage.takeoff_alt_m,
+                                                M.MAV_PARAM_TYPE_REAL32))
+        s._cmd_once(t, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    return Phase.ARM
+
+
+def _phase_takeoff(s: Service, t: float, due: bool) -> Phase:
+    if due:
+        s._cmd_once(t, M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
+    return Phase.CLIMB if s.view.acks.get(M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED else Phase.TAKEOFF
+
+
+def _phase_climb(s: Service, t: float, due: bool) -> Phase:
+    v = s.view
+    if not v.armed:
+        return Phase.ARM
+    return Phase.STREAM if abs(v.pos_m[2] - s.cfg.engage.takeoff_alt_m) < 0.1 else Phase.CLIMB
+
+
+def _phase_stream(s: Service, t: float, due: bool) -> Phase:
+    d = s.view.dialect
+    need = d.min_stream_s if d is not None else 1.2
+    return Phase.SWITCH if t - s.phase_t >= need else Phase.STREAM
+
+
+def _phase_switch(s: Service, t: float, due: bool) -> Phase:
+    v = s.view
+    if v.offboard:
+        return Phase.ENGAGED
+    if due and v.dialect is not None:
+        if v.dialect.name == "px4":
+            s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
+        else:
+            s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, v.dialect.offboard_mode)
+    return Phase.SWITCH
+
+
+def _phase_engaged(s: Service, t: float, due: bool) -> Phase:
+    return Phase.ENGAGED
+
+
+def _phase_released(s: Service, t: float, due: bool) -> Phase:
+    return Phase.RELEASED
+
+
+_PHASES = {Phase.WAIT: _phase_wait, Phase.ARM: _phase_arm, Phase.TAKEOFF: _phase_takeoff, Phase.CLIMB: _phase_climb,
+           Phase.STREAM: _phase_stream, Phase.SWITCH: _phase_switch, Phase.ENGAGED: _phase_engaged,
+           Phase.RELEASED: _phase_released}

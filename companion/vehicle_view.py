@@ -1,0 +1,185 @@
+"""What the service knows of the vehicle: the latest state messages, each with its receive time,
+converted once to ENU at this boundary; rangefinder messages folded into the obstacle tracker.
+
+Message handling is a table by type. Values that are non-finite or out of range are dropped and
+counted per message type (`dropped`), never passed on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion import frames
+from companion.mavlink.dialect import Dialect, dialect_for
+from companion.perception.points import distance_sensor_point, obstacle_3d_point, obstacle_distance_points
+from companion.perception.tracker import Tracker, cluster
+from companion.state import FloatArray, VehicleState
+
+
+@dataclass
+class VehicleView:
+    autopilot_system: int
+    autopilot_component: int
+    tracker: Tracker
+    clock: Callable[[], float]
+    dialect: Dialect | None = None
+    custom_mode: int = -1
+    armed: bool = False
+    landed_state: int = 0
+    heartbeat_t: float = -math.inf
+    pos_m: FloatArray = field(default_factory=lambda: np.zeros(3))
+    vel_mps: FloatArray = field(default_factory=lambda: np.zeros(3))
+    quat: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    yaw_rad: float = 0.0
+    state_t: float = -math.inf
+    state_ms: int = 0
+    range_t: float = -math.inf
+    height_agl_m: float | None = None
+    received: Counter[str] = field(default_factory=Counter)
+    dropped: Counter[str] = field(default_factory=Counter)
+    ignored_source: int = 0
+    texts: list[str] = field(default_factory=list)
+    acks: dict[int, int] = field(default_factory=dict)
+    on_state: Callable[[], None] | None = None
+
+    def handle(self, msg: Any) -> None:
+        if msg.get_srcSystem() != self.autopilot_system or msg.get_srcComponent() != self.autopilot_component:
+            self.ignored_source += 1
+            return
+        mtype = msg.get_type()
+        fn = _HANDLERS.get(mtype)
+        if fn is None:
+            return
+        self.received[mtype] += 1
+        try:
+            ok = fn(self, msg)
+        except (ValueError, TypeError, OverflowError):
+            ok = False
+        if not ok:
+            self.dropped[mtype] += 1
+
+    def state(self) -> VehicleState:
+        return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t)
+
+    @property
+    def offboard(self) -> bool:
+        return self.dialect is not None and self.custom_mode == self.dialect.offboard_mode
+
+
+def _finite(*xs: float) -> bool:
+    return all(math.isfinite(x) for x in xs)
+
+
+def _heartbeat(v: VehicleView, m: Any) -> bool:
+    d = dialect_for(m.autopilot)
+    if d is None:
+        return False
+    v.dialect = d
+    v.custom_mode = int(m.custom_mode)
+    v.armed = bool(m.base_mode & 128)
+    v.heartbeat_t = v.clock()
+    return True
+
+
+def _local_position(v: VehicleView, m: Any) -> bool:
+    if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz) or max(abs(m.x), abs(m.y), abs(m.z)) > 1e5:
+        return False
+    v.pos_m = frames.ned_to_enu(np.array([m.x, m.y, m.z]))
+    v.vel_mps = frames.ned_to_enu(np.array([m.vx, m.vy, m.vz]))
+    v.state_ms = int(m.time_boot_ms)
+    v.state_t = v.clock()
+    if v.on_state is not None:
+        v.on_state()
+    return True
+
+
+def _attitude_q(v: VehicleView, m: Any) -> bool:
+    q = np.array([m.q1, m.q2, m.q3, m.q4])
+    n = float(np.linalg.norm(q))
+    if not np.all(np.isfinite(q)) or abs(n - 1.0) > 0.1:
+        return False
+    v.quat = frames.quat_ned_frd_to_enu_flu(q / n)
+    v.yaw_rad = frames.quat_to_euler(v.quat)[2]
+    return True
+
+
+def _attitude(v: VehicleView, m: Any) -> bool:
+    if not _finite(m.roll, m.pitch, m.yaw):
+        return False
+    if v.received["ATTITUDE_QUATERNION"] == 0:       # the quaternion wins when both stream
+        v.quat = frames.quat_ned_frd_to_enu_flu(frames.euler_to_quat(m.roll, m.pitch, m.yaw))
+        v.yaw_rad = frames.yaw_ned_to_enu(m.yaw)
+    return True
+
+
+def _extended(v: VehicleView, m: Any) -> bool:
+    v.landed_state = int(m.landed_state)
+    return True
+
+
+def _obstacle_distance(v: VehicleView, m: Any) -> bool:
+    if not math.isfinite(v.state_t):
+        return False
+    pts = obstacle_distance_points(m, v.pos_m, v.yaw_rad)
+    pts = pts[pts[:, 2] > v.tracker.cfg.ground_clear_m] if len(pts) else pts
+    centres, radii = cluster(pts, v.tracker.cfg)
+    t = v.clock()
+    v.tracker.update(centres, radii, t)
+    v.range_t = t
+    return True
+
+
+def _distance_sensor(v: VehicleView, m: Any) -> bool:
+    if not math.isfinite(v.state_t):
+        return False
+    p = distance_sensor_point(m, v.pos_m, v.quat)
+    t = v.clock()
+    v.range_t = t
+    if p is None:
+        return m.current_distance in (0, 65535) or m.current_distance > m.max_distance
+    if m.orientation == 25:               # PITCH_270: height above ground, not an obstacle
+        v.height_agl_m = m.current_distance / 100.0
+        return True
+    if p[2] > v.tracker.cfg.ground_clear_m:
+        c, r = cluster(p[None, :], v.tracker.cfg)
+        v.tracker.update(c, r, t)
+    return True
+
+
+def _obstacle_3d(v: VehicleView, m: Any) -> bool:
+    if not math.isfinite(v.state_t):
+        return False
+    p = obstacle_3d_point(m, v.pos_m, v.quat)
+    if p is None:
+        return False
+    if p[2] > v.tracker.cfg.ground_clear_m:
+        c, r = cluster(p[None, :], v.tracker.cfg)
+        v.tracker.update(c, r, v.clock())
+    v.range_t = v.clock()
+    return True
+
+
+def _statustext(v: VehicleView, m: Any) -> bool:
+    text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+    v.texts.append(text.rstrip("\x00"))
+    del v.texts[:-50]
+    return True
+
+
+def _ack(v: VehicleView, m: Any) -> bool:
+    v.acks[int(m.command)] = int(m.result)
+    return True
+
+
+_HANDLERS: dict[str, Callable[[VehicleView, Any], bool]] = {
+    "HEARTBEAT": _heartbeat, "LOCAL_POSITION_NED": _local_position, "ATTITUDE_QUATERNION": _attitude_q,
+    "ATTITUDE": _attitude, "EXTENDED_SYS_STATE": _extended, "OBSTACLE_DISTANCE": _obstacle_distance,
+    "DISTANCE_SENSOR": _distance_sensor, "OBSTACLE_DISTANCE_3D": _obstacle_3d, "STATUSTEXT": _statustext,
+    "COMMAND_ACK": _ack,
+}
