@@ -43,7 +43,8 @@ class Bridge:
             why = params.set(name, value)
             if why:
                 raise ConfigError(f"bridge config: params.{why}")
-        physics = Physics(scenario, af, cfg.physics_hz, cfg.gui, spawn_on_ground=cfg.spawn == "ground")
+        physics = Physics(scenario, af, cfg.physics_hz, cfg.gui, spawn_on_ground=cfg.spawn == "ground",
+                          motion_from_start=cfg.motion_start == "start")
         autopilot = Autopilot(af, params, physics)
         sensors = Sensors(cfg.sensors, physics, af.collision_radius_m)
         dt = 1.0 / cfg.physics_hz
@@ -75,6 +76,8 @@ class Bridge:
         self.face.apply_due(st.t_s)
         contacts = self.physics.contacts()
         motors = self.autopilot.update(st, contacts)
+        if self.autopilot.mode.name == "OFFBOARD":
+            self.physics.start_motion()
         contact = ";".join(c.obstacle for c in contacts)
         if self.log is not None:
             self.log.write(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value, self.autopilot.armed,

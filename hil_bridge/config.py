@@ -32,6 +32,7 @@ class BridgeConfig:
     speed: float = 1.0
     gui: bool = False
     spawn: str = "ground"            # ground: below the scenario start; start: hovering at it
+    motion_start: str = "start"      # when scripted obstacles start moving: "start" or "offboard" (first entry)
     ground_truth: str | None = "out/ground_truth.csv"
     duration_s: float | None = None
     home_lat_deg: float = 47.397742
@@ -52,6 +53,8 @@ class BridgeConfig:
             raise bad("speed", "must be > 0")
         if self.spawn not in ("ground", "start"):
             raise bad("spawn", "must be 'ground' or 'start'")
+        if self.motion_start not in ("start", "offboard"):
+            raise bad("motion_start", "must be 'start' or 'offboard'")
         if self.duration_s is not None and not self.duration_s > 0:
             raise bad("duration_s", "must be > 0")
         if not -90 <= self.home_lat_deg <= 90:

@@ -80,10 +80,11 @@ class Physics:
     """The PyBullet simulation; one instance per bridge. Not thread-safe (PyBullet is not)."""
 
     def __init__(self, scenario: Scenario, airframe: Airframe, physics_hz: float = 240.0,
-                 gui: bool = False, spawn_on_ground: bool = True) -> None:
+                 gui: bool = False, spawn_on_ground: bool = True, motion_from_start: bool = True) -> None:
         self.af = airframe
         self.dt = 1.0 / physics_hz
         self.t_s = 0.0
+        self.motion_t0_s: float | None = 0.0 if motion_from_start else None
         self.cid = pb.connect(pb.GUI if gui else pb.DIRECT)
         c = _Client(self.cid)
         self.client = c
@@ -173,8 +174,8 @@ class Physics:
         pb.applyExternalForce(self.vehicle, -1, force, st.pos_m.tolist(), pb.WORLD_FRAME, physicsClientId=cid)
         pb.applyExternalTorque(self.vehicle, -1, torque, pb.WORLD_FRAME, physicsClientId=cid)
         self.t_s += self.dt
-        if self.moving:
-            centres = self.world.centres(self.t_s)
+        if self.moving and self.motion_t0_s is not None:
+            centres = self.world.centres(self.t_s - self.motion_t0_s)
             for body, i in self.moving:
                 pb.resetBasePositionAndOrientation(body, centres[i].tolist(), [0.0, 0.0, 0.0, 1.0],
                                                    physicsClientId=cid)
@@ -218,8 +219,13 @@ class Physics:
         out: FloatArray = np.concatenate(parts) if parts else np.ones(0)
         return out
 
+    def start_motion(self) -> None:
+        """Start the scenario's obstacle clock now (scripted paths run from here)."""
+        if self.motion_t0_s is None:
+            self.motion_t0_s = self.t_s
+
     def obstacle_centres(self) -> FloatArray:
-        return self.world.centres(self.t_s)
+        return self.world.centres(0.0 if self.motion_t0_s is None else self.t_s - self.motion_t0_s)
 
     def close(self) -> None:
         with contextlib.suppress(pb.error):

@@ -3,7 +3,8 @@ UDP loopback, flying a scenario; the metrics come from the bridge's ground truth
 
 The service auto-engages (arms, takes off to the scenario's start altitude, streams, switches to
 OFFBOARD) and flies from the bridge's simulated rangefinders. The flight is timed from the moment
-OFFBOARD takes effect; obstacles move on the bridge's clock from its start.
+OFFBOARD takes effect, and scripted obstacles start moving then too (bridge `motion_start =
+"offboard"`), so a scenario means the same in SITL as in the fast harness.
 """
 
 from __future__ import annotations
@@ -126,8 +127,11 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
     bridge_port, client_port = _free_port(), _free_port()
     gt = work / "ground_truth.csv"
     flight = work / "flight.jsonl"
+    for stale in (gt, flight):                # never read a previous run's files
+        stale.unlink(missing_ok=True)
     scen_ref = scenario_name if not Path(scenario_name).exists() else str(Path(scenario_name).resolve())
-    _write_toml(work / "bridge.toml", {"scenario": scen_ref, "seed": seed, "lockstep": True, "ground_truth": str(gt)},
+    _write_toml(work / "bridge.toml", {"scenario": scen_ref, "seed": seed, "lockstep": True, "ground_truth": str(gt),
+                                       "motion_start": "offboard"},
                 {"params": {"MIS_TAKEOFF_ALT": scenario.start_m[2]}},
                 {"link": [{"name": "offboard", "local_port": bridge_port, "remote_port": client_port,
                            "lockstep_client": True}]})
@@ -198,7 +202,9 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
     rotors = data[keep, 4:8]
     collided = any(c and c != "ground" for c, k in zip(contacts, keep, strict=True) if k)
     world = scenario.world()
-    centres = np.stack([world.centres(float(t)) for t in t_abs]) if len(world) else np.zeros((len(t_abs), 0, 3))
+    # the bridge starts the obstacles' scripted motion when OFFBOARD takes effect, as the harness does at t = 0
+    centres = (np.stack([world.centres(float(t - engaged_at)) for t in t_abs]) if len(world)
+               else np.zeros((len(t_abs), 0, 3)))
     clear = world.surface_distance(pos, centres).min(axis=1) if len(world) else np.full(len(t_abs), np.inf)
     reached = bool(float(((pos[-1] - goal) ** 2).sum()) <= tol2) and not collided
     compute = _service_compute_us(flight)

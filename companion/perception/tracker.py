@@ -22,7 +22,8 @@ class TrackerConfig:
     max_width_m: float = 0.8
     min_radius_m: float = 0.05
     gate_m: float = 0.6
-    velocity_alpha: float = 0.3
+    velocity_alpha: float = 0.2
+    still_mps: float = 0.15           # estimates below this are noise from re-clustering: the obstacle is still
     memory_s: float = 1.0
     half_height_m: float = 1.5        # a horizontal scan says nothing of height: assume it spans the flight level
     ground_clear_m: float = 0.15      # points this close to the ground are the ground
@@ -100,7 +101,9 @@ class Tracker:
     def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
         keep = (t_s - self.seen_s) <= self.cfg.memory_s
-        pos = self.pos[keep] + self.vel[keep] * (t_s - self.seen_s[keep])[:, None]
+        vel = self.vel[keep].copy()
+        vel[np.linalg.norm(vel, axis=1) < self.cfg.still_mps] = 0.0
+        pos = self.pos[keep] + vel * (t_s - self.seen_s[keep])[:, None]
         pos[:, 2] = flight_z_m
         n = len(pos)
-        return Obstacles(pos, self.vel[keep].copy(), self.radius[keep].copy(), np.full(n, self.cfg.half_height_m))
+        return Obstacles(pos, vel, self.radius[keep].copy(), np.full(n, self.cfg.half_height_m))
