@@ -128,7 +128,7 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
         return False
     pts = obstacle_distance_points(m, v.pos_m, v.yaw_rad)
     pts = pts[pts[:, 2] > v.tracker.cfg.ground_clear_m] if len(pts) else pts
-    centres, radii = cluster(pts, v.tracker.cfg)
+    centres, radii = cluster(pts, v.tracker.cfg, v.pos_m)
     t = v.clock()
     v.tracker.update(centres, radii, t)
     v.range_t = t

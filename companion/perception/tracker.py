@@ -38,8 +38,12 @@ class TrackerConfig:
         return self
 
 
-def cluster(points: FloatArray, cfg: TrackerConfig) -> tuple[FloatArray, FloatArray]:
-    """Centres (M, 3) and radii (M,) of the obstacles in one ordered scan of points (K, 3)."""
+def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """Centres (M, 3) and radii (M,) of the obstacles in one ordered scan of points (K, 3).
+
+    A sensor sees only an obstacle's near side: with the sensor's origin given, each centre is set
+    one radius behind the visible surface, so the circle covers the seen points' far side too.
+    """
     if len(points) == 0:
         return np.zeros((0, 3)), np.zeros(0)
     step = np.linalg.norm(np.diff(points, axis=0), axis=1)
@@ -53,8 +57,15 @@ def cluster(points: FloatArray, cfg: TrackerConfig) -> tuple[FloatArray, FloatAr
                 continue
             lo, hi = part.min(axis=0), part.max(axis=0)
             c = 0.5 * (lo + hi)
+            r = max(float(np.linalg.norm(part - c, axis=1).max()), cfg.min_radius_m)
+            if origin is not None:
+                away = c[:2] - origin[:2]
+                n = float(np.hypot(*away))
+                if n > 1e-6:
+                    c = c.copy()
+                    c[:2] += away / n * min(r, cfg.max_width_m / 2)
             centres.append(c)
-            radii.append(max(float(np.linalg.norm(part - c, axis=1).max()), cfg.min_radius_m))
+            radii.append(r)
     return np.array(centres), np.array(radii)
 
 
