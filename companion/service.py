@@ -84,7 +84,6 @@ class Service:
         self.arrived_said = False
         self.stats = Stats()
         self.flightlog = FlightLog(cfg.log.path, cfg.log.max_bytes, cfg.log.backups)
-        self._tick_event = asyncio.Event()
         self._last_cmd_t = -math.inf
 
     @classmethod
@@ -95,14 +94,16 @@ class Service:
             link = await asyncio.to_thread(MavlinkLink, m.url, m.system_id, m.component_id)
         svc = cls(cfg, link)
         if cfg.lockstep:
-            svc.view.on_state = svc._tick_event.set
+            # tick inside the state message's handling: the tick sees exactly the messages before it in
+            # the stream, whatever the thread scheduling, so SITL runs repeat
+            svc.view.on_state = svc.tick
         link.start(svc.view.handle)
         return svc
 
     def now(self) -> float:
         """Seconds on the service's clock: the vehicle's time_boot_ms in lockstep, else monotonic."""
         if self.cfg.lockstep:
-            return self.view.state_ms / 1000.0
+            return self.view.sim_ms / 1000.0
         return time.monotonic() - self._t0
 
     # ---- sending --------------------------------------------------------------------------------
@@ -267,13 +268,12 @@ class Service:
         period = 1.0 / self.cfg.rate_hz
         loop = asyncio.get_running_loop()
         next_t = loop.time()
+        if self.cfg.lockstep:       # ticks run on each state message (see create)
+            await stop.wait()
+            return
         while not stop.is_set():
-            if self.cfg.lockstep:
-                await self._tick_event.wait()
-                self._tick_event.clear()
-            else:
-                next_t += period
-                await asyncio.sleep(max(0.0, next_t - loop.time()))
+            next_t += period
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
             self.tick()
 
     def close(self) -> None:

@@ -39,6 +39,7 @@ class VehicleView:
     yaw_rad: float = 0.0
     state_t: float = -math.inf
     state_ms: int = 0
+    sim_ms: int = 0                   # newest vehicle time seen on any timestamped message (lockstep clock)
     range_t: float = -math.inf
     height_agl_m: float | None = None
     received: Counter[str] = field(default_factory=Counter)
@@ -56,6 +57,11 @@ class VehicleView:
         fn = _HANDLERS.get(mtype)
         if fn is None:
             return
+        stamp = getattr(msg, "time_boot_ms", None)
+        if stamp is None and mtype == "OBSTACLE_DISTANCE":
+            stamp = msg.time_usec // 1000
+        if isinstance(stamp, int) and (self.sim_ms == 0 or 0 <= stamp - self.sim_ms < 600_000):
+            self.sim_ms = stamp           # time only moves forward, and never jumps by more than 10 min
         self.received[mtype] += 1
         try:
             ok = fn(self, msg)
@@ -126,9 +132,9 @@ def _extended(v: VehicleView, m: Any) -> bool:
 def _obstacle_distance(v: VehicleView, m: Any) -> bool:
     if not math.isfinite(v.state_t):
         return False
-    pts = obstacle_distance_points(m, v.pos_m, v.yaw_rad)
-    pts = pts[pts[:, 2] > v.tracker.cfg.ground_clear_m] if len(pts) else pts
-    centres, radii = cluster(pts, v.tracker.cfg, v.pos_m)
+    pts, foot = obstacle_distance_points(m, v.pos_m, v.yaw_rad)
+    above = pts[:, 2] > v.tracker.cfg.ground_clear_m
+    centres, radii = cluster(pts[above], v.tracker.cfg, v.pos_m, foot[above])
     t = v.clock()
     v.tracker.update(centres, radii, t)
     v.range_t = t

@@ -3,6 +3,7 @@ client's well-known port (14540 offboard API, 14550 ground station), answering w
 
 from __future__ import annotations
 
+import math
 import socket
 from dataclasses import dataclass, field
 from typing import Any
@@ -96,10 +97,17 @@ class Link:
                     out.append(m)
 
     def set_interval(self, msg_id: int, interval_s: float, t_s: float) -> None:
-        """Stream msg_id every interval_s of simulated time (0 stops it), starting now."""
+        """Stream msg_id every interval_s of simulated time (0 stops it).
+
+        Asking for the interval already in force changes nothing, and a new interval keeps to the grid
+        of its multiples, so when a request arrives never shifts the stream's phase (lockstep repeats).
+        """
+        if abs(self.intervals_s.get(msg_id, -1.0) - interval_s) < 1e-9:
+            return
         self.intervals_s[msg_id] = interval_s
-        self.next_due_s[msg_id] = t_s
-        self.earliest_s = t_s
+        if interval_s > 0:
+            self.next_due_s[msg_id] = math.ceil(t_s / interval_s - 1e-9) * interval_s
+            self.earliest_s = min(self.earliest_s, self.next_due_s[msg_id])
 
     def _reset_parser(self) -> None:
         mav = self.mav

@@ -70,8 +70,8 @@ def plot_flight(scenario: Scenario, result: FlightResult | SitlResult, planner: 
     outcome = ("reached goal" if m.reached_goal else "COLLIDED" if m.collided else "did not reach goal")
     t = m.path_time_s if m.reached_goal else m.lifetime_s if m.collided else result.sim_s
     ca = "n/a" if m.closest_approach_m is None else f"{m.closest_approach_m:.2f} m"
-    fig.suptitle(f"{planner} on {scenario.name}: {outcome} at {t:.1f} s | closest {ca} | "
-                 f"mean curvature {m.mean_curvature:.2e} | path {m.path_length_m:.2f} m")
+    fig.suptitle(f"{planner} on {scenario.name}: {outcome} at {t:.1f} s\n"
+                 f"closest {ca} | mean curvature {m.mean_curvature:.2e} | path {m.path_length_m:.2f} m")
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -36,24 +36,26 @@ def _rot_body_to_enu(quat_enu_flu: FloatArray) -> FloatArray:
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> FloatArray:
-    """(K, 3) ENU points of an OBSTACLE_DISTANCE message seen from pos_m with ENU heading yaw_rad."""
+def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> tuple[FloatArray, FloatArray]:
+    """(K, 3) ENU points of an OBSTACLE_DISTANCE message seen from pos_m with ENU heading yaw_rad, and
+    each return's half-width (K,): range x tan(half the bin)."""
     d = np.asarray(msg.distances, dtype=np.float64)
     inc = float(msg.increment_f) if math.isfinite(msg.increment_f) and msg.increment_f > 0 else float(msg.increment)
     if inc <= 0:
-        return np.zeros((0, 3))
+        return np.zeros((0, 3)), np.zeros(0)
     n = min(len(d), round(360.0 / inc))
     d = d[:n]
     offset = float(msg.angle_offset) if math.isfinite(msg.angle_offset) else 0.0
     valid = (d > 0) & (d != UINT16_MAX) & (d >= msg.min_distance) & (d <= msg.max_distance)
     if not valid.any():
-        return np.zeros((0, 3))
+        return np.zeros((0, 3)), np.zeros(0)
     ang = np.radians(offset + np.arange(n)[valid] * inc)       # clockwise
     r = d[valid] / 100.0
     # ENU heading of each ray (CCW from east): from the vehicle's heading, or from north
     heading = yaw_rad - ang if msg.frame in _BODY_FRAMES else math.pi / 2 - ang
-    return np.column_stack([pos_m[0] + r * np.cos(heading), pos_m[1] + r * np.sin(heading),
-                            np.full(len(r), pos_m[2])])
+    pts = np.column_stack([pos_m[0] + r * np.cos(heading), pos_m[1] + r * np.sin(heading),
+                           np.full(len(r), pos_m[2])])
+    return pts, r * math.tan(math.radians(inc) / 2)
 
 
 def distance_sensor_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:

@@ -38,26 +38,30 @@ class TrackerConfig:
         return self
 
 
-def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = None,
+            footprint_m: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
     """Centres (M, 3) and radii (M,) of the obstacles in one ordered scan of points (K, 3).
 
     A sensor sees only an obstacle's near side: with the sensor's origin given, each centre is set
     one radius behind the visible surface, so the circle covers the seen points' far side too.
+    footprint_m (K,) is each return's half-width (range x tan(half a bin)): a far obstacle hit by a
+    single beam is at least that wide.
     """
     if len(points) == 0:
         return np.zeros((0, 3)), np.zeros(0)
     step = np.linalg.norm(np.diff(points, axis=0), axis=1)
     breaks = np.flatnonzero(step > cfg.gap_m) + 1
     centres, radii = [], []
-    for group in np.split(points, breaks):
+    foot = np.zeros(len(points)) if footprint_m is None else footprint_m
+    for group, gfoot in zip(np.split(points, breaks), np.split(foot, breaks), strict=True):
         width = float(np.linalg.norm(group[-1] - group[0])) if len(group) > 1 else 0.0
         pieces = max(1, int(np.ceil(width / cfg.max_width_m)))
-        for part in np.array_split(group, pieces):
+        for part, pfoot in zip(np.array_split(group, pieces), np.array_split(gfoot, pieces), strict=True):
             if len(part) == 0:
                 continue
             lo, hi = part.min(axis=0), part.max(axis=0)
             c = 0.5 * (lo + hi)
-            r = max(float(np.linalg.norm(part - c, axis=1).max()), cfg.min_radius_m)
+            r = max(float((np.linalg.norm(part - c, axis=1) + pfoot).max()), cfg.min_radius_m)
             if origin is not None:
                 away = c[:2] - origin[:2]
                 n = float(np.hypot(*away))

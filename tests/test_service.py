@@ -1,0 +1,241 @@
+"""The service against mocked MAVLink streams: pymavlink-encoded messages through a fake link, no sockets."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.config import ConfigError, ServiceConfig, load_service_config
+from companion.mavlink.dialect import ARDUPILOT, PX4
+from companion.mavlink.link import FakeLink, parse_url
+from companion.service import Phase, Reason, Service
+
+ENC = M.MAVLink(None, srcSystem=1, srcComponent=1)
+PX4_OFFBOARD = 6 << 16
+
+
+def _cfg(tmp_path: Path, **kw) -> ServiceConfig:  # type: ignore[no-untyped-def]
+    text = f'goal_m = [0.0, 5.0, 1.0]\nlockstep = true\n[log]\npath = "{tmp_path}/flight.jsonl"\n'
+    for k, v in kw.items():
+        text += f"{k} = {v}\n"
+    p = tmp_path / "svc.toml"
+    p.write_text(text)
+    return load_service_config(p)
+
+
+class Rig:
+    """A service on a FakeLink, driven by a simulated clock (lockstep: time_boot_ms)."""
+
+    def __init__(self, cfg: ServiceConfig) -> None:
+        self.link = FakeLink()
+        self.svc = asyncio.run(Service.create(cfg, self.link))
+        self.ms = 0
+
+    def feed(self, msg, src=(1, 1)) -> None:  # type: ignore[no-untyped-def]
+        self.link.feed(msg, *src)
+
+    def heartbeat(self, custom_mode: int = PX4_OFFBOARD, autopilot: int = M.MAV_AUTOPILOT_PX4,
+                  armed: bool = True) -> None:
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        self.feed(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, autopilot, base, custom_mode, 4, 3))
+
+    def state(self, pos_ned=(0.0, 0.0, -1.0), vel_ned=(0.0, 0.0, 0.0)) -> None:
+        self.feed(M.MAVLink_local_position_ned_message(self.ms, *pos_ned, *vel_ned))
+
+    def scan(self, distances_cm: list[int]) -> None:
+        self.feed(M.MAVLink_obstacle_distance_message(self.ms * 1000, 0, distances_cm, 5, 10, 4000, 5.0, 0.0,
+                                                      M.MAV_FRAME_BODY_FRD))
+
+    def step(self, dt_s: float = 0.02, scan: list[int] | None = None, state: bool = True) -> None:
+        self.ms += int(dt_s * 1000)
+        if state:
+            self.state()
+        if scan is not None:
+            self.scan(scan)
+        self.svc.tick()
+
+    def setpoints(self) -> list:  # type: ignore[type-arg]
+        return self.link.sent_of("SET_POSITION_TARGET_LOCAL_NED")
+
+
+EMPTY = [4001] * 72
+
+
+def test_url_forms_and_config_errors(tmp_path: Path) -> None:
+    assert parse_url("udpin:127.0.0.1:14540") == ("udpin:127.0.0.1:14540", None)
+    assert parse_url("/dev/ttyAMA0:921600") == ("/dev/ttyAMA0", 921600)
+    for bad in ("udp://x", "/dev/ttyS0", "tcp:host"):
+        with pytest.raises(ValueError, match=r"mavlink\.url"):
+            parse_url(bad)
+    for text, field in (("rate_hz = 500", "rate_hz"), ("[planner]\nname = 'rrt'", "planner.name"),
+                        ("[failsafe]\nstate_timeout_s = -1", "state_timeout_s"), ("speed = 2", "speed"),
+                        ("[mavlink]\nurl = 'bogus'", "mavlink.url"), ("goal_m = [1, 2]", "goal_m")):
+        p = tmp_path / "c.toml"
+        p.write_text(text)
+        with pytest.raises(ConfigError, match=re.escape(field)):
+            load_service_config(p)
+    cfg = load_service_config(Path("deploy/companion.toml"), **{"planner.name": "apf-cc-3d"})
+    assert cfg.planner.name == "apf-cc-3d" and cfg.mavlink.component_id == 196
+
+
+def test_consumed_messages_become_enu_state_and_obstacles(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.state(pos_ned=(2.0, 1.0, -1.5), vel_ned=(0.5, 0.0, -0.1))
+    v = rig.svc.view
+    np.testing.assert_allclose(v.pos_m, [1.0, 2.0, 1.5])
+    np.testing.assert_allclose(v.vel_mps, [0.0, 0.5, 0.1])
+    rig.feed(M.MAVLink_attitude_quaternion_message(0, math.cos(0.25), 0, 0, math.sin(0.25), 0, 0, 0))  # yaw 0.5 NED
+    assert v.yaw_rad == pytest.approx(math.pi / 2 - 0.5)
+    rig.feed(M.MAVLink_extended_sys_state_message(0, M.MAV_LANDED_STATE_IN_AIR))
+    assert v.landed_state == M.MAV_LANDED_STATE_IN_AIR
+    # OBSTACLE_DISTANCE, body FRD: bin 0 points along the heading; 0 and UINT16_MAX are no reading
+    rig.feed(M.MAVLink_attitude_quaternion_message(0, 1, 0, 0, 0, 0, 0, 0))                           # facing north
+    d = [65535] * 72
+    d[0], d[18], d[30] = 200, 150, 0
+    rig.scan(d)
+    obs = v.tracker.obstacles(rig.svc.now(), 1.5)
+    assert len(obs) == 2
+    near = obs.pos_m[np.argmin(np.linalg.norm(obs.pos_m[:, :2] - [1.0, 4.0], axis=1))]
+    assert np.linalg.norm(near[:2] - [1.0, 4.0]) < 0.1          # 2 m north of (1, 2)
+    assert np.min(np.linalg.norm(obs.pos_m[:, :2] - [2.5, 2.0], axis=1)) < 0.1   # 1.5 m east
+    # DISTANCE_SENSOR down is height, not an obstacle; STATUSTEXT is kept; COMMAND_ACK recorded
+    rig.feed(M.MAVLink_distance_sensor_message(0, 5, 800, 148, 0, 0, M.MAV_SENSOR_ROTATION_PITCH_270, 0))
+    assert v.height_agl_m == pytest.approx(1.48)
+    rig.feed(M.MAVLink_statustext_message(4, b"hello"))
+    assert v.texts[-1] == "hello"
+    rig.feed(M.MAVLink_command_ack_message(400, 0))
+    assert v.acks[400] == 0
+    rig.feed(M.MAVLink_obstacle_distance_3d_message(0, 0, M.MAV_FRAME_BODY_FRD, 1, 3.0, 0.0, -0.5, 0.1, 20))
+    assert len(v.tracker.obstacles(rig.svc.now(), 1.5)) == 3
+
+
+def test_bad_values_are_dropped_and_counted_and_foreign_sources_ignored(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.state(pos_ned=(1.0, 1.0, -1.0))
+    rig.feed(M.MAVLink_local_position_ned_message(0, math.nan, 0, -1, 0, 0, 0))
+    rig.feed(M.MAVLink_attitude_quaternion_message(0, 5.0, 0, 0, 0, 0, 0, 0))
+    rig.feed(M.MAVLink_local_position_ned_message(0, 9.0, 9.0, -1, 0, 0, 0), src=(7, 1))
+    v = rig.svc.view
+    np.testing.assert_allclose(v.pos_m, [1.0, 1.0, 1.0])
+    assert v.dropped["LOCAL_POSITION_NED"] == 1 and v.dropped["ATTITUDE_QUATERNION"] == 1
+    assert v.ignored_source == 1
+    rig.link.feed(b"\xfd\x09garbage\xfe\x00\x01" * 20)          # noise on the wire: no crash, no state change
+    np.testing.assert_allclose(v.pos_m, [1.0, 1.0, 1.0])
+
+
+@pytest.mark.parametrize("dialect,autopilot,mode", [(PX4, M.MAV_AUTOPILOT_PX4, PX4_OFFBOARD),
+                                                    (ARDUPILOT, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 4)])
+def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode) -> None:  # type: ignore[no-untyped-def]
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat(custom_mode=mode, autopilot=autopilot)
+    for _ in range(3):
+        rig.step(scan=EMPTY)
+    sp = rig.setpoints()[-1]
+    assert rig.svc.view.dialect is dialect
+    assert sp.type_mask == dialect.mask_pos and sp.coordinate_frame == M.MAV_FRAME_LOCAL_NED
+    assert sp.time_boot_ms == rig.ms                                   # lockstep: stamped with the state's time
+    assert (sp.x, sp.y, sp.z) == pytest.approx((0.2, 0.0, -1.0))       # north 0.2 m toward the goal, NED
+    if dialect is ARDUPILOT:
+        assert sp.type_mask == 3576 and not sp.type_mask & 512         # FORCE never set for ArduCopter
+
+
+def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    assert rig.svc.reason is Reason.OK
+    # range data goes quiet: hold after 0.5 s
+    t_range = rig.svc.view.range_t
+    while rig.svc.reason is Reason.OK:
+        rig.step()
+    assert rig.svc.reason is Reason.RANGE_STALE
+    assert 0.5 < rig.svc.now() - t_range <= 0.5 + 0.021
+    held = rig.setpoints()[-1]
+    assert (held.x, held.y, held.vx) == pytest.approx((0.0, 0.0, 0.0))
+    rig.step(scan=EMPTY)
+    assert rig.svc.reason is Reason.OK
+    # the state stream stops but time goes on (scans keep coming): hold after 0.3 s
+    t_state = rig.svc.view.state_t
+    for _ in range(20):
+        rig.ms += 20
+        rig.scan(EMPTY)
+        rig.svc.tick()
+        if rig.svc.reason is Reason.STATE_STALE:
+            break
+    assert rig.svc.reason is Reason.STATE_STALE and 0.3 < rig.svc.now() - t_state <= 0.3 + 0.021
+    texts = [m.text for m in rig.link.sent_of("STATUSTEXT")]
+    assert any("range_stale" in t for t in texts) and any("state_stale" in t for t in texts)
+
+
+def test_planner_error_holds(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    rig.svc.goal = np.array([math.nan, 1.0, 1.0])
+    rig.step(scan=EMPTY)
+    assert rig.svc.reason is Reason.PLANNER_ERROR
+    assert rig.setpoints()[-1].vx == 0.0
+
+
+def test_engagement_rules(tmp_path: Path) -> None:
+    # without auto_engage the service waits for the pilot's OFFBOARD and sends nothing commanding before
+    cfg = _cfg(tmp_path)
+    rig = Rig(load_service_config(None, lockstep=False, goal_m=(0.0, 5.0, 1.0),
+                                  **{"log.path": str(tmp_path / "f.jsonl")}))
+    rig.heartbeat(custom_mode=3 << 16)                     # POSCTL
+    rig.step(scan=EMPTY)
+    assert rig.setpoints() == [] and rig.svc.reason is Reason.NOT_ENGAGED
+    assert not rig.link.sent_of("COMMAND_LONG") or all(m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL
+                                                       for m in rig.link.sent_of("COMMAND_LONG"))
+    # auto_engage: arm, take off, stream, switch to OFFBOARD, then release when the pilot takes another mode
+    auto = Rig(load_service_config(None, lockstep=True, goal_m=(0.0, 5.0, 1.0),
+                                   **{"engage.auto": True, "log.path": str(cfg.log.path)}))
+    auto.heartbeat(custom_mode=3 << 16, armed=False)
+    auto.step(scan=EMPTY)
+    auto.step(scan=EMPTY)
+    cmds = [m.command for m in auto.link.sent_of("COMMAND_LONG")]
+    assert M.MAV_CMD_COMPONENT_ARM_DISARM in cmds and auto.svc.phase is Phase.ARM
+    auto.heartbeat(custom_mode=3 << 16, armed=True)
+    for _ in range(60):
+        auto.step(scan=EMPTY)
+    assert M.MAV_CMD_NAV_TAKEOFF in [m.command for m in auto.link.sent_of("COMMAND_LONG")]
+    auto.feed(M.MAVLink_command_ack_message(M.MAV_CMD_NAV_TAKEOFF, 0))
+    for _ in range(100):
+        auto.step(scan=EMPTY)
+    assert auto.svc.phase is Phase.SWITCH
+    sets = [m for m in auto.link.sent_of("COMMAND_LONG") if m.command == M.MAV_CMD_DO_SET_MODE]
+    assert sets and sets[-1].param2 == 6
+    assert len(auto.setpoints()) > 50                      # streamed before asking for the mode
+    auto.heartbeat(custom_mode=PX4_OFFBOARD)
+    auto.step(scan=EMPTY)
+    assert auto.svc.phase is Phase.ENGAGED and auto.svc.reason is Reason.OK
+    auto.heartbeat(custom_mode=3 << 16)                    # the pilot takes POSCTL
+    auto.step(scan=EMPTY)
+    assert auto.svc.phase is Phase.RELEASED
+    assert any("pilot took control" in m.text for m in auto.link.sent_of("STATUSTEXT"))
+
+
+def test_arrival_is_reported_once_and_replay_reproduces_setpoints(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    rig.ms += 20
+    rig.state(pos_ned=(5.0, 0.0, -1.0))
+    rig.scan(EMPTY)
+    rig.svc.tick()
+    rig.step(state=False, scan=EMPTY)
+    assert rig.svc.reason is Reason.ARRIVED
+    assert [m.text for m in rig.link.sent_of("STATUSTEXT")].count("companion: arrived at goal") == 1
+    from companion.flightlog import replay
+
+    rig.svc.close()
+    n, bad = replay(tmp_path / "flight.jsonl")
+    assert n >= 2 and bad == 0

@@ -1,0 +1,39 @@
+"""SITL end to end: hil_bridge (lockstep) and the service as separate processes over UDP loopback,
+flying from the bridge's own simulated rangefinders; metrics from the bridge's ground truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main
+from companion.eval.sitl import fly_sitl
+from companion.flightlog import replay
+
+
+@pytest.mark.parametrize("scenario", ["single-static", "line-of-obstacles", "moving-head-on"])
+def test_service_flies_apf_cc_in_sitl(scenario: str, tmp_path: Path) -> None:
+    r = fly_sitl(scenario, "apf-cc", preset="sensed-apf-cc", workdir=tmp_path)
+    m = r.metrics
+    assert m.reached_goal and not m.collided, (m, r.failsafes)
+    assert m.closest_approach_m is not None and m.closest_approach_m > 0.2     # the vehicle's radius
+    assert m.rotor_curvature is not None and len(m.rotor_curvature) == 4
+    assert r.engaged_at_s is not None and r.failsafes == {}
+    # the service saw the obstacle through the bridge's scanner, not from ground truth
+    log = [json.loads(line) for line in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    assert max(len(rec["obstacles"]["pos_m"]) for rec in log) >= 1
+    n, bad = replay(tmp_path / "flight.jsonl")                                # replay reproduces every setpoint
+    assert n > 100 and bad == 0
+
+
+def test_evaluate_sitl_cli_writes_json_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out, png = tmp_path / "r.json", tmp_path / "r.png"
+    assert main(["evaluate", "--sim", "sitl", "--planner", "apf-cc", "--scenario", "single-static", "--preset",
+                 "sensed-apf-cc", "--json", str(out), "--plot", str(png)]) == 0
+    data = json.loads(out.read_text())
+    assert data["sim"] == "sitl" and data["reached_goal"] and not data["collided"]
+    assert len(data["rotor_curvature"]) == 4 and data["trajectory"][0][0] == 0.0
+    assert png.stat().st_size > 20_000
+    assert "(sitl): reached goal" in capsys.readouterr().out
