@@ -25,6 +25,7 @@ from companion.flightlog import FlightLog, tick_record
 from companion.mavlink.link import Link, MavlinkLink
 from companion.perception.tracker import Tracker
 from companion.planning import PlannerInputError, make_planner
+from companion.sdnotify import Notifier
 from companion.state import Setpoint
 from companion.vehicle_view import VehicleView
 
@@ -84,6 +85,7 @@ class Service:
         self.arrived_said = False
         self.stats = Stats()
         self.flightlog = FlightLog(cfg.log.path, cfg.log.max_bytes, cfg.log.backups)
+        self.notifier = Notifier()
         self._last_cmd_t = -math.inf
 
     @classmethod
@@ -98,6 +100,7 @@ class Service:
             # the stream, whatever the thread scheduling, so SITL runs repeat
             svc.view.on_state = svc.tick
         link.start(svc.view.handle)
+        svc.notifier.ready()
         return svc
 
     def now(self) -> float:
@@ -134,6 +137,7 @@ class Service:
         t = self.now()
         v = self.view
         self.stats.ticks += 1
+        self.notifier.watchdog()             # systemd restarts us if the tick loop ever stalls
         if v.dialect is None:
             return
         if t - v.heartbeat_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
@@ -279,6 +283,7 @@ class Service:
     def close(self) -> None:
         self.link.close()
         self.flightlog.close()
+        self.notifier.close()
 
 
 class _Stop(Exception):

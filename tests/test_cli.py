@@ -56,7 +56,7 @@ def test_sweep_prints_both_tables(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.parametrize("argv,msg", [
     (["evaluate", "--scenario", "nowhere"], "unknown scenario"),
     (["evaluate", "--scenario", "single-static", "--param", "eta=-1"], "eta"),
-    (["evaluate", "--scenario", "single-static", "--sim", "sitl"], "issue 4"),
+    (["evaluate", "--scenario", "nowhere", "--sim", "sitl"], "unknown scenario"),
     (["evaluate", "--sweep", "k=1", "A=2"], "k=... and eta="),
 ])
 def test_bad_input_is_a_clear_error(argv: list[str], msg: str, capsys: pytest.CaptureFixture[str]) -> None:
