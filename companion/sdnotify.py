@@ -5,6 +5,7 @@ Outside systemd (no NOTIFY_SOCKET) every call is a no-op.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
@@ -24,10 +25,8 @@ class Notifier:
     def notify(self, state: str) -> None:
         if self._sock is None:
             return
-        try:
+        with contextlib.suppress(OSError):     # systemd gone (shutdown): nothing to tell
             self._sock.sendto(state.encode(), self._addr)
-        except OSError:
-            pass                      # systemd gone (shutdown): nothing to tell
 
     def ready(self) -> None:
         self.notify("READY=1")
