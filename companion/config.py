@@ -15,6 +15,7 @@ from companion.mavlink.link import parse_url
 from companion.perception.tracker import TrackerConfig
 from companion.planning import planner_names
 from companion.planning.params import PARAM_NAMES
+from companion.telemetry.zenoh_link import TelemetryConfig
 
 
 class ConfigError(ValueError):
@@ -75,6 +76,7 @@ class ServiceConfig:
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     perception: TrackerConfig = field(default_factory=TrackerConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
 
     def validate(self) -> ServiceConfig:
         def need(ok: bool, name: str, value: object, why: str) -> None:
@@ -114,6 +116,7 @@ class ServiceConfig:
         need(self.log.max_bytes >= 10_000, "log.max_bytes", self.log.max_bytes, "must be >= 10000")
         try:
             self.perception.validate()
+            self.telemetry.validate()
         except ValueError as e:
             raise ConfigError(f"service config: {e}") from None
         return self
@@ -130,7 +133,11 @@ def _section(raw: Any, cls: type, where: str, name: str) -> Any:
     defaults = cls()
     for k, v in raw.items():
         d = getattr(defaults, k)
-        if k == "params" and isinstance(v, dict):
+        if isinstance(d, tuple) and k in ("listen", "connect"):
+            if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+                raise ConfigError(f"{where}: {name}.{k} must be a list of endpoint strings")
+            v = tuple(v)
+        elif k == "params" and isinstance(v, dict):
             if not all(isinstance(x, int | float) for x in v.values()):
                 raise ConfigError(f"{where}: {name}.params values must be numbers")
             v = tuple((pk, float(pv)) for pk, pv in v.items())
@@ -163,7 +170,8 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: not valid TOML: {e}") from None
     sections = {"mavlink": MavlinkConfig, "planner": PlannerConfig, "engage": EngageConfig,
-                "failsafe": FailsafeConfig, "perception": TrackerConfig, "log": LogConfig}
+                "failsafe": FailsafeConfig, "perception": TrackerConfig, "log": LogConfig,
+                "telemetry": TelemetryConfig}
     top = {f.name for f in fields(ServiceConfig)} - set(sections)
     unknown = sorted(set(data) - top - set(sections))
     if unknown:

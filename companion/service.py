@@ -15,6 +15,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -86,6 +87,7 @@ class Service:
         self.stats = Stats()
         self.flightlog = FlightLog(cfg.log.path, cfg.log.max_bytes, cfg.log.backups)
         self.notifier = Notifier()
+        self.telemetry: Any = None
         self._last_cmd_t = -math.inf
 
     @classmethod
@@ -100,8 +102,25 @@ class Service:
             # the stream, whatever the thread scheduling, so SITL runs repeat
             svc.view.on_state = svc.tick
         link.start(svc.view.handle)
+        if cfg.telemetry.enabled:
+            from companion.telemetry.zenoh_link import ZenohTelemetry
+
+            loop = asyncio.get_running_loop()
+            svc.telemetry = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop, svc.set_goal,
+                                                    svc.view.range_image, svc._bad_input)
         svc.notifier.ready()
         return svc
+
+    def set_goal(self, goal_m: np.ndarray) -> None:
+        """A new goal (config, CLI or Zenoh): replan from here."""
+        self.goal = np.asarray(goal_m, dtype=np.float64)
+        self.prev = None
+        self.arrived_said = False
+        log.info("goal set to %s", self.goal.tolist())
+
+    def _bad_input(self, why: str) -> None:
+        self.view.dropped["zenoh"] += 1
+        log.warning("dropped Zenoh input: %s", why)
 
     def now(self) -> float:
         """Seconds on the service's clock: the vehicle's time_boot_ms in lockstep, else monotonic."""
@@ -187,6 +206,8 @@ class Service:
             self.hold_m = hold
             return hold, np.zeros(3), Reason.NON_FINITE
         self.flightlog.write(tick_record(t, self.planner_spec, state, obstacles, self.goal, self.prev, sp, "ok", us))
+        if self.telemetry is not None:
+            self.telemetry.tick(t, state, obstacles, sp, "ok")
         self.prev = sp
         self.hold_m = None
         vel = sp.vel_mps
@@ -200,6 +221,8 @@ class Service:
                 self.arrived_said = True
                 self.statustext("companion: arrived at goal")
                 log.info("arrived at goal %s", self.goal.tolist())
+                if self.telemetry is not None:
+                    self.telemetry.status("arrived")
             return sp.pos_m, np.zeros(3), Reason.ARRIVED
         return sp.pos_m, vel, Reason.OK
 
@@ -284,6 +307,8 @@ class Service:
         self.link.close()
         self.flightlog.close()
         self.notifier.close()
+        if self.telemetry is not None:
+            self.telemetry.close()
 
 
 class _Stop(Exception):

@@ -18,8 +18,9 @@ import numpy as np
 from companion import frames
 from companion.mavlink.dialect import Dialect, dialect_for
 from companion.perception.points import distance_sensor_point, obstacle_3d_point, obstacle_distance_points
-from companion.perception.tracker import Tracker, cluster
+from companion.perception.tracker import Tracker, cluster, voxel_cluster
 from companion.state import FloatArray, VehicleState
+from companion.wire import RangeImage
 
 
 @dataclass
@@ -69,6 +70,31 @@ class VehicleView:
             ok = False
         if not ok:
             self.dropped[mtype] += 1
+
+    def range_image(self, img: RangeImage) -> None:
+        """A dense range image (Zenoh): every return as a world point, voxel-clustered into 3-D obstacles."""
+        el_bins, az_bins = img.ranges_m.shape
+        el = np.radians(-90.0 + (np.arange(el_bins) + 0.5) * 180.0 / el_bins)[:, None]
+        az = np.radians((np.arange(az_bins) + 0.5) * 360.0 / az_bins)[None, :]
+        r = img.ranges_m
+        ok = np.isfinite(r) & (r > 0)
+        if not np.all(np.isfinite(img.pos_m)) or not np.all(np.isfinite(img.quat)):
+            self.dropped["range_image"] += 1
+            return
+        # body FLU directions: azimuth clockwise from forward (FRD), elevation up
+        d = np.stack([np.cos(el) * np.cos(az), -np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
+        pts_body = d[ok] * r[ok][:, None]
+        w, x, y, z = (float(c) for c in img.quat)
+        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        pts = img.pos_m + pts_body @ rot.T
+        pts = pts[pts[:, 2] > self.tracker.cfg.ground_clear_m]
+        centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m)
+        t = self.clock()
+        self.tracker.update(centres, radii, t, half)
+        self.range_t = t
+        self.received["range_image"] += 1
 
     def state(self) -> VehicleState:
         return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t)

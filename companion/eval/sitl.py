@@ -31,6 +31,12 @@ from companion.state import FloatArray
 GT_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s")
 
 
+def _free_port_tcp() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -130,17 +136,26 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
     for stale in (gt, flight):                # never read a previous run's files
         stale.unlink(missing_ok=True)
     scen_ref = scenario_name if not Path(scenario_name).exists() else str(Path(scenario_name).resolve())
+    three_d = planner.endswith("3d")        # 3-D planners need 3-D sensing: the bridge's scanner on Zenoh
+    zport = _free_port_tcp() if three_d else 0
+    vehicle = f"sitl{bridge_port}"
+    bridge_tables: dict[str, dict[str, Any]] = {"params": {"MIS_TAKEOFF_ALT": scenario.start_m[2]}}
+    service_tables: dict[str, dict[str, Any]] = {}
+    if three_d:
+        bridge_tables["sensors"] = {"scan3d": True}
+        bridge_tables["zenoh"] = {"enabled": True, "vehicle": vehicle, "listen": [f"tcp/127.0.0.1:{zport}"]}
+        service_tables["telemetry"] = {"enabled": True, "connect": [f"tcp/127.0.0.1:{zport}"]}
     _write_toml(work / "bridge.toml", {"scenario": scen_ref, "seed": seed, "lockstep": True, "ground_truth": str(gt),
                                        "motion_start": "offboard"},
-                {"params": {"MIS_TAKEOFF_ALT": scenario.start_m[2]}},
+                bridge_tables,
                 {"link": [{"name": "offboard", "local_port": bridge_port, "remote_port": client_port,
                            "lockstep_client": True}]})
-    _write_toml(work / "service.toml", {"lockstep": True, "goal_m": list(scenario.goal_m),
+    _write_toml(work / "service.toml", {"vehicle": vehicle, "lockstep": True, "goal_m": list(scenario.goal_m),
                                         "goal_tolerance_m": scenario.goal_tolerance_m},
                 {"mavlink": {"url": f"udpin:127.0.0.1:{client_port}"},
                  "planner": {"name": planner, "preset": preset or "", "params": overrides or {}},
                  "engage": {"auto": True, "takeoff_alt_m": scenario.start_m[2]},
-                 "log": {"path": str(flight)}}, {})
+                 "log": {"path": str(flight)}, **service_tables}, {})
     logs = [(work / "bridge.log").open("w"), (work / "service.log").open("w")]
     procs = [subprocess.Popen([sys.executable, "-m", "hil_bridge", "--config", str(work / "bridge.toml")],
                               stdout=logs[0], stderr=subprocess.STDOUT),

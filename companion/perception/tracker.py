@@ -80,13 +80,20 @@ class Tracker:
     vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     radius: FloatArray = field(default_factory=lambda: np.zeros(0))
     seen_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    half_height: FloatArray = field(default_factory=lambda: np.zeros(0))   # NaN: from a flat scan
 
-    def update(self, centres: FloatArray, radii: FloatArray, t_s: float) -> None:
-        """Fold one scan's obstacles into the tracks (greedy nearest-neighbour within the gate)."""
+    def update(self, centres: FloatArray, radii: FloatArray, t_s: float,
+               half_heights: FloatArray | None = None) -> None:
+        """Fold one scan's obstacles into the tracks (greedy nearest-neighbour within the gate).
+
+        half_heights (M,) come from 3-D sensing; without them (a horizontal scan) an obstacle is taken
+        to span the flight level (cfg.half_height_m about the vehicle's altitude).
+        """
+        hh_new = np.full(len(centres), np.nan) if half_heights is None else np.asarray(half_heights, dtype=np.float64)
         cfg = self.cfg
         n_old = len(self.pos)
         matched = np.zeros(n_old, dtype=bool)
-        new_pos, new_vel, new_rad, new_seen = [], [], [], []
+        new_pos, new_vel, new_rad, new_seen, new_hh = [], [], [], [], []
         if n_old and len(centres):
             pred = self.pos + self.vel * (t_s - self.seen_s)[:, None]
             dist = np.linalg.norm(centres[:, None, :2] - pred[None, :, :2], axis=2)
@@ -99,19 +106,22 @@ class Tracker:
                         v = (centres[i] - self.pos[j]) / dt
                         self.vel[j] = (1 - cfg.velocity_alpha) * self.vel[j] + cfg.velocity_alpha * v
                     self.pos[j], self.radius[j], self.seen_s[j] = centres[i], radii[i], t_s
+                    self.half_height[j] = hh_new[i]
                 else:
                     new_pos.append(centres[i])
                     new_vel.append(np.zeros(3))
                     new_rad.append(radii[i])
                     new_seen.append(t_s)
+                    new_hh.append(hh_new[i])
         else:
-            new_pos, new_rad = list(centres), list(radii)
+            new_pos, new_rad, new_hh = list(centres), list(radii), list(hh_new)
             new_vel, new_seen = [np.zeros(3)] * len(centres), [t_s] * len(centres)
         keep = (t_s - self.seen_s) <= cfg.memory_s
         self.pos = np.vstack([self.pos[keep], np.reshape(new_pos, (-1, 3))])
         self.vel = np.vstack([self.vel[keep], np.reshape(new_vel, (-1, 3))])
         self.radius = np.concatenate([self.radius[keep], np.asarray(new_rad, dtype=np.float64)])
         self.seen_s = np.concatenate([self.seen_s[keep], np.asarray(new_seen, dtype=np.float64)])
+        self.half_height = np.concatenate([self.half_height[keep], np.asarray(new_hh, dtype=np.float64)])
 
     def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
@@ -119,6 +129,25 @@ class Tracker:
         vel = self.vel[keep].copy()
         vel[np.linalg.norm(vel, axis=1) < self.cfg.still_mps] = 0.0
         pos = self.pos[keep] + vel * (t_s - self.seen_s[keep])[:, None]
-        pos[:, 2] = flight_z_m
-        n = len(pos)
-        return Obstacles(pos, vel, self.radius[keep].copy(), np.full(n, self.cfg.half_height_m))
+        hh = self.half_height[keep].copy()
+        flat = np.isnan(hh)
+        pos[flat, 2] = flight_z_m
+        hh[flat] = self.cfg.half_height_m
+        return Obstacles(pos, vel, self.radius[keep].copy(), hh)
+
+
+def voxel_cluster(points: FloatArray, voxel_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """3-D points (K, 3) grouped by voxel: centres (M, 3), radii (M,), half-heights (M,). Vectorised."""
+    if len(points) == 0:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    m = int(inv.max()) + 1
+    lo = np.full((m, 3), np.inf)
+    hi = np.full((m, 3), -np.inf)
+    np.minimum.at(lo, inv, points)
+    np.maximum.at(hi, inv, points)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo) + voxel_m * 0.25
+    return centre, np.hypot(half[:, 0], half[:, 1]), half[:, 2]

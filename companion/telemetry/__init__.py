@@ -1,0 +1,1 @@
+"""Eclipse Zenoh: telemetry out (state, obstacles, setpoint, scores, status); goal and range image in."""
