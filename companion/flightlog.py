@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import json
 import logging.handlers
+import queue
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,17 +21,32 @@ from companion.state import Obstacles, Setpoint, VehicleState
 
 
 class FlightLog:
+    """Writes on its own thread: the tick only enqueues, so disk I/O never delays a setpoint.
+
+    Each record is formatted, written and flushed in order; close() drains the queue first.
+    """
+
     def __init__(self, path: str | Path, max_bytes: int, backups: int) -> None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self._h = logging.handlers.RotatingFileHandler(path, maxBytes=max_bytes, backupCount=backups, delay=False)
         self._h.setFormatter(logging.Formatter("%(message)s"))
+        self._q: queue.Queue[Callable[[], dict[str, Any]] | None] = queue.Queue()
+        self._t = threading.Thread(target=self._run, daemon=True, name="flightlog")
+        self._t.start()
 
-    def write(self, record: dict[str, Any]) -> None:
-        rec = logging.LogRecord("flight", logging.INFO, "", 0, json.dumps(record, allow_nan=True), None, None)
-        self._h.emit(rec)           # the stream handler flushes after every record
-        self._h.flush()
+    def _run(self) -> None:
+        while (make := self._q.get()) is not None:
+            rec = logging.LogRecord("flight", logging.INFO, "", 0, json.dumps(make(), allow_nan=True), None, None)
+            self._h.emit(rec)
+            self._h.flush()
+
+    def write(self, record: dict[str, Any] | Callable[[], dict[str, Any]]) -> None:
+        """Queue a record (or a function that builds it, run on the log's thread)."""
+        self._q.put(record if callable(record) else (lambda: record))
 
     def close(self) -> None:
+        self._q.put(None)
+        self._t.join(5)
         self._h.close()
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from enum import Enum
@@ -89,18 +90,21 @@ class Service:
         self.notifier = Notifier()
         self.telemetry: Any = None
         self._last_cmd_t = -math.inf
+        self._last_tick_wall = -math.inf
 
     @classmethod
     async def create(cls, cfg: ServiceConfig, link: Link | None = None) -> Service:
         cfg.validate()
+        # the link's threads hand messages to the loop: with CPython's default 5 ms GIL switch interval
+        # a state message can wait that long for the tick; 0.5 ms keeps state-in -> setpoint-out short
+        sys.setswitchinterval(0.0005)
         if link is None:
             m = cfg.mavlink
             link = await asyncio.to_thread(MavlinkLink, m.url, m.system_id, m.component_id)
         svc = cls(cfg, link)
-        if cfg.lockstep:
-            # tick inside the state message's handling: the tick sees exactly the messages before it in
-            # the stream, whatever the thread scheduling, so SITL runs repeat
-            svc.view.on_state = svc.tick
+        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
+        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
+        svc.view.on_state = svc.tick
         link.start(svc.view.handle)
         if cfg.telemetry.enabled:
             from companion.telemetry.zenoh_link import ZenohTelemetry
@@ -156,6 +160,7 @@ class Service:
         t = self.now()
         v = self.view
         self.stats.ticks += 1
+        self._last_tick_wall = time.monotonic()
         self.notifier.watchdog()             # systemd restarts us if the tick loop ever stalls
         if v.dialect is None:
             return
@@ -205,7 +210,8 @@ class Service:
         if not (np.all(np.isfinite(sp.pos_m)) and np.all(np.isfinite(sp.vel_mps))):
             self.hold_m = hold
             return hold, np.zeros(3), Reason.NON_FINITE
-        self.flightlog.write(tick_record(t, self.planner_spec, state, obstacles, self.goal, self.prev, sp, "ok", us))
+        goal, prev = self.goal, self.prev
+        self.flightlog.write(lambda: tick_record(t, self.planner_spec, state, obstacles, goal, prev, sp, "ok", us))
         if self.telemetry is not None:
             self.telemetry.tick(t, state, obstacles, sp, "ok")
         self.prev = sp
@@ -292,16 +298,16 @@ class Service:
             await asyncio.sleep(5.0)
 
     async def _ticks(self, stop: asyncio.Event) -> None:
+        """Ticks run on each state message (see create); this timer ticks only when the state stream is
+        quiet for 1.5 periods, so the stale-state failsafe and the link check still run on time."""
         period = 1.0 / self.cfg.rate_hz
-        loop = asyncio.get_running_loop()
-        next_t = loop.time()
-        if self.cfg.lockstep:       # ticks run on each state message (see create)
+        if self.cfg.lockstep:       # the vehicle's clock stops with its messages: nothing to time out
             await stop.wait()
             return
         while not stop.is_set():
-            next_t += period
-            await asyncio.sleep(max(0.0, next_t - loop.time()))
-            self.tick()
+            await asyncio.sleep(period / 2)
+            if time.monotonic() - self._last_tick_wall >= 1.5 * period:
+                self.tick()
 
     def close(self) -> None:
         self.link.close()

@@ -84,44 +84,45 @@ class Tracker:
 
     def update(self, centres: FloatArray, radii: FloatArray, t_s: float,
                half_heights: FloatArray | None = None) -> None:
-        """Fold one scan's obstacles into the tracks (greedy nearest-neighbour within the gate).
+        """Fold one scan's obstacles into the tracks; vectorised over clusters x tracks.
 
-        half_heights (M,) come from 3-D sensing; without them (a horizontal scan) an obstacle is taken
-        to span the flight level (cfg.half_height_m about the vehicle's altitude).
+        Each new obstacle takes its nearest track (predicted to t_s) within the gate; where several
+        want one track, the nearest wins and the others start tracks of their own. half_heights (M,)
+        come from 3-D sensing; without them (a horizontal scan) an obstacle is taken to span the
+        flight level (cfg.half_height_m about the vehicle's altitude).
         """
-        hh_new = np.full(len(centres), np.nan) if half_heights is None else np.asarray(half_heights, dtype=np.float64)
         cfg = self.cfg
-        n_old = len(self.pos)
-        matched = np.zeros(n_old, dtype=bool)
-        new_pos, new_vel, new_rad, new_seen, new_hh = [], [], [], [], []
-        if n_old and len(centres):
+        m = len(centres)
+        hh_new = np.full(m, np.nan) if half_heights is None else np.asarray(half_heights, dtype=np.float64)
+        match = np.full(m, -1)
+        if len(self.pos) and m:
             pred = self.pos + self.vel * (t_s - self.seen_s)[:, None]
-            dist = np.linalg.norm(centres[:, None, :2] - pred[None, :, :2], axis=2)
-            for i in np.argsort(dist.min(axis=1)):
-                j = int(np.argmin(np.where(matched, np.inf, dist[i])))
-                if not matched[j] and dist[i, j] <= cfg.gate_m + radii[i]:
-                    matched[j] = True
-                    dt = t_s - self.seen_s[j]
-                    if dt > 1e-6:
-                        v = (centres[i] - self.pos[j]) / dt
-                        self.vel[j] = (1 - cfg.velocity_alpha) * self.vel[j] + cfg.velocity_alpha * v
-                    self.pos[j], self.radius[j], self.seen_s[j] = centres[i], radii[i], t_s
-                    self.half_height[j] = hh_new[i]
-                else:
-                    new_pos.append(centres[i])
-                    new_vel.append(np.zeros(3))
-                    new_rad.append(radii[i])
-                    new_seen.append(t_s)
-                    new_hh.append(hh_new[i])
-        else:
-            new_pos, new_rad, new_hh = list(centres), list(radii), list(hh_new)
-            new_vel, new_seen = [np.zeros(3)] * len(centres), [t_s] * len(centres)
+            dist = np.linalg.norm(centres[:, None, :2] - pred[None, :, :2], axis=2)     # (M, N)
+            best = dist.argmin(axis=1)
+            best_d = dist[np.arange(m), best]
+            ok = best_d <= cfg.gate_m + radii
+            # one cluster per track: the nearest claimant keeps it
+            order = np.lexsort((best_d, best))
+            first = np.ones(m, dtype=bool)
+            first[1:] = best[order][1:] != best[order][:-1]
+            winner = np.zeros(m, dtype=bool)
+            winner[order[first]] = True
+            match = np.where(ok & winner, best, -1)
+        hit = match >= 0
+        j = match[hit]
+        if j.size:
+            dt = (t_s - self.seen_s[j])[:, None]
+            v = np.where(dt > 1e-6, (centres[hit] - self.pos[j]) / np.maximum(dt, 1e-6), self.vel[j])
+            self.vel[j] = (1 - cfg.velocity_alpha) * self.vel[j] + cfg.velocity_alpha * v
+            self.pos[j], self.radius[j] = centres[hit], radii[hit]
+            self.seen_s[j], self.half_height[j] = t_s, hh_new[hit]
         keep = (t_s - self.seen_s) <= cfg.memory_s
-        self.pos = np.vstack([self.pos[keep], np.reshape(new_pos, (-1, 3))])
-        self.vel = np.vstack([self.vel[keep], np.reshape(new_vel, (-1, 3))])
-        self.radius = np.concatenate([self.radius[keep], np.asarray(new_rad, dtype=np.float64)])
-        self.seen_s = np.concatenate([self.seen_s[keep], np.asarray(new_seen, dtype=np.float64)])
-        self.half_height = np.concatenate([self.half_height[keep], np.asarray(new_hh, dtype=np.float64)])
+        new = ~hit
+        self.pos = np.vstack([self.pos[keep], centres[new]])
+        self.vel = np.vstack([self.vel[keep], np.zeros((int(new.sum()), 3))])
+        self.radius = np.concatenate([self.radius[keep], radii[new]])
+        self.seen_s = np.concatenate([self.seen_s[keep], np.full(int(new.sum()), t_s)])
+        self.half_height = np.concatenate([self.half_height[keep], hh_new[new]])
 
     def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""

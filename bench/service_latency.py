@@ -1,0 +1,101 @@
+"""Benchmark the service: state message in -> setpoint out over UDP loopback, and tick jitter.
+
+    python bench/service_latency.py [--seconds 20] [--planner apf-cc-3d] [--json FILE]
+
+A scripted autopilot (this process) streams HEARTBEAT (PX4, OFFBOARD, armed), a full 72-bin
+OBSTACLE_DISTANCE and LOCAL_POSITION_NED at 50 Hz to a real `companion run` in another process;
+each setpoint echoes the time_boot_ms of the state it answers, so its latency is measured from the
+state's send time to the setpoint's arrival. Jitter: the spread of setpoint inter-arrival times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import select
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--planner", default="apf-cc-3d")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    work = Path(tempfile.mkdtemp(prefix="companion-latency-"))
+    (work / "svc.toml").write_text(
+        f'goal_m = [0.0, 30.0, 1.0]\n[mavlink]\nurl = "udpin:127.0.0.1:{port}"\n'
+        f'[planner]\nname = "{args.planner}"\n[log]\npath = "{work}/flight.jsonl"\n')
+    svc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(work / "svc.toml")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.001)
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    rng = np.random.default_rng(0)
+    dist = np.where(rng.uniform(size=72) < 0.5, rng.integers(100, 3900, 72), 4001).astype(int).tolist()
+    sent: dict[int, float] = {}
+    lat: list[float] = []
+    arrivals: list[float] = []
+    t0 = time.monotonic()
+    next_t = t0
+    k = 0
+    try:
+        time.sleep(1.5)   # the service process starts (imports) before the stream begins
+        t0 = next_t = time.monotonic()
+        while time.monotonic() - t0 < args.seconds:
+            now = time.monotonic()
+            if now >= next_t:
+                k += 1
+                ms = k * 20
+                if k % 50 == 1:
+                    hb = mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 129, 6 << 16, 4)
+                    sock.sendto(hb.pack(mav), ("127.0.0.1", port))
+                sock.sendto(mav.obstacle_distance_encode(ms * 1000, 0, dist, 5, 10, 4000, 5.0, 0.0,
+                                                         M.MAV_FRAME_BODY_FRD).pack(mav), ("127.0.0.1", port))
+                y = 0.01 * k
+                sent[ms] = time.monotonic()
+                state = mav.local_position_ned_encode(ms, y, 0.0, -1.0, 0.4, 0.0, 0.0)
+                sock.sendto(state.pack(mav), ("127.0.0.1", port))
+                next_t += 0.02
+            ready, _, _ = select.select([sock], [], [], max(0.0, next_t - time.monotonic()))
+            if not ready:
+                continue
+            try:
+                data = sock.recv(2048)
+            except (TimeoutError, BlockingIOError):
+                continue
+            t_rx = time.monotonic()
+            for m in mav.parse_buffer(data) or []:
+                if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.time_boot_ms in sent:
+                    lat.append((t_rx - sent.pop(m.time_boot_ms)) * 1e6)
+                    arrivals.append(t_rx)
+    finally:
+        svc.terminate()
+        svc.wait(10)
+    lat_a = np.array(lat[25:])                 # skip the first half second (engagement, warm-up)
+    gaps = np.diff(np.array(arrivals[25:])) * 1e3
+    res = {"planner": args.planner, "states_sent": k, "setpoints_matched": len(lat),
+           "latency_us_p50": float(np.percentile(lat_a, 50)), "latency_us_p99": float(np.percentile(lat_a, 99)),
+           "tick_period_ms_p50": float(np.percentile(gaps, 50)),
+           "tick_jitter_ms_p99": float(np.percentile(np.abs(gaps - 20.0), 99))}
+    for key, v in res.items():
+        print(f"{key:>22}: {v:.1f}" if isinstance(v, float) and math.isfinite(v) else f"{key:>22}: {v}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
