@@ -150,12 +150,15 @@ def test_hostile_input_never_stops_the_simulation(flying) -> None:
     rng = random.Random(3)
     sock = cl.conn.port
     bridge_addr = ("127.0.0.1", bridge.face.links[0].cfg.local_port)
-    for _ in range(300):
+    for k in range(300):
         sock.sendto(bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))), bridge_addr)
+        if k % 50 == 49:        # let the bridge drain its socket: the test is about parsing, not buffer overflow
+            assert cl.wait("LOCAL_POSITION_NED", 2) is not None
     # valid frames with corrupted bytes in the middle
     good = cl.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(cl.mav)
     for i in range(5, len(good)):
         sock.sendto(good[:i] + bytes([good[i] ^ 0xFF]) + good[i + 1:], bridge_addr)
+    assert cl.wait("LOCAL_POSITION_NED", 2) is not None
     # NaN and out-of-range setpoints, wrong targets, bad frames
     nan = math.nan
     cl.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, nan, 0, -1, *[0] * 8)
