@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+from companion.tomlio import read_toml
 
 GRAVITY_MPS2 = 9.80665
 
@@ -90,4 +91,4 @@ def load_airframe(name_or_path: str = "ardrone2-indoor") -> Airframe:
         path = _airframe_dir() / f"{name_or_path}.toml"
         if not path.exists():
             raise AirframeError(f"unknown airframe {name_or_path!r}; known: {airframe_names()}")
-    return parse_airframe(tomllib.loads(path.read_text()), path.name)
+    return parse_airframe(read_toml(path, AirframeError, "airframe file"), path.name)

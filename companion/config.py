@@ -6,7 +6,6 @@ Every field is validated with a message that names it (deploy/companion.toml is 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -16,6 +15,7 @@ from companion.perception.tracker import TrackerConfig
 from companion.planning import planner_names
 from companion.planning.params import PARAM_NAMES
 from companion.telemetry.zenoh_link import TelemetryConfig
+from companion.tomlio import read_toml
 
 
 class ConfigError(ValueError):
@@ -163,12 +163,7 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
     where = "defaults"
     if path is not None:
         where = str(path)
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        data = read_toml(path, ConfigError, "config file")
     sections = {"mavlink": MavlinkConfig, "planner": PlannerConfig, "engage": EngageConfig,
                 "failsafe": FailsafeConfig, "perception": TrackerConfig, "log": LogConfig,
                 "telemetry": TelemetryConfig}

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from companion.tomlio import read_toml
 from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.sensors import SensorConfig
 from hil_bridge.zenoh_pub import ZenohConfig
@@ -100,12 +100,7 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
     where = "defaults"
     if path is not None:
         where = str(path)
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"bridge config file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        data = read_toml(path, ConfigError, "bridge config file")
     tables = {"link", "sensors", "params", "zenoh"}
     top = {f.name for f in fields(BridgeConfig)} - {"links", "sensors", "params", "zenoh"}
     unknown = sorted(set(data) - top - tables)

@@ -56,8 +56,26 @@ class HarnessConfig:
         return self
 
 
+class FlightRecord:
+    """What every flight result offers beside its samples: t_s (T,), pos_m (T, 3), sim_s and wall_s."""
+
+    t_s: FloatArray
+    pos_m: FloatArray
+    sim_s: float
+    wall_s: float
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def trajectory(self) -> list[list[float]]:
+        """[t, x, y, z] rows (ENU), one per physics step."""
+        rows: list[list[float]] = np.column_stack([self.t_s, self.pos_m]).tolist()
+        return rows
+
+
 @dataclass(slots=True)
-class FlightResult:
+class FlightResult(FlightRecord):
     """Everything one flight produced: per-step samples, per-tick timings, outcome and metrics."""
 
     t_s: FloatArray
@@ -71,14 +89,6 @@ class FlightResult:
     wall_s: float = 0.0
     sim_s: float = 0.0
     notes: list[str] = field(default_factory=list)
-
-    @property
-    def real_time_factor(self) -> float:
-        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
-
-    def trajectory(self) -> list[list[float]]:
-        rows: list[list[float]] = np.column_stack([self.t_s, self.pos_m]).tolist()
-        return rows
 
 
 def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = None,

@@ -8,7 +8,6 @@ Every field is validated with a message naming the file and the field.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 
 from companion.eval.world import Motion, Shape, World, WorldObstacle
 from companion.state import FloatArray
+from companion.tomlio import read_toml
 
 
 class ScenarioError(ValueError):
@@ -152,8 +152,4 @@ def load_scenario(name_or_path: str, seed: int | None = None) -> Scenario:
         path = _scenario_dir() / f"{name_or_path}.toml"
         if not path.exists():
             raise ScenarioError(f"unknown scenario {name_or_path!r}; known: {scenario_names()}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
-    return parse_scenario(data, path.name, seed)
+    return parse_scenario(read_toml(path, ScenarioError, "scenario file"), path.name, seed)

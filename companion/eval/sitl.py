@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import signal
 import socket
 import subprocess
@@ -24,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.eval.harness import FlightRecord
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.eval.scenario import Scenario, load_scenario
 from companion.state import FloatArray
@@ -44,7 +44,7 @@ def _free_port() -> int:
 
 
 @dataclass
-class SitlResult:
+class SitlResult(FlightRecord):
     scenario: Scenario
     t_s: FloatArray
     pos_m: FloatArray
@@ -57,14 +57,6 @@ class SitlResult:
     engaged_at_s: float | None
     failsafes: dict[str, int]
     planner_errors: int = 0
-
-    @property
-    def real_time_factor(self) -> float:
-        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
-
-    def trajectory(self) -> list[list[float]]:
-        rows: list[list[float]] = np.column_stack([self.t_s, self.pos_m]).tolist()
-        return rows
 
 
 class _Tail:
