@@ -53,7 +53,7 @@ def main() -> None:
     next_t = t0
     k = 0
     try:
-        time.sleep(1.5)   # the service process starts (imports) before the stream begins
+        # the service answers once it has started; states sent before that simply go unanswered
         t0 = next_t = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             now = time.monotonic()
