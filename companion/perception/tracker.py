@@ -40,37 +40,41 @@ class TrackerConfig:
 
 def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = None,
             footprint_m: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
-    """Centres (M, 3) and radii (M,) of the obstacles in one ordered scan of points (K, 3).
+    """Centres (M, 3) and radii (M,) of the obstacles in one ordered scan of points (K, 3). Vectorised.
 
+    Successive points more than gap_m apart start a new obstacle, and a long run (a wall) is cut
+    every max_width_m of its length, so each obstacle is a compact circle as the cone assumes.
     A sensor sees only an obstacle's near side: with the sensor's origin given, each centre is set
-    one radius behind the visible surface, so the circle covers the seen points' far side too.
-    footprint_m (K,) is each return's half-width (range x tan(half a bin)): a far obstacle hit by a
-    single beam is at least that wide.
+    one radius (at most half max_width_m) behind the visible surface. footprint_m (K,) is each
+    return's half-width (range x tan(half a bin)): a far obstacle hit by one beam is that wide.
     """
-    if len(points) == 0:
+    k = len(points)
+    if k == 0:
         return np.zeros((0, 3)), np.zeros(0)
-    step = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    breaks = np.flatnonzero(step > cfg.gap_m) + 1
-    centres, radii = [], []
-    foot = np.zeros(len(points)) if footprint_m is None else footprint_m
-    for group, gfoot in zip(np.split(points, breaks), np.split(foot, breaks), strict=True):
-        width = float(np.linalg.norm(group[-1] - group[0])) if len(group) > 1 else 0.0
-        pieces = max(1, int(np.ceil(width / cfg.max_width_m)))
-        for part, pfoot in zip(np.array_split(group, pieces), np.array_split(gfoot, pieces), strict=True):
-            if len(part) == 0:
-                continue
-            lo, hi = part.min(axis=0), part.max(axis=0)
-            c = 0.5 * (lo + hi)
-            r = max(float((np.linalg.norm(part - c, axis=1) + pfoot).max()), cfg.min_radius_m)
-            if origin is not None:
-                away = c[:2] - origin[:2]
-                n = float(np.hypot(*away))
-                if n > 1e-6:
-                    c = c.copy()
-                    c[:2] += away / n * min(r, cfg.max_width_m / 2)
-            centres.append(c)
-            radii.append(r)
-    return np.array(centres), np.array(radii)
+    step = np.zeros(k)
+    step[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    new_group = step > cfg.gap_m
+    # length along each run, restarting at every gap; a run is cut every max_width_m of it
+    along = np.cumsum(np.where(new_group, 0.0, step))
+    group_start = np.maximum.accumulate(np.where(new_group | (np.arange(k) == 0), np.arange(k), 0))
+    piece = np.floor((along - along[group_start]) / cfg.max_width_m)
+    boundary = np.ones(k, dtype=bool)
+    boundary[1:] = new_group[1:] | (piece[1:] != piece[:-1])
+    starts = np.flatnonzero(boundary)
+    lo = np.minimum.reduceat(points, starts, axis=0)
+    hi = np.maximum.reduceat(points, starts, axis=0)
+    centre = 0.5 * (lo + hi)
+    owner = np.cumsum(boundary) - 1
+    foot = np.zeros(k) if footprint_m is None else footprint_m
+    reach = np.linalg.norm(points - centre[owner], axis=1) + foot
+    radius = np.maximum(np.maximum.reduceat(reach, starts), cfg.min_radius_m)
+    if origin is not None:
+        away = centre[:, :2] - origin[:2]
+        n = np.hypot(away[:, 0], away[:, 1])
+        ok = n > 1e-6
+        push = np.minimum(radius, cfg.max_width_m / 2)[ok] / n[ok]
+        centre[ok, :2] += away[ok] * push[:, None]
+    return centre, radius
 
 
 @dataclass
