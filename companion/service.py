@@ -91,6 +91,7 @@ class Service:
         self.telemetry: Any = None
         self._last_cmd_t = -math.inf
         self._last_tick_wall = -math.inf
+        self._after_send: Any = None
 
     @classmethod
     async def create(cls, cfg: ServiceConfig, link: Link | None = None) -> Service:
@@ -179,6 +180,15 @@ class Service:
         if commanding or streaming or self.cfg.lockstep:
             mode = self.cfg.planner.setpoint_mode if reason is Reason.OK else "position"
             self.send_setpoint(pos, vel, mode)
+        if self._after_send is not None:      # logging and telemetry only once the setpoint is on its way
+            self._after_send()
+            self._after_send = None
+
+    def _record(self, t: float, state: Any, obstacles: Any, goal: Any, prev: Setpoint | None, sp: Setpoint,
+                us: float) -> None:
+        self.flightlog.write(lambda: tick_record(t, self.planner_spec, state, obstacles, goal, prev, sp, "ok", us))
+        if self.telemetry is not None:
+            self.telemetry.tick(t, state, obstacles, sp, "ok")
 
     def _decide(self, t: float, commanding: bool) -> tuple[np.ndarray, np.ndarray, Reason]:
         v = self.view
@@ -211,9 +221,7 @@ class Service:
             self.hold_m = hold
             return hold, np.zeros(3), Reason.NON_FINITE
         goal, prev = self.goal, self.prev
-        self.flightlog.write(lambda: tick_record(t, self.planner_spec, state, obstacles, goal, prev, sp, "ok", us))
-        if self.telemetry is not None:
-            self.telemetry.tick(t, state, obstacles, sp, "ok")
+        self._after_send = lambda: self._record(t, state, obstacles, goal, prev, sp, us)
         self.prev = sp
         self.hold_m = None
         vel = sp.vel_mps

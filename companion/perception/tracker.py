@@ -101,7 +101,9 @@ class Tracker:
         match = np.full(m, -1)
         if len(self.pos) and m:
             pred = self.pos + self.vel * (t_s - self.seen_s)[:, None]
-            dist = np.linalg.norm(centres[:, None, :2] - pred[None, :, :2], axis=2)     # (M, N)
+            dx = np.subtract.outer(centres[:, 0], pred[:, 0])
+            dy = np.subtract.outer(centres[:, 1], pred[:, 1])
+            dist = np.sqrt(dx * dx + dy * dy)                                           # (M, N)
             best = dist.argmin(axis=1)
             best_d = dist[np.arange(m), best]
             ok = best_d <= cfg.gate_m + radii
@@ -122,8 +124,8 @@ class Tracker:
             self.seen_s[j], self.half_height[j] = t_s, hh_new[hit]
         keep = (t_s - self.seen_s) <= cfg.memory_s
         new = ~hit
-        self.pos = np.vstack([self.pos[keep], centres[new]])
-        self.vel = np.vstack([self.vel[keep], np.zeros((int(new.sum()), 3))])
+        self.pos = np.concatenate([self.pos[keep], centres[new]])
+        self.vel = np.concatenate([self.vel[keep], np.zeros((int(new.sum()), 3))])
         self.radius = np.concatenate([self.radius[keep], radii[new]])
         self.seen_s = np.concatenate([self.seen_s[keep], np.full(int(new.sum()), t_s)])
         self.half_height = np.concatenate([self.half_height[keep], hh_new[new]])
