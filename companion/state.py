@@ -48,6 +48,10 @@ class Obstacles:
     vel_mps: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     radius_m: FloatArray = field(default_factory=lambda: np.zeros(0))
     half_height_m: FloatArray = field(default_factory=lambda: np.zeros(0))
+    # optional horizontal collision cone built straight from sensed points (Alsaab and Bicker's
+    # improved cone): axis angle (ENU, CCW from east) and half-angle per obstacle; NaN: use the circle
+    cone_axis_rad: FloatArray | None = None
+    cone_half_rad: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = self.pos_m.shape[0]
@@ -56,6 +60,10 @@ class Obstacles:
                              f"and {self.vel_mps.shape}")
         if self.radius_m.shape != (n,) or self.half_height_m.shape != (n,):
             raise ValueError(f"obstacle radius_m and half_height_m must be (N,) with N={n}")
+        for name in ("cone_axis_rad", "cone_half_rad"):
+            arr = getattr(self, name)
+            if arr is not None and arr.shape != (n,):
+                raise ValueError(f"obstacle {name} must be (N,) with N={n}, got {arr.shape}")
 
     def __len__(self) -> int:
         return int(self.pos_m.shape[0])

@@ -18,7 +18,7 @@ import numpy as np
 from companion import frames
 from companion.mavlink.dialect import Dialect, dialect_for
 from companion.perception.points import distance_sensor_point, obstacle_3d_point, obstacle_distance_points
-from companion.perception.tracker import Tracker, cluster, voxel_cluster
+from companion.perception.tracker import Tracker, cluster, cluster_runs, improved_cones, voxel_cluster
 from companion.state import FloatArray, VehicleState
 from companion.wire import RangeImage
 
@@ -160,9 +160,15 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
         return False
     pts, foot = obstacle_distance_points(m, v.pos_m, v.yaw_rad)
     above = pts[:, 2] > v.tracker.cfg.ground_clear_m
-    centres, radii = cluster(pts[above], v.tracker.cfg, v.pos_m, foot[above])
+    pts, foot = pts[above], foot[above]
+    cfg = v.tracker.cfg
+    centres, radii = cluster(pts, cfg, v.pos_m, foot)
+    cones = None
+    if cfg.improved_cone and len(pts):
+        starts, _ = cluster_runs(pts, cfg)
+        cones = improved_cones(pts, starts, v.pos_m, cfg.vehicle_radius_m)
     t = v.clock()
-    v.tracker.update(centres, radii, t)
+    v.tracker.update(centres, radii, t, cones=cones)
     v.range_t = t
     return True
 

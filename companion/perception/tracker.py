@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.state import FloatArray, Obstacles
 
@@ -27,6 +28,8 @@ class TrackerConfig:
     memory_s: float = 1.0
     half_height_m: float = 1.5        # a horizontal scan says nothing of height: assume it spans the flight level
     ground_clear_m: float = 0.15      # points this close to the ground are the ground
+    improved_cone: bool = False       # build each obstacle's cone from its points (Alsaab and Bicker)
+    vehicle_radius_m: float = 0.2     # points are grown by this for the improved cone
 
     def validate(self) -> TrackerConfig:
         for name in ("gap_m", "max_width_m", "min_radius_m", "gate_m", "memory_s", "half_height_m"):
@@ -36,6 +39,38 @@ class TrackerConfig:
         if not 0 < self.velocity_alpha <= 1:
             raise ValueError(f"perception.velocity_alpha={self.velocity_alpha!r} must be in (0, 1]")
         return self
+
+
+def cluster_runs(points: FloatArray, cfg: TrackerConfig) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(starts, owner): the first index of each cluster's contiguous run, and each point's cluster."""
+    k = len(points)
+    step = np.zeros(k)
+    step[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    new_group = step > cfg.gap_m
+    along = np.cumsum(np.where(new_group, 0.0, step))
+    group_start = np.maximum.accumulate(np.where(new_group | (np.arange(k) == 0), np.arange(k), 0))
+    piece = np.floor((along - along[group_start]) / cfg.max_width_m)
+    boundary = np.ones(k, dtype=bool)
+    boundary[1:] = new_group[1:] | (piece[1:] != piece[:-1])
+    return np.flatnonzero(boundary).astype(np.intp), (np.cumsum(boundary) - 1).astype(np.intp)
+
+
+def improved_cones(points: FloatArray, starts: NDArray[np.intp], origin: FloatArray, grow_m: float
+                   ) -> tuple[FloatArray, FloatArray]:
+    """Alsaab and Bicker's cone per cluster (thesis, "Addition of Collision Cone"): every point grown by
+    the vehicle radius, the outermost left and right tangents seen from origin. Returns the cone's
+    axis angle and half-angle per cluster (ENU, radians). Vectorised with reduceat over the runs."""
+    rel = points[:, :2] - origin[:2]
+    d = np.hypot(rel[:, 0], rel[:, 1])
+    phi = np.arctan2(rel[:, 1], rel[:, 0])
+    # unwrap each run around its first point so that left/right compare across +-pi
+    owner = np.cumsum(np.isin(np.arange(len(points)), starts)) - 1
+    ref = phi[starts][owner]
+    phi = ref + np.remainder(phi - ref + np.pi, 2 * np.pi) - np.pi
+    half = np.arcsin(np.minimum(grow_m / np.maximum(d, 1e-9), 1.0))
+    left = np.maximum.reduceat(phi + half, starts)
+    right = np.minimum.reduceat(phi - half, starts)
+    return 0.5 * (left + right), 0.5 * (left - right)
 
 
 def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = None,
@@ -51,20 +86,10 @@ def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = 
     k = len(points)
     if k == 0:
         return np.zeros((0, 3)), np.zeros(0)
-    step = np.zeros(k)
-    step[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    new_group = step > cfg.gap_m
-    # length along each run, restarting at every gap; a run is cut every max_width_m of it
-    along = np.cumsum(np.where(new_group, 0.0, step))
-    group_start = np.maximum.accumulate(np.where(new_group | (np.arange(k) == 0), np.arange(k), 0))
-    piece = np.floor((along - along[group_start]) / cfg.max_width_m)
-    boundary = np.ones(k, dtype=bool)
-    boundary[1:] = new_group[1:] | (piece[1:] != piece[:-1])
-    starts = np.flatnonzero(boundary)
+    starts, owner = cluster_runs(points, cfg)
     lo = np.minimum.reduceat(points, starts, axis=0)
     hi = np.maximum.reduceat(points, starts, axis=0)
     centre = 0.5 * (lo + hi)
-    owner = np.cumsum(boundary) - 1
     foot = np.zeros(k) if footprint_m is None else footprint_m
     reach = np.linalg.norm(points - centre[owner], axis=1) + foot
     radius = np.maximum(np.maximum.reduceat(reach, starts), cfg.min_radius_m)
@@ -85,9 +110,11 @@ class Tracker:
     radius: FloatArray = field(default_factory=lambda: np.zeros(0))
     seen_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     half_height: FloatArray = field(default_factory=lambda: np.zeros(0))   # NaN: from a flat scan
+    cone_axis: FloatArray = field(default_factory=lambda: np.zeros(0))     # NaN: no improved cone
+    cone_half: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def update(self, centres: FloatArray, radii: FloatArray, t_s: float,
-               half_heights: FloatArray | None = None) -> None:
+               half_heights: FloatArray | None = None, cones: tuple[FloatArray, FloatArray] | None = None) -> None:
         """Fold one scan's obstacles into the tracks; vectorised over clusters x tracks.
 
         Each new obstacle takes its nearest track (predicted to t_s) within the gate; where several
@@ -98,6 +125,7 @@ class Tracker:
         cfg = self.cfg
         m = len(centres)
         hh_new = np.full(m, np.nan) if half_heights is None else np.asarray(half_heights, dtype=np.float64)
+        ax_new, half_new = (np.full(m, np.nan), np.full(m, np.nan)) if cones is None else cones
         match = np.full(m, -1)
         if len(self.pos) and m:
             pred = self.pos + self.vel * (t_s - self.seen_s)[:, None]
@@ -122,6 +150,7 @@ class Tracker:
             self.vel[j] = (1 - cfg.velocity_alpha) * self.vel[j] + cfg.velocity_alpha * v
             self.pos[j], self.radius[j] = centres[hit], radii[hit]
             self.seen_s[j], self.half_height[j] = t_s, hh_new[hit]
+            self.cone_axis[j], self.cone_half[j] = ax_new[hit], half_new[hit]
         keep = (t_s - self.seen_s) <= cfg.memory_s
         new = ~hit
         self.pos = np.concatenate([self.pos[keep], centres[new]])
@@ -129,6 +158,11 @@ class Tracker:
         self.radius = np.concatenate([self.radius[keep], radii[new]])
         self.seen_s = np.concatenate([self.seen_s[keep], np.full(int(new.sum()), t_s)])
         self.half_height = np.concatenate([self.half_height[keep], hh_new[new]])
+        # a cone holds for the scan it came from: tracks not refreshed now fall back to their circle
+        refreshed = np.zeros(len(keep), dtype=bool)
+        refreshed[j] = True
+        self.cone_axis = np.concatenate([np.where(refreshed, self.cone_axis, np.nan)[keep], ax_new[new]])
+        self.cone_half = np.concatenate([np.where(refreshed, self.cone_half, np.nan)[keep], half_new[new]])
 
     def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
@@ -140,7 +174,8 @@ class Tracker:
         flat = np.isnan(hh)
         pos[flat, 2] = flight_z_m
         hh[flat] = self.cfg.half_height_m
-        return Obstacles(pos, vel, self.radius[keep].copy(), hh)
+        cones = (self.cone_axis[keep].copy(), self.cone_half[keep].copy()) if self.cfg.improved_cone else (None, None)
+        return Obstacles(pos, vel, self.radius[keep].copy(), hh, *cones)
 
 
 def voxel_cluster(points: FloatArray, voxel_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:

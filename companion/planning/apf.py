@@ -12,7 +12,9 @@ vehicle and a point obstacle it is the thesis's distance). The relative velocity
 against obstacle o is v_ro,i = d_i |v_r| - v_o; it lies in the cone when its angle to the line of
 sight is at most atan(R / L), L = sqrt(D^2 - R^2), R = r_robot + r_obstacle. The test is written as
 v.d >= |v| L (and v.d > 0), which needs no arctangent and holds as L -> 0 when D <= R.
-In 3-D a horizontal cone (x-y) uses the obstacle's radius and a vertical cone (y-z if the vehicle
+Obstacles may carry improved cones (Alsaab and Bicker: the outermost tangents of the sensed points,
+each grown by the vehicle radius) as an axis and half-angle; those replace the circle's horizontal
+cone. In 3-D a horizontal cone (x-y) uses the obstacle's radius and a vertical cone (y-z if the vehicle
 moves faster along y, else x-z) its half-height, each adding C; the ground repels through U_rep at
 distance G_discount * (z - r_robot) and has no cone.
 """
@@ -200,6 +202,13 @@ class MultipointAPF:
         far = np.sqrt(dist2[0] + rel_t[2] * rel_t[2]) - radius[0] > p.d_rep_m
         cos2[:, far] = np.inf
         u_pl = r_pl / np.sqrt(dist2)[:, None, :]                # (P, 2, N) unit line of sight
+        if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:
+            # improved cones from sensed points replace the circle's cone in the horizontal plane
+            given = np.isfinite(obstacles.cone_axis_rad) & np.isfinite(obstacles.cone_half_rad) & ~far
+            if given.any():
+                ax, half = obstacles.cone_axis_rad[given], np.minimum(obstacles.cone_half_rad[given], math.pi / 2)
+                u_pl[0, 0, given], u_pl[0, 1, given] = np.cos(ax), np.sin(ax)
+                cos2[0, given] = np.cos(half) ** 2
         vu = (v_pl * u_pl).sum(axis=1)                          # (P, N)   v_o . u_o
         vv = (v_pl * v_pl).sum(axis=1)                          # (P, N)   |v_o|^2
         dd = (d_pl * d_pl).sum(axis=2)                          # (P, C)   |d_i|^2 in the plane
