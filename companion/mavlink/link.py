@@ -57,6 +57,7 @@ class MavlinkLink:
     _out: queue.Queue[Any] = field(default_factory=queue.Queue)
     _stop: threading.Event = field(default_factory=threading.Event)
     _threads: list[threading.Thread] = field(default_factory=list)
+    _udp: bool = field(init=False, default=False)
 
     def __post_init__(self) -> None:
         device, baud = parse_url(self.url)
@@ -67,6 +68,9 @@ class MavlinkLink:
         self.conn = mavutil.mavlink_connection(device, **kw)
         self.conn.mav.robust_parsing = True
         self.mav = self.conn.mav
+        self._udp = isinstance(self.conn, mavutil.mavudp)
+        if self._udp:
+            self.conn.port.setblocking(False)
 
     def start(self, deliver: Callable[[Any], None]) -> None:
         loop = asyncio.get_running_loop()
@@ -96,6 +100,12 @@ class MavlinkLink:
             self._threads.append(t)
 
     def send(self, msg: Any) -> None:
+        """UDP goes straight out from the caller (a non-blocking datagram send, dropped if the socket is
+        full); serial and TCP writes, which can block, go through the writer thread."""
+        if self._udp:
+            with contextlib.suppress(OSError):        # full buffer or nobody listening: UDP drops it
+                self.conn.mav.send(msg)
+            return
         self._out.put(msg)
 
     def close(self) -> None:
