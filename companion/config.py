@@ -15,7 +15,7 @@ from companion.perception.tracker import TrackerConfig
 from companion.planning import planner_names
 from companion.planning.params import PARAM_NAMES
 from companion.telemetry.zenoh_link import TelemetryConfig
-from companion.tomlio import read_toml
+from companion.tomlio import dataclass_from_table, read_toml
 
 
 class ConfigError(ValueError):
@@ -122,41 +122,6 @@ class ServiceConfig:
         return self
 
 
-def _section(raw: Any, cls: type, where: str, name: str) -> Any:
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{where}: [{name}] must be a table")
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(raw) - set(known))
-    if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {unknown} in [{name}]; known: {sorted(known)}")
-    out: dict[str, Any] = {}
-    defaults = cls()
-    for k, v in raw.items():
-        d = getattr(defaults, k)
-        if isinstance(d, tuple) and k in ("listen", "connect"):
-            if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
-                raise ConfigError(f"{where}: {name}.{k} must be a list of endpoint strings")
-            v = tuple(v)
-        elif k == "params" and isinstance(v, dict):
-            if not all(isinstance(x, int | float) for x in v.values()):
-                raise ConfigError(f"{where}: {name}.params values must be numbers")
-            v = tuple((pk, float(pv)) for pk, pv in v.items())
-        elif isinstance(d, bool):
-            if not isinstance(v, bool):
-                raise ConfigError(f"{where}: {name}.{k}={v!r} must be true or false")
-        elif isinstance(d, float):
-            if not isinstance(v, int | float) or isinstance(v, bool):
-                raise ConfigError(f"{where}: {name}.{k}={v!r} must be a number")
-            v = float(v)
-        elif isinstance(d, int):
-            if not isinstance(v, int) or isinstance(v, bool):
-                raise ConfigError(f"{where}: {name}.{k}={v!r} must be an integer")
-        elif isinstance(d, str) and not isinstance(v, str):
-            raise ConfigError(f"{where}: {name}.{k}={v!r} must be a string")
-        out[k] = v
-    return replace(defaults, **out)
-
-
 def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceConfig:
     """Config from TOML (or defaults) with CLI overrides (None values are ignored)."""
     data: dict[str, Any] = {}
@@ -178,7 +143,7 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
             raise ConfigError(f"{where}: goal_m={g!r} must be [x, y, z] (ENU, m)")
         kw["goal_m"] = (float(g[0]), float(g[1]), float(g[2]))
     for name, cls in sections.items():
-        kw[name] = _section(data.get(name, {}), cls, where, name)
+        kw[name] = dataclass_from_table(data.get(name, {}), cls, where, name, ConfigError)
     for k, v in overrides.items():
         if v is None:
             continue

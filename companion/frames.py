@@ -69,6 +69,19 @@ def quat_ned_frd_to_enu_flu(q: FloatArray) -> FloatArray:
     return out if out[0] >= 0 else -out
 
 
+def quat_to_rows(w: float, x: float, y: float, z: float) -> list[list[float]]:
+    """Rotation matrix of a unit quaternion (w, x, y, z) as nested lists: scalar math for hot loops."""
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+
+
+def quat_to_matrix(q: FloatArray) -> FloatArray:
+    """(3, 3) rotation matrix of a unit quaternion (w, x, y, z): body FLU -> world ENU for q_enu_flu."""
+    w, x, y, z = (float(c) for c in q)
+    return np.array(quat_to_rows(w, x, y, z))
+
+
 def quat_to_euler(q: FloatArray) -> tuple[float, float, float]:
     """(roll, pitch, yaw) of a (w, x, y, z) quaternion, aerospace ZYX order."""
     w, x, y, z = (float(c) for c in q)

@@ -84,11 +84,7 @@ class VehicleView:
         # body FLU directions: azimuth clockwise from forward (FRD), elevation up
         d = np.stack([np.cos(el) * np.cos(az), -np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
         pts_body = d[ok] * r[ok][:, None]
-        w, x, y, z = (float(c) for c in img.quat)
-        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-        pts = img.pos_m + pts_body @ rot.T
+        pts = img.pos_m + pts_body @ frames.quat_to_matrix(img.quat).T
         pts = pts[pts[:, 2] > self.tracker.cfg.ground_clear_m]
         centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m)
         t = self.clock()

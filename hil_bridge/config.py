@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from companion.tomlio import read_toml
+from companion.tomlio import dataclass_from_table, read_toml
 from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.sensors import SensorConfig
 from hil_bridge.zenoh_pub import ZenohConfig
@@ -76,24 +76,6 @@ class BridgeConfig:
         return self
 
 
-def _table(data: dict[str, Any], key: str, cls: type, where: str) -> Any:
-    raw = data.get(key, {})
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{where}: [{key}] must be a table")
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(raw) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {unknown} in [{key}]; known: {sorted(names)}")
-    defaults = cls()
-    for k, v in raw.items():
-        want = type(getattr(defaults, k))
-        if want is float and isinstance(v, int):
-            v = float(v)
-        if not isinstance(v, want):
-            raise ConfigError(f"{where}: {key}.{k}={v!r} must be {want.__name__}")
-    return replace(defaults, **{k: float(v) if isinstance(getattr(defaults, k), float) else v for k, v in raw.items()})
-
-
 def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
     """Config from a TOML file (or defaults), then keyword overrides from the command line."""
     data: dict[str, Any] = {}
@@ -112,14 +94,8 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
             kw["links"] = tuple(LinkConfig(**lk) for lk in data["link"])
         except TypeError as e:
             raise ConfigError(f"{where}: [[link]]: {e}") from None
-    kw["sensors"] = _table(data, "sensors", SensorConfig, where)
-    zen = dict(data.get("zenoh", {}))
-    for key in ("listen", "connect"):
-        if key in zen:
-            if not isinstance(zen[key], list):
-                raise ConfigError(f"{where}: zenoh.{key} must be a list of endpoints")
-            zen[key] = tuple(zen[key])
-    kw["zenoh"] = _table({"zenoh": zen}, "zenoh", ZenohConfig, where)
+    for name, cls in (("sensors", SensorConfig), ("zenoh", ZenohConfig)):
+        kw[name] = dataclass_from_table(data.get(name, {}), cls, where, name, ConfigError)
     params = data.get("params", {})
     if not isinstance(params, dict) or not all(isinstance(v, int | float) for v in params.values()):
         raise ConfigError(f"{where}: [params] must map names to numbers")

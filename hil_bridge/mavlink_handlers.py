@@ -36,17 +36,23 @@ def _finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
 
 
+def _refused(f: MavlinkFace, what: str, why: str | None) -> int:
+    """ACCEPTED, or DENIED with a STATUSTEXT saying why, for an autopilot call's refusal reason."""
+    if why:
+        f.statustext(4, f"{what} denied: {why}")
+        return DENIED
+    return ACCEPTED
+
+
 # ---- commands ---------------------------------------------------------------------------------------
 def _arm(f: MavlinkFace, link: Link, msg: Any) -> int:
     if not _finite(msg.param1) or msg.param1 not in (0.0, 1.0):
         return DENIED
     ap = f.autopilot
     force = math.isfinite(msg.param2) and int(msg.param2) == FORCE_DISARM     # unused params may be NaN
-    why = ap.arm(f.clock.t_s) if msg.param1 == 1.0 else ap.disarm(force=force)
-    if why:
-        f.statustext(4, f"Arming denied: {why}" if msg.param1 == 1.0 else f"Disarm denied: {why}")
-        return DENIED
-    return ACCEPTED
+    if msg.param1 == 1.0:
+        return _refused(f, "Arming", ap.arm(f.clock.t_s))
+    return _refused(f, "Disarm", ap.disarm(force=force))
 
 
 def _set_mode(f: MavlinkFace, link: Link, msg: Any) -> int:
@@ -59,11 +65,7 @@ def _set_mode(f: MavlinkFace, link: Link, msg: Any) -> int:
     mode = mode_from_px4(int(msg.param2), int(msg.param3))
     if mode is None:
         return UNSUPPORTED
-    why = f.autopilot.request_mode(mode)
-    if why:
-        f.statustext(4, f"Mode {mode.value} denied: {why}")
-        return DENIED
-    return ACCEPTED
+    return _refused(f, f"Mode {mode.value}", f.autopilot.request_mode(mode))
 
 
 def _takeoff(f: MavlinkFace, link: Link, msg: Any) -> int:
@@ -72,11 +74,7 @@ def _takeoff(f: MavlinkFace, link: Link, msg: Any) -> int:
         alt = msg.param7 - f.home_alt_m
         if not 0.3 <= alt <= 100.0:
             return DENIED
-    why = f.autopilot.takeoff(alt)
-    if why:
-        f.statustext(4, f"Takeoff denied: {why}")
-        return DENIED
-    return ACCEPTED
+    return _refused(f, "Takeoff", f.autopilot.takeoff(alt))
 
 
 def _land(f: MavlinkFace, link: Link, msg: Any) -> int:

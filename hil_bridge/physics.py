@@ -19,6 +19,7 @@ import numpy as np
 from companion.airframe import GRAVITY_MPS2, Airframe
 from companion.eval.scenario import Scenario
 from companion.eval.world import Shape, World
+from companion.frames import quat_to_rows
 from companion.state import FloatArray
 
 try:
@@ -49,13 +50,6 @@ class RigidState:
 class Contact:
     obstacle: str          # name (or index) of what the vehicle touches; "ground" for the ground plane
     speed_mps: float       # vehicle speed at contact
-
-
-def _rot(w: float, x: float, y: float, z: float) -> list[list[float]]:
-    """Rotation matrix (body FLU -> world ENU) of a unit quaternion, as nested lists (scalar math)."""
-    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
 
 
 def mixer_matrix(af: Airframe) -> FloatArray:
@@ -164,7 +158,7 @@ class Physics:
         st = st or self.state()
         total, tx, ty, tz = (sum(m * t for m, t in zip(row, thrust, strict=True)) for row in self._mix_rows)
         w, x, y, z = st.quat.tolist()
-        r = _rot(w, x, y, z)
+        r = quat_to_rows(w, x, y, z)
         k = -af.linear_drag_per_s * af.mass_kg
         vx, vy, vz = st.vel_mps.tolist()
         force = [r[0][2] * total + k * vx, r[1][2] * total + k * vy, r[2][2] * total + k * vz]
@@ -186,7 +180,7 @@ class Physics:
         pos, orn = pb.getBasePositionAndOrientation(self.vehicle, physicsClientId=cid)
         vel, ang = pb.getBaseVelocity(self.vehicle, physicsClientId=cid)
         x, y, z, w = orn
-        r = _rot(w, x, y, z)
+        r = quat_to_rows(w, x, y, z)
         ax, ay, az = ang
         rates = np.array([r[0][0] * ax + r[1][0] * ay + r[2][0] * az, r[0][1] * ax + r[1][1] * ay + r[2][1] * az,
                           r[0][2] * ax + r[1][2] * ay + r[2][2] * az])
@@ -223,9 +217,6 @@ class Physics:
         """Start the scenario's obstacle clock now (scripted paths run from here)."""
         if self.motion_t0_s is None:
             self.motion_t0_s = self.t_s
-
-    def obstacle_centres(self) -> FloatArray:
-        return self.world.centres(0.0 if self.motion_t0_s is None else self.t_s - self.motion_t0_s)
 
     def close(self) -> None:
         with contextlib.suppress(pb.error):

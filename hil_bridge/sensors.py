@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.frames import quat_to_matrix
 from companion.state import FloatArray
 from hil_bridge.physics import Physics, RigidState
 
@@ -105,8 +106,7 @@ class Sensors:
 
     def scan(self, st: RigidState) -> Scan:
         c = self.cfg
-        w, x, y, z = st.quat
-        rot = _rot(w, x, y, z)
+        rot = quat_to_matrix(st.quat)
         yaw = st.euler_rad[2]
         level = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1.0]])
         scan_rot = level if c.stabilised else rot
@@ -140,12 +140,3 @@ class Sensors:
                     out[k] = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), -d * math.sin(e))
                 k += 1
         return out
-
-
-def _rot(w: float, x: float, y: float, z: float) -> FloatArray:
-    """Rotation matrix (body FLU -> world ENU) of a (w, x, y, z) quaternion."""
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])

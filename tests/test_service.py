@@ -53,12 +53,14 @@ class Rig:
                                                       M.MAV_FRAME_BODY_FRD))
 
     def step(self, dt_s: float = 0.02, scan: list[int] | None = None, state: bool = True) -> None:
+        """Scan first, then state: each state message ticks the service (as from a real stream)."""
         self.ms += int(dt_s * 1000)
-        if state:
-            self.state()
         if scan is not None:
             self.scan(scan)
-        self.svc.tick()
+        if state:
+            self.state()
+        else:
+            self.svc.tick()
 
     def setpoints(self) -> list:  # type: ignore[type-arg]
         return self.link.sent_of("SET_POSITION_TARGET_LOCAL_NED")
@@ -150,6 +152,7 @@ def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode)
 def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:
     rig = Rig(_cfg(tmp_path))
     rig.heartbeat()
+    rig.step(scan=EMPTY)               # a scan before the first state cannot be placed: it is dropped
     rig.step(scan=EMPTY)
     assert rig.svc.reason is Reason.OK
     # range data goes quiet: hold after 0.5 s
@@ -165,9 +168,7 @@ def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:
     # the state stream stops but time goes on (scans keep coming): hold after 0.3 s
     t_state = rig.svc.view.state_t
     for _ in range(20):
-        rig.ms += 20
-        rig.scan(EMPTY)
-        rig.svc.tick()
+        rig.step(scan=EMPTY, state=False)
         if rig.svc.reason is Reason.STATE_STALE:
             break
     assert rig.svc.reason is Reason.STATE_STALE and 0.3 < rig.svc.now() - t_state <= 0.3 + 0.021
@@ -178,6 +179,7 @@ def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:
 def test_planner_error_holds(tmp_path: Path) -> None:
     rig = Rig(_cfg(tmp_path))
     rig.heartbeat()
+    rig.step(scan=EMPTY)
     rig.step(scan=EMPTY)
     rig.svc.goal = np.array([math.nan, 1.0, 1.0])
     rig.step(scan=EMPTY)
@@ -227,10 +229,10 @@ def test_arrival_is_reported_once_and_replay_reproduces_setpoints(tmp_path: Path
     rig = Rig(_cfg(tmp_path))
     rig.heartbeat()
     rig.step(scan=EMPTY)
+    rig.step(scan=EMPTY)
     rig.ms += 20
-    rig.state(pos_ned=(5.0, 0.0, -1.0))
     rig.scan(EMPTY)
-    rig.svc.tick()
+    rig.state(pos_ned=(5.0, 0.0, -1.0))            # ticks
     rig.step(state=False, scan=EMPTY)
     assert rig.svc.reason is Reason.ARRIVED
     assert [m.text for m in rig.link.sent_of("STATUSTEXT")].count("companion: arrived at goal") == 1

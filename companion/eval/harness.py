@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -88,7 +88,6 @@ class FlightResult(FlightRecord):
     planner_errors: int = 0
     wall_s: float = 0.0
     sim_s: float = 0.0
-    notes: list[str] = field(default_factory=list)
 
 
 def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = None,

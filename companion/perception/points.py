@@ -29,13 +29,6 @@ ORIENTATION_FRD: dict[int, tuple[float, float, float]] = {
 }
 
 
-def _rot_body_to_enu(quat_enu_flu: FloatArray) -> FloatArray:
-    w, x, y, z = (float(c) for c in quat_enu_flu)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
 def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> tuple[FloatArray, FloatArray]:
     """(K, 3) ENU points of an OBSTACLE_DISTANCE message seen from pos_m with ENU heading yaw_rad, and
     each return's half-width (K,): range x tan(half the bin)."""
@@ -67,7 +60,7 @@ def distance_sensor_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray)
     if frd is None:
         return None
     body = frames.frd_to_flu(np.array(frd))
-    out: FloatArray = pos_m + _rot_body_to_enu(quat_enu_flu) @ body * (cm / 100.0)
+    out: FloatArray = pos_m + frames.quat_to_matrix(quat_enu_flu) @ body * (cm / 100.0)
     return out
 
 
@@ -76,6 +69,6 @@ def obstacle_3d_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray) -> 
     if not np.all(np.isfinite(p)):
         return None
     if msg.frame == M.MAV_FRAME_BODY_FRD:
-        out: FloatArray = pos_m + _rot_body_to_enu(quat_enu_flu) @ frames.frd_to_flu(p)
+        out: FloatArray = pos_m + frames.quat_to_matrix(quat_enu_flu) @ frames.frd_to_flu(p)
         return out
     return frames.ned_to_enu(p)
