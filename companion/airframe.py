@@ -32,6 +32,7 @@ class Airframe:
     max_tilt_rad: float
     max_vz_mps: float
     max_yaw_rate_rad_s: float
+    max_body_rate_rad_s: float
     pos_gain_per_s: float
     vel_gain_per_s: float
     vel_integral_per_s2: float
@@ -47,6 +48,19 @@ class Airframe:
     @property
     def thrust_to_weight(self) -> float:
         return self.max_thrust_n / (self.mass_kg * GRAVITY_MPS2)
+
+
+# X layout, body FLU: motor positions (front-left, front-right, rear-right, rear-left) per arm length,
+# and spin direction (+1 counter-clockwise seen from above: its drag torque yaws the body clockwise)
+MOTOR_DIRS = ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0))
+MOTOR_SPIN = (1.0, -1.0, 1.0, -1.0)
+
+
+def mixer_matrix(af: Airframe) -> list[list[float]]:
+    """(4, 4) map from motor thrusts to [collective, roll torque, pitch torque, yaw torque] (rows)."""
+    a = af.arm_m
+    return [[1.0] * 4, [d[1] * a for d in MOTOR_DIRS], [-d[0] * a for d in MOTOR_DIRS],
+            [s * af.yaw_torque_per_thrust_m for s in MOTOR_SPIN]]
 
 
 def _airframe_dir() -> Path:

@@ -10,7 +10,7 @@ from typing import Any
 
 from companion.eval.harness import SETPOINT_MODES, HarnessConfig
 from companion.eval.scenario import ScenarioError, scenario_names
-from companion.planning import ParamError, planner_names
+from companion.planning import ParamError, all_planner_names
 from companion.planning.params import PARAM_NAMES, preset_names
 
 
@@ -65,7 +65,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if not args.scenario:
         raise ValueError("--scenario is required (known: " + ", ".join(scenario_names()) + ")")
     ev = evaluate(args.planner, args.scenario, sim=args.sim, seed=args.seed, preset=args.preset,
-                  overrides=overrides, harness=harness)
+                  overrides=overrides, harness=harness, model=args.model)
     out = ev.as_json()
     if args.plot:
         from companion.eval.plot import plot_flight
@@ -123,17 +123,34 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from companion.bench import bench_planner, format_planner_bench
+    if args.what == "planner":
+        from companion.bench import bench_planner, format_planner_bench
 
-    if args.what != "planner":
-        raise ValueError(f"unknown benchmark {args.what!r}; available: planner")
-    data = bench_planner(ticks=args.ticks, seed=args.seed)
+        data = bench_planner(ticks=args.ticks, seed=args.seed)
+        text = format_planner_bench(data)
+    else:
+        from companion.learning.bench import bench_gnn, format_gnn_bench
+
+        data = bench_gnn(seed=args.seed)
+        text = format_gnn_bench(data)
     if args.json:
         _write_json(data, args.json)
         if args.json != "-":
-            print(format_planner_bench(data))
+            print(text)
     else:
-        print(format_planner_bench(data))
+        print(text)
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from companion.learning.train import load_train_config, train
+
+    cfg = load_train_config(args.config, generations=args.generations, seed=args.seed, ray_address=args.ray_address)
+    hist = train(cfg, args.out, resume=args.resume, quiet=args.quiet)
+    last = hist[-1] if hist else None
+    if last is not None:
+        print(f"{len(hist)} generations; last best {last['best']:.4g}, validation {last['val_fitness']:.4g} "
+              f"({100 * last['val_arrived']:.0f}% home); model {Path(args.out) / 'best.pt'}")
     return 0
 
 
@@ -157,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="fly a scenario and report metrics as JSON",
                         description="Fly one scenario (or a k x eta sweep) and print design.md's JSON.")
-    ev.add_argument("--planner", default="apf", choices=planner_names())
+    ev.add_argument("--planner", default="apf", choices=all_planner_names())
+    ev.add_argument("--model", metavar="FILE.pt", help="gnn: the trained model (default models/gnn-72x36.pt)")
     ev.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
     ev.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
     ev.add_argument("--seed", type=int, default=None, help="seed for generated scenarios (random-dense)")
@@ -182,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     ru.add_argument("--config", help="service TOML (example: deploy/companion.toml)")
     ru.add_argument("--url", help="MAVLink URL, e.g. udpin:127.0.0.1:14540, tcp:127.0.0.1:5760, /dev/ttyAMA0:921600")
     ru.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), help="goal, ENU metres from home")
-    ru.add_argument("--planner", choices=planner_names())
+    ru.add_argument("--planner", choices=all_planner_names())
     ru.add_argument("--lockstep", action="store_true", default=None, help="SITL: tick on each state message")
     ru.add_argument("--auto-engage", action="store_true", help="SITL: arm, take off and switch mode ourselves")
     ru.set_defaults(func=_cmd_run)
@@ -191,8 +209,19 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("log")
     rl.set_defaults(func=_cmd_replay)
 
-    be = sub.add_parser("bench", help="benchmarks: planner")
-    be.add_argument("what", choices=["planner"])
+    tr = sub.add_parser("train", help="evolve the GNN planner (GA over the vectorised simulator)",
+                        description="Train the GNN: a checkpoint every generation, best.pt, history.json, fitness.png.")
+    tr.add_argument("--config", help="training TOML (the shipped model's: models/train-72x36.toml)")
+    tr.add_argument("--out", default="out/train", help="output directory (default out/train)")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    tr.add_argument("--generations", type=int, help="override the config's generation count")
+    tr.add_argument("--seed", type=int, help="override the config's seed")
+    tr.add_argument("--ray-address", help="spread evaluation over a Ray cluster (needs ray installed)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_cmd_train)
+
+    be = sub.add_parser("bench", help="benchmarks: planner, gnn")
+    be.add_argument("what", choices=["planner", "gnn"])
     be.add_argument("--json", metavar="FILE|-")
     be.add_argument("--ticks", type=int, default=2000, help="timed ticks per case")
     be.add_argument("--seed", type=int, default=0)

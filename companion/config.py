@@ -12,7 +12,7 @@ from typing import Any
 
 from companion.mavlink.link import parse_url
 from companion.perception.tracker import TrackerConfig
-from companion.planning import planner_names
+from companion.planning import all_planner_names
 from companion.planning.params import PARAM_NAMES
 from companion.telemetry.zenoh_link import TelemetryConfig
 from companion.tomlio import dataclass_from_table, read_toml
@@ -40,6 +40,7 @@ class PlannerConfig:
     preset: str = ""
     params: tuple[tuple[str, float], ...] = ()
     setpoint_mode: str = "position"      # position | position+velocity | velocity
+    model: str = ""                      # gnn: the trained model file ("" -> models/gnn-72x36.pt)
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,7 +103,8 @@ class ServiceConfig:
         for name in ("heartbeat_hz", "state_hz", "scan_hz"):
             need(getattr(m, name) > 0, f"mavlink.{name}", getattr(m, name), "must be > 0")
         p = self.planner
-        need(p.name in planner_names(), "planner.name", p.name, f"must be one of {planner_names()}")
+        need(p.name in all_planner_names(), "planner.name", p.name, f"must be one of {all_planner_names()}")
+        need(not p.model or Path(p.model).is_file(), "planner.model", p.model, "is not a file")
         need(p.setpoint_mode in ("position", "position+velocity", "velocity"), "planner.setpoint_mode",
              p.setpoint_mode, "must be position, position+velocity or velocity")
         for k, _ in p.params:

@@ -10,6 +10,7 @@ change) and a log line.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
 import sys
@@ -24,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion import frames
 from companion.config import ServiceConfig
 from companion.flightlog import FlightLog, tick_record
+from companion.mavlink.dialect import ATT_IGNORE
 from companion.mavlink.link import Link, MavlinkLink
 from companion.perception.tracker import Tracker
 from companion.planning import PlannerInputError, make_planner
@@ -76,7 +78,8 @@ class Service:
                                 Tracker(cfg.perception), self.now)
         p = cfg.planner
         self.planner_spec = {"name": p.name, "preset": p.preset, "params": dict(p.params)}
-        self.planner = make_planner(p.name, p.preset or None, dict(p.params) or None)
+        self.planner = make_planner(p.name, p.preset or None, dict(p.params) or None, p.model or None)
+        self.rates = getattr(self.planner, "command", "setpoint") == "rates"   # GNN: SET_ATTITUDE_TARGET
         self.goal = None if cfg.goal_m is None else np.array(cfg.goal_m)
         self.prev: Setpoint | None = None
         self.reason = Reason.NOT_ENGAGED
@@ -156,6 +159,20 @@ class Service:
         self.link.send(msg)
         self.stats.sent += 1
 
+    def send_rates(self, sp: Setpoint) -> None:
+        """SET_ATTITUDE_TARGET: body rates (FRD) and a thrust from the vertical-speed loop on sp.climb_mps."""
+        v = self.view
+        if v.dialect is None or sp.rates_rad_s is None:
+            return
+        roll, pitch, _ = frames.quat_to_euler(v.quat)
+        thrust = self.planner.thrust_fraction(sp.climb_mps, float(v.vel_mps[2]), roll, pitch)  # type: ignore[attr-defined]
+        p, q, r = frames.flu_to_frd(sp.rates_rad_s).tolist()
+        m = self.cfg.mavlink
+        msg = self.link.mav.set_attitude_target_encode(
+            v.state_ms, m.autopilot_system, m.autopilot_component, ATT_IGNORE, [1.0, 0.0, 0.0, 0.0], p, q, r, thrust)
+        self.link.send(msg)
+        self.stats.sent += 1
+
     # ---- the tick ---------------------------------------------------------------------------------
     def tick(self) -> None:
         t = self.now()
@@ -178,8 +195,12 @@ class Service:
         pos, vel, reason = self._decide(t, commanding)
         self._set_reason(reason, t)
         if commanding or streaming or self.cfg.lockstep:
-            mode = self.cfg.planner.setpoint_mode if reason is Reason.OK else "position"
-            self.send_setpoint(pos, vel, mode)
+            sp = self.prev
+            if reason is Reason.OK and self.rates and sp is not None and sp.rates_rad_s is not None:
+                self.send_rates(sp)
+            else:
+                mode = self.cfg.planner.setpoint_mode if reason is Reason.OK else "position"
+                self.send_setpoint(pos, vel, mode)
         if self._after_send is not None:      # logging and telemetry only once the setpoint is on its way
             self._after_send()
             self._after_send = None
@@ -208,6 +229,8 @@ class Service:
             return hold, np.zeros(3), Reason.RANGE_STALE
         state = v.state()
         obstacles = v.tracker.obstacles(t, float(v.pos_m[2]))
+        if self.rates:                        # the GNN's DVZ is cast on the sensed points themselves
+            obstacles = dataclasses.replace(obstacles, points_m=v.sensed_points(t, f.range_timeout_s))
         c0 = time.perf_counter_ns()
         try:
             sp = self.planner.plan(state, obstacles, self.goal, self.prev)

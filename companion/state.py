@@ -23,17 +23,20 @@ def _vec3(value: object, name: str) -> FloatArray:
 
 @dataclass(frozen=True, slots=True)
 class VehicleState:
-    """Vehicle state as the planner sees it: position, velocity, heading."""
+    """Vehicle state as the planner sees it: position, velocity, heading (and tilt, for the GNN)."""
 
     pos_m: FloatArray
     vel_mps: FloatArray
     yaw_rad: float = 0.0
     t_s: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
 
     @classmethod
     def at(cls, pos_m: object, vel_mps: object = (0.0, 0.0, 0.0), yaw_rad: float = 0.0,
-           t_s: float = 0.0) -> VehicleState:
-        return cls(_vec3(pos_m, "pos_m"), _vec3(vel_mps, "vel_mps"), float(yaw_rad), float(t_s))
+           t_s: float = 0.0, roll_rad: float = 0.0, pitch_rad: float = 0.0) -> VehicleState:
+        return cls(_vec3(pos_m, "pos_m"), _vec3(vel_mps, "vel_mps"), float(yaw_rad), float(t_s),
+                   float(roll_rad), float(pitch_rad))
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +55,8 @@ class Obstacles:
     # improved cone): axis angle (ENU, CCW from east) and half-angle per obstacle; NaN: use the circle
     cone_axis_rad: FloatArray | None = None
     cone_half_rad: FloatArray | None = None
+    # optional raw sensed points (K, 3) world ENU the obstacles came from: the GNN's DVZ is cast on them
+    points_m: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = self.pos_m.shape[0]
@@ -60,6 +65,8 @@ class Obstacles:
                              f"and {self.vel_mps.shape}")
         if self.radius_m.shape != (n,) or self.half_height_m.shape != (n,):
             raise ValueError(f"obstacle radius_m and half_height_m must be (N,) with N={n}")
+        if self.points_m is not None and (self.points_m.ndim != 2 or self.points_m.shape[1] != 3):
+            raise ValueError(f"obstacle points_m must be (K, 3), got {self.points_m.shape}")
         for name in ("cone_axis_rad", "cone_half_rad"):
             arr = getattr(self, name)
             if arr is not None and arr.shape != (n,):
@@ -97,3 +104,7 @@ class Setpoint:
     index: int = -1
     arrived: bool = False
     scores: FloatArray | None = None
+    # attitude-rate planners (GNN): body FLU roll/pitch/yaw rates and a climb rate for the
+    # vertical-speed loop; pos_m then holds the position the vehicle was at (the fallback hold point)
+    rates_rad_s: FloatArray | None = None
+    climb_mps: float = 0.0

@@ -49,6 +49,12 @@ class VehicleView:
     texts: list[str] = field(default_factory=list)
     acks: dict[int, int] = field(default_factory=dict)
     on_state: Callable[[], None] | None = None
+    points: dict[str, tuple[FloatArray, float]] = field(default_factory=dict)   # raw returns per source
+
+    def sensed_points(self, t_s: float, max_age_s: float) -> FloatArray:
+        """World points (K, 3) of every source's latest scan no older than max_age_s (the GNN's input)."""
+        fresh = [p for p, seen in self.points.values() if t_s - seen <= max_age_s]
+        return np.concatenate(fresh) if fresh else np.zeros((0, 3))
 
     def handle(self, msg: Any) -> None:
         if msg.get_srcSystem() != self.autopilot_system or msg.get_srcComponent() != self.autopilot_component:
@@ -88,12 +94,14 @@ class VehicleView:
         pts = pts[pts[:, 2] > self.tracker.cfg.ground_clear_m]
         centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m)
         t = self.clock()
+        self.points["range_image"] = (pts, t)
         self.tracker.update(centres, radii, t, half)
         self.range_t = t
         self.received["range_image"] += 1
 
     def state(self) -> VehicleState:
-        return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t)
+        roll, pitch, _ = frames.quat_to_euler(self.quat)
+        return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t, roll, pitch)
 
     @property
     def offboard(self) -> bool:
@@ -165,6 +173,7 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
         cones = improved_cones(pts, starts, v.pos_m, cfg.vehicle_radius_m)
     t = v.clock()
     v.tracker.update(centres, radii, t, cones=cones)
+    v.points["scan"] = (pts, t)
     v.range_t = t
     return True
 

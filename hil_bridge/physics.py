@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.airframe import GRAVITY_MPS2, Airframe
+from companion.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
 from companion.eval.scenario import Scenario
 from companion.eval.world import Shape, World
 from companion.frames import quat_to_rows
@@ -29,9 +29,6 @@ except ImportError as e:  # pragma: no cover - exercised only without the extra
 
 BODY_HEIGHT_M = 0.1
 MAX_RAY_BATCH = 16384   # PyBullet's limit on one rayTestBatch call
-# X layout in body FLU: front-left, front-right, rear-right, rear-left; yaw-torque sign per motor
-MOTOR_DIRS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
-MOTOR_SPIN = np.array([1.0, -1.0, 1.0, -1.0])
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,13 +47,6 @@ class RigidState:
 class Contact:
     obstacle: str          # name (or index) of what the vehicle touches; "ground" for the ground plane
     speed_mps: float       # vehicle speed at contact
-
-
-def mixer_matrix(af: Airframe) -> FloatArray:
-    """(4, 4) map from motor thrusts to [collective, roll torque, pitch torque, yaw torque]."""
-    a = af.arm_m
-    x, y = MOTOR_DIRS[:, 0] * a, MOTOR_DIRS[:, 1] * a
-    return np.stack([np.ones(4), y, -x, MOTOR_SPIN * af.yaw_torque_per_thrust_m])
 
 
 class _Client:
@@ -111,7 +101,7 @@ class Physics:
         hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
         start_airborne = start[2] > BODY_HEIGHT_M
         self.thrust_n = np.full(4, hover if start_airborne else 0.0)
-        self._mix = mixer_matrix(airframe)
+        self._mix = np.array(mixer_matrix(airframe))
         self._unmix = np.linalg.inv(self._mix)
         self._unmix_rows = self._unmix.tolist()
         self._mix_rows = self._mix.tolist()

@@ -10,7 +10,7 @@ from typing import Any
 from companion.eval.harness import FlightResult, HarnessConfig, fly
 from companion.eval.scenario import Scenario, load_scenario
 from companion.eval.sitl import SitlResult
-from companion.planning import make_planner
+from companion.planning import MultipointAPF, Planner, make_planner
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,20 +46,28 @@ def trajectory_digest(result: FlightResult | SitlResult) -> str:
 
 def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int | None = None,
              preset: str | None = None, overrides: dict[str, float] | None = None,
-             harness: HarnessConfig | None = None) -> Evaluation:
+             harness: HarnessConfig | None = None, model: str | None = None) -> Evaluation:
     if sim == "sitl":
         from companion.eval.sitl import fly_sitl
 
         res = fly_sitl(scenario, planner, seed=seed, preset=preset, overrides=overrides,
-                       max_time_s=harness.max_time_s if harness else None)
-        pl = make_planner(planner, preset, overrides)
-        return Evaluation(planner, res.scenario, sim, pl.params.as_dict(), res)
+                       max_time_s=harness.max_time_s if harness else None, model=model)
+        pl = make_planner(planner, preset, overrides, model)
+        return Evaluation(planner, res.scenario, sim, planner_params(pl), res)
     if sim != "kinematic":
         raise ValueError(f"--sim {sim!r} must be kinematic or sitl")
     sc = load_scenario(scenario, seed)
-    pl = make_planner(planner, preset, overrides)
+    pl = make_planner(planner, preset, overrides, model)
     result = fly(sc, pl, harness)
-    return Evaluation(planner, sc, sim, pl.params.as_dict(), result)
+    return Evaluation(planner, sc, sim, planner_params(pl), result)
+
+
+def planner_params(pl: Planner) -> dict[str, float]:
+    """The numbers that define a planner's behaviour, for the JSON report."""
+    if isinstance(pl, MultipointAPF):
+        return pl.params.as_dict()
+    model = getattr(pl, "model", None)
+    return {"control_hz": float(model.control_hz), "n_params": float(model.arch.n_params)} if model else {}
 
 
 def parse_values(spec: str) -> tuple[str, list[float]]:

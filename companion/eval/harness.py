@@ -103,6 +103,11 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     ticks_per_step = cfg.planner_hz / cfg.physics_hz
     model = QuadModel(af, scenario.start)
     ctrl = PositionController(af)
+    rate_vehicle = None
+    if getattr(planner, "command", "setpoint") == "rates":   # attitude-rate planners fly the rate model
+        from companion.eval.rate_vehicle import RateVehicle
+
+        rate_vehicle = RateVehicle(af, scenario.start)
     radius = af.collision_radius_m
     mode = cfg.setpoint_mode
     n_obs = len(world)
@@ -126,7 +131,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     while True:
         t = i * dt
         centres = world.centres(t)
-        x, y, z = model.pos
+        x, y, z = model.pos if rate_vehicle is None else rate_vehicle.pos
         ps[i] = (x, y, z)
         obs_hist[i] = centres
         if (x - gx) ** 2 + (y - gy) ** 2 + (z - gz) ** 2 <= tol2:
@@ -143,7 +148,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
             break
         if i >= next_tick:
             next_tick += 1.0 / ticks_per_step
-            state = model.vehicle_state(t)
+            state = model.vehicle_state(t) if rate_vehicle is None else rate_vehicle.vehicle_state(t)
             if static_obstacles is not None:
                 obstacles = static_obstacles
             elif n_obs:
@@ -159,6 +164,12 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
                 sp = None
                 hold = state.pos_m
             compute.append((time.perf_counter_ns() - c0) / 1000.0)
+            if rate_vehicle is not None:
+                rate_vehicle.command(sp)
+        if rate_vehicle is not None:
+            rate_vehicle.step(dt)
+            i += 1
+            continue
         if sp is None:
             cmd = ctrl.command(model, hold, None, dt)
         elif mode == "position":

@@ -117,7 +117,7 @@ def _write_toml(path: Path, top: dict[str, Any], tables: dict[str, dict[str, Any
 
 def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, preset: str | None = None,
              overrides: dict[str, float] | None = None, max_time_s: float | None = None,
-             workdir: str | Path | None = None, wall_timeout_s: float = 900.0) -> SitlResult:
+             workdir: str | Path | None = None, wall_timeout_s: float = 900.0, model: str | None = None) -> SitlResult:
     """Fly one scenario in SITL and measure it from the bridge's ground truth."""
     scenario = load_scenario(scenario_name, seed)
     work = Path(workdir or tempfile.mkdtemp(prefix="companion-sitl-"))
@@ -128,7 +128,8 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
     for stale in (gt, flight):                # never read a previous run's files
         stale.unlink(missing_ok=True)
     scen_ref = scenario_name if not Path(scenario_name).exists() else str(Path(scenario_name).resolve())
-    three_d = planner.endswith("3d")        # 3-D planners need 3-D sensing: the bridge's scanner on Zenoh
+    # 3-D planners (and the GNN's spherical DVZ) need 3-D sensing: the bridge's scanner on Zenoh
+    three_d = planner.endswith("3d") or planner == "gnn"
     zport = _free_port_tcp() if three_d else 0
     vehicle = f"sitl{bridge_port}"
     bridge_tables: dict[str, dict[str, Any]] = {"params": {"MIS_TAKEOFF_ALT": scenario.start_m[2]}}
@@ -145,7 +146,8 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
     _write_toml(work / "service.toml", {"vehicle": vehicle, "lockstep": True, "goal_m": list(scenario.goal_m),
                                         "goal_tolerance_m": scenario.goal_tolerance_m},
                 {"mavlink": {"url": f"udpin:127.0.0.1:{client_port}"},
-                 "planner": {"name": planner, "preset": preset or "", "params": overrides or {}},
+                 "planner": {"name": planner, "preset": preset or "", "params": overrides or {},
+                             "model": str(Path(model).resolve()) if model else ""},
                  "engage": {"auto": True, "takeoff_alt_m": scenario.start_m[2]},
                  "log": {"path": str(flight)}, **service_tables}, {})
     logs = [(work / "bridge.log").open("w"), (work / "service.log").open("w")]

@@ -1,0 +1,44 @@
+"""The fast harness's vehicle for attitude-rate planners (GNN): the training simulator's dynamics, one vehicle.
+
+The same reduced model of hil_bridge's closed loop the GNN was trained in (companion.learning.dynamics)
+at the harness's physics rate; the vertical-speed loop runs each planner tick, as the service runs it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from companion.airframe import Airframe
+from companion.learning.dynamics import ATTITUDE_GAIN, RateState, step, thrust_for
+from companion.state import FloatArray, Setpoint, VehicleState
+
+
+class RateVehicle:
+    def __init__(self, airframe: Airframe, pos_m: FloatArray) -> None:
+        self.af = airframe
+        self.s = RateState.hover(torch.tensor(np.asarray(pos_m, dtype=np.float64)[None]), airframe)
+        self._rates = torch.zeros((1, 2), dtype=torch.float64)
+        self._thrust = self.s.motors.sum(dim=1)
+
+    @property
+    def pos(self) -> tuple[float, float, float]:
+        x, y, z = self.s.pos[0].tolist()
+        return (x, y, z)
+
+    def vehicle_state(self, t_s: float) -> VehicleState:
+        roll, pitch, yaw = self.s.att[0].tolist()
+        return VehicleState(self.s.pos[0].numpy().copy(), self.s.vel[0].numpy().copy(), yaw, t_s, roll, pitch)
+
+    def command(self, sp: Setpoint | None) -> None:
+        """Take a rate setpoint; None (planner error) levels the vehicle and holds altitude."""
+        if sp is None or sp.rates_rad_s is None:
+            self._rates = -ATTITUDE_GAIN * self.s.att[:, :2]
+            climb = 0.0
+        else:
+            self._rates = torch.tensor([[float(sp.rates_rad_s[0]), float(sp.rates_rad_s[1])]], dtype=torch.float64)
+            climb = sp.climb_mps
+        self._thrust = thrust_for(self.s, torch.tensor([climb], dtype=torch.float64), self.af)
+
+    def step(self, dt_s: float) -> None:
+        self.s = step(self.s, self._rates, self._thrust, self.af, dt_s)

@@ -1,0 +1,114 @@
+"""Reduced dynamics of hil_bridge's closed loop under body-rate + vertical-speed commands, batched in torch.
+
+What the GNN's command goes through on the bridge: the service's vertical-speed loop turns the
+climb command into a collective thrust once per tick (`climb_thrust_n`, shared with the service); the emulated
+firmware keeps the tilt limit (a rate that would push past it becomes a pull back), its rate loop
+turns rate error into torque (RATE_GAIN, yaw rate held at zero), the same mixer allocates motor
+thrusts (attitude first when they saturate); the motors lag their commands (first order, the bridge's
+discrete form); thrust along body z, linear drag on the centre of mass, gravity; rigid-body rates
+with the gyroscopic term, attitude from ZYX Euler kinematics.
+Frames: world ENU, body FLU; positive pitch tilts the thrust forward (as the fast harness).
+The bridge's gains are mirrored here; tests check they agree and bound the trajectories' difference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from companion.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
+
+Tensor = torch.Tensor
+ATTITUDE_GAIN = 7.0     # 1/s, hil_bridge.autopilot.ATTITUDE_GAIN: the tilt-limit pull back
+RATE_GAIN = 40.0        # 1/s, hil_bridge.autopilot.RATE_GAIN: rate error -> angular acceleration
+MIN_COS_TILT = 0.3      # the collective's tilt compensation stops here (as the bridge's firmware)
+
+
+def climb_thrust_n(climb_cmd_mps: Tensor, vz_mps: Tensor, cos_tilt: Tensor, af: Airframe) -> Tensor:
+    """Collective thrust (N) from the vertical-speed loop: m (g + k (vz_c - vz)) / cos(tilt), clipped.
+
+    The service runs it every tick on the GNN's climb command; the simulator once per control tick.
+    """
+    vz_c = climb_cmd_mps.clamp(-af.max_vz_mps, af.max_vz_mps)
+    t: Tensor = af.mass_kg * (GRAVITY_MPS2 + af.vz_gain_per_s * (vz_c - vz_mps)) / cos_tilt.clamp_min(MIN_COS_TILT)
+    return t.clamp(0.0, af.max_thrust_n)
+
+
+@dataclass(slots=True)
+class RateState:
+    """B vehicles: pos/vel (B, 3) ENU, att (B, 3) roll/pitch/yaw, omega (B, 3) body FLU rates,
+    motors (B, 4) the lagged motor thrusts (N)."""
+
+    pos: Tensor
+    vel: Tensor
+    att: Tensor
+    omega: Tensor
+    motors: Tensor
+
+    @classmethod
+    def hover(cls, pos: Tensor, af: Airframe, yaw: Tensor | None = None) -> RateState:
+        b = pos.shape[0]
+        z = torch.zeros(b, dtype=pos.dtype)
+        att = torch.stack([z, z, z if yaw is None else yaw.to(pos.dtype)], dim=-1)
+        return cls(pos.clone(), torch.zeros_like(pos), att, torch.zeros(b, 3, dtype=pos.dtype),
+                   torch.full((b, 4), af.mass_kg * GRAVITY_MPS2 / 4.0, dtype=pos.dtype))
+
+    def select(self, keep: Tensor, other: RateState) -> RateState:
+        """Rows from self where keep (B,) is true, else from other (freezes finished members)."""
+        k = keep[:, None]
+        return RateState(torch.where(k, self.pos, other.pos), torch.where(k, self.vel, other.vel),
+                         torch.where(k, self.att, other.att), torch.where(k, self.omega, other.omega),
+                         torch.where(k, self.motors, other.motors))
+
+
+def thrust_for(s: RateState, climb_cmd: Tensor, af: Airframe) -> Tensor:
+    """The vertical-speed loop's collective (B,) N for climb commands (B,) m/s in state s."""
+    cos_tilt = torch.cos(s.att[:, 0]) * torch.cos(s.att[:, 1])
+    return climb_thrust_n(climb_cmd, s.vel[:, 2], cos_tilt, af)
+
+
+def _allocate(collective: Tensor, torque: Tensor, af: Airframe) -> Tensor:
+    """Motor commands (B, 4) as the bridge's mixer: attitude first, collective shifted to fit [0, max]."""
+    mix = torch.tensor(mixer_matrix(af), dtype=torque.dtype)
+    u: Tensor = torch.cat([collective.clamp(0.0, af.max_thrust_n)[:, None], torque], dim=1) @ torch.linalg.inv(mix).T
+    top = af.max_thrust_per_motor_n
+    hi, lo = u.max(dim=1, keepdim=True).values, u.min(dim=1, keepdim=True).values
+    mean = u.mean(dim=1, keepdim=True)
+    span = hi - lo
+    scale = torch.where(span > top, top / span.clamp_min(1e-12), torch.ones_like(span))
+    u = mean + (u - mean) * scale
+    hi, lo = u.max(dim=1, keepdim=True).values, u.min(dim=1, keepdim=True).values
+    shift = torch.where(hi > top, hi - top, torch.where(lo < 0, lo, torch.zeros_like(lo)))
+    return (u - shift).clamp(0.0, top)
+
+
+def step(s: RateState, rate_cmd: Tensor, thrust_cmd_n: Tensor, af: Airframe, dt_s: float) -> RateState:
+    """Advance dt_s under body roll/pitch rate commands (B, 2) rad/s and a collective command (B,) N."""
+    roll, pitch, yaw = s.att[:, 0], s.att[:, 1], s.att[:, 2]
+    tilt = af.max_tilt_rad
+    ang = s.att[:, :2]
+    outward = (ang.abs() >= tilt) & (rate_cmd * ang > 0)
+    rate_sp = torch.where(outward, ATTITUDE_GAIN * (torch.sign(ang) * tilt - ang), rate_cmd)
+    rate_sp = torch.cat([rate_sp, torch.zeros_like(rate_sp[:, :1])], dim=1)     # yaw rate held at zero
+    inertia = torch.tensor(af.inertia_kgm2, dtype=s.omega.dtype)
+    torque_cmd = inertia * RATE_GAIN * (rate_sp - s.omega)
+    alpha = dt_s / (af.motor_time_constant_s + dt_s)
+    motors = s.motors + (_allocate(thrust_cmd_n, torque_cmd, af) - s.motors) * alpha
+    wrench = motors @ torch.tensor(mixer_matrix(af), dtype=motors.dtype).T      # (B, 4) total, tx, ty, tz
+    w = s.omega
+    gyro = torch.linalg.cross(w, w * inertia)
+    omega = w + (wrench[:, 1:] - gyro) / inertia * dt_s
+    p, q, r = omega[:, 0], omega[:, 1], omega[:, 2]
+    cr, sr, cp, sp = torch.cos(roll), torch.sin(roll), torch.cos(pitch), torch.sin(pitch)
+    d_roll = p + (q * sr + r * cr) * torch.tan(pitch)
+    d_pitch = q * cr - r * sr
+    d_yaw = (q * sr + r * cr) / cp
+    att = torch.stack([roll + d_roll * dt_s, pitch + d_pitch * dt_s, yaw + d_yaw * dt_s], dim=-1)
+    cy, sy = torch.cos(yaw), torch.sin(yaw)
+    a = wrench[:, 0] / af.mass_kg
+    bx, by = cr * sp, -sr
+    acc = torch.stack([a * (cy * bx - sy * by), a * (sy * bx + cy * by), a * cr * cp - GRAVITY_MPS2],
+                      dim=-1) - af.linear_drag_per_s * s.vel
+    vel = s.vel + acc * dt_s
+    return RateState(s.pos + vel * dt_s, vel, att, omega, motors)

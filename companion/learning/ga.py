@@ -1,0 +1,83 @@
+"""The genetic algorithm of the thesis ("GA Composition"), small and in torch.
+
+Population P (2000), the best K (400) are parents, shuffled into K/2 pairs; each pair makes C (10)
+children by single-point crossover at a site drawn from N(L/2, L/8) (L the genome length), a new site
+per child, the leading parent alternating; the children replace the whole generation (elitism off,
+as the thesis; `elite` > 0 keeps that many best unchanged, as an option). Every gene of every child
+is then mutated with probability p by adding N(0, sigma = 0.25).
+EvoTorch could host these operators, but they are a few tensor lines each; keeping them here keeps
+the dependency list short and the statistics testable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+Tensor = torch.Tensor
+
+
+@dataclass(frozen=True, slots=True)
+class GaConfig:
+    population: int = 2000
+    parents: int = 400
+    children_per_pair: int = 10
+    mutation_prob: float = 0.02
+    mutation_sigma: float = 0.25
+    elite: int = 0
+
+    def validate(self) -> GaConfig:
+        for name in ("population", "parents", "children_per_pair"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"ga.{name}={v!r} must be a positive integer")
+        if self.parents % 2:
+            raise ValueError(f"ga.parents={self.parents} must be even (they pair up)")
+        if self.parents // 2 * self.children_per_pair != self.population:
+            raise ValueError(f"ga.parents / 2 * ga.children_per_pair = {self.parents // 2 * self.children_per_pair}"
+                             f" must equal ga.population = {self.population}")
+        if not 0 <= self.mutation_prob <= 1:
+            raise ValueError(f"ga.mutation_prob={self.mutation_prob!r} must lie in [0, 1]")
+        if not (math.isfinite(self.mutation_sigma) and self.mutation_sigma >= 0):
+            raise ValueError(f"ga.mutation_sigma={self.mutation_sigma!r} must be >= 0")
+        if not isinstance(self.elite, int) or not 0 <= self.elite <= self.parents:
+            raise ValueError(f"ga.elite={self.elite!r} must be an integer in [0, parents]")
+        return self
+
+
+@dataclass(frozen=True, slots=True)
+class Offspring:
+    genomes: Tensor      # (P, L)
+    sites: Tensor        # (P,) crossover site of each child (genes [0, site) from the leading parent)
+    mutated: Tensor      # (P, L) bool: which genes were mutated
+
+
+def crossover_sites(n: int, length: int, gen: torch.Generator) -> Tensor:
+    """n sites from N(L/2, L/8), rounded and kept inside [1, L - 1] so both parents contribute."""
+    raw = torch.randn(n, generator=gen, dtype=torch.float64) * (length / 8.0) + length / 2.0
+    return raw.round().clamp(1, max(length - 1, 1)).long()
+
+
+def next_generation(genomes: Tensor, fitness: Tensor, cfg: GaConfig, gen: torch.Generator) -> Offspring:
+    """The next population from this one (genomes (P, L), fitness (P,), higher is better)."""
+    length = genomes.shape[1]
+    order = torch.argsort(fitness, descending=True, stable=True)
+    parents = genomes[order[:cfg.parents]]
+    shuffled = parents[torch.randperm(cfg.parents, generator=gen)]
+    a, b = shuffled[0::2], shuffled[1::2]                               # (K/2, L) pairs
+    c = cfg.children_per_pair
+    lead = torch.arange(c) % 2 == 0                                     # alternate the leading parent
+    first = torch.where(lead[None, :, None], a[:, None, :], b[:, None, :]).reshape(-1, length)
+    second = torch.where(lead[None, :, None], b[:, None, :], a[:, None, :]).reshape(-1, length)
+    sites = crossover_sites(first.shape[0], length, gen)
+    take_first = torch.arange(length)[None, :] < sites[:, None]
+    children = torch.where(take_first, first, second)
+    mutated = torch.rand(children.shape, generator=gen, dtype=torch.float64) < cfg.mutation_prob
+    noise = torch.randn(children.shape, generator=gen, dtype=torch.float64).to(children.dtype) * cfg.mutation_sigma
+    children = children + torch.where(mutated, noise, torch.zeros_like(noise))
+    if cfg.elite:
+        children[:cfg.elite] = genomes[order[:cfg.elite]]
+        mutated[:cfg.elite] = False
+    return Offspring(children, sites, mutated)

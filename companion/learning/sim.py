@@ -1,0 +1,175 @@
+"""The vectorised training simulator: every member of the population flies every world at once.
+
+B = M members x E worlds vehicles advance together (row b = m E + e). Each control tick: analytic
+ray casts (broad phase by the DVZ's extent), the DVZ and its intrusion, the members' networks on
+their last `history` images, then `substeps` physics steps of the bridge's reduced closed loop
+(`companion.learning.dynamics`), moving obstacles moved, collisions against the true shapes and the
+ground. A member's episode in a world ends at the goal, at a collision, or at episode_s (<= 120 s).
+
+Fitness (thesis "GA Composition"): f = -(integral of t e(t)^2 dt + w_I sum_t I_t), summed over the
+member's worlds. After a collision the vehicle stays where it hit and both terms keep accruing to the
+end of the episode (so crashing early is never cheaper than flying on); at the goal they stop.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from companion.airframe import Airframe
+from companion.learning.dynamics import RateState, step, thrust_for
+from companion.learning.raycast import cast, surface_distance
+from companion.learning.worlds import Worlds
+from companion.perception.dvz import DvzGrid, DvzParams, world_to_heading, zone
+from companion.planning.gnn import GnnArch, extras, forward
+
+Tensor = torch.Tensor
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    control_hz: float = 20.0
+    substeps: int = 6                 # physics steps per control tick (120 Hz at 20 Hz)
+    episode_s: float = 120.0
+    goal_tolerance_m: float = 0.3
+    intrusion_weight: float = 1.0
+
+    def validate(self) -> SimConfig:
+        if not (math.isfinite(self.control_hz) and 0 < self.control_hz <= 240):
+            raise ValueError(f"sim.control_hz={self.control_hz!r} must lie in (0, 240]")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ValueError(f"sim.substeps={self.substeps!r} must be an integer >= 1")
+        if not 0 < self.episode_s <= 120:
+            raise ValueError(f"sim.episode_s={self.episode_s!r} must lie in (0, 120] (the thesis's cap)")
+        if not self.goal_tolerance_m > 0:
+            raise ValueError(f"sim.goal_tolerance_m={self.goal_tolerance_m!r} must be > 0")
+        if not (math.isfinite(self.intrusion_weight) and self.intrusion_weight >= 0):
+            raise ValueError(f"sim.intrusion_weight={self.intrusion_weight!r} must be >= 0")
+        return self
+
+
+@dataclass(frozen=True, slots=True)
+class Rollout:
+    """Per member: fitness (M,); per (member, world): arrived, collided (M, E) and time_s (M, E)."""
+
+    fitness: Tensor
+    arrived: Tensor
+    collided: Tensor
+    time_s: Tensor
+    member_steps: int
+
+
+@dataclass(frozen=True, slots=True)
+class Policy:
+    """What the network needs besides its weights: architecture, DVZ, airframe limits."""
+
+    arch: GnnArch
+    dvz: DvzParams
+    airframe: Airframe
+
+    @property
+    def grid(self) -> DvzGrid:
+        return DvzGrid(self.arch.n_theta, self.arch.n_phi)
+
+    def command(self, out: Tensor) -> tuple[Tensor, Tensor]:
+        """Network outputs in [-1, 1] (B, 3) -> body roll/pitch rates (B, 2) and climb rate (B,)."""
+        af = self.airframe
+        return out[:, :2] * af.max_body_rate_rad_s, out[:, 2] * af.max_vz_mps
+
+
+def perceive(policy: Policy, dirs: Tensor, pos: Tensor, vel: Tensor, yaw: Tensor,
+             ranges: Tensor) -> tuple[Tensor, Tensor]:
+    """Pooled occupancy (B, pool_phi, pool_theta) and intrusion (B,) from obstacle ranges (B, n_phi * n_theta)."""
+    a = policy.arch
+    return zone(ranges.view(-1, a.n_phi, a.n_theta), pos[:, 2], world_to_heading(vel, yaw), dirs, policy.dvz,
+                (a.pool_phi, a.pool_theta))
+
+
+@functools.cache
+def _compiled_perceive() -> Callable[..., tuple[Tensor, Tensor]]:
+    fn: Callable[..., tuple[Tensor, Tensor]] = torch.compile(perceive, dynamic=True)
+    return fn
+
+
+def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, compiled: bool = False) -> Rollout:
+    """Fly M genomes (M, L) in E worlds; everything in float32 on the genomes' device (CPU here).
+
+    compiled: run the DVZ through `torch.compile` (one fused pass; needs a C++ compiler, costs a
+    compile on first use; the training command turns it on).
+    """
+    see = _compiled_perceive() if compiled else perceive
+    arch, af = policy.arch, policy.airframe
+    m, e = genomes.shape[0], worlds.start.shape[0]
+    b = m * e
+    dtype = genomes.dtype
+    env = torch.arange(e).repeat(m)
+    goal = worlds.goal[env]
+    s = RateState.hover(worlds.start[env].to(dtype), af)
+    dirs = policy.grid.directions(dtype)
+    shapes0 = worlds.shapes
+    dt_tick = 1.0 / cfg.control_hz
+    dt = dt_tick / cfg.substeps
+    n_ticks = math.ceil(cfg.episode_s * cfg.control_hz)
+    radius = af.collision_radius_m
+    hist: Tensor | None = None
+    cost = torch.zeros(b, dtype=torch.float64)
+    arrived = torch.zeros(b, dtype=torch.bool)
+    collided = torch.zeros(b, dtype=torch.bool)
+    end_t = torch.full((b,), cfg.episode_s, dtype=torch.float64)
+    steps = 0
+    t = 0.0
+    intr = torch.zeros(b, dtype=dtype)
+    for _ in range(n_ticks):
+        active = ~(arrived | collided)
+        if not bool(active.any()):
+            break
+        shapes = shapes0.moved(t)
+        # perception only for vehicles still flying: finished ones are frozen and keep their last image
+        idx = torch.nonzero(active, as_tuple=True)[0]
+        pos_a, vel_a, yaw_a = s.pos[idx], s.vel[idx], s.att[idx, 2]
+        reach = policy.dvz.max_extent(torch.linalg.vector_norm(vel_a, dim=-1))
+        ranges = cast(pos_a, yaw_a, env[idx], shapes, dirs, reach, ground=False)
+        occ_a, intr_a = see(policy, dirs, pos_a, vel_a, yaw_a, ranges)
+        if hist is None:
+            hist = occ_a[:, None].expand(b, arch.history, -1, -1).clone()   # pooled (B, history, h, w)
+            occ = occ_a
+        else:
+            occ = hist[:, -1].clone()
+            occ[idx] = occ_a
+            hist = torch.cat([hist[:, 1:], occ[:, None]], dim=1)
+        intr = intr.clone()
+        intr[idx] = intr_a
+        ex = extras(s.pos, s.vel, s.att, goal, af.max_tilt_rad)
+        out = forward(arch, genomes, hist.view(m, e, *hist.shape[1:]), ex.view(m, e, -1)).reshape(b, 3)
+        rate_cmd, climb = policy.command(out)
+        thrust = thrust_for(s, climb, af)
+        err2 = ((s.pos - goal) ** 2).sum(-1).double()
+        running = ~arrived
+        cost += torch.where(running, (t + 0.5 * dt_tick) * err2 * dt_tick + cfg.intrusion_weight * intr.double(),
+                            torch.zeros_like(cost))
+        steps += int(active.sum())
+        for _ in range(cfg.substeps):
+            nxt = step(s, rate_cmd, thrust, af, dt)
+            s = nxt.select(active, s)
+            t += dt
+            hit = (surface_distance(s.pos, env, shapes0.moved(t)).min(dim=1).values <= radius) \
+                if shapes0.kind.shape[1] else torch.zeros(b, dtype=torch.bool)
+            hit = (hit | (s.pos[:, 2] <= radius)) & active
+            home = (torch.linalg.vector_norm(s.pos - goal, dim=-1) <= cfg.goal_tolerance_m) & active & ~hit
+            collided |= hit
+            arrived |= home
+            end_t = torch.where(hit | home, torch.full_like(end_t, t), end_t)
+            active = active & ~(hit | home)
+    if bool(collided.any()):
+        # crashed vehicles stay put: their error (and, as a bound, their last intrusion) accrues to the end
+        t_end = n_ticks * dt_tick
+        ticks_left = max(t_end - t, 0.0) / dt_tick
+        err2 = ((s.pos - goal) ** 2).sum(-1).double()
+        tail = 0.5 * max(t_end ** 2 - t ** 2, 0.0) * err2 + cfg.intrusion_weight * intr.double() * ticks_left
+        cost += torch.where(collided, tail, torch.zeros_like(cost))
+    fitness = -cost.view(m, e).sum(dim=1)
+    return Rollout(fitness, arrived.view(m, e), collided.view(m, e), end_t.view(m, e), steps)

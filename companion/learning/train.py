@@ -1,0 +1,208 @@
+"""`companion train`: evolve the GNN with the GA in the vectorised simulator.
+
+One TOML config (sections [ga], [sim], [worlds], [dvz], [gnn] and top-level fields), seeded and
+deterministic: generation g's worlds and GA draws come from (seed, g) alone, so `--resume` from the
+checkpoint written after every generation continues exactly as an uninterrupted run. Each generation
+the 10 best members are also flown in a fixed validation set of worlds; the best of those so far is
+written as the model (`best.pt`). A JSON history and a fitness-curve PNG are rewritten every generation.
+Evaluation runs in-process by default; with `ray_address` the population's chunks go to a Ray cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from companion.airframe import load_airframe
+from companion.learning.evaluators import Evaluator, make_evaluator
+from companion.learning.ga import GaConfig, next_generation
+from companion.learning.sim import Policy, SimConfig
+from companion.learning.worlds import WorldConfig, sample_worlds
+from companion.perception.dvz import DvzParams
+from companion.planning.gnn import GnnArch, GnnModel, init_genomes
+from companion.tomlio import dataclass_from_table, read_toml
+
+N_VALIDATE_MEMBERS = 10
+N_VALIDATE_WORLDS = 8
+
+
+class TrainError(ValueError):
+    """A bad training config or checkpoint; the message names the field or file."""
+
+
+@dataclass(frozen=True, slots=True)
+class TrainConfig:
+    seed: int = 0
+    generations: int = 100
+    worlds_per_generation: int = 3    # every member flies the same worlds in a generation
+    chunk_members: int = 500          # members per simulator call (bounds memory)
+    airframe: str = "ardrone2-indoor"
+    threads: int = 0                  # torch threads; 0: torch's default
+    compile: bool = False             # fuse the DVZ with torch.compile (needs a C++ compiler)
+    ray_address: str = ""
+    ga: GaConfig = field(default_factory=GaConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    worlds: WorldConfig = field(default_factory=WorldConfig)
+    dvz: DvzParams = field(default_factory=DvzParams)
+    gnn: GnnArch = field(default_factory=GnnArch)
+
+    def validate(self) -> TrainConfig:
+        for name in ("generations", "worlds_per_generation", "chunk_members"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise TrainError(f"{name}={v!r} must be a positive integer")
+        if self.threads < 0:
+            raise TrainError(f"threads={self.threads!r} must be >= 0")
+        try:
+            self.ga.validate()
+            self.sim.validate()
+            self.worlds.validate()
+            self.dvz.validate()
+            self.gnn.validate()
+            load_airframe(self.airframe)
+        except ValueError as exc:
+            raise TrainError(str(exc)) from exc
+        return self
+
+
+_RUNTIME = ("generations", "threads", "chunk_members", "compile", "ray_address")
+_SECTIONS = {"ga": GaConfig, "sim": SimConfig, "worlds": WorldConfig, "dvz": DvzParams, "gnn": GnnArch}
+
+
+def load_train_config(path: str | Path | None, **overrides: Any) -> TrainConfig:
+    """The config from a TOML file (None: defaults) with top-level overrides (None values ignored)."""
+    data = read_toml(path, TrainError, "training config") if path else {}
+    where = str(path or "defaults")
+    top = {k: v for k, v in data.items() if k not in _SECTIONS}
+    sections = {k: dataclass_from_table(data.get(k, {}), cls, where, k, TrainError) for k, cls in _SECTIONS.items()}
+    flat_fields = {f.name for f in fields(TrainConfig)} - set(_SECTIONS)
+    base = TrainConfig()
+    unknown = sorted(set(top) - flat_fields)
+    if unknown:
+        raise TrainError(f"{where}: unknown field(s) {unknown}; known: {sorted(flat_fields | set(_SECTIONS))}")
+    for k, v in top.items():
+        d = getattr(base, k)
+        if type(v) is not type(d) and not (isinstance(d, float) and isinstance(v, int)):
+            raise TrainError(f"{where}: {k}={v!r} must be a {type(d).__name__}")
+    cfg = replace(base, **top, **sections)
+    cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    return cfg.validate()
+
+
+def _gen(seed: int, *salt: int) -> torch.Generator:
+    h = seed
+    for s in salt:
+        h = (h * 1_000_003 + s) % (2 ** 62)
+    return torch.Generator().manual_seed(h)
+
+
+@dataclass(slots=True)
+class Progress:
+    total: int
+    tty: bool = field(default_factory=lambda: sys.stderr.isatty())
+
+    def show(self, g: int, rec: dict[str, Any]) -> None:
+        done = int(30 * (g + 1) / self.total)
+        line = (f"gen {g + 1}/{self.total} [{'#' * done}{'.' * (30 - done)}] best {rec['best']:.4g} "
+                f"mean {rec['mean']:.4g} arrived {100 * rec['arrived']:.0f}% val {rec['val_fitness']:.4g} "
+                f"({100 * rec['val_arrived']:.0f}% home) {rec['wall_s']:.1f} s")
+        sys.stderr.write(("\r" + line) if self.tty else (line + "\n"))
+        sys.stderr.flush()
+
+
+def _policy(cfg: TrainConfig) -> Policy:
+    return Policy(cfg.gnn, cfg.dvz, load_airframe(cfg.airframe))
+
+
+def _model(cfg: TrainConfig, genome: torch.Tensor, meta: dict[str, object]) -> GnnModel:
+    return GnnModel(cfg.gnn, genome, asdict(cfg.dvz), cfg.sim.control_hz, cfg.airframe, meta)
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, evaluator: Evaluator | None = None,
+          quiet: bool = False) -> list[dict[str, Any]]:
+    """Run (or continue) training; returns the history. Writes checkpoint.pt, best.pt, history.json, fitness.png."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    policy = _policy(cfg)
+    ev = evaluator or make_evaluator(cfg.ray_address)
+    ckpt_path = out / "checkpoint.pt"
+    # what decides the numbers must match to resume (not the length of the run, threads, chunking, compile or Ray)
+    cfg_json = json.dumps({k: v for k, v in asdict(cfg).items() if k not in _RUNTIME}, sort_keys=True)
+    history: list[dict[str, Any]] = []
+    best_val = -math.inf
+    start = 0
+    if resume:
+        if not ckpt_path.is_file():
+            raise TrainError(f"--resume: no checkpoint at {ckpt_path}")
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        if ck["config"] != cfg_json:
+            raise TrainError(f"{ckpt_path} was written with a different config; resume with the same one")
+        genomes, history, start, best_val = ck["genomes"], json.loads(ck["history"]), int(ck["next"]), ck["best_val"]
+    else:
+        genomes = init_genomes(cfg.gnn, cfg.ga.population, _gen(cfg.seed, 0))
+    val_worlds = sample_worlds(N_VALIDATE_WORLDS, cfg.worlds, _gen(cfg.seed, 7, 7))
+    bar = Progress(cfg.generations)
+    for g in range(start, cfg.generations):
+        t0 = time.perf_counter()
+        worlds = sample_worlds(cfg.worlds_per_generation, cfg.worlds, _gen(cfg.seed, 1, g))
+        res = ev.evaluate(policy, genomes, worlds, cfg.sim, cfg.chunk_members, cfg.compile)
+        top = torch.argsort(res.fitness, descending=True, stable=True)[:N_VALIDATE_MEMBERS]
+        val = ev.evaluate(policy, genomes[top], val_worlds, cfg.sim, cfg.chunk_members, cfg.compile)
+        vbest = int(torch.argmax(val.fitness))
+        rec = {"generation": g, "best": float(res.fitness.max()), "mean": float(res.fitness.mean()),
+               "median": float(res.fitness.median()), "arrived": float(res.arrived.float().mean()),
+               "collided": float(res.collided.float().mean()),
+               "best_arrived": float(res.arrived[top[0]].float().mean()),
+               "val_fitness": float(val.fitness[vbest]), "val_arrived": float(val.arrived[vbest].float().mean()),
+               "val_collided": float(val.collided[vbest].float().mean()),
+               "member_steps": res.member_steps, "wall_s": time.perf_counter() - t0}
+        if rec["val_fitness"] > best_val:
+            best_val = rec["val_fitness"]
+            _model(cfg, genomes[top[vbest]].clone(), {"generation": g, "val_fitness": best_val,
+                                                      "val_arrived": rec["val_arrived"], "seed": cfg.seed}
+                   ).save(out / "best.pt")
+        history.append(rec)
+        genomes = next_generation(genomes, res.fitness, cfg.ga, _gen(cfg.seed, 2, g)).genomes
+        torch.save({"config": cfg_json, "genomes": genomes, "history": json.dumps(history), "next": g + 1,
+                    "best_val": best_val}, ckpt_path)
+        (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+        plot_history(history, out / "fitness.png")
+        if not quiet:
+            bar.show(g, rec)
+    if not quiet and bar.tty:
+        sys.stderr.write("\n")
+    return history
+
+
+def plot_history(history: list[dict[str, Any]], path: Path) -> None:
+    """Best, mean and validation fitness per generation (symlog) and the share of members home."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    gens = [h["generation"] for h in history]
+    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    a.plot(gens, [h["best"] for h in history], label="best")
+    a.plot(gens, [h["mean"] for h in history], label="mean")
+    a.plot(gens, [h["val_fitness"] for h in history], label="validation (best of top 10)")
+    a.set_yscale("symlog")
+    a.set_ylabel("fitness  -(int t e^2 dt + sum I)")
+    a.legend()
+    b.plot(gens, [h["arrived"] for h in history], label="population")
+    b.plot(gens, [h["val_arrived"] for h in history], label="validation")
+    b.set_ylabel("share of episodes at the goal")
+    b.set_xlabel("generation")
+    b.set_ylim(0, 1)
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

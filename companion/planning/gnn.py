@@ -1,0 +1,173 @@
+"""The GNN's network: a small CNN over the last 4 DVZ images (thesis "Network Design", after Lei et al.).
+
+One implementation for one member and for a population: every member's weights are one flat genome
+(the GA's solution vector, length L), and the forward pass runs M members on E inputs each with
+batched matrix products, so the service (M = E = 1) and training (M = 2000) share this code.
+
+Architecture (`GnnArch`):
+  input   history x n_phi x n_theta occupancy images (d_h - d) / d_h in [0, 1)
+  pool    block max to pool_phi x pool_theta (the deepest intrusion per block survives)
+  conv    3 x 3, history -> conv_channels, circular in azimuth, zero-padded in elevation; ReLU
+  pool    2 x 2 max
+  fc      (features + extras) -> hidden, tanh; hidden -> 3, tanh, scaled to the airframe's limits
+extras: goal direction (3) and distance (1, saturating at 5 m) in the heading frame, velocity in the
+heading frame (3, per 3 m/s), roll and pitch (2, per the tilt limit): the thesis's fitness needs the
+goal and its outputs are rates, so the network is told where the goal is and how the vehicle lies.
+Outputs: body roll rate, pitch rate (FLU, rad/s) and climb rate (m/s).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from companion.perception.dvz import world_to_heading
+
+Tensor = torch.Tensor
+N_EXTRA = 9
+N_OUT = 3
+FORMAT = "companion-gnn/1"
+
+
+class ModelError(ValueError):
+    """A model file is missing, unreadable or does not match the expected grid; the message names it."""
+
+
+@dataclass(frozen=True, slots=True)
+class GnnArch:
+    n_theta: int = 72
+    n_phi: int = 36
+    history: int = 4
+    pool_theta: int = 18
+    pool_phi: int = 9
+    conv_channels: int = 4
+    hidden: int = 16
+
+    def validate(self) -> GnnArch:
+        for name in ("n_theta", "n_phi", "history", "pool_theta", "pool_phi", "conv_channels", "hidden"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"gnn.{name}={v!r} must be a positive integer")
+        if self.pool_theta < 2 or self.pool_phi < 2:
+            raise ValueError("gnn.pool_theta and gnn.pool_phi must be >= 2")
+        if self.n_theta % self.pool_theta or self.n_phi % self.pool_phi:
+            raise ValueError(f"the DVZ grid {self.n_theta} x {self.n_phi} must divide into the pooled "
+                             f"{self.pool_theta} x {self.pool_phi} blocks")
+        return self
+
+    @property
+    def features(self) -> int:
+        return self.conv_channels * (self.pool_phi // 2) * (self.pool_theta // 2)
+
+    def layout(self) -> list[tuple[str, tuple[int, ...], int]]:
+        """Named parameter blocks of the genome in order, with their fan-in (matmul shapes: in x out)."""
+        k = self.history * 9
+        f_in = self.features + N_EXTRA
+        return [("conv_w", (k, self.conv_channels), k), ("conv_b", (self.conv_channels,), k),
+                ("fc1_w", (f_in, self.hidden), f_in), ("fc1_b", (self.hidden,), f_in),
+                ("fc2_w", (self.hidden, N_OUT), self.hidden), ("fc2_b", (N_OUT,), self.hidden)]
+
+    @property
+    def n_params(self) -> int:
+        return sum(math.prod(shape) for _, shape, _ in self.layout())
+
+
+def init_genomes(arch: GnnArch, m: int, gen: torch.Generator, dtype: torch.dtype = torch.float32) -> Tensor:
+    """M random genomes (M, L): each block N(0, 1/fan_in), biases zero-mean with the same scale."""
+    parts = [torch.randn((m, math.prod(shape)), generator=gen, dtype=torch.float64).to(dtype) / math.sqrt(fan_in)
+             for _, shape, fan_in in arch.layout()]
+    return torch.cat(parts, dim=1)
+
+
+def _unpack(arch: GnnArch, genomes: Tensor) -> dict[str, Tensor]:
+    out, i = {}, 0
+    m = genomes.shape[0]
+    for name, shape, _ in arch.layout():
+        n = math.prod(shape)
+        out[name] = genomes[:, i:i + n].reshape((m, *shape))
+        i += n
+    return out
+
+
+def forward(arch: GnnArch, genomes: Tensor, images: Tensor, extras: Tensor) -> Tensor:
+    """Outputs in [-1, 1], (M, E, 3), of M networks (genomes (M, L)) on E inputs each.
+
+    images (M, E, history, pool_phi, pool_theta): the block-max occupancy of each DVZ image
+    (`companion.perception.dvz.zone`); extras (M, E, 9). The members' convolutions run as one grouped
+    convolution (a group per member).
+    """
+    w = _unpack(arch, genomes)
+    m, e = images.shape[:2]
+    c, hist = arch.conv_channels, arch.history
+    x = images.permute(1, 0, 2, 3, 4).reshape(e, m * hist, arch.pool_phi, arch.pool_theta)
+    x = F.pad(F.pad(x, (1, 1, 0, 0), mode="circular"), (0, 0, 1, 1))
+    kernel = w["conv_w"].permute(0, 2, 1).reshape(m * c, hist, 3, 3)
+    h = torch.relu(F.conv2d(x, kernel, w["conv_b"].reshape(m * c), groups=m))   # (E, M C, pool_phi, pool_theta)
+    h = F.max_pool2d(h, 2).reshape(e, m, arch.features).transpose(0, 1)       # (M, E, features)
+    z = torch.cat([h, extras], dim=-1)
+    z = torch.tanh(torch.bmm(z, w["fc1_w"]) + w["fc1_b"][:, None, :])
+    return torch.tanh(torch.bmm(z, w["fc2_w"]) + w["fc2_b"][:, None, :])
+
+
+def extras(pos: Tensor, vel: Tensor, att: Tensor, goal: Tensor, max_tilt_rad: float) -> Tensor:
+    """The non-image inputs (B, 9) from world ENU pos, vel, goal (B, 3) and roll/pitch/yaw att (B, 3)."""
+    yaw = att[:, 2]
+    g = world_to_heading(goal - pos, yaw)
+    dist = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
+    unit = g / dist.clamp_min(1e-6)
+    v = world_to_heading(vel, yaw) / 3.0
+    return torch.cat([unit, dist.clamp_max(5.0) / 5.0, v, att[:, :2] / max_tilt_rad], dim=-1)
+
+
+@dataclass(frozen=True, slots=True)
+class GnnModel:
+    """A trained member: architecture, genome (L,), the DVZ and control settings it was trained with."""
+
+    arch: GnnArch
+    genome: Tensor
+    dvz: dict[str, float]
+    control_hz: float
+    airframe: str
+    meta: dict[str, object]
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        header = {"format": FORMAT, "arch": asdict(self.arch), "dvz": self.dvz, "control_hz": self.control_hz,
+                  "airframe": self.airframe, "meta": self.meta}
+        torch.save({"header": json.dumps(header), "genome": self.genome.detach().to(torch.float32).clone()}, path)
+
+
+def load_model(path: str | Path, grid: tuple[int, int] | None = None) -> GnnModel:
+    """Load a model file; grid (n_theta, n_phi), when given, must be the one the model was trained on."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"GNN model file {str(path)!r} not found (expected a companion-gnn/1 file for "
+                         f"a {grid[0] if grid else 72} x {grid[1] if grid else 36} DVZ grid; train one "
+                         f"with `companion train` or use models/gnn-72x36.pt)")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+        header = json.loads(raw["header"])
+        genome = raw["genome"]
+        if header.get("format") != FORMAT:
+            raise ModelError(f"{path}: format {header.get('format')!r}, expected {FORMAT!r}")
+        arch = GnnArch(**header["arch"]).validate()
+    except ModelError:
+        raise
+    except Exception as exc:  # any unreadable content: name the file
+        raise ModelError(f"GNN model file {str(path)!r} is not a readable {FORMAT} file: {exc}") from exc
+    if grid is not None and (arch.n_theta, arch.n_phi) != tuple(grid):
+        raise ModelError(f"GNN model file {str(path)!r} was trained on a {arch.n_theta} x {arch.n_phi} DVZ "
+                         f"grid; the configured grid is {grid[0]} x {grid[1]}")
+    if genome.shape != (arch.n_params,):
+        raise ModelError(f"GNN model file {str(path)!r} holds {tuple(genome.shape)} weights; its architecture "
+                         f"needs ({arch.n_params},)")
+    if not bool(torch.isfinite(genome).all()):
+        raise ModelError(f"GNN model file {str(path)!r} has non-finite weights")
+    return GnnModel(arch, genome, dict(header["dvz"]), float(header["control_hz"]), str(header["airframe"]),
+                    dict(header.get("meta", {})))

@@ -1,0 +1,108 @@
+"""The GNN planner: DVZ images -> trained CNN -> body roll/pitch rates and a climb rate.
+
+A plain object behind the `Planner` protocol. Each network tick (the model's control rate; calls in
+between return the held command, as the training simulator holds it) it builds a range image in the
+heading frame, from the sensed points when the obstacles carry them (service) or by analytic ray
+casts against the obstacles' bounding cylinders (fast harness), adds flat ground at z = 0, deforms the
+DVZ, keeps the last `history` pooled images and runs the network. The result is an attitude-rate
+setpoint: `Setpoint.rates_rad_s` (FLU) and `climb_mps` for the vertical-speed loop.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from companion.airframe import Airframe, load_airframe
+from companion.learning.dynamics import climb_thrust_n
+from companion.learning.raycast import CYLINDER, Shapes, cast
+from companion.perception.dvz import DvzGrid, DvzParams, ranges_from_points, world_to_heading, zone
+from companion.planning.apf import PlannerInputError
+from companion.planning.gnn import GnnModel, extras, forward, load_model
+from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "gnn-72x36.pt"
+
+
+class GnnPlanner:
+    name = "gnn"
+    command = "rates"          # the harness and the service send attitude-rate setpoints
+
+    def __init__(self, model: GnnModel, airframe: Airframe | None = None) -> None:
+        self.model = model
+        self.arch = model.arch
+        self.airframe = airframe or load_airframe(model.airframe)
+        self.dvz = DvzParams(**model.dvz).validate()
+        self.grid = DvzGrid(self.arch.n_theta, self.arch.n_phi).validate()
+        self.period_s = 1.0 / model.control_hz
+        self._dirs = self.grid.directions(torch.float32)
+        self._genome = model.genome.to(torch.float32)[None, :]
+        self._hist: torch.Tensor | None = None
+        self._last: Setpoint | None = None
+        self._last_t = -math.inf
+        self.last_intrusion = 0.0
+
+    @classmethod
+    def from_file(cls, path: str | Path | None = None, grid: tuple[int, int] | None = None) -> GnnPlanner:
+        return cls(load_model(path or DEFAULT_MODEL, grid))
+
+    def thrust_fraction(self, climb_mps: float, vz_mps: float, roll_rad: float, pitch_rad: float) -> float:
+        """The vertical-speed loop the network was trained with: normalised collective for SET_ATTITUDE_TARGET."""
+        t = climb_thrust_n(torch.tensor(climb_mps), torch.tensor(vz_mps),
+                           torch.tensor(math.cos(roll_rad) * math.cos(pitch_rad)), self.airframe)
+        return float(t) / self.airframe.max_thrust_n
+
+    def reset(self) -> None:
+        self._hist, self._last, self._last_t = None, None, -math.inf
+
+    def _ranges(self, pos: torch.Tensor, yaw: torch.Tensor, speed: float, obstacles: Obstacles) -> torch.Tensor:
+        g = self.grid
+        if obstacles.points_m is not None:
+            pts = torch.as_tensor(obstacles.points_m, dtype=torch.float32) - pos
+            return ranges_from_points(world_to_heading(pts[None], yaw)[0], g)[None]
+        n = len(obstacles)
+        if n == 0:
+            return torch.full((1, g.n_phi, g.n_theta), math.inf)
+        r = torch.as_tensor(obstacles.radius_m, dtype=torch.float32)
+        half = torch.stack([r, r, torch.as_tensor(obstacles.half_height_m, dtype=torch.float32)], dim=-1)
+        shapes = Shapes(torch.full((1, n), CYLINDER), torch.as_tensor(obstacles.pos_m, dtype=torch.float32)[None],
+                        half[None], torch.zeros((1, n, 3)))
+        reach = self.dvz.max_extent(torch.tensor([speed]))
+        out = cast(pos, yaw, torch.zeros(1, dtype=torch.long), shapes, self._dirs, reach, ground=False)
+        return out.view(1, g.n_phi, g.n_theta)
+
+    def plan(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,
+             prev: Setpoint | None = None) -> Setpoint:
+        t = state.t_s
+        if self._last is not None and 0.0 <= t - self._last_t < self.period_s - 1e-9:
+            return self._last
+        vals = np.concatenate([state.pos_m, state.vel_mps, goal_m, [state.roll_rad, state.pitch_rad, state.yaw_rad]])
+        if not np.all(np.isfinite(vals)):
+            raise PlannerInputError("non-finite vehicle state or goal")
+        a = self.arch
+        pos = torch.as_tensor(state.pos_m, dtype=torch.float32)[None]
+        vel = torch.as_tensor(state.vel_mps, dtype=torch.float32)[None]
+        att = torch.tensor([[state.roll_rad, state.pitch_rad, state.yaw_rad]], dtype=torch.float32)
+        yaw = att[:, 2]
+        ranges = self._ranges(pos, yaw, float(vel.norm()), obstacles)
+        occ, intr = zone(ranges, pos[:, 2], world_to_heading(vel, yaw), self._dirs, self.dvz,
+                         (a.pool_phi, a.pool_theta))
+        self._hist = (occ[:, None].expand(1, a.history, -1, -1).clone() if self._hist is None
+                      else torch.cat([self._hist[:, 1:], occ[:, None]], dim=1))
+        ex = extras(pos, vel, att, torch.as_tensor(goal_m, dtype=torch.float32)[None], self.airframe.max_tilt_rad)
+        with torch.no_grad():
+            out = forward(a, self._genome, self._hist[None], ex[None])[0, 0].double()
+        af = self.airframe
+        rates = np.array([float(out[0]) * af.max_body_rate_rad_s, float(out[1]) * af.max_body_rate_rad_s, 0.0])
+        climb = float(out[2]) * af.max_vz_mps
+        heading = np.array([math.cos(state.yaw_rad), math.sin(state.yaw_rad), 0.0])
+        arrived = bool(np.linalg.norm(goal_m - state.pos_m) <= 0.3)
+        hold = np.array(goal_m, dtype=np.float64) if arrived else state.pos_m.copy()
+        sp = Setpoint(pos_m=hold, vel_mps=np.array([0.0, 0.0, climb]), dir=heading, arrived=arrived,
+                      rates_rad_s=rates, climb_mps=climb)
+        self._last, self._last_t = sp, t
+        self.last_intrusion = float(intr[0])
+        return sp

@@ -1,0 +1,99 @@
+"""The GNN's network, model files, planner and its attitude-rate setpoints in the harness and the service."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.eval.harness import fly
+from companion.eval.scenario import load_scenario
+from companion.planning.gnn import GnnArch, GnnModel, ModelError, forward, init_genomes, load_model
+from companion.planning.gnn_planner import GnnPlanner
+from companion.state import Obstacles, VehicleState
+from tests.test_service import EMPTY, PX4_OFFBOARD, Rig, _cfg
+
+ARCH = GnnArch()
+
+
+def _model(path: Path, seed: int = 0, arch: GnnArch = ARCH) -> Path:
+    g = torch.Generator().manual_seed(seed)
+    GnnModel(arch, init_genomes(arch, 1, g)[0], {}, 20.0, "ardrone2-indoor", {"test": True}).save(path)
+    return path
+
+
+def test_model_file_errors_name_the_file_and_grid(tmp_path: Path) -> None:
+    with pytest.raises(ModelError, match=r"nope\.pt.*72 x 36"):
+        load_model(tmp_path / "nope.pt", (72, 36))
+    p = _model(tmp_path / "m.pt")
+    with pytest.raises(ModelError, match=r"m\.pt.*trained on a 72 x 36.*configured grid is 360 x 180"):
+        load_model(p, (360, 180))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(ModelError, match=r"bad\.pt.*not a readable"):
+        load_model(bad)
+    m = load_model(p, (72, 36))
+    assert m.genome.shape == (ARCH.n_params,) and m.control_hz == 20.0
+
+
+def test_one_network_code_for_one_member_and_a_population() -> None:
+    g = torch.Generator().manual_seed(1)
+    genomes = init_genomes(ARCH, 5, g)
+    imgs = torch.rand((5, 3, ARCH.history, ARCH.pool_phi, ARCH.pool_theta), generator=g)
+    ex = torch.rand((5, 3, 9), generator=g) * 2 - 1
+    out = forward(ARCH, genomes, imgs, ex)
+    assert out.shape == (5, 3, 3) and float(out.abs().max()) <= 1.0
+    for i in range(5):
+        for e in range(3):
+            one = forward(ARCH, genomes[i:i + 1], imgs[i:i + 1, e:e + 1], ex[i:i + 1, e:e + 1])
+            assert torch.allclose(one[0, 0], out[i, e], atol=1e-6)
+
+
+def test_planner_outputs_bounded_rates_and_holds_between_network_ticks(tmp_path: Path) -> None:
+    planner = GnnPlanner(load_model(_model(tmp_path / "m.pt")))
+    af = planner.airframe
+    obs = Obstacles.build([[1.0, 0.0, 1.0]], 0.3)
+    goal = np.array([5.0, 0.0, 1.0])
+    a = planner.plan(VehicleState.at([0, 0, 1], t_s=0.0), obs, goal)
+    b = planner.plan(VehicleState.at([0.01, 0, 1], t_s=0.02), obs, goal)      # within the 50 ms network period
+    c = planner.plan(VehicleState.at([0.02, 0, 1], t_s=0.05), obs, goal)
+    assert b is a and c is not a
+    assert a.rates_rad_s is not None and np.all(np.abs(a.rates_rad_s[:2]) <= af.max_body_rate_rad_s)
+    assert abs(a.climb_mps) <= af.max_vz_mps and planner.last_intrusion > 0     # the obstacle is in the zone
+    with pytest.raises(Exception, match="non-finite"):
+        planner.plan(VehicleState.at([math.nan, 0, 1], t_s=1.0), obs, goal)
+    # points (the service's input) and cylinders (the harness's) see the same kind of thing
+    pts = np.array([[1.0, 0.0, 1.0], [1.0, 0.1, 1.2]])
+    planner.reset()
+    d = planner.plan(VehicleState.at([0, 0, 1]), Obstacles(points_m=pts), goal)
+    assert d.rates_rad_s is not None and planner.last_intrusion > 0
+
+
+def test_harness_flies_attitude_rate_planners(tmp_path: Path) -> None:
+    res = fly(load_scenario("single-static"), GnnPlanner(load_model(_model(tmp_path / "m.pt"))))
+    assert len(res.t_s) > 10 and np.all(np.isfinite(res.pos_m))
+    assert res.metrics.reached_goal or res.metrics.collided or res.t_s[-1] >= 119.0
+
+
+@pytest.mark.parametrize("autopilot,mode", [(M.MAV_AUTOPILOT_PX4, PX4_OFFBOARD), (M.MAV_AUTOPILOT_ARDUPILOTMEGA, 4)])
+def test_service_sends_attitude_rate_setpoints(tmp_path: Path, autopilot: int, mode: int) -> None:
+    model = _model(tmp_path / "m.pt")
+    rig = Rig(_cfg(tmp_path, **{"[planner]\nname": '"gnn"', "model": f'"{model}"'}))
+    rig.heartbeat(custom_mode=mode, autopilot=autopilot)
+    for _ in range(4):
+        rig.step(dt_s=0.05, scan=EMPTY)
+    sent = rig.link.sent_of("SET_ATTITUDE_TARGET")
+    assert sent, "no SET_ATTITUDE_TARGET sent"
+    m = sent[-1]
+    assert m.type_mask == 128                                   # attitude ignored: body rates + thrust
+    assert m.time_boot_ms == rig.ms and 0.0 < m.thrust < 1.0
+    sp = rig.svc.prev
+    assert sp is not None and sp.rates_rad_s is not None
+    assert (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate) == pytest.approx(
+        (sp.rates_rad_s[0], -sp.rates_rad_s[1], -sp.rates_rad_s[2]), abs=1e-6)   # FLU -> FRD
+    hover = rig.svc.planner.thrust_fraction(0.0, 0.0, 0.0, 0.0)
+    assert hover == pytest.approx(0.42 * 9.80665 / 6.2, rel=1e-6)

@@ -1,0 +1,94 @@
+"""The training simulator's dynamics against hil_bridge's PyBullet closed loop under the same commands."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from companion.airframe import load_airframe
+from companion.eval.scenario import parse_scenario
+from companion.learning import dynamics
+from companion.learning.dynamics import RateState, step, thrust_for
+from hil_bridge import autopilot
+from hil_bridge.autopilot import Autopilot, OffboardSetpoint
+from hil_bridge.modes import Mode
+from hil_bridge.params import ParamStore, param_specs
+from hil_bridge.physics import Physics
+
+AF = load_airframe()
+TICK_HZ = 20
+
+
+def _commands(n: int) -> list[tuple[float, float, float]]:
+    """A busy sequence: roll, pitch and climb steps of both signs, some held past the tilt limit."""
+    out = []
+    for k in range(n):
+        t = k / TICK_HZ
+        p = 1.2 * math.sin(1.3 * t) * (1 if (k // 7) % 2 else -0.5)
+        q = 1.0 * math.sin(0.9 * t + 0.5) + (1.4 if 20 <= k < 30 else 0.0)
+        climb = 0.6 * math.sin(0.7 * t)
+        out.append((p, q, climb))
+    return out
+
+
+def _bridge(cmds: list[tuple[float, float, float]]) -> np.ndarray:
+    sc = parse_scenario({"name": "t", "start_m": [0, 0, 3], "goal_m": [0, 5, 3], "obstacle": []}, "t")
+    ph = Physics(sc, AF, spawn_on_ground=False)
+    ap = Autopilot(AF, ParamStore(param_specs(AF)), ph)
+    for k in range(int(1.1 * 240)):                      # stream, then enter offboard, as the service does
+        if k % 12 == 0:
+            ap.offboard_setpoint(OffboardSetpoint("pos", ph.t_s, pos_m=np.array([0.0, 0.0, 3.0])))
+        ph.step(ap.update(ph.state(), ph.contacts()))
+    assert ap.request_mode(Mode.OFFBOARD) is None
+    pos = []
+    per_tick = 240 // TICK_HZ
+    for p, q, climb in cmds:
+        st = ph.state()
+        pos.append(st.pos_m.copy())
+        roll, pitch, _ = st.euler_rad
+        thrust = float(dynamics.climb_thrust_n(torch.tensor(climb), torch.tensor(float(st.vel_mps[2])),
+                                               torch.tensor(math.cos(roll) * math.cos(pitch)), AF))
+        ap.offboard_setpoint(OffboardSetpoint("rates", ph.t_s, rates_rad_s=np.array([p, q, 0.0]),
+                                              thrust=thrust / AF.max_thrust_n))
+        for _ in range(per_tick):
+            ph.step(ap.update(ph.state(), ph.contacts()))
+    return np.array(pos) - np.array([0.0, 0.0, 3.0])
+
+
+def _sim(cmds: list[tuple[float, float, float]], substeps: int) -> np.ndarray:
+    s = RateState.hover(torch.tensor([[0.0, 0.0, 3.0]], dtype=torch.float64), AF)
+    pos = []
+    for p, q, climb in cmds:
+        pos.append(s.pos[0].numpy().copy())
+        thrust = thrust_for(s, torch.tensor([climb], dtype=torch.float64), AF)
+        rates = torch.tensor([[p, q]], dtype=torch.float64)
+        for _ in range(substeps):
+            s = step(s, rates, thrust, AF, 1.0 / (TICK_HZ * substeps))
+    return np.array(pos) - np.array([0.0, 0.0, 3.0])
+
+
+def test_gains_mirror_the_bridge() -> None:
+    assert dynamics.ATTITUDE_GAIN == autopilot.ATTITUDE_GAIN
+    assert dynamics.RATE_GAIN == autopilot.RATE_GAIN
+
+
+def test_same_commands_same_flight_as_the_bridge() -> None:
+    """Over 3 s of aggressive rate and climb commands (the vehicle travels 6 m, tilts to the limit,
+    saturates the mixer), open loop: at the bridge's 240 Hz the simulator stays within 1 cm of
+    PyBullet, at the training rate (120 Hz) within 10 cm.
+
+    Why 10 cm is enough: the policy is closed-loop at 20 Hz and corrects drift every tick, and 10 cm
+    after 3 s open-loop is half the vehicle's 0.2 m collision radius, a third of the 0.3 m goal
+    tolerance, and under one 5-degree DVZ cell beyond 1.2 m.
+    """
+    cmds = _commands(3 * TICK_HZ)
+    ref = _bridge(cmds)
+    travel = np.linalg.norm(ref, axis=1).max()
+    err_240 = np.linalg.norm(ref - _sim(cmds, substeps=12), axis=1)
+    err_120 = np.linalg.norm(ref - _sim(cmds, substeps=6), axis=1)
+    print(f"travel {travel:.2f} m, max error {err_240.max():.4f} m at 240 Hz, {err_120.max():.3f} m at 120 Hz")
+    assert travel > 5.0
+    assert err_240.max() < 0.01
+    assert err_120.max() < 0.10

@@ -1,0 +1,85 @@
+"""`companion train`: seeded and deterministic, resumable to the bit, outputs a loadable model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from companion.cli import main
+from companion.learning.train import TrainError, load_train_config, train
+from companion.planning.gnn import load_model
+
+TINY = """
+seed = 5
+generations = 2
+worlds_per_generation = 1
+[ga]
+population = 20
+parents = 4
+children_per_pair = 10
+mutation_prob = 0.05
+[sim]
+episode_s = 1.0
+[worlds]
+n_obstacles = 3
+"""
+
+
+def _cfg(tmp_path: Path) -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+def test_same_seed_same_history_and_resume_matches(tmp_path: Path) -> None:
+    cfg = load_train_config(_cfg(tmp_path))
+    a = train(cfg, tmp_path / "a", quiet=True)
+    b = train(cfg, tmp_path / "b", quiet=True)
+    strip = [{k: v for k, v in h.items() if k != "wall_s"} for h in a]
+    assert strip == [{k: v for k, v in h.items() if k != "wall_s"} for h in b]
+    # one generation, then resume for the second: same history and population as the straight run
+    from dataclasses import replace
+    train(replace(cfg, generations=1), tmp_path / "c", quiet=True)
+    c = train(cfg, tmp_path / "c", resume=True, quiet=True)
+    assert strip == [{k: v for k, v in h.items() if k != "wall_s"} for h in c]
+    ga = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["genomes"]
+    gc = torch.load(tmp_path / "c" / "checkpoint.pt", weights_only=True)["genomes"]
+    assert torch.equal(ga, gc)
+    for name in ("best.pt", "history.json", "fitness.png", "checkpoint.pt"):
+        assert (tmp_path / "a" / name).is_file()
+    model = load_model(tmp_path / "a" / "best.pt", (72, 36))
+    assert model.genome.shape == (model.arch.n_params,)
+    assert json.loads((tmp_path / "a" / "history.json").read_text())[1]["generation"] == 1
+
+
+def test_cli_train_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = _cfg(tmp_path)
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "o"), "--generations", "1", "--quiet"]) == 0
+    assert "1 generations" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ga]\npopulation = 7\n")
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "population" in capsys.readouterr().err
+    with pytest.raises(TrainError, match="unknown field"):
+        _bad(tmp_path)
+    with pytest.raises(TrainError, match="no checkpoint"):
+        train(load_train_config(cfg), tmp_path / "empty", resume=True, quiet=True)
+
+
+def _bad(tmp_path: Path) -> None:
+    p = tmp_path / "typo.toml"
+    p.write_text("generatons = 3\n")
+    load_train_config(p)
+
+
+def test_ray_address_without_ray_is_a_clear_error(tmp_path: Path) -> None:
+    try:
+        import ray  # noqa: F401
+        pytest.skip("ray is installed here")
+    except ImportError:
+        pass
+    with pytest.raises(RuntimeError, match="needs Ray"):
+        train(load_train_config(_cfg(tmp_path), ray_address="127.0.0.1:6379"), tmp_path / "r", quiet=True)
