@@ -23,6 +23,9 @@ from companion.state import FloatArray, VehicleState
 from companion.wire import RangeImage
 
 
+RANGE_IMAGE_SUPERSEDES_S = 0.5     # a range image this fresh replaces the planar scan in the tracker
+
+
 @dataclass
 class VehicleView:
     autopilot_system: int
@@ -166,6 +169,10 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
     above = pts[:, 2] > v.tracker.cfg.ground_clear_m
     pts, foot = pts[above], foot[above]
     cfg = v.tracker.cfg
+    if _image_fresh(v):
+        v.points["scan"] = (pts, v.clock())
+        v.range_t = v.clock()
+        return True
     centres, radii = cluster(pts, cfg, v.pos_m, foot)
     cones = None
     if cfg.improved_cone and len(pts):
@@ -201,11 +208,18 @@ def _obstacle_3d(v: VehicleView, m: Any) -> bool:
     p = obstacle_3d_point(m, v.pos_m, v.quat)
     if p is None:
         return False
-    if p[2] > v.tracker.cfg.ground_clear_m:
+    if p[2] > v.tracker.cfg.ground_clear_m and not _image_fresh(v):
         c, r = cluster(p[None, :], v.tracker.cfg)
-        v.tracker.update(c, r, v.clock())
+        v.tracker.update(c, r, v.clock(), r.copy())       # a 3-D point: as tall as it is wide, not a pole
     v.range_t = v.clock()
     return True
+
+
+def _image_fresh(v: VehicleView) -> bool:
+    """A live 3-D range image supersedes the sparser sources in the tracker: it sees their points too, with
+    heights, and their obstacles of unknown height would wall off the passes a 3-D planner looks for."""
+    img = v.points.get("range_image")
+    return img is not None and v.clock() - img[1] <= RANGE_IMAGE_SUPERSEDES_S
 
 
 def _statustext(v: VehicleView, m: Any) -> bool:

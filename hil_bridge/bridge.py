@@ -85,8 +85,8 @@ class Bridge:
         if self.zenoh is not None:
             self.zenoh.ground_truth(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value,
                                     self.autopilot.armed, contact)
-            if scan is not None and scan.image3d_m is not None:
-                self.zenoh.range_image(st, scan.image3d_m)
+            if scan is not None and scan.image3d_m is not None and scan.image3d_quat is not None:
+                self.zenoh.range_image(st, scan.image3d_m, scan.image3d_quat)
         self.physics.step(motors, st)
         self.clock.advance()
         self.steps += 1

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import quat_to_matrix
+from companion.frames import euler_to_quat, quat_to_matrix
 from companion.state import FloatArray
 from hil_bridge.physics import Physics, RigidState
 
@@ -68,6 +68,7 @@ class Scan:
     forward_m: float | None = None
     points3d_frd: FloatArray | None = None    # (S, 3) nearest point per sector, body FRD; NaN rows empty
     image3d_m: FloatArray | None = None       # (el_bins, az_bins) range image
+    image3d_quat: FloatArray | None = None    # (4,) attitude of the frame the image's rays were cast in
 
 
 @dataclass
@@ -115,11 +116,21 @@ class Sensors:
         up = float(self._cast(st.pos_m, rot[:, 2][None, :], c.beam_range_m)[0]) if c.up else None
         fwd = float(self._cast(st.pos_m, rot[:, 0][None, :], c.beam_range_m)[0]) if c.forward else None
         pts = img = None
+        frame_q = None
         if c.scan3d:
             r = self._cast(st.pos_m, self._grid_flu @ scan_rot.T, c.scan3d_range_m)
             img = r.reshape(c.scan3d_el_bins, c.scan3d_az_bins)
             pts = self._sector_nearest(img)
-        return Scan(st.t_s, scan, self.increment_deg, down, up, fwd, pts, img)
+            if c.stabilised:
+                # cast level: OBSTACLE_DISTANCE_3D says body FRD, so turn the points into the tilted body frame,
+                # and the range image carries the level frame's attitude
+                to_body = rot.T @ level
+                flip = np.array([1.0, -1.0, -1.0])
+                pts = ((pts * flip) @ to_body.T) * flip
+                frame_q = euler_to_quat(0.0, 0.0, yaw)
+            else:
+                frame_q = st.quat
+        return Scan(st.t_s, scan, self.increment_deg, down, up, fwd, pts, img, frame_q)
 
     def _sector_nearest(self, img: FloatArray) -> FloatArray:
         """Nearest return per (elevation, azimuth) sector as body FRD points, (S, 3); NaN rows empty."""

@@ -49,8 +49,9 @@ class ZenohPublisher:
                                   "quat": st.quat.tolist(), "rotor_speed_rad_s": rotor_speed.tolist(),
                                   "mode": mode, "armed": armed, "contact": contact}))
 
-    def range_image(self, st: RigidState, ranges_m: np.ndarray) -> None:
-        self._img.put(RangeImage(st.t_s, st.pos_m, st.quat, np.where(ranges_m > 0, ranges_m, np.nan)).encode())
+    def range_image(self, st: RigidState, ranges_m: np.ndarray, frame_quat: np.ndarray) -> None:
+        """The image with the pose of the frame its rays were cast in (levelled scanner: yaw only)."""
+        self._img.put(RangeImage(st.t_s, st.pos_m, frame_quat, np.where(ranges_m > 0, ranges_m, np.nan)).encode())
 
     def close(self) -> None:
         self.session.close()

@@ -160,3 +160,30 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
     assert cfg.scenario == "head-on" and cfg.lockstep and cfg.speed == 3.0 and cfg.sensors.rate_hz == 10.0
     assert dict(cfg.params)["MIS_TAKEOFF_ALT"] == 1.5
     assert isinstance(BridgeConfig().validate(), BridgeConfig)
+
+
+def test_levelled_3d_scan_reports_the_frame_it_was_cast_in() -> None:
+    """Tilted 10 degrees, the levelled scanner's range image projected with its frame's attitude puts the
+    ground at z = 0 (with the body attitude it would tilt), and OBSTACLE_DISTANCE_3D points are body FRD."""
+    import pybullet as pb
+
+    from companion.frames import euler_to_quat, quat_to_matrix
+    from hil_bridge.sensors import Sensors, SensorConfig
+
+    ph, _ = _sim(start=(0.0, 0.0, 2.0))
+    q = euler_to_quat(math.radians(10), math.radians(-8), 0.3)            # w, x, y, z
+    pb.resetBasePositionAndOrientation(ph.vehicle, [0, 0, 2.0], [q[1], q[2], q[3], q[0]], physicsClientId=ph.cid)
+    st = ph.state()
+    sensors = Sensors(SensorConfig(scan3d=True), ph, AF.collision_radius_m)
+    scan = sensors.scan(st)
+    assert scan.image3d_m is not None and scan.image3d_quat is not None and scan.points3d_frd is not None
+    el_bins, az_bins = scan.image3d_m.shape
+    el = np.radians(-90.0 + (np.arange(el_bins) + 0.5) * 180.0 / el_bins)[:, None]
+    az = np.radians((np.arange(az_bins) + 0.5) * 360.0 / az_bins)[None, :]
+    d = np.stack([np.cos(el) * np.cos(az), -np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
+    ok = np.isfinite(scan.image3d_m)
+    pts = st.pos_m + (d[ok] * scan.image3d_m[ok][:, None]) @ quat_to_matrix(scan.image3d_quat).T
+    assert np.abs(pts[:, 2]).max() < 0.02                                   # only ground in this world
+    frd = scan.points3d_frd[np.isfinite(scan.points3d_frd[:, 0])]
+    world = st.pos_m + (frd * np.array([1.0, -1.0, -1.0])) @ quat_to_matrix(st.quat).T
+    assert np.abs(world[:, 2]).max() < 0.02

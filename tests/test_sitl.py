@@ -28,6 +28,22 @@ def test_service_flies_apf_cc_in_sitl(scenario: str, tmp_path: Path) -> None:
     assert n > 100 and bad == 0
 
 
+def test_service_flies_apf_cc_3d_over_the_line_from_the_3d_scanner(tmp_path: Path) -> None:
+    """3-D sensing end to end: the bridge's levelled 3-D scanner as a range image on Zenoh, clustered into
+    objects with heights, so the planner sees a wall it can pass over (design.md section 6)."""
+    r = fly_sitl("over-line-3d", "apf-cc-3d", workdir=tmp_path)
+    m = r.metrics
+    assert m.reached_goal and not m.collided, (m, r.failsafes)
+    assert m.closest_approach_m is not None and m.closest_approach_m > 0.2
+    log = [json.loads(line) for line in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    over = [rec for rec in log if 2.2 < rec["state"]["pos_m"][1] < 2.8]
+    assert over and min(rec["state"]["pos_m"][2] for rec in over) > 0.7 + 0.2   # over the 0.7 m wall, clear
+    heights = [h for rec in log for h in rec["obstacles"]["half_height_m"]]
+    assert heights and min(heights) < 0.5             # obstacles with sensed heights, not assumed tall poles
+    n, bad = replay(tmp_path / "flight.jsonl")
+    assert n > 100 and bad == 0
+
+
 def test_evaluate_sitl_cli_writes_json_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out, png = tmp_path / "r.json", tmp_path / "r.png"
     assert main(["evaluate", "--sim", "sitl", "--planner", "apf-cc", "--scenario", "single-static", "--preset",

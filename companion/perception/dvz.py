@@ -99,7 +99,7 @@ class DvzParams:
 def undeformed(vel_h: Tensor, dirs: Tensor, params: DvzParams) -> Tensor:
     """d_h (B, n_phi, n_theta) for heading-frame velocities vel_h (B, 3) and rays dirs (n_phi, n_theta, 3)."""
     axis, cx, _ = _axis(vel_h, params)
-    p = torch.einsum("ptk,bk->bpt", dirs, axis)
+    p = (axis @ dirs.reshape(-1, 3).T).view(-1, *dirs.shape[:2])
     return cx[:, None, None] * params.shape_factor(p)
 
 

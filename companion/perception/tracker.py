@@ -148,6 +148,8 @@ class Tracker:
             dt = (t_s - self.seen_s[j])[:, None]
             v = np.where(dt > 1e-6, (centres[hit] - self.pos[j]) / np.maximum(dt, 1e-6), self.vel[j])
             self.vel[j] = (1 - cfg.velocity_alpha) * self.vel[j] + cfg.velocity_alpha * v
+            # wider than any one mover: structure (a wall seen in part), whose centre moves with the view
+            self.vel[j[radii[hit] > cfg.max_width_m]] = 0.0
             self.pos[j], self.radius[j] = centres[hit], radii[hit]
             self.seen_s[j], self.half_height[j] = t_s, hh_new[hit]
             self.cone_axis[j], self.cone_half[j] = ax_new[hit], half_new[hit]
@@ -178,13 +180,50 @@ class Tracker:
         return Obstacles(pos, vel, self.radius[keep].copy(), hh, *cones)
 
 
+_NEIGHBOURS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
+                        if (dx, dy, dz) > (0, 0, 0)], dtype=np.int64)     # 13: each adjacent pair once
+
+
+def _components(keys: FloatArray) -> np.ndarray:
+    """Connected-component label (M,) of integer voxel keys (M, 3) under 26-adjacency (vectorised)."""
+    m = len(keys)
+    lo = keys.min(axis=0) - 1
+    span = keys.max(axis=0) - lo + 2
+    code = ((keys - lo) * np.array([span[1] * span[2], span[2], 1])).sum(axis=1)
+    order = np.argsort(code)
+    sorted_code = code[order]
+    a_list, b_list = [], []
+    for off in _NEIGHBOURS:                          # 13 offsets, each one vectorised lookup
+        c = ((keys + off - lo) * np.array([span[1] * span[2], span[2], 1])).sum(axis=1)
+        j = np.searchsorted(sorted_code, c)
+        hit = (j < m) & (sorted_code[np.minimum(j, m - 1)] == c)
+        a_list.append(np.flatnonzero(hit))
+        b_list.append(order[j[hit]])
+    a, b = np.concatenate(a_list), np.concatenate(b_list)
+    label = np.arange(m)
+    while True:                                      # min-label propagation with pointer jumping
+        new = label.copy()
+        np.minimum.at(new, a, label[b])
+        np.minimum.at(new, b, label[a])
+        new = new[new]
+        if np.array_equal(new, label):
+            return label
+        label = new
+
+
 def voxel_cluster(points: FloatArray, voxel_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """3-D points (K, 3) grouped by voxel: centres (M, 3), radii (M,), half-heights (M,). Vectorised."""
+    """3-D points (K, 3) grouped into objects: voxels of voxel_m joined where they touch (26-adjacency).
+
+    Returns bounding cylinders per object: centres (M, 3), radii (M,), half-heights (M,). One object per
+    connected surface keeps a wall one obstacle to the planner rather than hundreds of voxels.
+    """
     if len(points) == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
     keys = np.floor(points / voxel_m).astype(np.int64)
-    _, inv = np.unique(keys, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+    comp = _components(uniq)
+    _, comp = np.unique(comp, return_inverse=True)
+    inv = comp[inv.reshape(-1)]
     m = int(inv.max()) + 1
     lo = np.full((m, 3), np.inf)
     hi = np.full((m, 3), -np.inf)

@@ -80,24 +80,24 @@ class GnnPlanner:
         if self._last is not None and 0.0 <= t - self._last_t < self.period_s - 1e-9:
             return self._last
         vals = np.concatenate([state.pos_m, state.vel_mps, goal_m, [state.roll_rad, state.pitch_rad, state.yaw_rad]])
+        vals = vals.astype(np.float64)
         if not np.all(np.isfinite(vals)):
             raise PlannerInputError("non-finite vehicle state or goal")
         a = self.arch
-        pos = torch.as_tensor(state.pos_m, dtype=torch.float32)[None]
-        vel = torch.as_tensor(state.vel_mps, dtype=torch.float32)[None]
-        att = torch.tensor([[state.roll_rad, state.pitch_rad, state.yaw_rad]], dtype=torch.float32)
-        yaw = att[:, 2]
-        ranges = self._ranges(pos, yaw, float(vel.norm()), obstacles)
-        occ, intr = zone(ranges, pos[:, 2], world_to_heading(vel, yaw), self._dirs, self.dvz,
-                         (a.pool_phi, a.pool_theta))
-        self._hist = (occ[:, None].expand(1, a.history, -1, -1).clone() if self._hist is None
-                      else torch.cat([self._hist[:, 1:], occ[:, None]], dim=1))
-        ex = extras(pos, vel, att, torch.as_tensor(goal_m, dtype=torch.float32)[None], self.airframe.max_tilt_rad)
-        with torch.no_grad():
-            out = forward(a, self._genome, self._hist[None], ex[None])[0, 0].double()
+        with torch.inference_mode():
+            x = torch.from_numpy(vals.astype(np.float32))[None]          # one conversion for every input
+            pos, vel, goal, att = x[:, 0:3], x[:, 3:6], x[:, 6:9], x[:, 9:12]
+            yaw = att[:, 2]
+            ranges = self._ranges(pos, yaw, float(np.linalg.norm(state.vel_mps)), obstacles)
+            occ, intr = zone(ranges, pos[:, 2], world_to_heading(vel, yaw), self._dirs, self.dvz,
+                             (a.pool_phi, a.pool_theta))
+            self._hist = (occ[:, None].expand(1, a.history, -1, -1).clone() if self._hist is None
+                          else torch.cat([self._hist[:, 1:], occ[:, None]], dim=1))
+            ex = extras(pos, vel, att, goal, self.airframe.max_tilt_rad)
+            out = forward(a, self._genome, self._hist[None], ex[None])[0, 0].tolist()
         af = self.airframe
-        rates = np.array([float(out[0]) * af.max_body_rate_rad_s, float(out[1]) * af.max_body_rate_rad_s, 0.0])
-        climb = float(out[2]) * af.max_vz_mps
+        rates = np.array([out[0] * af.max_body_rate_rad_s, out[1] * af.max_body_rate_rad_s, 0.0])
+        climb = out[2] * af.max_vz_mps
         heading = np.array([math.cos(state.yaw_rad), math.sin(state.yaw_rad), 0.0])
         arrived = bool(np.linalg.norm(goal_m - state.pos_m) <= 0.3)
         hold = np.array(goal_m, dtype=np.float64) if arrived else state.pos_m.copy()
