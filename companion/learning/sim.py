@@ -7,8 +7,9 @@ their last `history` images, then `substeps` physics steps of the bridge's reduc
 ground. A member's episode in a world ends at the goal, at a collision, or at episode_s (<= 120 s).
 
 Fitness (thesis "GA Composition"): f = -(integral of t e(t)^2 dt + w_I sum_t I_t), summed over the
-member's worlds. After a collision the vehicle stays where it hit and both terms keep accruing to the
-end of the episode (so crashing early is never cheaper than flying on); at the goal they stop.
+member's worlds. A collision is the limit where the thesis's intrusion diverges (d -> 0): it is charged
+once as `collision_intrusion`; after it the vehicle stays where it hit and both terms keep accruing to
+the end of the episode (so crashing early is never cheaper than flying on); at the goal they stop.
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ class SimConfig:
     episode_s: float = 120.0
     goal_tolerance_m: float = 0.3
     intrusion_weight: float = 1.0
+    # the thesis's intrusion diverges as an obstacle reaches the vehicle (d -> 0): a collision is that
+    # limit, charged once as this much intrusion (0 would make crashing early as cheap as hovering)
+    collision_intrusion: float = 1.0e5
 
     def validate(self) -> SimConfig:
         if not (math.isfinite(self.control_hz) and 0 < self.control_hz <= 240):
@@ -49,6 +53,8 @@ class SimConfig:
             raise ValueError(f"sim.goal_tolerance_m={self.goal_tolerance_m!r} must be > 0")
         if not (math.isfinite(self.intrusion_weight) and self.intrusion_weight >= 0):
             raise ValueError(f"sim.intrusion_weight={self.intrusion_weight!r} must be >= 0")
+        if not (math.isfinite(self.collision_intrusion) and self.collision_intrusion >= 0):
+            raise ValueError(f"sim.collision_intrusion={self.collision_intrusion!r} must be >= 0")
         return self
 
 
@@ -161,6 +167,7 @@ def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, com
             hit = (hit | (s.pos[:, 2] <= radius)) & active
             home = (torch.linalg.vector_norm(s.pos - goal, dim=-1) <= cfg.goal_tolerance_m) & active & ~hit
             collided |= hit
+            cost += torch.where(hit, cfg.intrusion_weight * cfg.collision_intrusion, 0.0).double()
             arrived |= home
             end_t = torch.where(hit | home, torch.full_like(end_t, t), end_t)
             active = active & ~(hit | home)
