@@ -53,9 +53,10 @@ class FlightLog:
 def tick_record(t_s: float, planner: dict[str, Any], state: VehicleState, obstacles: Obstacles,
                 goal: np.ndarray, prev: Setpoint | None, sp: Setpoint | None, reason: str,
                 compute_us: float) -> dict[str, Any]:
-    return {
+    rec: dict[str, Any] = {
         "t_s": t_s, "planner": planner, "reason": reason, "compute_us": compute_us,
-        "state": {"pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(), "yaw_rad": state.yaw_rad},
+        "state": {"pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(), "yaw_rad": state.yaw_rad,
+                  "t_s": state.t_s, "roll_rad": state.roll_rad, "pitch_rad": state.pitch_rad},
         "obstacles": {"pos_m": obstacles.pos_m.tolist(), "vel_mps": obstacles.vel_mps.tolist(),
                       "radius_m": obstacles.radius_m.tolist(), "half_height_m": obstacles.half_height_m.tolist()},
         "goal_m": goal.tolist(),
@@ -63,6 +64,12 @@ def tick_record(t_s: float, planner: dict[str, Any], state: VehicleState, obstac
         "setpoint": None if sp is None else {"pos_m": sp.pos_m.tolist(), "vel_mps": sp.vel_mps.tolist(),
                                              "dir": sp.dir.tolist(), "index": sp.index, "arrived": sp.arrived},
     }
+    if obstacles.points_m is not None:        # the GNN's input: replay needs the points themselves
+        rec["obstacles"]["points_m"] = obstacles.points_m.tolist()
+    if sp is not None and sp.rates_rad_s is not None:
+        rec["setpoint"]["rates_rad_s"] = sp.rates_rad_s.tolist()
+        rec["setpoint"]["climb_mps"] = sp.climb_mps
+    return rec
 
 
 def replay(path: str | Path) -> tuple[int, int]:
@@ -76,17 +83,24 @@ def replay(path: str | Path) -> tuple[int, int]:
         spec = rec["planner"]
         key = json.dumps(spec, sort_keys=True)
         if key not in planners:
-            planners[key] = make_planner(spec["name"], spec.get("preset") or None, spec.get("params") or None)
+            planners[key] = make_planner(spec["name"], spec.get("preset") or None, spec.get("params") or None,
+                                         spec.get("model") or None)
         st = rec["state"]
         ob = rec["obstacles"]
         prev = None if rec["prev"] is None else Setpoint(np.zeros(3), np.zeros(3), np.array(rec["prev"]["dir"]),
                                                          arrived=rec["prev"]["arrived"])
+        pts = ob.get("points_m")
         obstacles = Obstacles(np.array(ob["pos_m"]).reshape(-1, 3), np.array(ob["vel_mps"]).reshape(-1, 3),
-                              np.array(ob["radius_m"]), np.array(ob["half_height_m"]))
-        sp = planners[key].plan(VehicleState(np.array(st["pos_m"]), np.array(st["vel_mps"]), st["yaw_rad"]),
-                                obstacles, np.array(rec["goal_m"]), prev)
+                              np.array(ob["radius_m"]), np.array(ob["half_height_m"]),
+                              points_m=None if pts is None else np.array(pts, dtype=np.float64).reshape(-1, 3))
+        state = VehicleState(np.array(st["pos_m"]), np.array(st["vel_mps"]), st["yaw_rad"], st.get("t_s", 0.0),
+                             st.get("roll_rad", 0.0), st.get("pitch_rad", 0.0))
+        sp = planners[key].plan(state, obstacles, np.array(rec["goal_m"]), prev)
         n += 1
         want = rec["setpoint"]
-        if sp.pos_m.tolist() != want["pos_m"] or sp.vel_mps.tolist() != want["vel_mps"] or sp.index != want["index"]:
+        same = sp.pos_m.tolist() == want["pos_m"] and sp.vel_mps.tolist() == want["vel_mps"] and sp.index == want["index"]
+        if "rates_rad_s" in want:
+            same = same and sp.rates_rad_s is not None and sp.rates_rad_s.tolist() == want["rates_rad_s"]
+        if not same:
             bad += 1
     return n, bad

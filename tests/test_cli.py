@@ -93,3 +93,12 @@ def test_console_script_and_example_run_headless(tmp_path: Path) -> None:
                        capture_output=True, text=True, check=True, env={**os.environ, "MPLBACKEND": "Agg"},
                        cwd=root)
     assert "reached=True" in r.stdout and png.exists()
+
+
+def test_gnn_example_trains_and_flies_headless(tmp_path: Path) -> None:
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "examples" / "train_tiny_gnn.py"), "--out", str(tmp_path / "g")],
+                       capture_output=True, text=True, check=True, env={**os.environ, "MPLBACKEND": "Agg"},
+                       cwd=root, timeout=300)
+    assert "2 generations" in r.stdout and "flew single-static" in r.stdout
+    assert (tmp_path / "g" / "best.pt").is_file() and (tmp_path / "g" / "fitness.png").is_file()

@@ -10,7 +10,8 @@ import pytest
 import torch
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion.eval.harness import fly
+from companion.eval.harness import HarnessConfig, fly
+from companion.flightlog import replay
 from companion.eval.scenario import load_scenario
 from companion.planning.gnn import GnnArch, GnnModel, ModelError, forward, init_genomes, load_model
 from companion.planning.gnn_planner import GnnPlanner
@@ -74,9 +75,11 @@ def test_planner_outputs_bounded_rates_and_holds_between_network_ticks(tmp_path:
 
 
 def test_harness_flies_attitude_rate_planners(tmp_path: Path) -> None:
-    res = fly(load_scenario("single-static"), GnnPlanner(load_model(_model(tmp_path / "m.pt"))))
+    res = fly(load_scenario("single-static"), GnnPlanner(load_model(_model(tmp_path / "m.pt"))),
+              HarnessConfig(max_time_s=5.0))
     assert len(res.t_s) > 10 and np.all(np.isfinite(res.pos_m))
-    assert res.metrics.reached_goal or res.metrics.collided or res.t_s[-1] >= 119.0
+    assert res.metrics.reached_goal or res.metrics.collided or res.t_s[-1] >= 4.99
+    assert np.ptp(res.pos_m, axis=0).max() > 0.01                    # it flew the rate commands
 
 
 @pytest.mark.parametrize("autopilot,mode", [(M.MAV_AUTOPILOT_PX4, PX4_OFFBOARD), (M.MAV_AUTOPILOT_ARDUPILOTMEGA, 4)])
@@ -97,3 +100,6 @@ def test_service_sends_attitude_rate_setpoints(tmp_path: Path, autopilot: int, m
         (sp.rates_rad_s[0], -sp.rates_rad_s[1], -sp.rates_rad_s[2]), abs=1e-6)   # FLU -> FRD
     hover = rig.svc.planner.thrust_fraction(0.0, 0.0, 0.0, 0.0)
     assert hover == pytest.approx(0.42 * 9.80665 / 6.2, rel=1e-6)
+    rig.svc.flightlog.close()
+    n, bad = replay(tmp_path / "flight.jsonl")          # the logged points let replay rerun the network
+    assert n >= 3 and bad == 0
