@@ -83,3 +83,36 @@ def test_ray_address_without_ray_is_a_clear_error(tmp_path: Path) -> None:
         pass
     with pytest.raises(RuntimeError, match="needs Ray"):
         train(load_train_config(_cfg(tmp_path), ray_address="127.0.0.1:6379"), tmp_path / "r", quiet=True)
+
+
+def test_ray_evaluator_spreads_chunks_and_merges_like_local(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Ray path's own logic (chunking, remote calls, merge) against a stand-in module with Ray's
+    API shape, run in-process: the result equals the local evaluator's. (Ray itself is not installed here.)"""
+    import sys
+    import types
+
+    calls: list[int] = []
+
+    class _Remote:
+        def __init__(self, fn):  # type: ignore[no-untyped-def]
+            self.fn = fn
+
+        def remote(self, *args):  # type: ignore[no-untyped-def]
+            calls.append(int(args[1].shape[0]))
+            return self.fn(*args)
+
+    fake = types.SimpleNamespace(is_initialized=lambda: False, init=lambda address: None,
+                                 remote=_Remote, get=lambda refs: refs)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    from companion.learning.evaluators import LocalEvaluator, RayEvaluator
+    from companion.learning.train import _gen, _policy
+    from companion.learning.worlds import sample_worlds
+    from companion.planning.gnn import init_genomes
+
+    cfg = load_train_config(_cfg(tmp_path))
+    worlds = sample_worlds(1, cfg.worlds, _gen(0, 1))
+    genomes = init_genomes(cfg.gnn, 20, _gen(0, 2))
+    a = RayEvaluator("127.0.0.1:6379").evaluate(_policy(cfg), genomes, worlds, cfg.sim, 8, False)
+    b = LocalEvaluator().evaluate(_policy(cfg), genomes, worlds, cfg.sim, 20, False)
+    assert calls == [8, 8, 4]
+    assert torch.equal(a.fitness, b.fitness) and torch.equal(a.arrived, b.arrived)

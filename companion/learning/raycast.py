@@ -70,7 +70,7 @@ def _nonzero(d: Tensor) -> Tensor:
     return torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
 
 
-_BUCKETS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48)   # window sizes (rays per side), then the full grid
+_BUCKETS = (4, 12, 36)          # window sizes (rays per side), then the full grid: few sizes, few calls
 
 
 def _bucket(n: Tensor, full: int) -> Tensor:
