@@ -98,7 +98,8 @@ def replay(path: str | Path) -> tuple[int, int]:
         sp = planners[key].plan(state, obstacles, np.array(rec["goal_m"]), prev)
         n += 1
         want = rec["setpoint"]
-        same = sp.pos_m.tolist() == want["pos_m"] and sp.vel_mps.tolist() == want["vel_mps"] and sp.index == want["index"]
+        same = (sp.pos_m.tolist() == want["pos_m"] and sp.vel_mps.tolist() == want["vel_mps"]
+                and sp.index == want["index"])
         if "rates_rad_s" in want:
             same = same and sp.rates_rad_s is not None and sp.rates_rad_s.tolist() == want["rates_rad_s"]
         if not same:

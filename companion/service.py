@@ -196,7 +196,8 @@ class Service:
         self._set_reason(reason, t)
         if commanding or streaming or self.cfg.lockstep:
             sp = self.prev
-            if reason is Reason.OK and self.rates and sp is not None and sp.rates_rad_s is not None:
+            if reason is Reason.OK and self.rates and sp is not None and sp.rates_rad_s is not None \
+                    and not sp.arrived:                # arrived: a position setpoint at the goal instead
                 self.send_rates(sp)
             else:
                 mode = self.cfg.planner.setpoint_mode if reason is Reason.OK else "position"

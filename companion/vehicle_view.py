@@ -22,7 +22,6 @@ from companion.perception.tracker import Tracker, cluster, cluster_runs, improve
 from companion.state import FloatArray, VehicleState
 from companion.wire import RangeImage
 
-
 RANGE_IMAGE_SUPERSEDES_S = 0.5     # a range image this fresh replaces the planar scan in the tracker
 
 

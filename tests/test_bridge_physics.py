@@ -168,7 +168,7 @@ def test_levelled_3d_scan_reports_the_frame_it_was_cast_in() -> None:
     import pybullet as pb
 
     from companion.frames import euler_to_quat, quat_to_matrix
-    from hil_bridge.sensors import Sensors, SensorConfig
+    from hil_bridge.sensors import SensorConfig, Sensors
 
     ph, _ = _sim(start=(0.0, 0.0, 2.0))
     q = euler_to_quat(math.radians(10), math.radians(-8), 0.3)            # w, x, y, z

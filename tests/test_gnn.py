@@ -11,8 +11,8 @@ import torch
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.eval.harness import HarnessConfig, fly
-from companion.flightlog import replay
 from companion.eval.scenario import load_scenario
+from companion.flightlog import replay
 from companion.planning.gnn import GnnArch, GnnModel, ModelError, forward, init_genomes, load_model
 from companion.planning.gnn_planner import GnnPlanner
 from companion.state import Obstacles, VehicleState

@@ -164,9 +164,11 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
                 sp = None
                 hold = state.pos_m
             compute.append((time.perf_counter_ns() - c0) / 1000.0)
-            if rate_vehicle is not None:
+            if rate_vehicle is not None and not (sp is not None and sp.arrived):
                 rate_vehicle.command(sp)
         if rate_vehicle is not None:
+            if sp is not None and sp.arrived:          # arrived: the autopilot's position hold at the goal
+                rate_vehicle.hold(sp.pos_m, dt)
             rate_vehicle.step(dt)
             i += 1
             continue

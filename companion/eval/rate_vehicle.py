@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from companion.airframe import Airframe
+from companion.eval.dynamics import PositionController
 from companion.learning.dynamics import ATTITUDE_GAIN, RateState, step, thrust_for
 from companion.state import FloatArray, Setpoint, VehicleState
 
@@ -20,6 +21,7 @@ class RateVehicle:
         self.s = RateState.hover(torch.tensor(np.asarray(pos_m, dtype=np.float64)[None]), airframe)
         self._rates = torch.zeros((1, 2), dtype=torch.float64)
         self._thrust = self.s.motors.sum(dim=1)
+        self._pc: PositionController | None = None
 
     @property
     def pos(self) -> tuple[float, float, float]:
@@ -39,6 +41,19 @@ class RateVehicle:
             self._rates = torch.tensor([[float(sp.rates_rad_s[0]), float(sp.rates_rad_s[1])]], dtype=torch.float64)
             climb = sp.climb_mps
         self._thrust = thrust_for(self.s, torch.tensor([climb], dtype=torch.float64), self.af)
+
+    def hold(self, pos_m: FloatArray, dt_s: float) -> None:
+        """The autopilot's position hold (after arrival the service sends a position setpoint): the same
+        cascade as hil_bridge's, position -> velocity -> attitude, the firmware's attitude loop -> rates."""
+        if self._pc is None:
+            self._pc = PositionController(self.af)
+        roll, pitch, yaw = self.s.att[0].tolist()
+        cmd = self._pc.command_from(self.s.pos[0].tolist(), self.s.vel[0].tolist(), yaw, pos_m, None, dt_s)
+        tilt = self.af.max_tilt_rad
+        roll_c, pitch_c = max(-tilt, min(tilt, cmd.roll_rad)), max(-tilt, min(tilt, cmd.pitch_rad))
+        self._rates = torch.tensor([[ATTITUDE_GAIN * (roll_c - roll), ATTITUDE_GAIN * (pitch_c - pitch)]],
+                                   dtype=torch.float64)
+        self._thrust = thrust_for(self.s, torch.tensor([cmd.vz_mps], dtype=torch.float64), self.af)
 
     def step(self, dt_s: float) -> None:
         self.s = step(self.s, self._rates, self._thrust, self.af, dt_s)

@@ -73,11 +73,13 @@ def write_card(model_path: Path, train_dir: Path, config: Path, evals: dict[str,
     lines = [f"# Model card: {model_path.name}", "",
              "The GNN planner of the thesis (\"Genetic Neural Network Method\"): a small CNN over the last "
              f"{a.history} deformable-virtual-zone images, evolved by the thesis's genetic algorithm in the "
-             "vectorised simulator (`companion/learning/`), flown by `companion run` / `companion evaluate --planner gnn`.",
+             "vectorised simulator (`companion/learning/`), flown by `companion run` and "
+             "`companion evaluate --planner gnn`.",
              "", "## Model", "",
              f"- DVZ grid: {a.n_theta} x {a.n_phi} (5 degrees), heading frame; DVZ parameters {model.dvz}",
-             f"- Architecture: block-max pool to {a.pool_phi} x {a.pool_theta}; conv 3x3 {a.history}->{a.conv_channels} "
-             f"(circular in azimuth), ReLU, max-pool 2; fc {a.features}+9 -> {a.hidden} tanh -> 3 tanh",
+             f"- Architecture: block-max pool to {a.pool_phi} x {a.pool_theta}; conv 3x3 "
+             f"{a.history}->{a.conv_channels} (circular in azimuth), ReLU, max-pool 2; fc {a.features}+9 -> "
+             f"{a.hidden} tanh -> 3 tanh",
              "- Extra inputs: goal direction and distance, velocity (heading frame), roll and pitch",
              "- Outputs: body roll rate, pitch rate (x 1.5 rad/s), climb rate (x the airframe's max vz), "
              f"at {model.control_hz:g} Hz",

@@ -168,7 +168,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, evaluator
         if rec["val_fitness"] > best_val:
             best_val = rec["val_fitness"]
             _model(cfg, genomes[top[vbest]].clone(), {"generation": g, "val_fitness": best_val,
-                                                      "val_arrived": rec["val_arrived"], "seed": cfg.seed}
+                                                      "val_arrived": rec["val_arrived"], "seed": cfg.seed,
+                                                      "goal_tolerance_m": cfg.sim.goal_tolerance_m}
                    ).save(out / "best.pt")
         history.append(rec)
         genomes = next_generation(genomes, res.fitness, cfg.ga, _gen(cfg.seed, 2, g)).genomes

@@ -184,7 +184,7 @@ _NEIGHBOURS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) f
                         if (dx, dy, dz) > (0, 0, 0)], dtype=np.int64)     # 13: each adjacent pair once
 
 
-def _components(keys: FloatArray) -> np.ndarray:
+def _components(keys: np.ndarray) -> np.ndarray:
     """Connected-component label (M,) of integer voxel keys (M, 3) under 26-adjacency (vectorised)."""
     m = len(keys)
     lo = keys.min(axis=0) - 1

@@ -44,6 +44,8 @@ class GnnPlanner:
         self._last: Setpoint | None = None
         self._last_t = -math.inf
         self.last_intrusion = 0.0
+        self.capture_m = float(model.meta.get("goal_tolerance_m", 0.3))     # type: ignore[arg-type]
+        self._arrived_at: FloatArray | None = None
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, grid: tuple[int, int] | None = None) -> GnnPlanner:
@@ -56,7 +58,7 @@ class GnnPlanner:
         return float(t) / self.airframe.max_thrust_n
 
     def reset(self) -> None:
-        self._hist, self._last, self._last_t = None, None, -math.inf
+        self._hist, self._last, self._last_t, self._arrived_at = None, None, -math.inf, None
 
     def _ranges(self, pos: torch.Tensor, yaw: torch.Tensor, speed: float, obstacles: Obstacles) -> torch.Tensor:
         g = self.grid
@@ -99,7 +101,13 @@ class GnnPlanner:
         rates = np.array([out[0] * af.max_body_rate_rad_s, out[1] * af.max_body_rate_rad_s, 0.0])
         climb = out[2] * af.max_vz_mps
         heading = np.array([math.cos(state.yaw_rad), math.sin(state.yaw_rad), 0.0])
-        arrived = bool(np.linalg.norm(goal_m - state.pos_m) <= 0.3)
+        # within the training's goal tolerance the goal is reached: from then on (for this goal) the
+        # setpoint is the goal itself, which the autopilot holds (a position setpoint, not rates)
+        if self._arrived_at is not None and not np.array_equal(self._arrived_at, goal_m):
+            self._arrived_at = None
+        if np.linalg.norm(goal_m - state.pos_m) <= self.capture_m:
+            self._arrived_at = np.array(goal_m, dtype=np.float64)
+        arrived = self._arrived_at is not None
         hold = np.array(goal_m, dtype=np.float64) if arrived else state.pos_m.copy()
         sp = Setpoint(pos_m=hold, vel_mps=np.array([0.0, 0.0, climb]), dir=heading, arrived=arrived,
                       rates_rad_s=rates, climb_mps=climb)
