@@ -116,3 +116,21 @@ def test_ray_evaluator_spreads_chunks_and_merges_like_local(tmp_path: Path, monk
     b = LocalEvaluator().evaluate(_policy(cfg), genomes, worlds, cfg.sim, 20, False)
     assert calls == [8, 8, 4]
     assert torch.equal(a.fitness, b.fitness) and torch.equal(a.arrived, b.arrived)
+
+
+def test_worker_processes_give_the_same_result_as_in_process(tmp_path: Path) -> None:
+    from companion.learning.evaluators import LocalEvaluator, PoolEvaluator
+    from companion.learning.train import _gen, _policy
+    from companion.learning.worlds import sample_worlds
+    from companion.planning.gnn import init_genomes
+
+    cfg = load_train_config(_cfg(tmp_path))
+    worlds = sample_worlds(1, cfg.worlds, _gen(0, 1))
+    genomes = init_genomes(cfg.gnn, 12, _gen(0, 2))
+    pool = PoolEvaluator(2)
+    try:
+        a = pool.evaluate(_policy(cfg), genomes, worlds, cfg.sim, 6, False)
+    finally:
+        pool.close()
+    b = LocalEvaluator().evaluate(_policy(cfg), genomes, worlds, cfg.sim, 6, False)
+    assert torch.equal(a.fitness, b.fitness) and a.member_steps == b.member_steps

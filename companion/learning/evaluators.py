@@ -55,5 +55,31 @@ class RayEvaluator:
         return _merge(list(self._ray.get(refs)))
 
 
-def make_evaluator(ray_address: str) -> Evaluator:
-    return RayEvaluator(ray_address) if ray_address else LocalEvaluator()
+def _worker_init() -> None:
+    torch.set_num_threads(1)
+
+
+class PoolEvaluator:
+    """Chunks in parallel worker processes on this machine, one torch thread each."""
+
+    def __init__(self, workers: int) -> None:
+        import concurrent.futures
+        import multiprocessing
+
+        self._pool = concurrent.futures.ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
+
+    def evaluate(self, policy: Policy, genomes: torch.Tensor, worlds: Worlds, cfg: SimConfig, chunk: int,
+                 compiled: bool) -> Rollout:
+        futures = [self._pool.submit(rollout, policy, genomes[i:i + chunk], worlds, cfg, compiled)
+                   for i in range(0, genomes.shape[0], chunk)]
+        return _merge([f.result() for f in futures])
+
+    def close(self) -> None:
+        self._pool.shutdown()
+
+
+def make_evaluator(ray_address: str, workers: int = 0) -> Evaluator:
+    if ray_address:
+        return RayEvaluator(ray_address)
+    return PoolEvaluator(workers) if workers > 1 else LocalEvaluator()

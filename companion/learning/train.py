@@ -45,6 +45,7 @@ class TrainConfig:
     chunk_members: int = 500          # members per simulator call (bounds memory)
     airframe: str = "ardrone2-indoor"
     threads: int = 0                  # torch threads; 0: torch's default
+    workers: int = 0                  # > 1: evaluate chunks in this many processes (one thread each)
     compile: bool = False             # fuse the DVZ with torch.compile (needs a C++ compiler)
     ray_address: str = ""
     ga: GaConfig = field(default_factory=GaConfig)
@@ -58,8 +59,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise TrainError(f"{name}={v!r} must be a positive integer")
-        if self.threads < 0:
-            raise TrainError(f"threads={self.threads!r} must be >= 0")
+        if self.threads < 0 or self.workers < 0:
+            raise TrainError(f"threads={self.threads!r} and workers={self.workers!r} must be >= 0")
         try:
             self.ga.validate()
             self.sim.validate()
@@ -72,7 +73,7 @@ class TrainConfig:
         return self
 
 
-_RUNTIME = ("generations", "threads", "chunk_members", "compile", "ray_address")
+_RUNTIME = ("generations", "threads", "workers", "chunk_members", "compile", "ray_address")
 _SECTIONS = {"ga": GaConfig, "sim": SimConfig, "worlds": WorldConfig, "dvz": DvzParams, "gnn": GnnArch}
 
 
@@ -133,7 +134,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, evaluator
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     policy = _policy(cfg)
-    ev = evaluator or make_evaluator(cfg.ray_address)
+    ev = evaluator or make_evaluator(cfg.ray_address, cfg.workers)
     ckpt_path = out / "checkpoint.pt"
     # what decides the numbers must match to resume (not the length of the run, threads, chunking, compile or Ray)
     cfg_json = json.dumps({k: v for k, v in asdict(cfg).items() if k not in _RUNTIME}, sort_keys=True)
