@@ -25,13 +25,16 @@ from companion.planning.gnn import GnnModel, extras, forward, load_model
 from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "gnn-72x36.pt"
+# within this of the goal the network hands over to the autopilot's position hold at the goal, as the
+# APF planners do one step (r) out: the network avoids and approaches, the flight controller settles
+CAPTURE_M = 0.5
 
 
 class GnnPlanner:
     name = "gnn"
     command = "rates"          # the harness and the service send attitude-rate setpoints
 
-    def __init__(self, model: GnnModel, airframe: Airframe | None = None) -> None:
+    def __init__(self, model: GnnModel, airframe: Airframe | None = None, capture_m: float = CAPTURE_M) -> None:
         self.model = model
         self.arch = model.arch
         self.airframe = airframe or load_airframe(model.airframe)
@@ -44,7 +47,7 @@ class GnnPlanner:
         self._last: Setpoint | None = None
         self._last_t = -math.inf
         self.last_intrusion = 0.0
-        self.capture_m = float(model.meta.get("goal_tolerance_m", 0.3))     # type: ignore[arg-type]
+        self.capture_m = capture_m
         self._arrived_at: FloatArray | None = None
 
     @classmethod
@@ -101,8 +104,8 @@ class GnnPlanner:
         rates = np.array([out[0] * af.max_body_rate_rad_s, out[1] * af.max_body_rate_rad_s, 0.0])
         climb = out[2] * af.max_vz_mps
         heading = np.array([math.cos(state.yaw_rad), math.sin(state.yaw_rad), 0.0])
-        # within the training's goal tolerance the goal is reached: from then on (for this goal) the
-        # setpoint is the goal itself, which the autopilot holds (a position setpoint, not rates)
+        # within capture_m the goal is reached: from then on (for this goal) the setpoint is the goal
+        # itself, which the autopilot holds (a position setpoint, not rates)
         if self._arrived_at is not None and not np.array_equal(self._arrived_at, goal_m):
             self._arrived_at = None
         if np.linalg.norm(goal_m - state.pos_m) <= self.capture_m:
