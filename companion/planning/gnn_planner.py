@@ -72,9 +72,13 @@ class GnnPlanner:
         if n == 0:
             return torch.full((1, g.n_phi, g.n_theta), math.inf)
         r = torch.as_tensor(obstacles.radius_m, dtype=torch.float32)
+        # a ray stands for its whole cell (a real beam has a footprint): an obstacle thinner than the cell
+        # at its distance is cast as wide as the cell, so a 2 cm pole is not lost between two rays
+        centre = torch.as_tensor(obstacles.pos_m, dtype=torch.float32)
+        dist = torch.linalg.vector_norm((centre - pos)[:, :2], dim=-1)
+        r = torch.maximum(r, dist * math.tan(math.pi / g.n_theta))
         half = torch.stack([r, r, torch.as_tensor(obstacles.half_height_m, dtype=torch.float32)], dim=-1)
-        shapes = Shapes(torch.full((1, n), CYLINDER), torch.as_tensor(obstacles.pos_m, dtype=torch.float32)[None],
-                        half[None], torch.zeros((1, n, 3)))
+        shapes = Shapes(torch.full((1, n), CYLINDER), centre[None], half[None], torch.zeros((1, n, 3)))
         reach = self.dvz.max_extent(torch.tensor([speed]))
         out = cast(pos, yaw, torch.zeros(1, dtype=torch.long), shapes, self._dirs, reach, ground=False)
         return out.view(1, g.n_phi, g.n_theta)
