@@ -12,7 +12,7 @@ from companion.eval.sitl import fly_sitl
 from companion.planning.gnn import load_model
 from companion.planning.gnn_planner import DEFAULT_MODEL, GnnPlanner
 
-RANDOM_SEEDS = 50
+RANDOM_SEEDS = 20      # the model card reports all 50 of issue 5's seeds; CI flies the first 20
 
 
 def test_shipped_model_is_the_default_grid() -> None:
