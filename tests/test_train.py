@@ -133,4 +133,6 @@ def test_worker_processes_give_the_same_result_as_in_process(tmp_path: Path) -> 
     finally:
         pool.close()
     b = LocalEvaluator().evaluate(_policy(cfg), genomes, worlds, cfg.sim, 6, False)
-    assert torch.equal(a.fitness, b.fitness) and a.member_steps == b.member_steps
+    # workers run one torch thread each: equal to float rounding (to the bit at equal thread counts)
+    assert torch.allclose(a.fitness, b.fitness, rtol=1e-6) and a.member_steps == b.member_steps
+    assert torch.equal(a.arrived, b.arrived) and torch.equal(a.collided, b.collided)
