@@ -168,19 +168,17 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
     above = pts[:, 2] > v.tracker.cfg.ground_clear_m
     pts, foot = pts[above], foot[above]
     cfg = v.tracker.cfg
+    t = v.clock()
+    v.points["scan"] = (pts, t)
+    v.range_t = t
     if _image_fresh(v):
-        v.points["scan"] = (pts, v.clock())
-        v.range_t = v.clock()
         return True
     centres, radii = cluster(pts, cfg, v.pos_m, foot)
     cones = None
     if cfg.improved_cone and len(pts):
         starts, _ = cluster_runs(pts, cfg)
         cones = improved_cones(pts, starts, v.pos_m, cfg.vehicle_radius_m)
-    t = v.clock()
     v.tracker.update(centres, radii, t, cones=cones)
-    v.points["scan"] = (pts, t)
-    v.range_t = t
     return True
 
 

@@ -13,6 +13,7 @@ The bridge's gains are mirrored here; tests check they agree and bound the traje
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -68,10 +69,17 @@ def thrust_for(s: RateState, climb_cmd: Tensor, af: Airframe) -> Tensor:
     return climb_thrust_n(climb_cmd, s.vel[:, 2], cos_tilt, af)
 
 
+@functools.cache
+def _constants(af: Airframe, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+    """Mixer, its inverse (both transposed for row vectors) and the inertia: built once, not every step."""
+    mix = torch.tensor(mixer_matrix(af), dtype=torch.float64)
+    return mix.T.to(dtype), torch.linalg.inv(mix).T.to(dtype), torch.tensor(af.inertia_kgm2, dtype=dtype)
+
+
 def _allocate(collective: Tensor, torque: Tensor, af: Airframe) -> Tensor:
     """Motor commands (B, 4) as the bridge's mixer: attitude first, collective shifted to fit [0, max]."""
-    mix = torch.tensor(mixer_matrix(af), dtype=torque.dtype)
-    u: Tensor = torch.cat([collective.clamp(0.0, af.max_thrust_n)[:, None], torque], dim=1) @ torch.linalg.inv(mix).T
+    unmix_t = _constants(af, torque.dtype)[1]
+    u: Tensor = torch.cat([collective.clamp(0.0, af.max_thrust_n)[:, None], torque], dim=1) @ unmix_t
     top = af.max_thrust_per_motor_n
     hi, lo = u.max(dim=1, keepdim=True).values, u.min(dim=1, keepdim=True).values
     mean = u.mean(dim=1, keepdim=True)
@@ -91,11 +99,11 @@ def step(s: RateState, rate_cmd: Tensor, thrust_cmd_n: Tensor, af: Airframe, dt_
     outward = (ang.abs() >= tilt) & (rate_cmd * ang > 0)
     rate_sp = torch.where(outward, ATTITUDE_GAIN * (torch.sign(ang) * tilt - ang), rate_cmd)
     rate_sp = torch.cat([rate_sp, torch.zeros_like(rate_sp[:, :1])], dim=1)     # yaw rate held at zero
-    inertia = torch.tensor(af.inertia_kgm2, dtype=s.omega.dtype)
+    mix_t, _, inertia = _constants(af, s.omega.dtype)
     torque_cmd = inertia * RATE_GAIN * (rate_sp - s.omega)
     alpha = dt_s / (af.motor_time_constant_s + dt_s)
     motors = s.motors + (_allocate(thrust_cmd_n, torque_cmd, af) - s.motors) * alpha
-    wrench = motors @ torch.tensor(mixer_matrix(af), dtype=motors.dtype).T      # (B, 4) total, tx, ty, tz
+    wrench = motors @ mix_t                                                     # (B, 4) total, tx, ty, tz
     w = s.omega
     gyro = torch.linalg.cross(w, w * inertia)
     omega = w + (wrench[:, 1:] - gyro) / inertia * dt_s

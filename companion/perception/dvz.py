@@ -149,8 +149,7 @@ def zone(ranges: Tensor, height_m: Tensor | None, vel_h: Tensor, dirs: Tensor, p
     d_h = undeformed(vel_h, dirs, params)
     r = ranges if height_m is None else torch.minimum(ranges, ground_ranges(height_m, dirs))
     d = deform(d_h, r)
-    cell_sr = (2 * math.pi / n_theta) * (math.pi / n_phi)
-    intr = ((d_h - d) / d).sum(dim=(-2, -1)) * cell_sr
+    intr = intrusion(d_h, d, DvzGrid(n_theta, n_phi))
     occ = occupancy(d_h, d).reshape(b, ph, n_phi // ph, pt, n_theta // pt).amax(dim=(2, 4))
     return occ, intr
 
