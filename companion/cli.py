@@ -131,7 +131,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     else:
         from companion.learning.bench import bench_gnn, format_gnn_bench
 
-        data = bench_gnn(seed=args.seed)
+        data = bench_gnn(seed=args.seed, device=args.device or "cpu")
         text = format_gnn_bench(data)
     if args.json:
         _write_json(data, args.json)
@@ -145,7 +145,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from companion.learning.train import load_train_config, train
 
-    cfg = load_train_config(args.config, generations=args.generations, seed=args.seed, ray_address=args.ray_address)
+    cfg = load_train_config(args.config, generations=args.generations, seed=args.seed, ray_address=args.ray_address,
+                            device=args.device)
     hist = train(cfg, args.out, resume=args.resume, quiet=args.quiet)
     last = hist[-1] if hist else None
     if last is not None:
@@ -217,6 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--generations", type=int, help="override the config's generation count")
     tr.add_argument("--seed", type=int, help="override the config's seed")
     tr.add_argument("--ray-address", help="spread evaluation over a Ray cluster (needs ray installed)")
+    tr.add_argument("--device",
+                    help='where members are flown: "auto" (CUDA when present, the default), "cpu", "cuda:N"')
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 
@@ -225,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--json", metavar="FILE|-")
     be.add_argument("--ticks", type=int, default=2000, help="timed ticks per case")
     be.add_argument("--seed", type=int, default=0)
+    be.add_argument("--device", help='gnn: where the training simulator flies ("cpu", the default; "auto", "cuda")')
     be.set_defaults(func=_cmd_bench)
     return ap
 

@@ -67,6 +67,11 @@ def test_cli_train_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         _bad(tmp_path)
     with pytest.raises(TrainError, match="no checkpoint"):
         train(load_train_config(cfg), tmp_path / "empty", resume=True, quiet=True)
+    with pytest.raises(TrainError, match="device='gpu0' is not a torch device"):
+        load_train_config(cfg, device="gpu0")
+    if not torch.cuda.is_available():      # a CUDA device asked of a machine without one: the CLI names it
+        assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "c"), "--device", "cuda", "--quiet"]) == 2
+        assert "device='cuda'" in capsys.readouterr().err
 
 
 def _bad(tmp_path: Path) -> None:

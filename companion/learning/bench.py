@@ -21,8 +21,9 @@ import torch
 from companion.airframe import load_airframe
 from companion.eval.scenario import parse_scenario
 from companion.learning.dynamics import climb_thrust_n
+from companion.learning.evaluators import fly_chunk, resolve_device
 from companion.learning.raycast import BOX, NONE, SPHERE
-from companion.learning.sim import Policy, SimConfig, rollout
+from companion.learning.sim import Policy, SimConfig
 from companion.learning.worlds import WorldConfig, Worlds, sample_worlds
 from companion.perception.dvz import DvzGrid, DvzParams, world_to_heading, zone
 from companion.planning.gnn import GnnArch, GnnModel, extras, forward, init_genomes
@@ -134,7 +135,8 @@ def pybullet_member_steps(policy: Policy, genome: torch.Tensor, worlds: Worlds, 
 
 
 def bench_gnn(members: int = 400, n_worlds: int = 3, seconds: float = 4.0, pybullet_steps: int = 100,
-              seed: int = 0, threads: int = 0) -> dict[str, Any]:
+              seed: int = 0, threads: int = 0, device: str = "cpu") -> dict[str, Any]:
+    """Both benchmarks; `device` is where the vectorised simulator flies ("auto", "cpu", "cuda")."""
     if threads:
         torch.set_num_threads(threads)
     infer = {"72x36": bench_inference(72, 36), "360x180": bench_inference(360, 180, ticks=100)}
@@ -144,10 +146,11 @@ def bench_gnn(members: int = 400, n_worlds: int = 3, seconds: float = 4.0, pybul
     worlds = sample_worlds(n_worlds, WorldConfig(), g)
     genomes = init_genomes(arch, members, g)
     t0 = time.perf_counter()
-    res = rollout(policy, genomes, worlds, SimConfig(episode_s=seconds))
+    res = fly_chunk(policy, genomes, worlds, SimConfig(episode_s=seconds), False, device)   # results copied back
     wall = time.perf_counter() - t0
-    vec = {"members": members, "worlds": n_worlds, "member_steps": res.member_steps, "wall_s": wall,
-           "member_steps_per_s": res.member_steps / wall}
+    vec: dict[str, Any] = {"device": str(resolve_device(device)), "members": members, "worlds": n_worlds,
+                           "member_steps": res.member_steps, "wall_s": wall,
+                           "member_steps_per_s": res.member_steps / wall}
     pyb = pybullet_member_steps(policy, genomes[0], worlds, pybullet_steps)
     ratio = vec["member_steps_per_s"] / pyb["member_steps_per_s"]
     return {"machine": {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
@@ -166,7 +169,8 @@ def format_gnn_bench(data: dict[str, Any]) -> str:
         lines.append(f"  {grid:<36} {r['p50_ms']:>7.3f} {r['p99_ms']:>9.3f}")
     v, p = t["vectorised"], t["pybullet_one_member"]
     lines += ["", f"training member-steps/s at {data['grid']}:",
-              f"  vectorised simulator ({v['members']} members x {v['worlds']} worlds): {v['member_steps_per_s']:,.0f}",
+              f"  vectorised simulator ({v['members']} members x {v['worlds']} worlds, "
+              f"{v.get('device', 'cpu')}): {v['member_steps_per_s']:,.0f}",
               f"  hil_bridge PyBullet, one member at a time:          {p['member_steps_per_s']:,.0f}",
               f"  speed-up: {t['speed_up']:.1f}x (target >= 50x)",
               f"inference p99 at 72x36: {i['72x36']['p99_ms']:.3f} ms (target <= 2 ms)"]

@@ -50,10 +50,10 @@ class RateState:
     @classmethod
     def hover(cls, pos: Tensor, af: Airframe, yaw: Tensor | None = None) -> RateState:
         b = pos.shape[0]
-        z = torch.zeros(b, dtype=pos.dtype)
+        z = torch.zeros(b, dtype=pos.dtype, device=pos.device)
         att = torch.stack([z, z, z if yaw is None else yaw.to(pos.dtype)], dim=-1)
-        return cls(pos.clone(), torch.zeros_like(pos), att, torch.zeros(b, 3, dtype=pos.dtype),
-                   torch.full((b, 4), af.mass_kg * GRAVITY_MPS2 / 4.0, dtype=pos.dtype))
+        return cls(pos.clone(), torch.zeros_like(pos), att, torch.zeros(b, 3, dtype=pos.dtype, device=pos.device),
+                   torch.full((b, 4), af.mass_kg * GRAVITY_MPS2 / 4.0, dtype=pos.dtype, device=pos.device))
 
     def select(self, keep: Tensor, other: RateState) -> RateState:
         """Rows from self where keep (B,) is true, else from other (freezes finished members)."""
@@ -70,15 +70,16 @@ def thrust_for(s: RateState, climb_cmd: Tensor, af: Airframe) -> Tensor:
 
 
 @functools.cache
-def _constants(af: Airframe, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
-    """Mixer, its inverse (both transposed for row vectors) and the inertia: built once, not every step."""
-    mix = torch.tensor(mixer_matrix(af), dtype=torch.float64)
-    return mix.T.to(dtype), torch.linalg.inv(mix).T.to(dtype), torch.tensor(af.inertia_kgm2, dtype=dtype)
+def _constants(af: Airframe, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+    """Mixer, its inverse (both transposed for row vectors) and the inertia: built once per device, not every step."""
+    mix = torch.tensor(mixer_matrix(af), dtype=torch.float64, device="cpu")
+    return (mix.T.to(dtype).to(device), torch.linalg.inv(mix).T.to(dtype).to(device),
+            torch.tensor(af.inertia_kgm2, dtype=dtype, device=device))
 
 
 def _allocate(collective: Tensor, torque: Tensor, af: Airframe) -> Tensor:
     """Motor commands (B, 4) as the bridge's mixer: attitude first, collective shifted to fit [0, max]."""
-    unmix_t = _constants(af, torque.dtype)[1]
+    unmix_t = _constants(af, torque.dtype, torque.device)[1]
     u: Tensor = torch.cat([collective.clamp(0.0, af.max_thrust_n)[:, None], torque], dim=1) @ unmix_t
     top = af.max_thrust_per_motor_n
     hi, lo = u.max(dim=1, keepdim=True).values, u.min(dim=1, keepdim=True).values
@@ -99,7 +100,7 @@ def step(s: RateState, rate_cmd: Tensor, thrust_cmd_n: Tensor, af: Airframe, dt_
     outward = (ang.abs() >= tilt) & (rate_cmd * ang > 0)
     rate_sp = torch.where(outward, ATTITUDE_GAIN * (torch.sign(ang) * tilt - ang), rate_cmd)
     rate_sp = torch.cat([rate_sp, torch.zeros_like(rate_sp[:, :1])], dim=1)     # yaw rate held at zero
-    mix_t, _, inertia = _constants(af, s.omega.dtype)
+    mix_t, _, inertia = _constants(af, s.omega.dtype, s.omega.device)
     torque_cmd = inertia * RATE_GAIN * (rate_sp - s.omega)
     alpha = dt_s / (af.motor_time_constant_s + dt_s)
     motors = s.motors + (_allocate(thrust_cmd_n, torque_cmd, af) - s.motors) * alpha

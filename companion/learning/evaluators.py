@@ -1,7 +1,9 @@
 """Where the population is flown: in this process (default) or spread over a Ray cluster.
 
 The population is cut into chunks of members; each chunk is one simulator call on the same worlds,
-so the result does not depend on where (or in which order) the chunks ran.
+so the result does not depend on where (or in which order) the chunks ran. Each chunk is flown on the
+evaluator's device ("auto": CUDA where the process that flies it has it, else the CPU; resolved where
+the chunk runs, so Ray workers pick their own) and its results come back on the CPU.
 """
 
 from __future__ import annotations
@@ -19,6 +21,24 @@ class Evaluator(Protocol):
                  compiled: bool) -> Rollout: ...
 
 
+def resolve_device(spec: str) -> torch.device:
+    """"auto" -> CUDA when present, else the CPU; anything else as torch names it ("cpu", "cuda:1")."""
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(spec)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError(f"device={spec!r}: this torch build or machine has no CUDA device; use \"auto\" or \"cpu\"")
+    return dev
+
+
+def fly_chunk(policy: Policy, genomes: torch.Tensor, worlds: Worlds, cfg: SimConfig, compiled: bool,
+              device: str = "cpu") -> Rollout:
+    """One simulator call on `device`; the results on the CPU."""
+    dev = resolve_device(device)
+    r = rollout(policy, genomes.to(dev), worlds.to(dev), cfg, compiled)
+    return Rollout(r.fitness.cpu(), r.arrived.cpu(), r.collided.cpu(), r.time_s.cpu(), r.member_steps)
+
+
 def _merge(parts: list[Rollout]) -> Rollout:
     return Rollout(torch.cat([p.fitness for p in parts]), torch.cat([p.arrived for p in parts]),
                    torch.cat([p.collided for p in parts]), torch.cat([p.time_s for p in parts]),
@@ -28,16 +48,21 @@ def _merge(parts: list[Rollout]) -> Rollout:
 class LocalEvaluator:
     """Chunks one after another in this process."""
 
+    def __init__(self, device: str = "cpu") -> None:
+        self.device = device
+        resolve_device(device)        # a bad device fails here, before any flying
+
     def evaluate(self, policy: Policy, genomes: torch.Tensor, worlds: Worlds, cfg: SimConfig, chunk: int,
                  compiled: bool) -> Rollout:
-        return _merge([rollout(policy, genomes[i:i + chunk], worlds, cfg, compiled)
+        return _merge([fly_chunk(policy, genomes[i:i + chunk], worlds, cfg, compiled, self.device)
                        for i in range(0, genomes.shape[0], chunk)])
 
 
 class RayEvaluator:
     """Chunks as Ray tasks on the cluster at `address` (for users who outgrow one machine)."""
 
-    def __init__(self, address: str) -> None:
+    def __init__(self, address: str, device: str = "auto") -> None:
+        self.device = device
         try:
             import ray
         except ImportError as exc:
@@ -46,11 +71,11 @@ class RayEvaluator:
         self._ray: Any = ray
         if not ray.is_initialized():
             ray.init(address=address)
-        self._task = ray.remote(rollout)
+        self._task = ray.remote(fly_chunk)
 
     def evaluate(self, policy: Policy, genomes: torch.Tensor, worlds: Worlds, cfg: SimConfig, chunk: int,
                  compiled: bool) -> Rollout:
-        refs = [self._task.remote(policy, genomes[i:i + chunk], worlds, cfg, compiled)
+        refs = [self._task.remote(policy, genomes[i:i + chunk], worlds, cfg, compiled, self.device)
                 for i in range(0, genomes.shape[0], chunk)]
         return _merge(list(self._ray.get(refs)))
 
@@ -62,8 +87,11 @@ def _worker_init() -> None:
 class PoolEvaluator:
     """Chunks in parallel worker processes on this machine, one torch thread each."""
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, device: str = "cpu") -> None:
         import concurrent.futures
+
+        self.device = device
+        resolve_device(device)
         import multiprocessing
 
         self._pool = concurrent.futures.ProcessPoolExecutor(
@@ -71,7 +99,7 @@ class PoolEvaluator:
 
     def evaluate(self, policy: Policy, genomes: torch.Tensor, worlds: Worlds, cfg: SimConfig, chunk: int,
                  compiled: bool) -> Rollout:
-        futures = [self._pool.submit(rollout, policy, genomes[i:i + chunk], worlds, cfg, compiled)
+        futures = [self._pool.submit(fly_chunk, policy, genomes[i:i + chunk], worlds, cfg, compiled, self.device)
                    for i in range(0, genomes.shape[0], chunk)]
         return _merge([f.result() for f in futures])
 
@@ -79,7 +107,7 @@ class PoolEvaluator:
         self._pool.shutdown()
 
 
-def make_evaluator(ray_address: str, workers: int = 0) -> Evaluator:
+def make_evaluator(ray_address: str, workers: int = 0, device: str = "auto") -> Evaluator:
     if ray_address:
-        return RayEvaluator(ray_address)
-    return PoolEvaluator(workers) if workers > 1 else LocalEvaluator()
+        return RayEvaluator(ray_address, device)
+    return PoolEvaluator(workers, device) if workers > 1 else LocalEvaluator(device)

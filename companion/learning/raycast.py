@@ -36,6 +36,9 @@ class Shapes:
     def moved(self, dt_s: float) -> Shapes:
         return Shapes(self.kind, self.centre + self.vel * dt_s, self.half, self.vel)
 
+    def to(self, device: torch.device | str) -> Shapes:
+        return Shapes(self.kind.to(device), self.centre.to(device), self.half.to(device), self.vel.to(device))
+
     @property
     def bound_m(self) -> Tensor:
         """Bounding-sphere radius (E, N)."""
@@ -120,7 +123,7 @@ def cast(pos: Tensor, yaw: Tensor, env: Tensor, shapes: Shapes, dirs: Tensor, re
     n_phi, n_theta = dirs.shape[0], dirs.shape[1]
     flat = dirs.reshape(-1, 3)                                          # (R, 3)
     n_rays = flat.shape[0]
-    out = torch.full((b_n, n_rays), math.inf, dtype=pos.dtype)
+    out = torch.full((b_n, n_rays), math.inf, dtype=pos.dtype, device=pos.device)
     if shapes.kind.shape[1]:
         rel = shapes.centre[env] - pos[:, None, :]                      # (B, N, 3) vehicle -> obstacle
         bound = shapes.bound_m[env]
@@ -138,11 +141,11 @@ def cast(pos: Tensor, yaw: Tensor, env: Tensor, shapes: Shapes, dirs: Tensor, re
             for kv in torch.unique(key).tolist():
                 wr, wc = divmod(int(kv), n_theta + 1)
                 sel = torch.nonzero(key == kv, as_tuple=True)[0]
-                rows = (row_lo[sel, None] + torch.arange(wr)).clamp_max(n_phi - 1)
-                cols = torch.remainder(col_lo[sel, None] + torch.arange(wc), n_theta)
+                rows = (row_lo[sel, None] + torch.arange(wr, device=pos.device)).clamp_max(n_phi - 1)
+                cols = torch.remainder(col_lo[sel, None] + torch.arange(wc, device=pos.device), n_theta)
                 ray = (rows[:, :, None] * n_theta + cols[:, None, :]).reshape(sel.numel(), -1)   # (S, W)
                 d_w = flat[ray]                                         # (S, W, 3)
-                t = torch.full(ray.shape, math.inf, dtype=pos.dtype)
+                t = torch.full(ray.shape, math.inf, dtype=pos.dtype, device=pos.device)
                 for k, fn in ((SPHERE, _sphere), (BOX, _box), (CYLINDER, _cylinder)):
                     sub = torch.nonzero(kind[sel] == k, as_tuple=True)[0]
                     if sub.numel():

@@ -102,7 +102,9 @@ def _compiled_perceive() -> Callable[..., tuple[Tensor, Tensor]]:
 
 
 def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, compiled: bool = False) -> Rollout:
-    """Fly M genomes (M, L) in E worlds; everything in float32 on the genomes' device (CPU here).
+    """Fly M genomes (M, L) in E worlds; everything in the genomes' dtype on the genomes' device.
+
+    The worlds are moved to that device; the result's tensors stay there (callers `.cpu()` them).
 
     compiled: run the DVZ through `torch.compile` (one fused pass; needs a C++ compiler, costs a
     compile on first use; the training command turns it on).
@@ -111,24 +113,25 @@ def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, com
     arch, af = policy.arch, policy.airframe
     m, e = genomes.shape[0], worlds.start.shape[0]
     b = m * e
-    dtype = genomes.dtype
-    env = torch.arange(e).repeat(m)
+    dtype, dev = genomes.dtype, genomes.device
+    worlds = worlds.to(dev)
+    env = torch.arange(e, device=dev).repeat(m)
     goal = worlds.goal[env]
     s = RateState.hover(worlds.start[env].to(dtype), af)
-    dirs = policy.grid.directions(dtype)
+    dirs = policy.grid.directions(dtype, dev)
     shapes0 = worlds.shapes
     dt_tick = 1.0 / cfg.control_hz
     dt = dt_tick / cfg.substeps
     n_ticks = math.ceil(cfg.episode_s * cfg.control_hz)
     radius = af.collision_radius_m
     hist: Tensor | None = None
-    cost = torch.zeros(b, dtype=torch.float64)
-    arrived = torch.zeros(b, dtype=torch.bool)
-    collided = torch.zeros(b, dtype=torch.bool)
-    end_t = torch.full((b,), cfg.episode_s, dtype=torch.float64)
+    cost = torch.zeros(b, dtype=torch.float64, device=dev)
+    arrived = torch.zeros(b, dtype=torch.bool, device=dev)
+    collided = torch.zeros(b, dtype=torch.bool, device=dev)
+    end_t = torch.full((b,), cfg.episode_s, dtype=torch.float64, device=dev)
     steps = 0
     t = 0.0
-    intr = torch.zeros(b, dtype=dtype)
+    intr = torch.zeros(b, dtype=dtype, device=dev)
     for _ in range(n_ticks):
         active = ~(arrived | collided)
         if not bool(active.any()):
@@ -163,7 +166,7 @@ def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, com
             s = nxt.select(active, s)
             t += dt
             hit = (surface_distance(s.pos, env, shapes0.moved(t)).min(dim=1).values <= radius) \
-                if shapes0.kind.shape[1] else torch.zeros(b, dtype=torch.bool)
+                if shapes0.kind.shape[1] else torch.zeros(b, dtype=torch.bool, device=dev)
             hit = (hit | (s.pos[:, 2] <= radius)) & active
             home = (torch.linalg.vector_norm(s.pos - goal, dim=-1) <= cfg.goal_tolerance_m) & active & ~hit
             collided |= hit

@@ -6,6 +6,9 @@ checkpoint written after every generation continues exactly as an uninterrupted 
 the 10 best members are also flown in a fixed validation set of worlds; the best of those so far is
 written as the model (`best.pt`). A JSON history and a fitness-curve PNG are rewritten every generation.
 Evaluation runs in-process by default; with `ray_address` the population's chunks go to a Ray cluster.
+`device` ("auto": CUDA when present) says where members are flown; worlds are drawn and the GA runs on
+the CPU either way, so a run's worlds and draws are the same on every machine (fitness differs only by
+float rounding between devices).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ class TrainConfig:
     workers: int = 0                  # > 1: evaluate chunks in this many processes (one thread each)
     compile: bool = False             # fuse the DVZ with torch.compile (needs a C++ compiler)
     ray_address: str = ""
+    device: str = "auto"              # where members are flown: "auto" (CUDA when present), "cpu", "cuda:N"
     ga: GaConfig = field(default_factory=GaConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     worlds: WorldConfig = field(default_factory=WorldConfig)
@@ -59,6 +63,11 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise TrainError(f"{name}={v!r} must be a positive integer")
+        try:
+            torch.device(self.device if self.device != "auto" else "cpu")
+        except RuntimeError as exc:
+            raise TrainError(f"device={self.device!r} is not a torch device "
+                             f"(\"auto\", \"cpu\", \"cuda\", \"cuda:1\")") from exc
         if self.threads < 0 or self.workers < 0:
             raise TrainError(f"threads={self.threads!r} and workers={self.workers!r} must be >= 0")
         try:
@@ -73,7 +82,7 @@ class TrainConfig:
         return self
 
 
-_RUNTIME = ("generations", "threads", "workers", "chunk_members", "compile", "ray_address")
+_RUNTIME = ("generations", "threads", "workers", "chunk_members", "compile", "ray_address", "device")
 _SECTIONS = {"ga": GaConfig, "sim": SimConfig, "worlds": WorldConfig, "dvz": DvzParams, "gnn": GnnArch}
 
 
@@ -134,7 +143,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, evaluator
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     policy = _policy(cfg)
-    ev = evaluator or make_evaluator(cfg.ray_address, cfg.workers)
+    ev = evaluator or make_evaluator(cfg.ray_address, cfg.workers, cfg.device)
     ckpt_path = out / "checkpoint.pt"
     # what decides the numbers must match to resume (not the length of the run, threads, chunking, compile or Ray)
     cfg_json = json.dumps({k: v for k, v in asdict(cfg).items() if k not in _RUNTIME}, sort_keys=True)

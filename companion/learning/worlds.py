@@ -56,6 +56,10 @@ class Worlds:
     start: Tensor    # (E, 3)
     goal: Tensor     # (E, 3)
 
+    def to(self, device: torch.device | str) -> Worlds:
+        """The same worlds on `device` (sampled on the CPU, so every device flies the same ones)."""
+        return Worlds(self.shapes.to(device), self.start.to(device), self.goal.to(device))
+
 
 def _u(gen: torch.Generator, shape: tuple[int, ...], lo: float, hi: float) -> Tensor:
     return lo + (hi - lo) * torch.rand(shape, generator=gen, dtype=torch.float64)

@@ -45,17 +45,18 @@ class DvzGrid:
 
     def angles(self, dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor]:
         """Cell-centre azimuths (n_theta,) and elevations (n_phi,)."""
-        theta = (torch.arange(self.n_theta, dtype=torch.float64) + 0.5) * (2 * math.pi / self.n_theta)
-        phi = -math.pi / 2 + (torch.arange(self.n_phi, dtype=torch.float64) + 0.5) * (math.pi / self.n_phi)
+        cpu = torch.device("cpu")
+        theta = (torch.arange(self.n_theta, dtype=torch.float64, device=cpu) + 0.5) * (2 * math.pi / self.n_theta)
+        phi = -math.pi / 2 + (torch.arange(self.n_phi, dtype=torch.float64, device=cpu) + 0.5) * (math.pi / self.n_phi)
         return theta.to(dtype), phi.to(dtype)
 
-    def directions(self, dtype: torch.dtype = torch.float32) -> Tensor:
-        """Unit rays (n_phi, n_theta, 3) in the heading frame."""
+    def directions(self, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> Tensor:
+        """Unit rays (n_phi, n_theta, 3) in the heading frame (built in float64 on the CPU, then moved)."""
         theta, phi = self.angles(torch.float64)
         cp, sp = torch.cos(phi)[:, None], torch.sin(phi)[:, None]
         d = torch.stack([cp * torch.cos(theta)[None, :], cp * torch.sin(theta)[None, :],
                          sp.expand(-1, self.n_theta)], dim=-1)
-        return d.to(dtype)
+        return d.to(dtype).to(device)
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,7 +157,7 @@ def zone(ranges: Tensor, height_m: Tensor | None, vel_h: Tensor, dirs: Tensor, p
 
 def ranges_from_points(points_h: Tensor, grid: DvzGrid) -> Tensor:
     """Range image (n_phi, n_theta) from heading-frame points (K, 3): the nearest point per cell, inf if none."""
-    out = torch.full((grid.n_phi * grid.n_theta,), math.inf, dtype=points_h.dtype)
+    out = torch.full((grid.n_phi * grid.n_theta,), math.inf, dtype=points_h.dtype, device=points_h.device)
     if points_h.shape[0] == 0:
         return out.view(grid.n_phi, grid.n_theta)
     r = torch.linalg.vector_norm(points_h, dim=-1)
