@@ -64,10 +64,10 @@ def _rate(rows: list[dict[str, Any]]) -> str:
 
 
 def write_card(model_path: Path, train_dir: Path, config: Path, evals: dict[str, Any], bench: dict[str, Any] | None,
-               hardware: str, out: Path) -> None:
+               hardware: str, out: Path, history_path: Path | None = None) -> None:
     model = load_model(model_path)
     a = model.arch
-    history = json.loads((train_dir / "history.json").read_text())
+    history = json.loads((history_path or train_dir / "history.json").read_text())
     wall = sum(h["wall_s"] for h in history)
     steps = sum(h["member_steps"] for h in history)
     lines = [f"# Model card: {model_path.name}", "",
@@ -116,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default="models/gnn-72x36.pt")
     ap.add_argument("--train-dir", default="out/train-72x36")
     ap.add_argument("--config", default="models/train-72x36.toml")
+    ap.add_argument("--history", help="the run's history.json (default: TRAIN_DIR/history.json, else the model's copy)")
     ap.add_argument("--seeds", type=int, default=50)
     ap.add_argument("--sitl-seeds", type=int, default=3)
     ap.add_argument("--no-sitl", action="store_true")
@@ -127,7 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     Path(args.json).write_text(json.dumps(evals, indent=1) + "\n")
     bench = json.loads(Path(args.bench).read_text()) if args.bench else None
     hw = f"{os.cpu_count()} CPU cores ({platform.processor() or platform.machine()}), torch {torch.__version__}"
-    write_card(Path(args.model), Path(args.train_dir), Path(args.config), evals, bench, hw, Path(args.out))
+    history = Path(args.history) if args.history else Path(args.train_dir) / "history.json"
+    if not history.is_file():
+        history = Path(args.model).with_name(Path(args.model).stem + "-history.json")
+    write_card(Path(args.model), Path(args.train_dir), Path(args.config), evals, bench, hw, Path(args.out), history)
     print(f"wrote {args.out}: kinematic random-dense {_rate(evals['kinematic_random'])}", file=sys.stderr)
     return 0
 
