@@ -83,16 +83,35 @@ def realtime(seconds: float) -> dict[str, float]:
 
 
 def lockstep(seconds: float) -> dict[str, float]:
+    """Lockstep with the client in another process; timed from the client's first message.
+
+    Until the client process has started (Python and pymavlink imports) the bridge can only wait, so
+    the headline figure starts the clock when the client is first heard; the figure with the client's
+    start-up included is reported beside it.
+    """
     cfg = replace(BridgeConfig(spawn="start", ground_truth="/tmp/bench_gt.csv", lockstep=True, duration_s=seconds),
                   links=_links(36540, 36580))
     b = Bridge.create(cfg)
+    heard: list[tuple[float, float]] = []          # (wall, simulated) time the client was first heard
+    poll = b.face.poll
+
+    def timed_poll() -> int:
+        n = poll()
+        if n and not heard:
+            heard.append((time.perf_counter(), b.clock.t_s))
+        return n
+
+    b.face.poll = timed_poll  # type: ignore[method-assign]
     client = subprocess.Popen([sys.executable, "-c", CLIENT, "36540", str(seconds)], stdout=subprocess.PIPE, text=True)
     t0 = time.perf_counter()
     b.run()
-    wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
     out = client.communicate(timeout=30)[0].strip()
     b.close()
-    return {"steps_per_s": b.steps / wall, "real_time_factor": b.clock.t_s / wall,
+    w0, s0 = heard[0] if heard else (t0, 0.0)
+    steps_after = (b.clock.t_s - s0) * cfg.physics_hz
+    return {"steps_per_s": steps_after / (t1 - w0), "real_time_factor": (b.clock.t_s - s0) / (t1 - w0),
+            "real_time_factor_incl_client_start": b.clock.t_s / (t1 - t0), "client_start_wall_s": w0 - t0,
             "setpoints": float(out or 0), "offboard": float(b.autopilot.mode.name == "OFFBOARD")}
 
 
