@@ -65,7 +65,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if not args.scenario:
         raise ValueError("--scenario is required (known: " + ", ".join(scenario_names()) + ")")
     ev = evaluate(args.planner, args.scenario, sim=args.sim, seed=args.seed, preset=args.preset,
-                  overrides=overrides, harness=harness, model=args.model)
+                  overrides=overrides, harness=harness, model=args.model, grid=args.grid)
     out = ev.as_json()
     if args.plot:
         from companion.eval.plot import plot_flight
@@ -177,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Fly one scenario (or a k x eta sweep) and print design.md's JSON.")
     ev.add_argument("--planner", default="apf", choices=all_planner_names())
     ev.add_argument("--model", metavar="FILE.pt", help="gnn: the trained model (default models/gnn-72x36.pt)")
+    ev.add_argument("--grid", metavar="NxM", help="gnn: the DVZ grid the model must have (default 72x36)")
     ev.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
     ev.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
     ev.add_argument("--seed", type=int, default=None, help="seed for generated scenarios (random-dense)")

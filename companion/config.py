@@ -13,7 +13,7 @@ from typing import Any
 from companion.mavlink.link import parse_url
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_planner_names
-from companion.planning.params import PARAM_NAMES
+from companion.planning.params import PARAM_NAMES, parse_grid
 from companion.telemetry.zenoh_link import TelemetryConfig
 from companion.tomlio import dataclass_from_table, read_toml
 
@@ -41,6 +41,7 @@ class PlannerConfig:
     params: tuple[tuple[str, float], ...] = ()
     setpoint_mode: str = "position"      # position | position+velocity | velocity
     model: str = ""                      # gnn: the trained model file ("" -> models/gnn-72x36.pt)
+    grid: str = ""                       # gnn: the DVZ grid the model must have ("" -> 72x36), e.g. "360x180"
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +106,12 @@ class ServiceConfig:
         p = self.planner
         need(p.name in all_planner_names(), "planner.name", p.name, f"must be one of {all_planner_names()}")
         need(not p.model or Path(p.model).is_file(), "planner.model", p.model, "is not a file")
+        need(not p.grid or p.name == "gnn", "planner.grid", p.grid, "is a gnn setting")
+        if p.grid:
+            try:
+                parse_grid(p.grid)
+            except ValueError as e:
+                raise ConfigError(f"service config: planner.grid: {e}") from None
         need(p.setpoint_mode in ("position", "position+velocity", "velocity"), "planner.setpoint_mode",
              p.setpoint_mode, "must be position, position+velocity or velocity")
         for k, _ in p.params:

@@ -84,7 +84,7 @@ def replay(path: str | Path) -> tuple[int, int]:
         key = json.dumps(spec, sort_keys=True)
         if key not in planners:
             planners[key] = make_planner(spec["name"], spec.get("preset") or None, spec.get("params") or None,
-                                         spec.get("model") or None)
+                                         spec.get("model") or None, spec.get("grid") or None)
         st = rec["state"]
         ob = rec["obstacles"]
         prev = None if rec["prev"] is None else Setpoint(np.zeros(3), np.zeros(3), np.array(rec["prev"]["dir"]),

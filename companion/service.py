@@ -77,8 +77,10 @@ class Service:
         self.view = VehicleView(cfg.mavlink.autopilot_system, cfg.mavlink.autopilot_component,
                                 Tracker(cfg.perception), self.now)
         p = cfg.planner
-        self.planner_spec = {"name": p.name, "preset": p.preset, "params": dict(p.params), "model": p.model}
-        self.planner = make_planner(p.name, p.preset or None, dict(p.params) or None, p.model or None)
+        self.planner_spec = {"name": p.name, "preset": p.preset, "params": dict(p.params), "model": p.model,
+                             "grid": p.grid}
+        self.planner = make_planner(p.name, p.preset or None, dict(p.params) or None, p.model or None,
+                                    p.grid or None)
         self.rates = getattr(self.planner, "command", "setpoint") == "rates"   # GNN: SET_ATTITUDE_TARGET
         self.goal = None if cfg.goal_m is None else np.array(cfg.goal_m)
         self.prev: Setpoint | None = None

@@ -35,10 +35,33 @@ def test_model_file_errors_name_the_file_and_grid(tmp_path: Path) -> None:
         load_model(p, (360, 180))
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a model")
-    with pytest.raises(ModelError, match=r"bad\.pt.*not a readable"):
+    with pytest.raises(ModelError, match=r"bad\.pt.*not a readable") as err:
         load_model(bad)
+    assert "weights_only=False" not in str(err.value) and "\n" not in str(err.value)
     m = load_model(p, (72, 36))
     assert m.genome.shape == (ARCH.n_params,) and m.control_hz == 20.0
+
+
+def test_a_model_of_another_grid_is_refused_wherever_a_planner_is_built(tmp_path: Path,
+                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from companion.cli import main
+    from companion.config import ConfigError, load_service_config
+    from companion.planning import ParamError, make_planner
+
+    small = _model(tmp_path / "small.pt", arch=GnnArch(n_theta=36, n_phi=18, pool_theta=9, pool_phi=9))
+    with pytest.raises(ModelError, match=r"small\.pt.*trained on a 36 x 18.*configured grid is 72 x 36"):
+        make_planner("gnn", model=str(small))
+    assert isinstance(make_planner("gnn", model=str(small), grid="36x18"), GnnPlanner)
+    with pytest.raises(ParamError, match=r"planner\.grid"):
+        make_planner("gnn", model=str(small), grid="36by18")
+    with pytest.raises(ParamError, match="gnn setting"):
+        make_planner("apf", grid="36x18")
+    assert main(["evaluate", "--planner", "gnn", "--model", str(small), "--scenario", "single-static"]) == 2
+    assert "trained on a 36 x 18" in capsys.readouterr().err
+    cfg = tmp_path / "svc.toml"
+    cfg.write_text(f'[planner]\nname = "gnn"\nmodel = "{small}"\ngrid = "36x"\n')
+    with pytest.raises(ConfigError, match=r"planner\.grid.*N_THETAxN_PHI"):
+        load_service_config(cfg)
 
 
 def test_one_network_code_for_one_member_and_a_population() -> None:
@@ -87,10 +110,11 @@ def test_service_sends_attitude_rate_setpoints(tmp_path: Path, autopilot: int, m
     model = _model(tmp_path / "m.pt")
     rig = Rig(_cfg(tmp_path, **{"[planner]\nname": '"gnn"', "model": f'"{model}"'}))
     rig.heartbeat(custom_mode=mode, autopilot=autopilot)
-    for _ in range(4):
+    for _ in range(6):
         rig.step(dt_s=0.05, scan=EMPTY)
     sent = rig.link.sent_of("SET_ATTITUDE_TARGET")
-    assert sent, "no SET_ATTITUDE_TARGET sent"
+    # one per tick at the tick rate once the range stream is live (the first tick has no scan yet)
+    assert len(sent) >= 5 and len({m.time_boot_ms for m in sent}) == len(sent)
     m = sent[-1]
     assert m.type_mask == 128                                   # attitude ignored: body rates + thrust
     assert m.time_boot_ms == rig.ms and 0.0 < m.thrust < 1.0

@@ -67,8 +67,20 @@ def test_cli_train_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         _bad(tmp_path)
     with pytest.raises(TrainError, match="no checkpoint"):
         train(load_train_config(cfg), tmp_path / "empty", resume=True, quiet=True)
-    with pytest.raises(TrainError, match="device='gpu0' is not a torch device"):
+    with pytest.raises(TrainError, match="device='gpu0' is not a device"):
         load_train_config(cfg, device="gpu0")
+    with pytest.raises(TrainError, match="device='meta' is not a device"):
+        load_train_config(cfg, device="meta")
+    with pytest.raises(TrainError, match="threads=100000"):
+        load_train_config(cfg, threads=100000)
+    for table, why in (("[worlds]\nclear_m = nan\n", "worlds.clear_m"),
+                       ("[worlds]\nmax_alt_m = 1e9\n", "worlds.max_alt_m"),
+                       ("[sim]\ngoal_tolerance_m = inf\n", "sim.goal_tolerance_m"),
+                       ("[gnn]\nn_theta = 2\npool_theta = 2\n", "gnn.n_theta")):
+        odd = tmp_path / "odd.toml"
+        odd.write_text(table)
+        with pytest.raises(TrainError, match=why):
+            load_train_config(odd)
     if not torch.cuda.is_available():      # a CUDA device asked of a machine without one: the CLI names it
         assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "c"), "--device", "cuda", "--quiet"]) == 2
         assert "device='cuda'" in capsys.readouterr().err

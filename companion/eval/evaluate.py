@@ -46,18 +46,19 @@ def trajectory_digest(result: FlightResult | SitlResult) -> str:
 
 def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int | None = None,
              preset: str | None = None, overrides: dict[str, float] | None = None,
-             harness: HarnessConfig | None = None, model: str | None = None) -> Evaluation:
+             harness: HarnessConfig | None = None, model: str | None = None,
+             grid: str | None = None) -> Evaluation:
     if sim == "sitl":
         from companion.eval.sitl import fly_sitl
 
         res = fly_sitl(scenario, planner, seed=seed, preset=preset, overrides=overrides,
-                       max_time_s=harness.max_time_s if harness else None, model=model)
-        pl = make_planner(planner, preset, overrides, model)
+                       max_time_s=harness.max_time_s if harness else None, model=model, grid=grid)
+        pl = make_planner(planner, preset, overrides, model, grid)
         return Evaluation(planner, res.scenario, sim, planner_params(pl), res)
     if sim != "kinematic":
         raise ValueError(f"--sim {sim!r} must be kinematic or sitl")
     sc = load_scenario(scenario, seed)
-    pl = make_planner(planner, preset, overrides, model)
+    pl = make_planner(planner, preset, overrides, model, grid)
     result = fly(sc, pl, harness)
     return Evaluation(planner, sc, sim, planner_params(pl), result)
 

@@ -117,7 +117,8 @@ def _write_toml(path: Path, top: dict[str, Any], tables: dict[str, dict[str, Any
 
 def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, preset: str | None = None,
              overrides: dict[str, float] | None = None, max_time_s: float | None = None,
-             workdir: str | Path | None = None, wall_timeout_s: float = 900.0, model: str | None = None) -> SitlResult:
+             workdir: str | Path | None = None, wall_timeout_s: float = 900.0, model: str | None = None,
+             grid: str | None = None) -> SitlResult:
     """Fly one scenario in SITL and measure it from the bridge's ground truth."""
     scenario = load_scenario(scenario_name, seed)
     work = Path(workdir or tempfile.mkdtemp(prefix="companion-sitl-"))
@@ -147,7 +148,7 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
                                         "goal_tolerance_m": scenario.goal_tolerance_m},
                 {"mavlink": {"url": f"udpin:127.0.0.1:{client_port}"},
                  "planner": {"name": planner, "preset": preset or "", "params": overrides or {},
-                             "model": str(Path(model).resolve()) if model else ""},
+                             "model": str(Path(model).resolve()) if model else "", "grid": grid or ""},
                  "engage": {"auto": True, "takeoff_alt_m": scenario.start_m[2]},
                  "log": {"path": str(flight)}, **service_tables}, {})
     logs = [(work / "bridge.log").open("w"), (work / "service.log").open("w")]

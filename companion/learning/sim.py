@@ -49,8 +49,8 @@ class SimConfig:
             raise ValueError(f"sim.substeps={self.substeps!r} must be an integer >= 1")
         if not 0 < self.episode_s <= 120:
             raise ValueError(f"sim.episode_s={self.episode_s!r} must lie in (0, 120] (the thesis's cap)")
-        if not self.goal_tolerance_m > 0:
-            raise ValueError(f"sim.goal_tolerance_m={self.goal_tolerance_m!r} must be > 0")
+        if not 0 < self.goal_tolerance_m <= 2.0:
+            raise ValueError(f"sim.goal_tolerance_m={self.goal_tolerance_m!r} must lie in (0, 2] m")
         if not (math.isfinite(self.intrusion_weight) and self.intrusion_weight >= 0):
             raise ValueError(f"sim.intrusion_weight={self.intrusion_weight!r} must be >= 0")
         if not (math.isfinite(self.collision_intrusion) and self.collision_intrusion >= 0):

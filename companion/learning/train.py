@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -64,12 +65,16 @@ class TrainConfig:
             if not isinstance(v, int) or v < 1:
                 raise TrainError(f"{name}={v!r} must be a positive integer")
         try:
-            torch.device(self.device if self.device != "auto" else "cpu")
-        except RuntimeError as exc:
-            raise TrainError(f"device={self.device!r} is not a torch device "
-                             f"(\"auto\", \"cpu\", \"cuda\", \"cuda:1\")") from exc
-        if self.threads < 0 or self.workers < 0:
-            raise TrainError(f"threads={self.threads!r} and workers={self.workers!r} must be >= 0")
+            kind = torch.device(self.device).type if self.device != "auto" else "auto"
+        except RuntimeError:
+            kind = ""
+        if kind not in ("auto", "cpu", "cuda"):
+            raise TrainError(f"device={self.device!r} is not a device the simulator flies on "
+                             f"(\"auto\", \"cpu\", \"cuda\", \"cuda:1\")")
+        cpus = os.cpu_count() or 1
+        if not 0 <= self.threads <= 4 * cpus or not 0 <= self.workers <= 4 * cpus:
+            raise TrainError(f"threads={self.threads!r} and workers={self.workers!r} must lie in "
+                             f"[0, {4 * cpus}] (4 x this machine's {cpus} CPUs)")
         try:
             self.ga.validate()
             self.sim.validate()

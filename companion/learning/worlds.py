@@ -47,6 +47,14 @@ class WorldConfig:
                 raise ValueError(f"worlds.{lo}={a!r} and worlds.{hi}={b!r} need 0 <= {lo} <= {hi}")
         if not self.min_alt_m > 0.3:
             raise ValueError("worlds.min_alt_m must be > 0.3 m (clear of the ground)")
+        for name, top in (("max_goal_m", 100.0), ("max_alt_m", 20.0), ("max_speed_mps", 10.0)):
+            if getattr(self, name) > top:
+                raise ValueError(f"worlds.{name}={getattr(self, name)!r} must be <= {top:g} (the training "
+                                 f"worlds are a few metres across; the DVZ reaches a few metres)")
+        for name in ("half_width_m", "clear_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 50):
+                raise ValueError(f"worlds.{name}={v!r} must be a finite number in [0, 50] m")
         return self
 
 

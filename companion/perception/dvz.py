@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import torch
 
+from companion.planning.params import parse_grid
+
 Tensor = torch.Tensor
 MIN_RANGE_M = 1e-3            # ranges are clamped here, so I stays finite at contact
 
@@ -30,6 +32,11 @@ class DvzGrid:
 
     n_theta: int = 72
     n_phi: int = 36
+
+    @classmethod
+    def parse(cls, text: str) -> DvzGrid:
+        """"72x36" -> DvzGrid(72, 36); a clear ValueError otherwise."""
+        return cls(*parse_grid(text)).validate()
 
     def validate(self) -> DvzGrid:
         if not (isinstance(self.n_theta, int) and isinstance(self.n_phi, int) and self.n_theta >= 4

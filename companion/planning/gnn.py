@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from companion.perception.dvz import world_to_heading
+from companion.perception.dvz import DvzGrid, world_to_heading
 
 Tensor = torch.Tensor
 N_EXTRA = 9
@@ -53,6 +53,10 @@ class GnnArch:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"gnn.{name}={v!r} must be a positive integer")
+        try:
+            DvzGrid(self.n_theta, self.n_phi).validate()
+        except ValueError as exc:
+            raise ValueError(f"gnn.n_theta/n_phi: {exc}") from None
         if self.pool_theta < 2 or self.pool_phi < 2:
             raise ValueError("gnn.pool_theta and gnn.pool_phi must be >= 2")
         if self.n_theta % self.pool_theta or self.n_phi % self.pool_phi:
@@ -160,7 +164,10 @@ def load_model(path: str | Path, grid: tuple[int, int] | None = None) -> GnnMode
     except ModelError:
         raise
     except Exception as exc:  # any unreadable content: name the file
-        raise ModelError(f"GNN model file {str(path)!r} is not a readable {FORMAT} file: {exc}") from exc
+        # only the first line: torch's longer advice (retry with weights_only=False) is unsafe for files
+        # of unknown origin, and our format never needs it
+        why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ModelError(f"GNN model file {str(path)!r} is not a readable {FORMAT} file: {why}") from exc
     if grid is not None and (arch.n_theta, arch.n_phi) != tuple(grid):
         raise ModelError(f"GNN model file {str(path)!r} was trained on a {arch.n_theta} x {arch.n_phi} DVZ "
                          f"grid; the configured grid is {grid[0]} x {grid[1]}")
