@@ -147,7 +147,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     cfg = load_train_config(args.config, generations=args.generations, seed=args.seed, ray_address=args.ray_address,
                             device=args.device)
-    hist = train(cfg, args.out, resume=args.resume, quiet=args.quiet)
+    hist = train(cfg, args.out, resume=args.resume, quiet=args.quiet, overwrite=args.overwrite)
     last = hist[-1] if hist else None
     if last is not None:
         print(f"{len(hist)} generations; last best {last['best']:.4g}, validation {last['val_fitness']:.4g} "
@@ -222,6 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device",
                     help='where members are flown: "auto" (CUDA when present, the default), "cpu", "cuda:N"')
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds an earlier run")
     tr.set_defaults(func=_cmd_train)
 
     be = sub.add_parser("bench", help="benchmarks: planner, gnn")

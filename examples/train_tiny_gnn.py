@@ -27,7 +27,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = replace(load_train_config(None), generations=args.generations, worlds_per_generation=1,
                   ga=GaConfig(population=20, parents=4, children_per_pair=10), sim=SimConfig(episode_s=1.0))
-    history = train(cfg.validate(), args.out, quiet=True)
+    history = train(cfg.validate(), args.out, quiet=True, overwrite=True)   # a demo: rerun freely
     print(f"{len(history)} generations, best fitness {history[-1]['best']:.4g}")
     planner = GnnPlanner.from_file(Path(args.out) / "best.pt")
     res = fly(load_scenario("single-static"), planner, HarnessConfig(max_time_s=3.0))

@@ -64,6 +64,19 @@ def test_a_model_of_another_grid_is_refused_wherever_a_planner_is_built(tmp_path
         load_service_config(cfg)
 
 
+def test_harness_settings_that_would_change_a_trained_network_are_refused(tmp_path: Path) -> None:
+    from companion.eval.evaluate import evaluate
+
+    model = str(_model(tmp_path / "m.pt"))
+    with pytest.raises(ValueError, match="below the gnn model's control rate 20 Hz"):
+        evaluate("gnn", "single-static", model=model, harness=HarnessConfig(planner_hz=7.0))
+    with pytest.raises(ValueError, match="setpoint-mode velocity is for the APF planners"):
+        evaluate("gnn", "single-static", model=model, harness=HarnessConfig(setpoint_mode="velocity"))
+    with pytest.warns(UserWarning, match="trained for ardrone2-indoor on ardrone2-outdoor"):
+        evaluate("gnn", "single-static", model=model,
+                 harness=HarnessConfig(airframe="ardrone2-outdoor", max_time_s=0.5))
+
+
 def test_one_network_code_for_one_member_and_a_population() -> None:
     g = torch.Generator().manual_seed(1)
     genomes = init_genomes(ARCH, 5, g)

@@ -59,6 +59,11 @@ def test_cli_train_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     cfg = _cfg(tmp_path)
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "o"), "--generations", "1", "--quiet"]) == 0
     assert "1 generations" in capsys.readouterr().out
+    assert not list((tmp_path / "o").glob("*.tmp"))             # written via a temporary file and a rename
+    again = ["train", "--config", str(cfg), "--out", str(tmp_path / "o"), "--generations", "1", "--quiet"]
+    assert main(again) == 2                                       # an earlier run is never silently replaced
+    assert "earlier run's checkpoint" in capsys.readouterr().err
+    assert main([*again, "--overwrite"]) == 0
     bad = tmp_path / "bad.toml"
     bad.write_text("[ga]\npopulation = 7\n")
     assert main(["train", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2

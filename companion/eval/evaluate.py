@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,8 +60,23 @@ def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int |
         raise ValueError(f"--sim {sim!r} must be kinematic or sitl")
     sc = load_scenario(scenario, seed)
     pl = make_planner(planner, preset, overrides, model, grid)
+    _check_rate_planner(pl, harness or HarnessConfig())
     result = fly(sc, pl, harness)
     return Evaluation(planner, sc, sim, planner_params(pl), result)
+
+
+def _check_rate_planner(pl: Planner, harness: HarnessConfig) -> None:
+    """A trained network flies as it was trained: refuse harness settings that would change that silently."""
+    model = getattr(pl, "model", None)
+    if model is None:
+        return
+    if harness.planner_hz < model.control_hz:
+        raise ValueError(f"--planner-hz {harness.planner_hz:g} is below the gnn model's control rate "
+                         f"{model.control_hz:g} Hz: the network would run slower than it was trained")
+    if harness.setpoint_mode != "position":
+        raise ValueError(f"--setpoint-mode {harness.setpoint_mode} is for the APF planners; gnn sends body rates")
+    if harness.airframe != model.airframe:
+        warnings.warn(f"flying a gnn model trained for {model.airframe} on {harness.airframe}", stacklevel=2)
 
 
 def planner_params(pl: Planner) -> dict[str, float]:

@@ -2,9 +2,11 @@
 
 One TOML config (sections [ga], [sim], [worlds], [dvz], [gnn] and top-level fields), seeded and
 deterministic: generation g's worlds and GA draws come from (seed, g) alone, so `--resume` from the
-checkpoint written after every generation continues exactly as an uninterrupted run. Each generation
-the 10 best members are also flown in a fixed validation set of worlds; the best of those so far is
-written as the model (`best.pt`). A JSON history and a fitness-curve PNG are rewritten every generation.
+checkpoint written after every generation continues exactly as an uninterrupted run with the same
+runtime settings (threads, workers, compile and device change only float rounding, which can still tip a
+selection). Each generation the 10 best members are also flown in a fixed validation set of worlds; the
+best of those so far is written as the model (`best.pt`). A JSON history and a fitness-curve PNG are
+rewritten every generation.
 Evaluation runs in-process by default; with `ray_address` the population's chunks go to a Ray cluster.
 `device` ("auto": CUDA when present) says where members are flown; worlds are drawn and the GA runs on
 the CPU either way, so a run's worlds and draws are the same on every machine (fitness differs only by
@@ -13,11 +15,14 @@ float rounding between devices).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
+import platform
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -25,7 +30,7 @@ from typing import Any
 import torch
 
 from companion.airframe import load_airframe
-from companion.learning.evaluators import Evaluator, make_evaluator
+from companion.learning.evaluators import Evaluator, make_evaluator, resolve_device
 from companion.learning.ga import GaConfig, next_generation
 from companion.learning.sim import Policy, SimConfig
 from companion.learning.worlds import WorldConfig, sample_worlds
@@ -140,16 +145,48 @@ def _model(cfg: TrainConfig, genome: torch.Tensor, meta: dict[str, object]) -> G
     return GnnModel(cfg.gnn, genome, asdict(cfg.dvz), cfg.sim.control_hz, cfg.airframe, meta)
 
 
+def _atomic(path: Path, write: Callable[[Path], None]) -> None:
+    """Write via a temporary file and rename, so a crash mid-write never leaves a torn file behind."""
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _save_to(obj: object, path: Path) -> None:
+    torch.save(obj, path)
+
+
+def _text_to(text: str, path: Path) -> None:
+    path.write_text(text)
+
+
 def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, evaluator: Evaluator | None = None,
-          quiet: bool = False) -> list[dict[str, Any]]:
-    """Run (or continue) training; returns the history. Writes checkpoint.pt, best.pt, history.json, fitness.png."""
+          quiet: bool = False, overwrite: bool = False) -> list[dict[str, Any]]:
+    """Run (or continue) training; returns the history. Writes checkpoint.pt, best.pt, history.json, fitness.png.
+
+    A directory holding an earlier run's checkpoint is continued with `resume` or replaced with
+    `overwrite`; anything else is refused, so a typo never wipes a long run.
+    """
     out = Path(out_dir)
+    ckpt_path = out / "checkpoint.pt"
+    if not resume and not overwrite and ckpt_path.is_file():
+        raise TrainError(f"{out} holds an earlier run's checkpoint: --resume to continue it, --overwrite to "
+                         f"start again there, or another --out")
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     policy = _policy(cfg)
     ev = evaluator or make_evaluator(cfg.ray_address, cfg.workers, cfg.device)
-    ckpt_path = out / "checkpoint.pt"
+    try:
+        return _run(cfg, out, ckpt_path, resume, ev, policy, quiet)
+    finally:
+        close = getattr(ev, "close", None)
+        if evaluator is None and close is not None:
+            close()                                   # worker processes end with the run
+
+
+def _run(cfg: TrainConfig, out: Path, ckpt_path: Path, resume: bool, ev: Evaluator, policy: Policy,
+         quiet: bool) -> list[dict[str, Any]]:
     # what decides the numbers must match to resume (not the length of the run, threads, chunking, compile or Ray)
     cfg_json = json.dumps({k: v for k, v in asdict(cfg).items() if k not in _RUNTIME}, sort_keys=True)
     history: list[dict[str, Any]] = []
@@ -182,21 +219,38 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, evaluator
                "member_steps": res.member_steps, "wall_s": time.perf_counter() - t0}
         if rec["val_fitness"] > best_val:
             best_val = rec["val_fitness"]
-            _model(cfg, genomes[top[vbest]].clone(), {"generation": g, "val_fitness": best_val,
-                                                      "val_arrived": rec["val_arrived"], "seed": cfg.seed,
-                                                      "goal_tolerance_m": cfg.sim.goal_tolerance_m}
-                   ).save(out / "best.pt")
+            model = _model(cfg, genomes[top[vbest]].clone(), {"generation": g, "val_fitness": best_val,
+                                                              "val_arrived": rec["val_arrived"], "seed": cfg.seed,
+                                                              "goal_tolerance_m": cfg.sim.goal_tolerance_m,
+                                                              "device": _device_name(cfg),
+                                                              "hardware": _hardware()})
+            _atomic(out / "best.pt", model.save)
         history.append(rec)
         genomes = next_generation(genomes, res.fitness, cfg.ga, _gen(cfg.seed, 2, g)).genomes
-        torch.save({"config": cfg_json, "genomes": genomes, "history": json.dumps(history), "next": g + 1,
-                    "best_val": best_val}, ckpt_path)
-        (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+        state = {"config": cfg_json, "genomes": genomes, "history": json.dumps(history), "next": g + 1,
+                 "best_val": best_val}
+        _atomic(ckpt_path, functools.partial(_save_to, state))
+        _atomic(out / "history.json", functools.partial(_text_to, json.dumps(history, indent=1) + "\n"))
         plot_history(history, out / "fitness.png")
         if not quiet:
             bar.show(g, rec)
     if not quiet and bar.tty:
         sys.stderr.write("\n")
     return history
+
+
+def _device_name(cfg: TrainConfig) -> str:
+    if cfg.ray_address:
+        return f"ray:{cfg.device}"
+    try:
+        dev = resolve_device(cfg.device)
+    except RuntimeError:
+        return cfg.device
+    return torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
+
+
+def _hardware() -> str:
+    return f"{os.cpu_count()} CPU cores ({platform.processor() or platform.machine()}), torch {torch.__version__}"
 
 
 def plot_history(history: list[dict[str, Any]], path: Path) -> None:
