@@ -19,6 +19,7 @@ from companion.perception.dvz import (
     occupancy,
     ranges_from_points,
     undeformed,
+    world_to_heading,
     zone,
 )
 
@@ -69,8 +70,7 @@ def test_intrusion_grows_without_bound_as_an_obstacle_nears() -> None:
         shapes = Shapes(torch.tensor([[SPHERE]]), torch.tensor([[[gap + r, 0.0, 2.0]]], dtype=torch.float64),
                         torch.full((1, 1, 3), r, dtype=torch.float64), torch.zeros(1, 1, 3, dtype=torch.float64))
         ranges = cast(torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64), torch.zeros(1, dtype=torch.float64),
-                      torch.zeros(1, dtype=torch.long), shapes, DIRS, torch.tensor([10.0], dtype=torch.float64),
-                      ground=False)
+                      torch.zeros(1, dtype=torch.long), shapes, DIRS, torch.tensor([10.0], dtype=torch.float64))
         vals.append(float(zone(ranges.view(1, 36, 72), None, vel, DIRS, DvzParams(), (9, 18))[1][0]))
     assert all(b > a for a, b in itertools.pairwise(vals))
     assert vals[-1] > 100 * vals[1]
@@ -86,6 +86,23 @@ def test_zone_rotates_with_the_velocity(shift: int, speed: float) -> None:
     v1 = torch.tensor([[speed * math.cos(ang), speed * math.sin(ang), 0.0]], dtype=torch.float64)
     d0, d1 = undeformed(v0, DIRS, DvzParams()), undeformed(v1, DIRS, DvzParams())
     assert torch.allclose(torch.roll(d0, shifts=shift, dims=2), d1, rtol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-3.1, 3.1), st.floats(-1.2, 1.2), st.floats(0.3, 3.0))
+def test_zone_follows_a_three_dimensional_velocity(azimuth: float, elevation: float, speed: float) -> None:
+    """The ellipsoid's main axis is the velocity: the longest ray points along it, at c_x (1 + offset)."""
+    p = DvzParams()
+    v = speed * torch.tensor([[math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
+                               math.sin(elevation)]], dtype=torch.float64)
+    g = DvzGrid(360, 180)
+    dirs = g.directions(torch.float64)
+    d_h = undeformed(v, dirs, p)[0]
+    i = int(torch.argmax(d_h))
+    best = dirs.reshape(-1, 3)[i]
+    assert float(best @ (v[0] / speed)) > math.cos(math.radians(3.0))     # within a cell or so of the axis
+    c_x = p.lambda_s2_per_m * speed * speed + p.c_min_m
+    assert float(d_h.max()) == pytest.approx(c_x * (1.0 + p.offset), rel=2e-3)
 
 
 def test_occupancy_and_points() -> None:
@@ -122,8 +139,7 @@ def test_windowed_cast_equals_casting_every_ray() -> None:
     pos = torch.rand((b, 3), generator=g, dtype=torch.float64) * torch.tensor([8.0, 8.0, 2.0]) - \
         torch.tensor([4.0, 4.0, -0.5])
     yaw = torch.rand(b, generator=g, dtype=torch.float64) * 6.0 - 3.0
-    got = cast(pos, yaw, torch.zeros(b, dtype=torch.long), shapes, DIRS, torch.full((b,), 100.0, dtype=torch.float64),
-               ground=False)
+    got = cast(pos, yaw, torch.zeros(b, dtype=torch.long), shapes, DIRS, torch.full((b,), 100.0, dtype=torch.float64))
     flat = DIRS.reshape(-1, 3)
     want = torch.full_like(got, math.inf)
     for j in range(n):
@@ -137,3 +153,12 @@ def test_windowed_cast_equals_casting_every_ray() -> None:
     assert torch.equal(torch.isinf(got), torch.isinf(want))
     fin = torch.isfinite(want)
     assert torch.allclose(got[fin], want[fin], rtol=1e-9, atol=1e-9)
+    # with the broad phase at the DVZ's own extent (varied speeds), the zone each vehicle sees is unchanged:
+    # culled obstacles lie beyond every ray's undeformed distance d_h
+    vel = torch.rand((b, 3), generator=g, dtype=torch.float64) * 4.0 - 2.0
+    reach = DvzParams().max_extent(torch.linalg.vector_norm(vel, dim=-1))
+    culled = cast(pos, yaw, torch.zeros(b, dtype=torch.long), shapes, DIRS, reach)
+    assert bool((torch.isinf(culled) & torch.isfinite(got)).any())             # the broad phase did cull
+    d_h = undeformed(world_to_heading(vel, yaw), DIRS, DvzParams()).reshape(b, -1)
+    assert bool((d_h <= reach[:, None] + 1e-9).all())
+    assert torch.allclose(torch.minimum(culled, d_h), torch.minimum(got, d_h), rtol=1e-12, atol=1e-12)

@@ -1,4 +1,5 @@
-"""Analytic ray casts and surface distances against spheres, boxes, vertical cylinders and the ground.
+"""Analytic ray casts and surface distances against spheres, boxes and vertical cylinders (the ground:
+`dvz.ground_ranges` in closed form; collisions with it: the simulator checks the height).
 
 Used by the training simulator (thousands of vehicles at once) and by the GNN planner in the fast
 harness (one vehicle, obstacles as their bounding cylinders). Broad phase: only (vehicle, obstacle)
@@ -111,9 +112,10 @@ def _windows(rel_h: Tensor, half: Tensor, kind: Tensor, n_phi: int,
     return row_lo, _bucket(row_hi - row_lo + 1, n_phi), col_lo, _bucket(n_cols, n_theta)
 
 
-def cast(pos: Tensor, yaw: Tensor, env: Tensor, shapes: Shapes, dirs: Tensor, reach_m: Tensor,
-         ground: bool = True) -> Tensor:
-    """Range image (B, n_phi * n_theta) along heading-frame rays dirs (n_phi, n_theta, 3); inf: no hit.
+def cast(pos: Tensor, yaw: Tensor, env: Tensor, shapes: Shapes, dirs: Tensor, reach_m: Tensor) -> Tensor:
+    """Range image (B, n_phi * n_theta) of the obstacles along heading-frame rays dirs (n_phi, n_theta, 3).
+
+    inf: no hit. The ground is not cast here: the DVZ adds it in closed form (`dvz.ground_ranges`).
 
     pos (B, 3) world positions, yaw (B,), env (B,) each vehicle's world, reach_m (B,) the cull distance.
     Each close pair is cast only over the grid window its bounding sphere covers (bucketed sizes), so
@@ -152,14 +154,6 @@ def cast(pos: Tensor, yaw: Tensor, env: Tensor, shapes: Shapes, dirs: Tensor, re
                         j = sel[sub]
                         t[sub] = fn(rel_p[j], half[j], yaw_p[j], d_w[sub])
                 flat_out.scatter_reduce_(0, (bi[sel, None] * n_rays + ray).reshape(-1), t.reshape(-1), "amin")
-    if ground:
-        # rows steep enough to meet the ground within some vehicle's reach: a contiguous band from the bottom
-        lowest = float((pos[:, 2].clamp_min(0.0) / reach_m).min()) if b_n else 0.0
-        n_band = int((dirs[:, 0, 2] < -max(lowest, 1e-9)).sum())
-        if n_band:
-            band = out[:, :n_band * n_theta]
-            tg = pos[:, 2:3].clamp_min(0.0) / (-flat[:n_band * n_theta, 2])[None, :]
-            torch.minimum(band, tg, out=band)
     return out
 
 

@@ -141,7 +141,7 @@ def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, com
         idx = torch.nonzero(active, as_tuple=True)[0]
         pos_a, vel_a, yaw_a = s.pos[idx], s.vel[idx], s.att[idx, 2]
         reach = policy.dvz.max_extent(torch.linalg.vector_norm(vel_a, dim=-1))
-        ranges = cast(pos_a, yaw_a, env[idx], shapes, dirs, reach, ground=False)
+        ranges = cast(pos_a, yaw_a, env[idx], shapes, dirs, reach)
         occ_a, intr_a = see(policy, dirs, pos_a, vel_a, yaw_a, ranges)
         if hist is None:
             hist = occ_a[:, None].expand(b, arch.history, -1, -1).clone()   # pooled (B, history, h, w)

@@ -80,7 +80,7 @@ class GnnPlanner:
         half = torch.stack([r, r, torch.as_tensor(obstacles.half_height_m, dtype=torch.float32)], dim=-1)
         shapes = Shapes(torch.full((1, n), CYLINDER), centre[None], half[None], torch.zeros((1, n, 3)))
         reach = self.dvz.max_extent(torch.tensor([speed]))
-        out = cast(pos, yaw, torch.zeros(1, dtype=torch.long), shapes, self._dirs, reach, ground=False)
+        out = cast(pos, yaw, torch.zeros(1, dtype=torch.long), shapes, self._dirs, reach)
         return out.view(1, g.n_phi, g.n_theta)
 
     def plan(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,
