@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -20,6 +22,13 @@ def test_crossover_sites_follow_n_half_eighth() -> None:
     assert float(sites.mean()) == pytest.approx(L / 2, rel=0.005)
     assert float(sites.std()) == pytest.approx(L / 8, rel=0.01)
     assert int(sites.min()) >= 1 and int(sites.max()) <= L - 1
+    # the shape too, not only two moments: the empirical CDF against the normal's at -2..2 sigma
+    # (Kolmogorov-Smirnov at 200k draws: a deviation above 0.005 has p < 1e-4 for a true normal; a
+    # uniform with the same mean and sd is off by about 0.04 at one sigma)
+    for z in (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0):
+        want = 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+        got = float((sites <= L / 2 + z * L / 8).double().mean())
+        assert abs(got - want) < 0.005, (z, got, want)
 
 
 def test_each_generation_is_2000_children_of_the_best_400() -> None:

@@ -140,3 +140,19 @@ def test_service_sends_attitude_rate_setpoints(tmp_path: Path, autopilot: int, m
     rig.svc.flightlog.close()
     n, bad = replay(tmp_path / "flight.jsonl")          # the logged points let replay rerun the network
     assert n >= 3 and bad == 0
+
+
+def test_gnn_bench_reports_both_figures_against_their_targets() -> None:
+    from companion.learning.bench import TARGETS, bench_gnn, format_gnn_bench
+
+    data = bench_gnn(members=8, n_worlds=1, seconds=0.5, pybullet_steps=5)
+    v, p = data["training"]["vectorised"], data["training"]["pybullet_one_member"]
+    assert v["member_steps"] == 8 * 10 and v["device"] == "cpu"              # 8 members x 10 ticks at 20 Hz
+    assert p["member_steps"] == 5 and p["member_steps_per_s"] > 0
+    assert data["training"]["speed_up"] == pytest.approx(v["member_steps_per_s"] / p["member_steps_per_s"])
+    for grid in ("72x36", "360x180"):
+        r = data["inference"][grid]
+        assert 0 < r["p50_ms"] <= r["p99_ms"]
+    assert set(data["checks"]) == set(TARGETS)
+    text = format_gnn_bench(data)
+    assert "target >= 50x" in text and "target <= 2 ms" in text
