@@ -10,6 +10,7 @@ import pytest
 import torch
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from companion.airframe import load_airframe
 from companion.eval.harness import HarnessConfig, fly
 from companion.eval.scenario import load_scenario
 from companion.flightlog import replay
@@ -108,6 +109,21 @@ def test_planner_outputs_bounded_rates_and_holds_between_network_ticks(tmp_path:
     planner.reset()
     d = planner.plan(VehicleState.at([0, 0, 1]), Obstacles(points_m=pts), goal)
     assert d.rates_rad_s is not None and planner.last_intrusion > 0
+
+
+def test_a_constant_climb_output_flies_the_airframes_scaled_climb_rate(tmp_path: Path) -> None:
+    """All weights zero but the last bias: the network says 'climb at half the airframe's max vz'."""
+    genome = torch.zeros(ARCH.n_params)
+    start = sum(math.prod(shape) for name, shape, _ in ARCH.layout() if name != "fc2_b")
+    genome[start + 2] = math.atanh(0.5)
+    path = tmp_path / "climb.pt"
+    GnnModel(ARCH, genome, {}, 20.0, "ardrone2-indoor", {}).save(path)
+    res = fly(load_scenario("single-static"), GnnPlanner(load_model(path)), HarnessConfig(max_time_s=3.0))
+    z, t = res.pos_m[:, 2], res.t_s
+    late = t >= 1.5
+    vz = np.polyfit(t[late], z[late], 1)[0]
+    assert vz == pytest.approx(0.5 * load_airframe("ardrone2-indoor").max_vz_mps, rel=0.1)
+    assert np.ptp(res.pos_m[:, :2], axis=0).max() < 0.05              # zero rate outputs: no drift sideways
 
 
 def test_harness_flies_attitude_rate_planners(tmp_path: Path) -> None:
