@@ -57,8 +57,11 @@ def test_device_specs_resolve_or_fail_by_name() -> None:
 def test_a_chunk_flown_on_the_cpu_evaluator_equals_the_plain_rollout() -> None:
     genomes, worlds = _inputs()
     ref = rollout(POLICY, genomes, worlds, CFG)
-    got = LocalEvaluator("cpu").evaluate(POLICY, genomes, worlds, CFG, 4, False)
-    assert torch.equal(got.fitness, ref.fitness) and got.member_steps == ref.member_steps
+    whole = LocalEvaluator("cpu").evaluate(POLICY, genomes, worlds, CFG, 6, False)
+    assert torch.equal(whole.fitness, ref.fitness) and whole.member_steps == ref.member_steps
+    # smaller chunks change the batch shapes, so only float rounding may differ (with several threads)
+    parts = LocalEvaluator("cpu").evaluate(POLICY, genomes, worlds, CFG, 4, False)
+    assert torch.allclose(parts.fitness, ref.fitness, rtol=1e-5) and torch.equal(parts.arrived, ref.arrived)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (runs where one is present)")
