@@ -243,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, ScenarioError, ParamError, RuntimeError, TimeoutError) as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:           # a port in use, a serial device that is not there or not ours
+        print(f"companion: error: {e.strerror or e} ({e.filename or 'link'})", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -91,7 +91,8 @@ class ServiceConfig:
         if self.goal_m is not None:
             need(len(self.goal_m) == 3 and all(math.isfinite(v) for v in self.goal_m), "goal_m", self.goal_m,
                  "must be 3 finite numbers (ENU, m)")
-        need(self.goal_tolerance_m > 0, "goal_tolerance_m", self.goal_tolerance_m, "must be > 0")
+        need(math.isfinite(self.goal_tolerance_m) and 0 < self.goal_tolerance_m <= 10, "goal_tolerance_m",
+             self.goal_tolerance_m, "must be in (0, 10] m")
         m = self.mavlink
         try:
             parse_url(m.url)
@@ -99,10 +100,12 @@ class ServiceConfig:
             raise ConfigError(f"service config: {e}") from None
         for name in ("system_id", "autopilot_system"):
             need(1 <= getattr(m, name) <= 255, f"mavlink.{name}", getattr(m, name), "must be 1-255")
-        for name in ("component_id", "autopilot_component"):
-            need(0 <= getattr(m, name) <= 255, f"mavlink.{name}", getattr(m, name), "must be 0-255")
+        need(1 <= m.component_id <= 255, "mavlink.component_id", m.component_id, "must be 1-255")
+        need(1 <= m.autopilot_component <= 255, "mavlink.autopilot_component", m.autopilot_component,
+             "must be 1-255 (the autopilot's own component, usually 1)")
         for name in ("heartbeat_hz", "state_hz", "scan_hz"):
-            need(getattr(m, name) > 0, f"mavlink.{name}", getattr(m, name), "must be > 0")
+            v = getattr(m, name)
+            need(math.isfinite(v) and 0.1 <= v <= 500, f"mavlink.{name}", v, "must be in [0.1, 500] Hz")
         p = self.planner
         need(p.name in all_planner_names(), "planner.name", p.name, f"must be one of {all_planner_names()}")
         need(not p.model or Path(p.model).is_file(), "planner.model", p.model, "is not a file")
@@ -114,15 +117,21 @@ class ServiceConfig:
                 raise ConfigError(f"service config: planner.grid: {e}") from None
         need(p.setpoint_mode in ("position", "position+velocity", "velocity"), "planner.setpoint_mode",
              p.setpoint_mode, "must be position, position+velocity or velocity")
+        need(all(isinstance(item, tuple) and len(item) == 2 for item in p.params), "planner.params", list(p.params),
+             "must be a table of NAME = number, e.g. params = { A = 50.0, C = 40.0 }")
         for k, _ in p.params:
             need(k in PARAM_NAMES, "planner.params", k, f"is not a parameter; known: {list(PARAM_NAMES)}")
         need(0.2 <= self.engage.takeoff_alt_m <= 50, "engage.takeoff_alt_m", self.engage.takeoff_alt_m,
              "must be in [0.2, 50]")
         f = self.failsafe
         for name in ("state_timeout_s", "range_timeout_s", "link_timeout_s"):
-            need(getattr(f, name) > 0, f"failsafe.{name}", getattr(f, name), "must be > 0")
-        need(f.range_speed_cap_mps >= 0, "failsafe.range_speed_cap_mps", f.range_speed_cap_mps, "must be >= 0")
+            v = getattr(f, name)
+            need(math.isfinite(v) and 0 < v <= 60, f"failsafe.{name}", v, "must be in (0, 60] s (a failsafe "
+                 "cannot be switched off by a huge timeout)")
+        need(math.isfinite(f.range_speed_cap_mps) and 0 <= f.range_speed_cap_mps <= 20,
+             "failsafe.range_speed_cap_mps", f.range_speed_cap_mps, "must be in [0, 20] m/s")
         need(self.log.max_bytes >= 10_000, "log.max_bytes", self.log.max_bytes, "must be >= 10000")
+        need(0 <= self.log.backups <= 1000, "log.backups", self.log.backups, "must be in [0, 1000]")
         try:
             self.perception.validate()
             self.telemetry.validate()
@@ -146,9 +155,17 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
     if unknown:
         raise ConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(top | set(sections))}")
     kw: dict[str, Any] = {k: data[k] for k in top if k in data}
+    base = ServiceConfig()
+    for k, v in kw.items():         # TOML types: a string "no" must never read as lockstep = true
+        d = getattr(base, k)
+        if k == "goal_m" or (isinstance(d, float) and isinstance(v, int) and not isinstance(v, bool)):
+            continue
+        if type(v) is not type(d):
+            raise ConfigError(f"{where}: {k}={v!r} must be a {type(d).__name__}")
     if "goal_m" in kw:
         g = kw["goal_m"]
-        if not (isinstance(g, list) and len(g) == 3 and all(isinstance(v, int | float) for v in g)):
+        if not (isinstance(g, list) and len(g) == 3
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in g)):
             raise ConfigError(f"{where}: goal_m={g!r} must be [x, y, z] (ENU, m)")
         kw["goal_m"] = (float(g[0]), float(g[1]), float(g[2]))
     for name, cls in sections.items():

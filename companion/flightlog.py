@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import json
 import logging.handlers
+import math
 import queue
+import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -66,18 +68,45 @@ def tick_record(t_s: float, planner: dict[str, Any], state: VehicleState, obstac
     }
     if obstacles.points_m is not None:        # the GNN's input: replay needs the points themselves
         rec["obstacles"]["points_m"] = obstacles.points_m.tolist()
+    if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:   # improved cones
+        for key, arr in (("cone_axis_rad", obstacles.cone_axis_rad), ("cone_half_rad", obstacles.cone_half_rad)):
+            rec["obstacles"][key] = [a if math.isfinite(a) else None for a in arr.tolist()]   # NaN: circle cone
     if sp is not None and sp.rates_rad_s is not None:
         rec["setpoint"]["rates_rad_s"] = sp.rates_rad_s.tolist()
         rec["setpoint"]["climb_mps"] = sp.climb_mps
     return rec
 
 
+def hold_record(t_s: float, reason: str, state: VehicleState, sent_pos_m: np.ndarray, sent_vel_mps: np.ndarray,
+                mode: str | None) -> dict[str, Any]:
+    """A tick that did not plan (a failsafe, no goal, not engaged): why, where, and what was sent (None: nothing)."""
+    return {"t_s": t_s, "reason": reason, "state": {"pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(),
+                                                    "yaw_rad": state.yaw_rad, "t_s": state.t_s},
+            "sent": None if mode is None else {"mode": mode, "pos_m": sent_pos_m.tolist(),
+                                               "vel_mps": sent_vel_mps.tolist()}}
+
+
+def _cones(ob: dict[str, Any], key: str) -> np.ndarray | None:
+    v = ob.get(key)
+    return None if v is None else np.array([math.nan if a is None else a for a in v], dtype=np.float64)
+
+
 def replay(path: str | Path) -> tuple[int, int]:
-    """Rerun the planner over a flight log; returns (ticks replayed, ticks whose setpoint differs)."""
+    """Rerun the planner over a flight log; returns (ticks replayed, ticks whose setpoint differs).
+
+    A last line cut short by a kill is skipped (said on stderr); a damaged line elsewhere is an error.
+    """
     n = bad = 0
     planners: dict[str, Any] = {}
-    for line in Path(path).read_text().splitlines():
-        rec = json.loads(line)
+    lines = Path(path).read_text().splitlines()
+    for i, line in enumerate(lines):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if i == len(lines) - 1:
+                print(f"replay: {path}: last line cut short (a killed run), skipped", file=sys.stderr)
+                break
+            raise ValueError(f"{path}:{i + 1}: not a flight-log record: {exc}") from None
         if rec.get("setpoint") is None or rec.get("reason") != "ok":
             continue
         spec = rec["planner"]
@@ -92,6 +121,7 @@ def replay(path: str | Path) -> tuple[int, int]:
         pts = ob.get("points_m")
         obstacles = Obstacles(np.array(ob["pos_m"]).reshape(-1, 3), np.array(ob["vel_mps"]).reshape(-1, 3),
                               np.array(ob["radius_m"]), np.array(ob["half_height_m"]),
+                              cone_axis_rad=_cones(ob, "cone_axis_rad"), cone_half_rad=_cones(ob, "cone_half_rad"),
                               points_m=None if pts is None else np.array(pts, dtype=np.float64).reshape(-1, 3))
         state = VehicleState(np.array(st["pos_m"]), np.array(st["vel_mps"]), st["yaw_rad"], st.get("t_s", 0.0),
                              st.get("roll_rad", 0.0), st.get("pitch_rad", 0.0))

@@ -10,6 +10,7 @@ change) and a log line.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import logging
 import math
@@ -24,7 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion import frames
 from companion.config import ServiceConfig
-from companion.flightlog import FlightLog, tick_record
+from companion.flightlog import FlightLog, hold_record, tick_record
 from companion.mavlink.dialect import ATT_IGNORE
 from companion.mavlink.link import Link, MavlinkLink
 from companion.perception.tracker import Tracker
@@ -89,6 +90,7 @@ class Service:
         self.phase_t = 0.0
         self.stream_t: float | None = None
         self.hold_m: np.ndarray | None = None
+        self.yaw_hold: float | None = None        # ENU heading latched when commanding starts
         self.arrived_said = False
         self.stats = Stats()
         self.flightlog = FlightLog(cfg.log.path, cfg.log.max_bytes, cfg.log.backups)
@@ -96,6 +98,7 @@ class Service:
         self.telemetry: Any = None
         self._last_cmd_t = -math.inf
         self._last_tick_wall = -math.inf
+        self._last_state_tick_ms = -(10 ** 9)
         self._after_send: Any = None
 
     @classmethod
@@ -110,7 +113,7 @@ class Service:
         svc = cls(cfg, link)
         # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
         # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
-        svc.view.on_state = svc.tick
+        svc.view.on_state = svc._on_state
         link.start(svc.view.handle)
         if cfg.telemetry.enabled:
             from companion.telemetry.zenoh_link import ZenohTelemetry
@@ -131,6 +134,14 @@ class Service:
     def _bad_input(self, why: str) -> None:
         self.view.dropped["zenoh"] += 1
         log.warning("dropped Zenoh input: %s", why)
+
+    def _on_state(self) -> None:
+        """A state message: tick now (lockstep: every one; otherwise at most at rate_hz by the autopilot's
+        own time_boot_ms, so a fast state stream never drives setpoints faster than configured)."""
+        ms = self.view.state_ms
+        if self.cfg.lockstep or not 0 <= ms - self._last_state_tick_ms < 900.0 / self.cfg.rate_hz:
+            self._last_state_tick_ms = ms
+            self.tick()
 
     def now(self) -> float:
         """Seconds on the service's clock: the vehicle's time_boot_ms in lockstep, else monotonic."""
@@ -155,9 +166,11 @@ class Service:
         p = frames.enu_to_ned(pos_m - np.zeros(3)).tolist()
         v = frames.enu_to_ned(vel_mps).tolist()
         m = self.cfg.mavlink
+        # the heading held since engagement (PX4 follows the yaw field; ArduPilot's masks ignore it)
+        yaw_ned = frames.yaw_enu_to_ned(self.yaw_hold if self.yaw_hold is not None else self.view.yaw_rad)
         msg = self.link.mav.set_position_target_local_ned_encode(
             self.view.state_ms, m.autopilot_system, m.autopilot_component, M.MAV_FRAME_LOCAL_NED, mask,
-            *p, *v, 0.0, 0.0, 0.0, 0.0, 0.0)
+            *p, *v, 0.0, 0.0, 0.0, yaw_ned, 0.0)
         self.link.send(msg)
         self.stats.sent += 1
 
@@ -177,6 +190,21 @@ class Service:
 
     # ---- the tick ---------------------------------------------------------------------------------
     def tick(self) -> None:
+        """One tick; nothing raised in it ends the service: an unexpected error is a planner failsafe."""
+        try:
+            self._tick()
+        except Exception:
+            log.exception("tick failed; holding")
+            self._after_send = None
+            t = self.now()
+            self._set_reason(Reason.PLANNER_ERROR, t)
+            v = self.view
+            if v.dialect is not None and (v.offboard or self.cfg.lockstep):
+                with contextlib.suppress(Exception):
+                    self.hold_m = self.hold_m if self.hold_m is not None else v.pos_m.copy()
+                    self.send_setpoint(self.hold_m, np.zeros(3), "position")
+
+    def _tick(self) -> None:
         t = self.now()
         v = self.view
         self.stats.ticks += 1
@@ -192,21 +220,34 @@ class Service:
         commanding = v.offboard and self.phase is not Phase.RELEASED
         streaming = self.cfg.engage.auto and self.phase in (Phase.STREAM, Phase.SWITCH)
         if not (commanding or streaming or self.cfg.lockstep):
+            self.hold_m = self.yaw_hold = None      # a later engagement starts from where the vehicle is then
             self._set_reason(Reason.NOT_ENGAGED, t)
+            if v.dialect.name == "px4" and math.isfinite(v.state_t):
+                # PX4 takes OFFBOARD only while setpoints already stream: offer "hold here" until the pilot
+                # switches (it is ignored in every other mode)
+                self.send_setpoint(v.pos_m.copy(), np.zeros(3), "position")
             return
+        if self.yaw_hold is None:
+            self.yaw_hold = v.yaw_rad
         pos, vel, reason = self._decide(t, commanding)
         self._set_reason(reason, t)
-        if commanding or streaming or self.cfg.lockstep:
-            sp = self.prev
-            if reason is Reason.OK and self.rates and sp is not None and sp.rates_rad_s is not None \
-                    and not sp.arrived:                # arrived: a position setpoint at the goal instead
-                self.send_rates(sp)
-            else:
-                mode = self.cfg.planner.setpoint_mode if reason is Reason.OK else "position"
-                self.send_setpoint(pos, vel, mode)
+        mode: str | None = None
+        sp = self.prev
+        if reason is Reason.OK and self.rates and sp is not None and sp.rates_rad_s is not None \
+                and not sp.arrived:                # arrived: a position setpoint at the goal instead
+            self.send_rates(sp)
+            mode = "rates"
+        else:
+            mode = (self.cfg.planner.setpoint_mode if reason is Reason.OK
+                    else "velocity" if reason is Reason.RANGE_STALE and self.cfg.failsafe.range_speed_cap_mps > 0
+                    and self._after_send is not None else "position")
+            self.send_setpoint(pos, vel, mode)
         if self._after_send is not None:      # logging and telemetry only once the setpoint is on its way
             self._after_send()
             self._after_send = None
+        elif reason is not Reason.OK:
+            state = v.state()
+            self.flightlog.write(lambda: hold_record(t, reason.value, state, pos, vel, mode))
 
     def _record(self, t: float, state: Any, obstacles: Any, goal: Any, prev: Setpoint | None, sp: Setpoint,
                 us: float) -> None:
@@ -218,13 +259,14 @@ class Service:
         v = self.view
         f = self.cfg.failsafe
         hold = self.hold_m if self.hold_m is not None else v.pos_m.copy()
-        if not commanding:
-            self.hold_m = v.pos_m.copy()
-            return self.hold_m, np.zeros(3), Reason.NOT_ENGAGED
+        if not commanding:                    # streaming before the switch: "hold here", nothing latched
+            self.hold_m = self.yaw_hold = None
+            return v.pos_m.copy(), np.zeros(3), Reason.NOT_ENGAGED
         if t - v.state_t > f.state_timeout_s:
             self.hold_m = hold
             return hold, np.zeros(3), Reason.STATE_STALE
         if self.goal is None:
+            self.hold_m = hold                # latched: holding means staying put, not following the drift
             return hold, np.zeros(3), Reason.NO_GOAL
         range_stale = t - v.range_t > f.range_timeout_s
         if range_stale and f.range_speed_cap_mps <= 0:
@@ -237,7 +279,9 @@ class Service:
         c0 = time.perf_counter_ns()
         try:
             sp = self.planner.plan(state, obstacles, self.goal, self.prev)
-        except PlannerInputError:
+        except Exception as exc:              # bad input (PlannerInputError) or a planner bug: hold, never crash
+            if not isinstance(exc, PlannerInputError) and self.reason is not Reason.PLANNER_ERROR:
+                log.exception("planner %s failed", self.cfg.planner.name)
             self.hold_m = hold
             return hold, np.zeros(3), Reason.PLANNER_ERROR
         us = (time.perf_counter_ns() - c0) / 1000.0
@@ -275,6 +319,8 @@ class Service:
             self.stats.failsafes[reason.value] = self.stats.failsafes.get(reason.value, 0) + 1
             self.statustext(f"companion failsafe: {reason.value}", M.MAV_SEVERITY_WARNING)
             log.warning("failsafe %s at t=%.3f", reason.value, t)
+            if self.telemetry is not None:
+                self.telemetry.status(f"failsafe: {reason.value}")
         elif self.reason is not Reason.NOT_ENGAGED or reason is not Reason.NOT_ENGAGED:
             log.info("state %s -> %s at t=%.3f", self.reason.value, reason.value, t)
         self.reason = reason

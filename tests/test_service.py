@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import re
 from pathlib import Path
@@ -11,7 +12,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from companion import frames
 from companion.config import ConfigError, ServiceConfig, load_service_config
+from companion.flightlog import replay
 from companion.mavlink.dialect import ARDUPILOT, PX4
 from companion.mavlink.link import FakeLink, parse_url
 from companion.service import Phase, Reason, Service
@@ -77,7 +80,16 @@ def test_url_forms_and_config_errors(tmp_path: Path) -> None:
             parse_url(bad)
     for text, field in (("rate_hz = 500", "rate_hz"), ("[planner]\nname = 'rrt'", "planner.name"),
                         ("[failsafe]\nstate_timeout_s = -1", "state_timeout_s"), ("speed = 2", "speed"),
-                        ("[mavlink]\nurl = 'bogus'", "mavlink.url"), ("goal_m = [1, 2]", "goal_m")):
+                        ("[mavlink]\nurl = 'bogus'", "mavlink.url"), ("goal_m = [1, 2]", "goal_m"),
+                        ("rate_hz = 'fast'", "rate_hz"), ("lockstep = 'no'", "lockstep"), ("vehicle = 5", "vehicle"),
+                        ("goal_m = [true, 0, 1]", "goal_m"), ("[planner]\nparams = ['k']", "planner.params"),
+                        ("[mavlink]\nheartbeat_hz = inf", "mavlink.heartbeat_hz"),
+                        ("[mavlink]\nautopilot_component = 0", "mavlink.autopilot_component"),
+                        ("[mavlink]\nurl = 'udpin:127.0.0.1:99999'", "1-65535"),
+                        ("[failsafe]\nrange_timeout_s = inf", "failsafe.range_timeout_s"),
+                        ("[log]\nbackups = -1", "log.backups"),
+                        ("[perception]\nground_clear_m = nan", "ground_clear_m"),
+                        ("goal_tolerance_m = inf", "goal_tolerance_m")):
         p = tmp_path / "c.toml"
         p.write_text(text)
         with pytest.raises(ConfigError, match=re.escape(field)):
@@ -188,15 +200,29 @@ def test_planner_error_holds(tmp_path: Path) -> None:
 
 
 def test_engagement_rules(tmp_path: Path) -> None:
-    # without auto_engage the service waits for the pilot's OFFBOARD and sends nothing commanding before
+    # without auto_engage the service waits for the pilot's mode and commands nothing before it; on PX4
+    # it streams "hold here" meanwhile, because PX4 only accepts OFFBOARD while setpoints stream
     cfg = _cfg(tmp_path)
     rig = Rig(load_service_config(None, lockstep=False, goal_m=(0.0, 5.0, 1.0),
                                   **{"log.path": str(tmp_path / "f.jsonl")}))
     rig.heartbeat(custom_mode=3 << 16)                     # POSCTL
-    rig.step(scan=EMPTY)
-    assert rig.setpoints() == [] and rig.svc.reason is Reason.NOT_ENGAGED
+    for _ in range(3):
+        rig.step(scan=EMPTY)
+    waiting = rig.setpoints()
+    assert len(waiting) == 3 and rig.svc.reason is Reason.NOT_ENGAGED
+    assert all((m.x, m.y, m.z, m.vx) == (0.0, 0.0, -1.0, 0.0) for m in waiting)    # where it is, at rest
     assert not rig.link.sent_of("COMMAND_LONG") or all(m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL
                                                        for m in rig.link.sent_of("COMMAND_LONG"))
+    ardu = Rig(load_service_config(None, lockstep=False, goal_m=(0.0, 5.0, 1.0),
+                                   **{"log.path": str(tmp_path / "a.jsonl")}))
+    ardu.heartbeat(custom_mode=5, autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA)     # LOITER
+    ardu.step(scan=EMPTY)
+    assert ardu.setpoints() == []                          # GUIDED needs no stream: nothing until it
+    # the pilot switches to OFFBOARD: the planner takes over, heading kept as it was
+    rig.heartbeat(custom_mode=PX4_OFFBOARD)
+    rig.step(scan=EMPTY)
+    sp = rig.setpoints()[-1]
+    assert rig.svc.reason is Reason.OK and sp.x > 0.1 and abs(sp.y) < 0.05   # NED: toward the goal 5 m north
     # auto_engage: arm, take off, stream, switch to OFFBOARD, then release when the pilot takes another mode
     auto = Rig(load_service_config(None, lockstep=True, goal_m=(0.0, 5.0, 1.0),
                                    **{"engage.auto": True, "log.path": str(cfg.log.path)}))
@@ -241,3 +267,91 @@ def test_arrival_is_reported_once_and_replay_reproduces_setpoints(tmp_path: Path
     rig.svc.close()
     n, bad = replay(tmp_path / "flight.jsonl")
     assert n >= 2 and bad == 0
+
+
+def test_any_planner_exception_holds_and_never_ends_the_service(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    rig.step(scan=EMPTY)
+
+    def broken(*args: object, **kw: object) -> None:
+        raise RuntimeError("a planner bug")
+
+    rig.svc.planner = type("Broken", (), {"plan": staticmethod(broken)})()   # type: ignore[assignment]
+    rig.step(scan=EMPTY)                                   # state-driven tick
+    assert rig.svc.reason is Reason.PLANNER_ERROR and rig.setpoints()[-1].vx == 0.0
+    rig.step(scan=EMPTY, state=False)                      # timer tick: same, no exception escapes
+    assert rig.svc.reason is Reason.PLANNER_ERROR
+    assert any("planner_error" in m.text for m in rig.link.sent_of("STATUSTEXT"))
+    rig.svc.flightlog.close()
+    recs = [json.loads(line) for line in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    holds = [r for r in recs if r["reason"] == "planner_error"]
+    assert holds and holds[-1]["sent"]["mode"] == "position"        # failsafe ticks are in the log too
+
+
+def test_holds_latch_and_reengaging_starts_from_where_the_vehicle_is(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.svc.goal = None
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    rig.feed(M.MAVLink_local_position_ned_message(rig.ms, 0.5, 0.0, -1.0, 0, 0, 0))   # drifts 0.5 m north
+    held = rig.setpoints()[-1]
+    assert rig.svc.reason is Reason.NO_GOAL and (held.x, held.y) == (0.0, 0.0)      # holds where it was
+    # the pilot takes POSCTL, flies 30 m away, and switches back: the hold is where it is now
+    rig.heartbeat(custom_mode=3 << 16)
+    rig.step(scan=EMPTY)
+    rig.heartbeat()
+    rig.ms += 20
+    rig.feed(M.MAVLink_local_position_ned_message(rig.ms, 30.0, 20.0, -1.0, 0, 0, 0))
+    held = rig.setpoints()[-1]
+    assert (held.x, held.y) == (30.0, 20.0)
+
+
+def test_range_speed_cap_sends_the_capped_velocity(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path, **{"[failsafe]\nrange_speed_cap_mps": "0.1"}))
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    rig.step(scan=EMPTY)
+    for _ in range(40):
+        rig.step()
+    sp = rig.setpoints()[-1]
+    assert rig.svc.reason is Reason.RANGE_STALE
+    assert sp.type_mask == PX4.mask_vel and math.hypot(sp.vx, sp.vy) == pytest.approx(0.1)
+
+
+def test_ticks_follow_rate_hz_not_a_faster_state_stream(tmp_path: Path) -> None:
+    rig = Rig(load_service_config(None, lockstep=False, goal_m=(0.0, 5.0, 1.0), rate_hz=20.0,
+                                  **{"log.path": str(tmp_path / "f.jsonl")}))
+    rig.heartbeat()
+    for _ in range(100):                                   # 1 s of state at 100 Hz
+        rig.step(dt_s=0.01, scan=EMPTY)
+    assert 19 <= len(rig.setpoints()) <= 21
+
+
+def test_setpoints_hold_the_heading_they_engaged_with(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    yaw_ned = 1.0
+    q = frames.euler_to_quat(0.0, 0.0, yaw_ned)
+    rig.feed(M.MAVLink_attitude_quaternion_message(0, *q.tolist(), 0, 0, 0))
+    rig.step(scan=EMPTY)
+    rig.step(scan=EMPTY)
+    assert rig.setpoints()[-1].yaw == pytest.approx(yaw_ned)
+    assert not rig.setpoints()[-1].type_mask & 1024                  # PX4 follows the yaw field
+
+
+def test_replay_skips_a_last_line_cut_by_a_kill(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    for _ in range(4):
+        rig.step(scan=EMPTY)
+    rig.svc.flightlog.close()
+    path = tmp_path / "flight.jsonl"
+    text = path.read_text()
+    path.write_text(text + text.splitlines()[-1][:40])       # a torn record at the end
+    n, bad = replay(path)
+    assert n >= 3 and bad == 0
+    path.write_text(text.splitlines()[0][:40] + "\n" + text)  # a damaged record elsewhere is an error
+    with pytest.raises(ValueError, match="not a flight-log record"):
+        replay(path)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import queue
 import threading
 from collections.abc import Callable
@@ -36,6 +37,8 @@ def parse_url(url: str) -> tuple[str, int | None]:
         host_port = url.split(":", 1)[1]
         if ":" not in host_port or not host_port.rsplit(":", 1)[1].isdigit():
             raise ValueError(f"mavlink.url={url!r}: expected {url.split(':')[0]}:HOST:PORT")
+        if not 1 <= int(host_port.rsplit(":", 1)[1]) <= 65535:
+            raise ValueError(f"mavlink.url={url!r}: the port must be 1-65535")
         return url, None
     if url.startswith("/dev/") or url.startswith("COM"):
         dev, _, baud = url.partition(":")
@@ -65,7 +68,12 @@ class MavlinkLink:
                               "dialect": "ardupilotmega", "autoreconnect": True}
         if baud is not None:
             kw["baud"] = baud
+        # pymavlink picks its MAVLink 1 dialect unless MAVLINK20 is set when the connection is made; the
+        # spec (and PX4's offboard API) wants MAVLink 2 on the wire
+        os.environ["MAVLINK20"] = "1"
         self.conn = mavutil.mavlink_connection(device, **kw)
+        if not type(self.conn.mav).__module__.startswith("pymavlink.dialects.v20."):
+            raise RuntimeError("pymavlink did not open a MAVLink 2 connection")
         self.conn.mav.robust_parsing = True
         self.mav = self.conn.mav
         self._udp = isinstance(self.conn, mavutil.mavudp)

@@ -38,6 +38,10 @@ class TrackerConfig:
                 raise ValueError(f"perception.{name}={v!r} must be > 0")
         if not 0 < self.velocity_alpha <= 1:
             raise ValueError(f"perception.velocity_alpha={self.velocity_alpha!r} must be in (0, 1]")
+        for name in ("still_mps", "ground_clear_m", "vehicle_radius_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0 <= v <= 10):
+                raise ValueError(f"perception.{name}={v!r} must be a finite number in [0, 10]")
         return self
 
 
