@@ -217,7 +217,10 @@ class Service:
             return
         if self.cfg.engage.auto:
             self._engage(t)
-        commanding = v.offboard and self.phase is not Phase.RELEASED
+        # auto-engage commands only once its own sequence is through (ArduCopter is in GUIDED from before
+        # arming: setpoints during its takeoff would cut the climb short)
+        commanding = v.offboard and self.phase is not Phase.RELEASED and (
+            not self.cfg.engage.auto or self.phase is Phase.ENGAGED)
         streaming = self.cfg.engage.auto and self.phase in (Phase.STREAM, Phase.SWITCH)
         if not (commanding or streaming or self.cfg.lockstep):
             self.hold_m = self.yaw_hold = None      # a later engagement starts from where the vehicle is then
@@ -365,16 +368,28 @@ class Service:
             await asyncio.sleep(period)
 
     async def _request_streams(self, stop: asyncio.Event) -> None:
-        """Ask for our streams with SET_MESSAGE_INTERVAL once the autopilot is heard (and again later)."""
+        """Ask for our streams with SET_MESSAGE_INTERVAL once the autopilot is heard, twice more, and again
+        whenever state or range data has been missing for 2 s (an autopilot reboot forgets them). Every
+        round also logs the inputs dropped since the last one."""
         m = self.cfg.mavlink
         wanted = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: m.state_hz, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: m.state_hz,
                   M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: m.scan_hz, M.MAVLINK_MSG_ID_DISTANCE_SENSOR: m.scan_hz,
                   M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0}
-        for _ in range(3):
+        rounds = 0
+        reported: dict[str, int] = {}
+        while not stop.is_set():
             while self.view.dialect is None and not stop.is_set():
                 await asyncio.sleep(0.1)
-            for mid, hz in wanted.items():
-                self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
+            t, v = self.now(), self.view
+            if rounds < 3 or t - v.state_t > 2.0 or t - v.range_t > 2.0:
+                for mid, hz in wanted.items():
+                    self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
+                rounds += 1
+            new = {k: n - reported.get(k, 0) for k, n in v.dropped.items() if n > reported.get(k, 0)}
+            if new or v.ignored_source > reported.get("_foreign", 0):
+                log.warning("dropped input since the last report: %s; from foreign sources: %d", new,
+                            v.ignored_source - reported.get("_foreign", 0))
+                reported = {**dict(v.dropped), "_foreign": v.ignored_source}
             await asyncio.sleep(5.0)
 
     async def _ticks(self, stop: asyncio.Event) -> None:
@@ -412,19 +427,29 @@ def _phase_wait(s: Service, t: float, due: bool) -> Phase:
 
 
 def _phase_arm(s: Service, t: float, due: bool) -> Phase:
-    if s.view.armed:
+    v = s.view
+    if v.armed:
         return Phase.TAKEOFF
-    if due:
-        s.link.send(s.link.mav.param_set_encode(s.cfg.mavlink.autopilot_system, s.cfg.mavlink.autopilot_component,
-                                                b"MIS_TAKEOFF_ALT", s.cfg.engage.takeoff_alt_m,
-                                                M.MAV_PARAM_TYPE_REAL32))
+    if due and v.dialect is not None:
+        if v.dialect.name == "px4":          # PX4 climbs to MIS_TAKEOFF_ALT on NAV_TAKEOFF
+            s.link.send(s.link.mav.param_set_encode(s.cfg.mavlink.autopilot_system,
+                                                    s.cfg.mavlink.autopilot_component, b"MIS_TAKEOFF_ALT",
+                                                    s.cfg.engage.takeoff_alt_m, M.MAV_PARAM_TYPE_REAL32))
+        elif not v.offboard:                 # ArduCopter arms for a guided takeoff only in GUIDED
+            s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, v.dialect.offboard_mode)
+            return Phase.ARM
         s._cmd_once(t, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     return Phase.ARM
 
 
 def _phase_takeoff(s: Service, t: float, due: bool) -> Phase:
     if due:
-        s._cmd_once(t, M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
+        d = s.view.dialect
+        # PX4: NaN altitude = its MIS_TAKEOFF_ALT; ArduCopter: param 7 is the altitude above home
+        if d is not None and d.name == "ardupilot":
+            s._cmd_once(t, M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, s.cfg.engage.takeoff_alt_m)
+        else:
+            s._cmd_once(t, M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
     return Phase.CLIMB if s.view.acks.get(M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED else Phase.TAKEOFF
 
 

@@ -17,12 +17,22 @@ import numpy as np
 
 from companion import frames
 from companion.mavlink.dialect import Dialect, dialect_for
-from companion.perception.points import distance_sensor_point, obstacle_3d_point, obstacle_distance_points
+from companion.perception.points import (
+    DOWN,
+    ORIENTATION_FRD,
+    UP,
+    distance_sensor_point,
+    is_horizontal,
+    obstacle_3d_point,
+    obstacle_distance_points,
+    scan_usable,
+)
 from companion.perception.tracker import Tracker, cluster, cluster_runs, improved_cones, voxel_cluster
 from companion.state import FloatArray, VehicleState
 from companion.wire import RangeImage
 
 RANGE_IMAGE_SUPERSEDES_S = 0.5     # a range image this fresh replaces the planar scan in the tracker
+MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage
 
 
 @dataclass
@@ -45,6 +55,7 @@ class VehicleView:
     sim_ms: int = 0                   # newest vehicle time seen on any timestamped message (lockstep clock)
     range_t: float = -math.inf
     height_agl_m: float | None = None
+    overhead_m: float | None = None    # an upward rangefinder's clearance (not fed to the tracker)
     received: Counter[str] = field(default_factory=Counter)
     dropped: Counter[str] = field(default_factory=Counter)
     ignored_source: int = 0
@@ -86,7 +97,8 @@ class VehicleView:
         az = np.radians((np.arange(az_bins) + 0.5) * 360.0 / az_bins)[None, :]
         r = img.ranges_m
         ok = np.isfinite(r) & (r > 0)
-        if not np.all(np.isfinite(img.pos_m)) or not np.all(np.isfinite(img.quat)):
+        if not np.all(np.isfinite(img.pos_m)) or not np.all(np.isfinite(img.quat)) \
+                or abs(float(np.linalg.norm(img.quat)) - 1.0) > 0.1:
             self.dropped["range_image"] += 1
             return
         # body FLU directions: azimuth clockwise from forward (FRD), elevation up
@@ -126,7 +138,8 @@ def _heartbeat(v: VehicleView, m: Any) -> bool:
 
 
 def _local_position(v: VehicleView, m: Any) -> bool:
-    if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz) or max(abs(m.x), abs(m.y), abs(m.z)) > 1e5:
+    if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz) or max(abs(m.x), abs(m.y), abs(m.z)) > 1e5 \
+            or max(abs(m.vx), abs(m.vy), abs(m.vz)) > MAX_SPEED_MPS:
         return False
     v.pos_m = frames.ned_to_enu(np.array([m.x, m.y, m.z]))
     v.vel_mps = frames.ned_to_enu(np.array([m.vx, m.vy, m.vz]))
@@ -162,7 +175,7 @@ def _extended(v: VehicleView, m: Any) -> bool:
 
 
 def _obstacle_distance(v: VehicleView, m: Any) -> bool:
-    if not math.isfinite(v.state_t):
+    if not math.isfinite(v.state_t) or not scan_usable(m):   # unknown frame, no bin width, all bins unknown
         return False
     pts, foot = obstacle_distance_points(m, v.pos_m, v.yaw_rad)
     above = pts[:, 2] > v.tracker.cfg.ground_clear_m
@@ -183,16 +196,22 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
 
 
 def _distance_sensor(v: VehicleView, m: Any) -> bool:
-    if not math.isfinite(v.state_t):
-        return False
+    if not math.isfinite(v.state_t) or m.orientation not in ORIENTATION_FRD or m.min_distance > m.max_distance:
+        return False                      # CUSTOM orientation (no axis given) or a broken message
     p = distance_sensor_point(m, v.pos_m, v.quat)
     t = v.clock()
-    v.range_t = t
+    no_reading = m.current_distance in (0, 65535)
+    if m.orientation in (DOWN, UP):       # height above ground / clearance overhead: not obstacles ahead
+        if p is not None:
+            if m.orientation == DOWN:
+                v.height_agl_m = m.current_distance / 100.0
+            else:
+                v.overhead_m = m.current_distance / 100.0
+        return p is not None or no_reading or m.current_distance > m.max_distance
+    if not no_reading and is_horizontal(m.orientation):
+        v.range_t = t                     # a sideways sensor that measured (an obstacle, or nothing in range)
     if p is None:
-        return m.current_distance in (0, 65535) or m.current_distance > m.max_distance
-    if m.orientation == 25:               # PITCH_270: height above ground, not an obstacle
-        v.height_agl_m = m.current_distance / 100.0
-        return True
+        return no_reading or m.current_distance > m.max_distance
     if p[2] > v.tracker.cfg.ground_clear_m:
         c, r = cluster(p[None, :], v.tracker.cfg)
         v.tracker.update(c, r, t)

@@ -355,3 +355,70 @@ def test_replay_skips_a_last_line_cut_by_a_kill(tmp_path: Path) -> None:
     path.write_text(text.splitlines()[0][:40] + "\n" + text)  # a damaged record elsewhere is an error
     with pytest.raises(ValueError, match="not a flight-log record"):
         replay(path)
+
+
+def test_range_freshness_needs_real_obstacle_readings(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    rig.step(scan=EMPTY)
+    assert rig.svc.reason is Reason.OK
+    v = rig.svc.view
+    t0 = v.range_t
+    altimeter = M.MAVLink_distance_sensor_message(0, 5, 800, 148, 0, 0, M.MAV_SENSOR_ROTATION_PITCH_270, 0)
+    overhead = M.MAVLink_distance_sensor_message(0, 5, 800, 90, 0, 1, M.MAV_SENSOR_ROTATION_PITCH_90, 0)
+    unknown = M.MAVLink_obstacle_distance_message(0, 0, [65535] * 72, 5, 10, 4000, 5.0, 0.0, M.MAV_FRAME_BODY_FRD)
+    odd_frame = M.MAVLink_obstacle_distance_message(0, 0, [300] * 72, 5, 10, 4000, 5.0, 0.0,
+                                                    M.MAV_FRAME_BODY_OFFSET_NED)
+    n_obstacles = len(v.tracker.obstacles(rig.svc.now(), 1.0))
+    dropped = v.dropped["OBSTACLE_DISTANCE"]
+    for _ in range(40):                      # 0.8 s of altimeter, ceiling sensor and empty/odd scans only
+        rig.ms += 20
+        for m in (altimeter, overhead, unknown, odd_frame):
+            rig.feed(m)
+        rig.state()
+    assert v.range_t == t0 and rig.svc.reason is Reason.RANGE_STALE
+    assert v.dropped["OBSTACLE_DISTANCE"] - dropped == 80 and v.overhead_m == 0.9 and v.height_agl_m == 1.48
+    assert len(v.tracker.obstacles(rig.svc.now(), 1.0)) == n_obstacles     # the ceiling is not an obstacle ahead
+
+
+def test_every_sensor_rotation_is_understood_and_garbage_dropped(tmp_path: Path) -> None:
+    rig = Rig(_cfg(tmp_path))
+    rig.heartbeat()
+    rig.step(scan=EMPTY)
+    v = rig.svc.view
+    # ROLL_180 (8) still looks forward: an obstacle 3 m ahead of a vehicle heading east (ENU yaw 0)
+    rig.feed(M.MAVLink_distance_sensor_message(0, 5, 800, 300, 0, 2, M.MAV_SENSOR_ROTATION_ROLL_180, 0))
+    obs = v.tracker.obstacles(rig.svc.now(), 1.0)
+    assert len(obs) and float(np.min(np.abs(obs.pos_m[:, 0] - 3.0))) < 0.3
+    rig.feed(M.MAVLink_distance_sensor_message(0, 5, 800, 300, 0, 3, M.MAV_SENSOR_ROTATION_CUSTOM, 0))
+    assert v.dropped["DISTANCE_SENSOR"] == 1                 # CUSTOM says no axis: dropped, counted
+    rig.feed(M.MAVLink_local_position_ned_message(rig.ms, 0.0, 0.0, -1.0, 1e30, 0.0, 0.0))
+    rig.feed(M.MAVLink_obstacle_distance_3d_message(0, 0, M.MAV_FRAME_BODY_FRD, 1, 1e30, 0.0, 0.0, 0.1, 20))
+    assert v.dropped["LOCAL_POSITION_NED"] == 1 and v.dropped["OBSTACLE_DISTANCE_3D"] == 1
+    assert float(np.abs(v.vel_mps).max()) < 1.0
+
+
+def test_auto_engage_on_ardupilot_arms_in_guided_and_takes_off_to_the_altitude(tmp_path: Path) -> None:
+    rig = Rig(load_service_config(None, lockstep=True, goal_m=(0.0, 5.0, 1.0),
+                                  **{"engage.auto": True, "engage.takeoff_alt_m": 1.5,
+                                     "log.path": str(tmp_path / "f.jsonl")}))
+    ardu = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    rig.heartbeat(custom_mode=5, autopilot=ardu, armed=False)              # LOITER, disarmed
+    for _ in range(60):
+        rig.step(scan=EMPTY)
+    cmds = rig.link.sent_of("COMMAND_LONG")
+    assert [c.param2 for c in cmds if c.command == M.MAV_CMD_DO_SET_MODE][:1] == [4.0]     # GUIDED first
+    assert M.MAV_CMD_COMPONENT_ARM_DISARM not in [c.command for c in cmds]
+    rig.heartbeat(custom_mode=4, autopilot=ardu, armed=False)              # now in GUIDED
+    for _ in range(60):
+        rig.step(scan=EMPTY)
+    assert M.MAV_CMD_COMPONENT_ARM_DISARM in [c.command for c in rig.link.sent_of("COMMAND_LONG")]
+    # while its own sequence runs the service only says "hold here" (lockstep paces the bridge by it)
+    assert all((m.x, m.y, m.z) == (0.0, 0.0, -1.0) for m in rig.setpoints())
+    rig.heartbeat(custom_mode=4, autopilot=ardu, armed=True)
+    for _ in range(60):
+        rig.step(scan=EMPTY)
+    take = [c for c in rig.link.sent_of("COMMAND_LONG") if c.command == M.MAV_CMD_NAV_TAKEOFF]
+    assert take and take[-1].param7 == 1.5 and all(math.isfinite(getattr(take[-1], f"param{i}")) for i in range(1, 8))
+    assert not rig.link.sent_of("PARAM_SET")           # MIS_TAKEOFF_ALT is PX4's

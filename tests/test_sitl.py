@@ -22,7 +22,8 @@ def test_service_flies_apf_cc_in_sitl(scenario: str, tmp_path: Path) -> None:
     assert m.rotor_curvature is not None and len(m.rotor_curvature) == 4
     assert r.engaged_at_s is not None and r.failsafes == {}
     # the service saw the obstacle through the bridge's scanner, not from ground truth
-    log = [json.loads(line) for line in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    log = [rec for line in (tmp_path / "flight.jsonl").read_text().splitlines()
+           if "obstacles" in (rec := json.loads(line))]                # planned ticks (holds are logged too)
     assert max(len(rec["obstacles"]["pos_m"]) for rec in log) >= 1
     n, bad = replay(tmp_path / "flight.jsonl")                                # replay reproduces every setpoint
     assert n > 100 and bad == 0
@@ -35,7 +36,8 @@ def test_service_flies_apf_cc_3d_over_the_line_from_the_3d_scanner(tmp_path: Pat
     m = r.metrics
     assert m.reached_goal and not m.collided, (m, r.failsafes)
     assert m.closest_approach_m is not None and m.closest_approach_m > 0.2
-    log = [json.loads(line) for line in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    log = [rec for line in (tmp_path / "flight.jsonl").read_text().splitlines()
+           if "obstacles" in (rec := json.loads(line))]                # planned ticks (holds are logged too)
     over = [rec for rec in log if 2.2 < rec["state"]["pos_m"][1] < 2.8]
     assert over and min(rec["state"]["pos_m"][2] for rec in over) > 0.7 + 0.2   # over the 0.7 m wall, clear
     heights = [h for rec in log for h in rec["obstacles"]["half_height_m"]]

@@ -228,7 +228,12 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
 def _service_compute_us(flight: Path) -> FloatArray:
     if not flight.exists():
         return np.zeros(0)
-    vals = [json.loads(line)["compute_us"] for line in flight.read_text().splitlines() if line]
+    vals = []
+    for line in flight.read_text().splitlines():
+        with contextlib.suppress(json.JSONDecodeError):          # a last line cut by the service's stop
+            rec = json.loads(line)
+            if "compute_us" in rec:                              # planned ticks (holds have none)
+                vals.append(rec["compute_us"])
     return np.asarray(vals, dtype=np.float64)
 
 

@@ -20,21 +20,49 @@ from companion import frames
 from companion.state import FloatArray
 
 UINT16_MAX = 65535
-_BODY_FRAMES = (M.MAV_FRAME_BODY_FRD,)
-# body FRD unit direction of each MAV_SENSOR_ORIENTATION the service understands
+# bins measured clockwise from the vehicle's heading, or from north
+HEADING_FRAMES = (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_LOCAL_FRD)
+NORTH_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_LOCAL_NED)
+MAX_RANGE_M = 1000.0               # beyond any rangefinder: a larger value is a broken message
+
+
+def _orientation_frd(name: str) -> tuple[float, float, float] | None:
+    """The sensor's axis in body FRD for a MAV_SENSOR_ROTATION_* name: forward rotated by its roll, pitch,
+    yaw (roll leaves the axis where it is); None for CUSTOM and names that are not plain rotations."""
+    angles = {"ROLL": 0.0, "PITCH": 0.0, "YAW": 0.0}
+    words = name.removeprefix("MAV_SENSOR_ROTATION_").split("_")
+    if words == ["NONE"]:
+        return (1.0, 0.0, 0.0)
+    if len(words) % 2 or not all(w in angles and a.isdigit() for w, a in zip(words[::2], words[1::2], strict=True)):
+        return None
+    for w, a in zip(words[::2], words[1::2], strict=True):
+        angles[w] = math.radians(float(a))
+    p, y = angles["PITCH"], angles["YAW"]
+    v = (math.cos(y) * math.cos(p), math.sin(y) * math.cos(p), -math.sin(p))
+    return tuple(0.0 if abs(c) < 1e-12 else c for c in v)  # type: ignore[return-value]
+
+
+# body FRD unit direction of every MAV_SENSOR_ORIENTATION that names a rotation (all but CUSTOM)
 ORIENTATION_FRD: dict[int, tuple[float, float, float]] = {
-    **{k: (math.cos(math.radians(45 * k)), math.sin(math.radians(45 * k)), 0.0) for k in range(8)},
-    M.MAV_SENSOR_ROTATION_PITCH_90: (0.0, 0.0, -1.0),     # up
-    M.MAV_SENSOR_ROTATION_PITCH_270: (0.0, 0.0, 1.0),     # down
+    k: d for k, e in M.enums["MAV_SENSOR_ORIENTATION"].items()
+    if (d := _orientation_frd(e.name)) is not None
 }
+DOWN = M.MAV_SENSOR_ROTATION_PITCH_270
+UP = M.MAV_SENSOR_ROTATION_PITCH_90
+
+
+def is_horizontal(orientation: int) -> bool:
+    """A sensor that looks out sideways (not straight up or down): its readings are obstacles ahead."""
+    d = ORIENTATION_FRD.get(orientation)
+    return d is not None and abs(d[2]) < 0.9
 
 
 def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> tuple[FloatArray, FloatArray]:
     """(K, 3) ENU points of an OBSTACLE_DISTANCE message seen from pos_m with ENU heading yaw_rad, and
     each return's half-width (K,): range x tan(half the bin)."""
     d = np.asarray(msg.distances, dtype=np.float64)
-    inc = float(msg.increment_f) if math.isfinite(msg.increment_f) and msg.increment_f > 0 else float(msg.increment)
-    if inc <= 0:
+    inc = scan_increment_deg(msg)
+    if inc is None:
         return np.zeros((0, 3)), np.zeros(0)
     n = min(len(d), round(360.0 / inc))
     d = d[:n]
@@ -45,10 +73,27 @@ def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> tup
     ang = np.radians(offset + np.arange(n)[valid] * inc)       # clockwise
     r = d[valid] / 100.0
     # ENU heading of each ray (CCW from east): from the vehicle's heading, or from north
-    heading = yaw_rad - ang if msg.frame in _BODY_FRAMES else math.pi / 2 - ang
+    heading = yaw_rad - ang if msg.frame in HEADING_FRAMES else math.pi / 2 - ang
     pts = np.column_stack([pos_m[0] + r * np.cos(heading), pos_m[1] + r * np.sin(heading),
                            np.full(len(r), pos_m[2])])
     return pts, r * math.tan(math.radians(inc) / 2)
+
+
+def scan_increment_deg(msg: Any) -> float | None:
+    """The bin width of an OBSTACLE_DISTANCE (increment_f before increment), None if it has none."""
+    f = float(msg.increment_f)
+    inc = f if math.isfinite(f) and f > 0 else float(msg.increment)
+    return inc if 0 < inc <= 360 else None
+
+
+def scan_usable(msg: Any) -> bool:
+    """Whether an OBSTACLE_DISTANCE says anything: a known frame, a bin width, min <= max, and at least one
+    bin that is a reading (a distance, or max_distance + 1: nothing within range), not all 'unknown'."""
+    if msg.frame not in HEADING_FRAMES + NORTH_FRAMES or scan_increment_deg(msg) is None \
+            or msg.min_distance > msg.max_distance:
+        return False
+    d = np.asarray(msg.distances)
+    return bool(((d != 0) & (d != UINT16_MAX)).any())
 
 
 def distance_sensor_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:
@@ -66,7 +111,10 @@ def distance_sensor_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray)
 
 def obstacle_3d_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:
     p = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
-    if not np.all(np.isfinite(p)):
+    if not np.all(np.isfinite(p)) or msg.frame not in (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_LOCAL_NED):
+        return None
+    top = msg.max_distance if math.isfinite(msg.max_distance) and msg.max_distance > 0 else MAX_RANGE_M
+    if msg.frame == M.MAV_FRAME_BODY_FRD and float(np.linalg.norm(p)) > min(top, MAX_RANGE_M):
         return None
     if msg.frame == M.MAV_FRAME_BODY_FRD:
         out: FloatArray = pos_m + frames.quat_to_matrix(quat_enu_flu) @ frames.frd_to_flu(p)
