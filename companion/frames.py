@@ -14,7 +14,8 @@ import numpy as np
 
 from companion.state import FloatArray
 
-_SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])   # ENU <-> NED
+_SWAP_IDX = np.array([1, 0, 2])                # ENU <-> NED: swap x and y, negate z
+_SWAP_SIGN = np.array([1.0, 1.0, -1.0])
 _FLIP = np.array([1.0, -1.0, -1.0])                                       # FLU <-> FRD
 # q_ned_frd = Q_ENU_NED^-1 * q_enu_flu * Q_FLU_FRD with the fixed frame rotations below
 _Q_NED_TO_ENU = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])     # 180 deg about (1, 1, 0)/sqrt2
@@ -22,8 +23,12 @@ _Q_FRD_TO_FLU = np.array([0.0, 1.0, 0.0, 0.0])                          # 180 de
 
 
 def enu_to_ned(v: FloatArray) -> FloatArray:
-    """Vector(s) (..., 3) from ENU to NED; also NED to ENU (the map is its own inverse)."""
-    out: FloatArray = np.asarray(v, dtype=np.float64) @ _SWAP.T
+    """Vector(s) (..., 3) from ENU to NED; also NED to ENU (the map is its own inverse).
+
+    Axes are swapped and negated, not multiplied by a matrix, so a NaN axis (a setpoint axis that is
+    not commanded) stays on its own axis."""
+    a = np.asarray(v, dtype=np.float64)
+    out: FloatArray = a[..., _SWAP_IDX] * _SWAP_SIGN
     return out
 
 

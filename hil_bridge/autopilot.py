@@ -92,6 +92,8 @@ class Autopilot:
         refusal = ENTRY_GUARDS[target](self)
         if refusal is not None:
             return refusal.reason
+        if target is Mode.AUTO_TAKEOFF and self.mode is not Mode.AUTO_TAKEOFF:
+            return self.takeoff(None)        # as NAV_TAKEOFF without an altitude: climb to MIS_TAKEOFF_ALT
         self._enter(target)
         return None
 
@@ -159,8 +161,9 @@ class Autopilot:
             return np.zeros(4)
         if self.mode is Mode.OFFBOARD and t - self._stream.last_t > self.params["COM_OF_LOSS_T"]:
             self.failsafe_at = t
-            self.say(4, "Failsafe: offboard lost, holding position")
-            self._enter(Mode.AUTO_LOITER if self.params["COM_OBL_ACT"] == 1 else Mode.AUTO_LAND)
+            hold = self.params["COM_OBL_ACT"] == 1
+            self.say(4, "Failsafe: offboard lost, " + ("holding position" if hold else "landing"))
+            self._enter(Mode.AUTO_LOITER if hold else Mode.AUTO_LAND)
         return _FLY[self.mode](self, st)
 
     def _watch(self, st: RigidState, contacts: list[Contact]) -> None:
@@ -190,14 +193,16 @@ class Autopilot:
                 self.say(6, "Disarmed: no takeoff")
 
     def _track(self, st: RigidState, pos_sp: FloatArray | None, vel_ff: FloatArray | None,
-               yaw_sp: float, vz_limit: float | None = None) -> FloatArray:
+               yaw_sp: float, vz_limit: float | None = None, yaw_rate: float | None = None) -> FloatArray:
+        """Follow a position and/or velocity (NaN axes: not commanded) at a held heading or a yaw rate."""
         assert self._pc is not None
         self._pc.yaw_sp_rad = yaw_sp
         cmd = self._pc.command_from(st.pos_m.tolist(), st.vel_mps.tolist(), st.euler_rad[2], pos_sp, vel_ff,
                                     self.physics.dt)
-        if vz_limit is not None:
-            cmd = AttitudeCommand(cmd.roll_rad, cmd.pitch_rad, max(-vz_limit, min(vz_limit, cmd.vz_mps)),
-                                  cmd.yaw_rate_rad_s)
+        if vz_limit is not None or yaw_rate is not None:
+            vz = cmd.vz_mps if vz_limit is None else max(-vz_limit, min(vz_limit, cmd.vz_mps))
+            cmd = AttitudeCommand(cmd.roll_rad, cmd.pitch_rad, vz, cmd.yaw_rate_rad_s if yaw_rate is None
+                                  else yaw_rate)
         return self.firmware(st, cmd)
 
     def firmware(self, st: RigidState, cmd: AttitudeCommand) -> FloatArray:
@@ -262,12 +267,14 @@ def _offboard(ap: Autopilot, st: RigidState) -> FloatArray:
         return _hold(ap, st)
     if sp.kind == "rates":
         return ap.fly_rates(st, sp)
+    if sp.yaw_rate_rad_s is not None:         # a yaw rate: the heading held is wherever the turn stops
+        ap.hold_yaw = st.euler_rad[2]
     yaw = ap.hold_yaw if sp.yaw_rad is None else sp.yaw_rad
     pos = sp.pos_m if sp.kind in ("pos", "posvel") else None
     vel = sp.vel_mps if sp.kind in ("vel", "posvel") else None
     if pos is None and vel is None:
         return _hold(ap, st)
-    return ap._track(st, pos, vel, yaw)
+    return ap._track(st, pos, vel, yaw, yaw_rate=sp.yaw_rate_rad_s)
 
 
 _FLY: dict[Mode, Callable[[Autopilot, RigidState], FloatArray]] = {

@@ -50,7 +50,7 @@ class Bridge:
         dt = 1.0 / cfg.physics_hz
         # lockstep needs the next state out before it waits: lead spans at least one state period in steps
         state_period = math.ceil(DEFAULT_INTERVALS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] / dt - 1e-9) * dt
-        clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCKSTEP_LEAD"], state_period + 1e-9), cfg.speed)
+        clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCK_LEAD"], state_period + 1e-9), cfg.speed)
         links: list[Link] = []
         try:
             links = [Link(lk) for lk in cfg.links]
@@ -59,8 +59,17 @@ class Bridge:
                 lk.close()
             physics.close()
             raise ConfigError(f"cannot bind a MAVLink port: {e}") from None
-        face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
-        log = GroundTruthLog(cfg.ground_truth) if cfg.ground_truth else None
+        face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
+                           sensor_period_s=1.0 / cfg.sensors.rate_hz,
+                           scan_range_m=(cfg.sensors.scan_min_m, cfg.sensors.scan_range_m),
+                           down_range_m=cfg.sensors.down_range_m, beam_range_m=cfg.sensors.beam_range_m)
+        try:
+            log = GroundTruthLog(cfg.ground_truth) if cfg.ground_truth else None
+        except OSError as e:
+            for lk in links:
+                lk.close()
+            physics.close()
+            raise ConfigError(f"bridge config: ground_truth={cfg.ground_truth!r}: {e.strerror or e}") from None
         zen = ZenohPublisher(cfg.zenoh) if cfg.zenoh.enabled else None
         return cls(cfg, physics, autopilot, sensors, face, clock, log, zen)
 

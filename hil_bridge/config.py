@@ -61,6 +61,12 @@ class BridgeConfig:
             raise bad("home_lat_deg", "must be a latitude")
         if not -180 <= self.home_lon_deg <= 180:
             raise bad("home_lon_deg", "must be a longitude")
+        if not (math.isfinite(self.home_alt_m) and -500 <= self.home_alt_m <= 10_000):
+            raise bad("home_alt_m", "must be an altitude in [-500, 10000] m")
+        if self.duration_s is not None and not math.isfinite(self.duration_s):
+            raise bad("duration_s", "must be finite")
+        if not self.links:
+            raise ConfigError("bridge config: at least one [[link]] is needed (the offboard API's)")
         ports = [lk.local_port for lk in self.links]
         if len(set(ports)) != len(ports):
             raise ConfigError(f"bridge config: links bind the same local port twice: {ports}")
@@ -89,6 +95,14 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
     if unknown:
         raise ConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(top | tables)}")
     kw: dict[str, Any] = {k: data[k] for k in top if k in data}
+    base = BridgeConfig()
+    optional = {"seed": int, "ground_truth": str, "duration_s": float}     # None by default
+    for k, v in kw.items():           # TOML types: "yes" must never read as lockstep = true
+        want = optional.get(k) or type(getattr(base, k))
+        if want is float and isinstance(v, int) and not isinstance(v, bool):
+            kw[k] = float(v)
+        elif type(v) is not want:
+            raise ConfigError(f"{where}: {k}={v!r} must be a {want.__name__}")
     if "link" in data:
         try:
             kw["links"] = tuple(LinkConfig(**lk) for lk in data["link"])

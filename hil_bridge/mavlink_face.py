@@ -53,6 +53,7 @@ SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTA
                M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D)
 _STAMPED = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 REQUESTABLE = (*DEFAULT_INTERVALS, *SENSOR_MSGS, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+STREAMABLE = (*DEFAULT_INTERVALS, *SENSOR_MSGS)         # what SET_MESSAGE_INTERVAL can schedule
 
 
 @dataclass
@@ -61,6 +62,7 @@ class Stats:
     rejected: int = 0
     handler_errors: int = 0
     setpoints: int = 0
+    frame_warned: bool = False
 
 
 @dataclass
@@ -79,9 +81,14 @@ class MavlinkFace:
     _ned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
     _ned_t: float = -1.0
 
+    sensor_period_s: float = 0.05             # the sensors' own rate: sensor messages stream at most this often
+    scan_range_m: tuple[float, float] = (0.1, 40.0)     # the scanner's min and max, as OBSTACLE_DISTANCE says
+    down_range_m: float = 8.0
+    beam_range_m: float = 8.0
+
     def __post_init__(self) -> None:
         for link in self.links:
-            link.intervals_s.update(DEFAULT_INTERVALS if link.cfg.profile == "onboard" else GCS_INTERVALS)
+            link.intervals_s.update(link_defaults(link, self))
 
     # ---- input ---------------------------------------------------------------------------------
     def poll(self) -> int:
@@ -159,7 +166,10 @@ class MavlinkFace:
             for msg_id in link.due_now(t):
                 sender = _PERIODIC.get(msg_id)
                 if sender is not None:
-                    sender(self, link, st)
+                    try:
+                        sender(self, link, st)
+                    except Exception:      # a value that will not encode must not stop the simulation
+                        self.stats.handler_errors += 1
             if scan is not None:
                 self._send_scan(link, scan, encoded)
 
@@ -184,20 +194,22 @@ class MavlinkFace:
         ms = self.clock.time_boot_ms
         mav = self.links[0].mav
         out: list[tuple[int, Any]] = []
-        for value, orient, sid in ((scan.down_m, M.MAV_SENSOR_ROTATION_PITCH_270, 0),
-                                   (scan.up_m, M.MAV_SENSOR_ROTATION_PITCH_90, 1),
-                                   (scan.forward_m, M.MAV_SENSOR_ROTATION_NONE, 2)):
+        for value, orient, sid, top_m in ((scan.down_m, M.MAV_SENSOR_ROTATION_PITCH_270, 0, self.down_range_m),
+                                          (scan.up_m, M.MAV_SENSOR_ROTATION_PITCH_90, 1, self.beam_range_m),
+                                          (scan.forward_m, M.MAV_SENSOR_ROTATION_NONE, 2, self.beam_range_m)):
             if value is None:
                 continue
+            top_cm = min(round(top_m * 100), UINT16_MAX - 1)
             cm = UINT16_MAX if not math.isfinite(value) or value < 0 else min(round(value * 100), UINT16_MAX)
             out.append((M.MAVLINK_MSG_ID_DISTANCE_SENSOR, mav.distance_sensor_encode(
-                ms, 5, 800, cm, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, 0)))
-        max_cm = 4000
-        d = [UINT16_MAX if v < 0 else max_cm + 1 if v != v else min(max(round(v * 100), 1), max_cm + 1)
+                ms, 5, top_cm, cm, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, 0)))
+        min_cm = max(round(self.scan_range_m[0] * 100), 1)
+        max_cm = min(round(self.scan_range_m[1] * 100), UINT16_MAX - 2)
+        d = [UINT16_MAX if v < 0 else max_cm + 1 if v != v else min(max(round(v * 100), min_cm), max_cm + 1)
              for v in scan.scan_m.tolist()]
         d += [UINT16_MAX] * (72 - len(d))
         out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, mav.obstacle_distance_encode(
-            self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d, int(scan.increment_deg), 10, max_cm,
+            self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d, int(scan.increment_deg), min_cm, max_cm,
             scan.increment_deg, 0.0, M.MAV_FRAME_BODY_FRD)))
         if scan.points3d_frd is not None:
             for i, p in enumerate(scan.points3d_frd.tolist()):
@@ -207,14 +219,28 @@ class MavlinkFace:
         return out
 
     def _send_scan(self, link: Link, scan: Scan, encoded: list[tuple[int, Any]]) -> None:
-        for msg_id, msg in encoded:
-            if link.intervals_s.get(msg_id, 1.0) > 0:
-                link.mav.send(msg)
+        """A fresh scan's messages, each as often as its interval asks (never faster than the sensors run)."""
+        t = self.clock.t_s
+        for msg_id in {mid for mid, _ in encoded}:
+            interval = link.intervals_s.get(msg_id, self.sensor_period_s)
+            due = link.sensor_due_s.get(msg_id, 0.0)
+            if interval <= 0 or t + 1e-9 < due:
+                continue
+            link.sensor_due_s[msg_id] = max(due + interval, t) if interval > self.sensor_period_s + 1e-9 else 0.0
+            for mid, msg in encoded:
+                if mid == msg_id:
+                    link.mav.send(msg)
 
     def latlon(self, pos_enu: np.ndarray) -> tuple[int, int, int]:
         lat = self.home_lat_deg + math.degrees(pos_enu[1] / EARTH_R_M)
         lon = self.home_lon_deg + math.degrees(pos_enu[0] / (EARTH_R_M * math.cos(math.radians(self.home_lat_deg))))
         return int(lat * 1e7), int(lon * 1e7), int((self.home_alt_m + pos_enu[2]) * 1000)
+
+
+def link_defaults(link: Link, face: MavlinkFace) -> dict[int, float]:
+    """A link's default stream intervals: its profile's state streams, the sensors at their own rate."""
+    base = DEFAULT_INTERVALS if link.cfg.profile == "onboard" else GCS_INTERVALS
+    return {**base, **{mid: face.sensor_period_s for mid in SENSOR_MSGS}}
 
 
 # ---- periodic senders ------------------------------------------------------------------------------

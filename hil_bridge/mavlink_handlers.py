@@ -84,17 +84,17 @@ def _land(f: MavlinkFace, link: Link, msg: Any) -> int:
 
 
 def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
-    from hil_bridge.mavlink_face import DEFAULT_INTERVALS, REQUESTABLE
+    from hil_bridge.mavlink_face import STREAMABLE, link_defaults
 
     if not _finite(msg.param1, msg.param2):
         return DENIED
     mid, us = int(msg.param1), float(msg.param2)
-    if mid not in REQUESTABLE:
+    if mid not in STREAMABLE:                 # AUTOPILOT_VERSION and the like: REQUEST_MESSAGE, not a stream
         return UNSUPPORTED
     if us == -1:
         link.set_interval(mid, 0.0, f.clock.t_s)
-    elif us == 0:
-        link.set_interval(mid, DEFAULT_INTERVALS.get(mid, 0.05), f.clock.t_s)
+    elif us == 0:                             # "the default": this link's own (a GCS link streams less)
+        link.set_interval(mid, link_defaults(link, f).get(mid, 0.05), f.clock.t_s)
     elif us > 0:
         link.set_interval(mid, max(us * 1e-6, 1.0 / 1000.0), f.clock.t_s)
     else:
@@ -171,30 +171,50 @@ def _command_int(f: MavlinkFace, link: Link, msg: Any) -> None:
 
 
 # ---- setpoints ----------------------------------------------------------------------------------------
+def _rotated(rot: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A body-frame vector with ignored (NaN) axes turned by the heading: x and y mix, so either ignored
+    leaves both ignored; z is its own."""
+    out: np.ndarray = rot @ np.nan_to_num(v, nan=0.0)
+    if not (math.isfinite(v[0]) and math.isfinite(v[1])):
+        out[:2] = math.nan
+    if not math.isfinite(v[2]):
+        out[2] = math.nan
+    return out
+
+
 def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
     st = f._state
     if st is None:
         return
     mask = msg.type_mask
-    use_pos, use_vel = not mask & POS_IGNORE, not mask & VEL_IGNORE
+    # per axis, as PX4: x y z position bits 1 2 4, velocity 8 16 32; an ignored axis is NaN here
+    pos_axes = [not mask & b for b in (1, 2, 4)]
+    vel_axes = [not mask & b for b in (8, 16, 32)]
+    use_pos, use_vel = any(pos_axes), any(vel_axes)
     if msg.coordinate_frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) or not (use_pos or use_vel):
         f.stats.rejected += 1
+        if msg.coordinate_frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) and not f.stats.frame_warned:
+            f.stats.frame_warned = True
+            f.statustext(M.MAV_SEVERITY_WARNING, f"offboard: frame {msg.coordinate_frame} not supported")
         return
-    pos = np.array([msg.x, msg.y, msg.z]) if use_pos else None
-    vel = np.array([msg.vx, msg.vy, msg.vz]) if use_vel else None
+    pos = np.where(pos_axes, [msg.x, msg.y, msg.z], np.nan) if use_pos else None
+    vel = np.where(vel_axes, [msg.vx, msg.vy, msg.vz], np.nan) if use_vel else None
     yaw = msg.yaw if not mask & YAW_IGNORE else None
-    for arr in (pos, vel):
-        if arr is not None and not np.all(np.isfinite(arr)):
+    yaw_rate = msg.yaw_rate if yaw is None and not mask & YAW_RATE_IGNORE else None
+    for arr, axes in ((pos, pos_axes), (vel, vel_axes)):
+        if arr is not None and not np.all(np.isfinite(arr[axes])):
             f.stats.rejected += 1
             return
     if yaw is not None and not math.isfinite(yaw):
         yaw = None
+    if yaw_rate is not None and not math.isfinite(yaw_rate):
+        yaw_rate = None
     if msg.coordinate_frame == M.MAV_FRAME_BODY_NED:   # offsets and velocities along the current heading
         h = frames.yaw_enu_to_ned(st.euler_rad[2])
         rot = np.array([[math.cos(h), -math.sin(h), 0.0], [math.sin(h), math.cos(h), 0.0], [0.0, 0.0, 1.0]])
         here = frames.enu_to_ned(st.pos_m - f.autopilot.home_m)
-        pos = None if pos is None else here + rot @ pos
-        vel = None if vel is None else rot @ vel
+        pos = None if pos is None else here + _rotated(rot, pos)
+        vel = None if vel is None else _rotated(rot, vel)
         yaw = None if yaw is None else h + yaw
     kind = "posvel" if pos is not None and vel is not None else "pos" if pos is not None else "vel"
     f.stats.setpoints += 1
@@ -202,7 +222,8 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         kind, f.clock.t_s,
         pos_m=None if pos is None else frames.ned_to_enu(pos) + f.autopilot.home_m,
         vel_mps=None if vel is None else frames.ned_to_enu(vel),
-        yaw_rad=None if yaw is None else frames.yaw_ned_to_enu(yaw)))
+        yaw_rad=None if yaw is None else frames.yaw_ned_to_enu(yaw),
+        yaw_rate_rad_s=None if yaw_rate is None else -yaw_rate))     # NED (clockwise) -> ENU (counter-clockwise)
 
 
 def _attitude_target(f: MavlinkFace, link: Link, msg: Any) -> None:

@@ -52,6 +52,7 @@ class Link:
     peer: tuple[str, int] = field(init=False)
     intervals_s: dict[int, float] = field(default_factory=dict)
     next_due_s: dict[int, float] = field(default_factory=dict)
+    sensor_due_s: dict[int, float] = field(default_factory=dict)      # sensor messages go out with the scans
     earliest_s: float = 0.0
     received: int = 0
     bad: int = 0
@@ -82,19 +83,22 @@ class Link:
                 return out
             except OSError:
                 return out
-            self.peer = (addr[0], addr[1])            # answer the client where it writes from
             self._reset_parser()                     # a datagram holds whole frames: garbage never spills over
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some corrupt frames even when robust
                 self.bad += 1
                 continue
+            good = 0
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     self.bad += 1
                 else:
                     self.received += 1
+                    good += 1
                     out.append(m)
+            if good:                                 # answer the client where it writes from; a stray datagram
+                self.peer = (addr[0], addr[1])       # (no valid frame) never takes the telemetry over
 
     def set_interval(self, msg_id: int, interval_s: float, t_s: float) -> None:
         """Stream msg_id every interval_s of simulated time (0 stops it).

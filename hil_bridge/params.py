@@ -33,8 +33,8 @@ def param_specs(af: Airframe) -> dict[str, ParamSpec]:
         "ARD_VZ_MAX": ParamSpec(af.max_vz_mps, 0.2, 2.0, "firmware max vertical speed (m/s)"),
         "ARD_YAWRATE_MAX": ParamSpec(math.degrees(af.max_yaw_rate_rad_s), 40.0, 350.0,
                                      "firmware max yaw rate (deg/s)"),
-        "SIM_LOCKSTEP_LEAD": ParamSpec(0.02, 0.005, 1.0,
-                                       "lockstep: modelled client latency; the sim runs this far ahead (s)"),
+        "SIM_LOCK_LEAD": ParamSpec(0.02, 0.005, 1.0,
+                                   "lockstep: modelled client latency; the sim runs this far ahead (s); read at start"),
     }
 
 

@@ -22,6 +22,11 @@ from companion.airframe import GRAVITY_MPS2, Airframe
 from companion.state import FloatArray, VehicleState
 
 
+def _or0(v: float) -> float:
+    f = float(v)
+    return f if math.isfinite(f) else 0.0
+
+
 def _clip(v: float, lim: float) -> float:
     return lim if v > lim else -lim if v < -lim else v
 
@@ -122,18 +127,21 @@ class PositionController:
         af = self.af
         px, py, pz = pos
         vx, vy, _ = vel
-        fx, fy, fz = (0.0, 0.0, 0.0) if vel_ff is None else (float(vel_ff[0]), float(vel_ff[1]),
-                                                            float(vel_ff[2]))
+        # NaN axes of a setpoint are not commanded (MAVLink type_mask per axis): no feed-forward, no pull
+        fx, fy, fz = (0.0, 0.0, 0.0) if vel_ff is None else (_or0(vel_ff[0]), _or0(vel_ff[1]), _or0(vel_ff[2]))
         limit = af.max_speed_mps
         if pos_sp is not None:
-            kp = af.pos_gain_per_s
-            ex, ey = float(pos_sp[0]) - px, float(pos_sp[1]) - py
-            fx += kp * ex
-            fy += kp * ey
-            fz += af.alt_gain_per_s * (float(pos_sp[2]) - pz)
-            # never faster than can be stopped within the distance left at half the tilt-limited deceleration
-            brake = 0.5 * GRAVITY_MPS2 * math.tan(af.max_tilt_rad)
-            limit = min(limit, math.sqrt(2.0 * brake * math.hypot(ex, ey)) + 0.1)
+            x_sp, y_sp, z_sp = float(pos_sp[0]), float(pos_sp[1]), float(pos_sp[2])
+            if math.isfinite(x_sp) and math.isfinite(y_sp):
+                kp = af.pos_gain_per_s
+                ex, ey = x_sp - px, y_sp - py
+                fx += kp * ex
+                fy += kp * ey
+                # never faster than can be stopped within the distance left at half the tilt-limited deceleration
+                brake = 0.5 * GRAVITY_MPS2 * math.tan(af.max_tilt_rad)
+                limit = min(limit, math.sqrt(2.0 * brake * math.hypot(ex, ey)) + 0.1)
+            if math.isfinite(z_sp):
+                fz += af.alt_gain_per_s * (z_sp - pz)
         speed = math.hypot(fx, fy)
         if speed > limit:
             fx *= limit / speed

@@ -1,0 +1,159 @@
+"""The bridge's MAVLink face in process (no threads): setpoint decoding per axis, yaw rate, stream
+intervals per link, and which datagrams may change where a link sends."""
+
+from __future__ import annotations
+
+import math
+import socket
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.airframe import load_airframe
+from hil_bridge.bridge import Bridge
+from hil_bridge.config import BridgeConfig
+from hil_bridge.mavlink_handlers import _message_interval, _position_target
+from hil_bridge.mavlink_link import Link, LinkConfig
+from hil_bridge.params import param_specs
+from tests.bridge_helpers import free_port
+
+ENC = M.MAVLink(None, srcSystem=255, srcComponent=190)
+
+
+@pytest.fixture
+def bridge():  # type: ignore[no-untyped-def]
+    links = (LinkConfig("offboard", free_port(), free_port()),
+             LinkConfig("gcs", free_port(), free_port(), profile="gcs"))
+    b = Bridge.create(replace(BridgeConfig(ground_truth=None, spawn="start"), links=links).validate())
+    b.face._state = b.physics.state()
+    yield b
+    b.close()
+
+
+def _target(mask: int, frame: int = M.MAV_FRAME_LOCAL_NED, **kw: float) -> Any:
+    v = {"x": 0.0, "y": 0.0, "z": 0.0, "vx": 0.0, "vy": 0.0, "vz": 0.0, "yaw": 0.0, "yaw_rate": 0.0, **kw}
+    return M.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, v["x"], v["y"], v["z"], v["vx"],
+                                                           v["vy"], v["vz"], 0, 0, 0, v["yaw"], v["yaw_rate"])
+
+
+def test_type_mask_axes_are_decoded_one_by_one(bridge) -> None:  # type: ignore[no-untyped-def]
+    # x y velocity with an altitude (NED z = -1.5): position x, y ignored, z kept
+    _position_target(bridge.face, bridge.face.links[0], _target(0b110111000011, vx=0.5, z=-1.5))
+    sp = bridge.autopilot.setpoint
+    assert sp.kind == "posvel"
+    assert math.isnan(sp.pos_m[0]) and math.isnan(sp.pos_m[1]) and sp.pos_m[2] == pytest.approx(1.5)
+    np.testing.assert_allclose(sp.vel_mps, [0.0, 0.5, 0.0], atol=1e-12)      # NED north -> ENU y
+
+
+def test_a_yaw_rate_is_flown_when_yaw_is_ignored(bridge) -> None:  # type: ignore[no-untyped-def]
+    _position_target(bridge.face, bridge.face.links[0], _target(0b010111000111, M.MAV_FRAME_BODY_NED, yaw_rate=0.8))
+    sp = bridge.autopilot.setpoint
+    assert sp.kind == "vel" and sp.yaw_rate_rad_s == pytest.approx(-0.8)       # NED clockwise -> ENU
+    yaw0 = bridge.physics.state().euler_rad[2]
+    bridge.autopilot.armed = True
+    for _ in range(240):                                # 1 s of the autopilot's offboard law
+        st = bridge.physics.state()
+        bridge.autopilot.setpoint = replace(sp, t_s=st.t_s)
+        bridge.physics.step(bridge.autopilot._track(st, None, sp.vel_mps, yaw0, yaw_rate=sp.yaw_rate_rad_s), st)
+    turned = math.remainder(bridge.physics.state().euler_rad[2] - yaw0, math.tau)
+    assert -1.0 < turned < -0.4                         # turning clockwise at about 0.8 rad/s after the spin-up
+
+
+def test_sensor_intervals_are_kept_and_interval_zero_restores_the_links_own_default(bridge) -> None:  # type: ignore[no-untyped-def]
+    sent: list[int] = []
+    parser = M.MAVLink(None)
+    on, gcs = bridge.face.links
+    on.send_bytes = lambda buf: sent.extend(m.get_msgId() for m in parser.parse_buffer(buf) or [])  # type: ignore[method-assign]
+    cmd = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                         M.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1e6, 0, 0, 0, 0, 0)
+    assert _message_interval(bridge.face, on, cmd) == M.MAV_RESULT_ACCEPTED
+    for _ in range(480):                                # 2 s
+        bridge.step()
+    assert 1 <= sent.count(M.MAVLINK_MSG_ID_DISTANCE_SENSOR) <= 3            # 1 Hz, not the sensors' 20 Hz
+    assert 35 <= sent.count(M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE) <= 41        # untouched: every scan
+    version = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 1e5, 0, 0, 0, 0, 0)
+    assert _message_interval(bridge.face, on, version) == M.MAV_RESULT_UNSUPPORTED       # REQUEST_MESSAGE it
+    fast = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                          M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 2e4, 0, 0, 0, 0, 0)
+    reset = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                           M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0, 0, 0, 0, 0, 0)
+    _message_interval(bridge.face, gcs, fast)
+    _message_interval(bridge.face, gcs, reset)
+    assert gcs.intervals_s[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == pytest.approx(0.1)   # the GCS's 10 Hz
+
+
+def test_only_a_valid_frame_moves_a_links_peer() -> None:
+    local, remote = free_port(), free_port()
+    link = Link(LinkConfig("offboard", local, remote))
+    try:
+        stray, client = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        stray.sendto(b"", ("127.0.0.1", local))
+        stray.sendto(b"\xfd\x05garbage", ("127.0.0.1", local))
+        client.bind(("127.0.0.1", 0))
+        client.sendto(ENC.heartbeat_encode(6, 8, 0, 0, 4).pack(ENC), ("127.0.0.1", local))
+        got: list[Any] = []
+        for _ in range(200):
+            got += link.receive()
+            if got:
+                break
+            socket.socket().close()
+        assert [m.get_type() for m in got] == ["HEARTBEAT"]
+        assert link.peer == client.getsockname()
+        stray.sendto(b"noise", ("127.0.0.1", local))
+        for _ in range(50):
+            link.receive()
+        assert link.peer == client.getsockname()                        # the noise did not take it over
+        stray.close()
+        client.close()
+    finally:
+        link.close()
+
+
+def test_parameter_names_fit_the_16_character_mavlink_field() -> None:
+    for name in param_specs(load_airframe()):
+        assert len(name) <= 16, name
+
+
+def test_auto_takeoff_by_mode_climbs_to_mis_takeoff_alt(bridge) -> None:  # type: ignore[no-untyped-def]
+    from hil_bridge.modes import Mode
+
+    ap = bridge.autopilot
+    assert ap.params.set("MIS_TAKEOFF_ALT", 3.0) is None
+    assert ap.request_mode(Mode.AUTO_TAKEOFF) is None
+    assert ap.mode is Mode.AUTO_TAKEOFF and ap.hold_m[2] == pytest.approx(ap.home_m[2] + 3.0)
+
+
+def test_scan_messages_state_the_configured_ranges() -> None:
+    from hil_bridge.sensors import SensorConfig
+
+    links = (LinkConfig("offboard", free_port(), free_port()),)
+    cfg = replace(BridgeConfig(ground_truth=None, spawn="start"), links=links,
+                  sensors=SensorConfig(scan_range_m=10.0, down_range_m=4.0)).validate()
+    b = Bridge.create(cfg)
+    try:
+        scan = b.sensors.scan(b.physics.state())
+        enc = dict(b.face._encode_scan(scan))
+        od = enc[M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE]
+        assert od.max_distance == 1000 and max(od.distances) <= 1001            # "nothing within 10 m"
+        assert enc[M.MAVLINK_MSG_ID_DISTANCE_SENSOR].max_distance == 400
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("text,field", [('physics_hz = "240"', "physics_hz"), ('lockstep = "yes"', "lockstep"),
+                                        ('seed = "abc"', "seed"), ("scenario = 5", "scenario"),
+                                        ("home_alt_m = nan", "home_alt_m"), ("link = []", r"\[\[link\]\]"),
+                                        ('ground_truth = "/proc/nope/gt.csv"', "ground_truth")])
+def test_bridge_config_errors_name_the_field(tmp_path, text: str, field: str) -> None:  # type: ignore[no-untyped-def]
+    from hil_bridge.config import ConfigError, load_config
+
+    p = tmp_path / "b.toml"
+    p.write_text(text + "\n")
+    with pytest.raises(ConfigError, match=field):
+        cfg = load_config(p)
+        Bridge.create(replace(cfg, links=(LinkConfig("offboard", free_port(), free_port()),))
+                      if cfg.links else cfg).close()
