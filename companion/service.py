@@ -99,6 +99,7 @@ class Service:
         self._last_cmd_t = -math.inf
         self._last_tick_wall = -math.inf
         self._last_state_tick_ms = -(10 ** 9)
+        self._idle_logged_t = -math.inf
         self._after_send: Any = None
 
     @classmethod
@@ -225,10 +226,16 @@ class Service:
         if not (commanding or streaming or self.cfg.lockstep):
             self.hold_m = self.yaw_hold = None      # a later engagement starts from where the vehicle is then
             self._set_reason(Reason.NOT_ENGAGED, t)
-            if v.dialect.name == "px4" and math.isfinite(v.state_t):
+            sent = v.dialect.name == "px4" and math.isfinite(v.state_t)
+            if sent:
                 # PX4 takes OFFBOARD only while setpoints already stream: offer "hold here" until the pilot
                 # switches (it is ignored in every other mode)
                 self.send_setpoint(v.pos_m.copy(), np.zeros(3), "position")
+            if t - self._idle_logged_t >= 1.0:    # waiting on the ground for hours must not rotate flights away
+                self._idle_logged_t = t
+                state, pos = v.state(), v.pos_m.copy()
+                self.flightlog.write(lambda: hold_record(t, Reason.NOT_ENGAGED.value, state, pos, np.zeros(3),
+                                                         "position" if sent else None))
             return
         if self.yaw_hold is None:
             self.yaw_hold = v.yaw_rad
