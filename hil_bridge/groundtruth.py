@@ -14,11 +14,13 @@ from hil_bridge.physics import RigidState
 
 COLUMNS = ["t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_mps", "vy_mps", "vz_mps",
            "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s", "mode", "armed", "sp_kind", "sp_x_m", "sp_y_m",
-           "sp_z_m", "sp_vx_mps", "sp_vy_mps", "sp_vz_mps", "contact"]
+           "sp_z_m", "sp_vx_mps", "sp_vy_mps", "sp_vz_mps", "sp_p_rad_s", "sp_q_rad_s", "sp_r_rad_s", "sp_thrust",
+           "contact"]
 
 
 _NAN3 = [float("nan")] * 3
-_ROW = ",".join(["%.6f"] * 11 + ["%.2f"] * 4 + ["%s", "%d", "%s"] + ["%.4f"] * 6 + ["%s"]) + "\n"
+_ROW = ",".join(["%.6f"] * 11 + ["%.2f"] * 4 + ["%s", "%d", "%s"] + ["%.4f"] * 10 + ["%s"]) + "\n"
+_NAN4 = [float("nan")] * 4
 
 
 class GroundTruthLog:
@@ -33,9 +35,12 @@ class GroundTruthLog:
               sp: OffboardSetpoint | None, contact: str) -> None:
         pos = sp.pos_m.tolist() if sp is not None and sp.pos_m is not None else _NAN3
         vel = sp.vel_mps.tolist() if sp is not None and sp.vel_mps is not None else _NAN3
+        rates = ([*np.asarray(sp.rates_rad_s, dtype=np.float64).tolist(),
+                  sp.thrust if sp.thrust is not None else float("nan")]
+                 if sp is not None and sp.rates_rad_s is not None else _NAN4)      # body FLU rates, thrust 0-1
         self._f.write(_ROW % (st.t_s, *st.pos_m.tolist(), *st.quat.tolist(), *st.vel_mps.tolist(),
                               *rotor_speed.tolist(), mode, int(armed), "" if sp is None else sp.kind, *pos, *vel,
-                              contact))
+                              *rates, contact))
 
     def close(self) -> None:
         self._f.close()

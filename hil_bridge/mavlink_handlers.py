@@ -102,6 +102,22 @@ def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
     return ACCEPTED
 
 
+def _get_message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
+    """MESSAGE_INTERVAL after the ACK: the interval in force on this link (-1: off, 0: not a stream)."""
+    from hil_bridge.mavlink_face import STREAMABLE
+
+    if not math.isfinite(msg.param1):
+        return DENIED
+    mid = int(msg.param1)
+    if mid not in STREAMABLE:
+        us = 0
+    else:
+        s = link.intervals_s.get(mid, 0.0)
+        us = -1 if s <= 0 else round(s * 1e6)
+    f.after_ack.append(lambda: link.mav.message_interval_send(mid, us))
+    return ACCEPTED
+
+
 def _request_message(f: MavlinkFace, link: Link, msg: Any) -> int:
     from hil_bridge.mavlink_face import _PERIODIC
 
@@ -138,6 +154,7 @@ _COMMANDS: dict[int, Command] = {
     M.MAV_CMD_NAV_TAKEOFF: _takeoff,
     M.MAV_CMD_NAV_LAND: _land,
     M.MAV_CMD_SET_MESSAGE_INTERVAL: _message_interval,
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
     M.MAV_CMD_REQUEST_MESSAGE: _request_message,
     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
 }

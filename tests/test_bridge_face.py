@@ -157,3 +157,40 @@ def test_bridge_config_errors_name_the_field(tmp_path, text: str, field: str) ->
         cfg = load_config(p)
         Bridge.create(replace(cfg, links=(LinkConfig("offboard", free_port(), free_port()),))
                       if cfg.links else cfg).close()
+
+
+def test_get_message_interval_answers_with_the_interval_in_force(bridge) -> None:  # type: ignore[no-untyped-def]
+    from hil_bridge.mavlink_handlers import _command
+
+    got: list[Any] = []
+    parser = M.MAVLink(None)
+    on = bridge.face.links[0]
+    on.send_bytes = lambda buf: got.extend(parser.parse_buffer(buf) or [])  # type: ignore[method-assign]
+    for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+        _command(bridge.face, on, M.MAVLink_command_long_message(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, mid,
+                                                                 0, 0, 0, 0, 0, 0))
+    acks = [m for m in got if m.get_type() == "COMMAND_ACK"]
+    answers = [(m.message_id, m.interval_us) for m in got if m.get_type() == "MESSAGE_INTERVAL"]
+    assert [a.result for a in acks] == [M.MAV_RESULT_ACCEPTED] * 2
+    assert answers == [(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000), (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0)]
+
+
+def test_ground_truth_rows_carry_a_rate_setpoint(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from hil_bridge.autopilot import OffboardSetpoint
+    from hil_bridge.groundtruth import GroundTruthLog, read_ground_truth
+
+    links = (LinkConfig("offboard", free_port(), free_port()),)
+    b = Bridge.create(replace(BridgeConfig(ground_truth=None, spawn="start"), links=links).validate())
+    try:
+        log = GroundTruthLog(tmp_path / "gt.csv")
+        st = b.physics.state()
+        sp = OffboardSetpoint("rates", 0.0, rates_rad_s=np.array([0.1, -0.2, 0.3]), thrust=0.55)
+        log.write(st, b.physics.rotor_speed_rad_s, "OFFBOARD", True, sp, "")
+        log.write(st, b.physics.rotor_speed_rad_s, "OFFBOARD", True, None, "")
+        log.close()
+        gt = read_ground_truth(tmp_path / "gt.csv")
+        np.testing.assert_allclose([gt[k][0] for k in ("sp_p_rad_s", "sp_q_rad_s", "sp_r_rad_s", "sp_thrust")],
+                                   [0.1, -0.2, 0.3, 0.55])
+        assert math.isnan(gt["sp_thrust"][1])
+    finally:
+        b.close()
