@@ -194,3 +194,43 @@ def test_ground_truth_rows_carry_a_rate_setpoint(tmp_path) -> None:  # type: ign
         assert math.isnan(gt["sp_thrust"][1])
     finally:
         b.close()
+
+
+def test_body_ned_offsets_turn_with_the_heading(bridge) -> None:  # type: ignore[no-untyped-def]
+    """BODY_NED: x forward / y right of the vehicle's heading (here east), offsets from where it is."""
+    st = bridge.physics.state()
+    _position_target(bridge.face, bridge.face.links[0], _target(0b110111111000, M.MAV_FRAME_BODY_NED, x=1.0, y=0.5))
+    sp = bridge.autopilot.setpoint
+    # heading east (ENU yaw 0): forward is +x ENU, right is -y ENU
+    np.testing.assert_allclose(sp.pos_m[:2], [st.pos_m[0] + 1.0, st.pos_m[1] - 0.5], atol=1e-6)
+
+
+def test_command_int_gets_the_same_acks(bridge) -> None:  # type: ignore[no-untyped-def]
+    from hil_bridge.mavlink_handlers import _command_int
+
+    got: list[Any] = []
+    parser = M.MAVLink(None)
+    on = bridge.face.links[0]
+    on.send_bytes = lambda buf: got.extend(parser.parse_buffer(buf) or [])  # type: ignore[method-assign]
+    for cmd in (M.MAV_CMD_SET_MESSAGE_INTERVAL, 31999):
+        _command_int(bridge.face, on, M.MAVLink_command_int_message(
+            1, 1, 0, cmd, 0, 0, M.MAVLINK_MSG_ID_ATTITUDE, 1e5, 0, 0, 0, 0, 0.0))
+    assert [(m.command, m.result) for m in got if m.get_type() == "COMMAND_ACK"] == [
+        (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_ACCEPTED), (31999, M.MAV_RESULT_UNSUPPORTED)]
+
+
+def test_offboard_loss_lands_when_so_configured_and_a_crash_refuses_arming(bridge) -> None:  # type: ignore[no-untyped-def]
+    from hil_bridge.autopilot import OffboardSetpoint
+    from hil_bridge.modes import Mode
+    from hil_bridge.physics import Contact
+
+    ap = bridge.autopilot
+    assert ap.params.set("COM_OBL_ACT", 0) is None               # 0: land
+    st = bridge.physics.state()
+    ap.mode = Mode.OFFBOARD
+    ap.offboard_setpoint(OffboardSetpoint("pos", st.t_s - 2.0, pos_m=st.pos_m.copy()))
+    ap.update(st, [])
+    assert ap.mode is Mode.AUTO_LAND and any("landing" in text for _, text in ap.messages)
+    ap.update(st, [Contact("pole", 2.0)])                        # hits an obstacle
+    assert ap.crashed and not ap.armed
+    assert ap.arm(st.t_s) is not None                            # refused: crashed
