@@ -54,7 +54,7 @@ class FlightLog:
 
 def tick_record(t_s: float, planner: dict[str, Any], state: VehicleState, obstacles: Obstacles,
                 goal: np.ndarray, prev: Setpoint | None, sp: Setpoint | None, reason: str,
-                compute_us: float) -> dict[str, Any]:
+                compute_us: float, planner_state: dict[str, Any] | None = None) -> dict[str, Any]:
     rec: dict[str, Any] = {
         "t_s": t_s, "planner": planner, "reason": reason, "compute_us": compute_us,
         "state": {"pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(), "yaw_rad": state.yaw_rad,
@@ -71,6 +71,8 @@ def tick_record(t_s: float, planner: dict[str, Any], state: VehicleState, obstac
     if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:   # improved cones
         for key, arr in (("cone_axis_rad", obstacles.cone_axis_rad), ("cone_half_rad", obstacles.cone_half_rad)):
             rec["obstacles"][key] = [a if math.isfinite(a) else None for a in arr.tolist()]   # NaN: circle cone
+    if planner_state is not None:             # the planner's memory before this tick (see replay)
+        rec["planner_state"] = planner_state
     if sp is not None and sp.rates_rad_s is not None:
         rec["setpoint"]["rates_rad_s"] = sp.rates_rad_s.tolist()
         rec["setpoint"]["climb_mps"] = sp.climb_mps
@@ -95,8 +97,11 @@ def replay(path: str | Path) -> tuple[int, int]:
     """Rerun the planner over a flight log; returns (ticks replayed, ticks whose setpoint differs).
 
     A last line cut short by a kill is skipped (said on stderr); a damaged line elsewhere is an error.
+    A planner with memory (the GNN) is restored from the states the service logs every second, and its
+    ticks before the first of them (a log file that rotation started mid-flight) are skipped, not guessed.
     """
-    n = bad = 0
+    n = bad = skipped = 0
+    synced: set[str] = set()
     planners: dict[str, Any] = {}
     lines = Path(path).read_text().splitlines()
     for i, line in enumerate(lines):
@@ -114,6 +119,14 @@ def replay(path: str | Path) -> tuple[int, int]:
         if key not in planners:
             planners[key] = make_planner(spec["name"], spec.get("preset") or None, spec.get("params") or None,
                                          spec.get("model") or None, spec.get("grid") or None)
+        restore = getattr(planners[key], "restore", None)
+        if restore is not None:
+            if "planner_state" in rec:
+                restore(rec["planner_state"])
+                synced.add(key)
+            elif key not in synced:
+                skipped += 1
+                continue
         st = rec["state"]
         ob = rec["obstacles"]
         prev = None if rec["prev"] is None else Setpoint(np.zeros(3), np.zeros(3), np.array(rec["prev"]["dir"]),
@@ -134,4 +147,6 @@ def replay(path: str | Path) -> tuple[int, int]:
             same = same and sp.rates_rad_s is not None and sp.rates_rad_s.tolist() == want["rates_rad_s"]
         if not same:
             bad += 1
+    if skipped:
+        print(f"replay: {path}: {skipped} tick(s) before the first logged planner state skipped", file=sys.stderr)
     return n, bad

@@ -35,6 +35,7 @@ from companion.state import Setpoint
 from companion.vehicle_view import VehicleView
 
 log = logging.getLogger("companion")
+SNAPSHOT_EVERY_S = 1.0      # a planner with memory logs its state this often: a rotated log replays from there
 
 
 class Reason(Enum):
@@ -100,6 +101,7 @@ class Service:
         self._last_tick_wall = -math.inf
         self._last_state_tick_ms = -(10 ** 9)
         self._idle_logged_t = -math.inf
+        self._snap_t = -math.inf
         self._after_send: Any = None
 
     @classmethod
@@ -260,8 +262,9 @@ class Service:
             self.flightlog.write(lambda: hold_record(t, reason.value, state, pos, vel, mode))
 
     def _record(self, t: float, state: Any, obstacles: Any, goal: Any, prev: Setpoint | None, sp: Setpoint,
-                us: float) -> None:
-        self.flightlog.write(lambda: tick_record(t, self.planner_spec, state, obstacles, goal, prev, sp, "ok", us))
+                us: float, snap: dict[str, Any] | None = None) -> None:
+        self.flightlog.write(lambda: tick_record(t, self.planner_spec, state, obstacles, goal, prev, sp, "ok", us,
+                                                 snap))
         if self.telemetry is not None:
             self.telemetry.tick(t, state, obstacles, sp, "ok")
 
@@ -286,6 +289,10 @@ class Service:
         obstacles = v.tracker.obstacles(t, float(v.pos_m[2]))
         if self.rates:                        # the GNN's DVZ is cast on the sensed points themselves
             obstacles = dataclasses.replace(obstacles, points_m=v.sensed_points(t, f.range_timeout_s))
+        snap = None
+        snapshot = getattr(self.planner, "snapshot", None)     # a planner with memory (the GNN's images)
+        if snapshot is not None and t - self._snap_t >= SNAPSHOT_EVERY_S:
+            snap, self._snap_t = snapshot(), t                 # logged, so replay can start here
         c0 = time.perf_counter_ns()
         try:
             sp = self.planner.plan(state, obstacles, self.goal, self.prev)
@@ -301,7 +308,7 @@ class Service:
             self.hold_m = hold
             return hold, np.zeros(3), Reason.NON_FINITE
         goal, prev = self.goal, self.prev
-        self._after_send = lambda: self._record(t, state, obstacles, goal, prev, sp, us)
+        self._after_send = lambda: self._record(t, state, obstacles, goal, prev, sp, us, snap)
         self.prev = sp
         self.hold_m = None
         vel = sp.vel_mps

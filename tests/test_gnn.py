@@ -172,3 +172,27 @@ def test_gnn_bench_reports_both_figures_against_their_targets() -> None:
     assert set(data["checks"]) == set(TARGETS)
     text = format_gnn_bench(data)
     assert "target >= 50x" in text and "target <= 2 ms" in text
+
+
+def test_a_gnn_log_cut_mid_flight_replays_to_the_bit_from_its_first_logged_state(tmp_path: Path,
+                                                                                  capsys: pytest.CaptureFixture[str]
+                                                                                  ) -> None:
+    model = _model(tmp_path / "m.pt")
+    rig = Rig(_cfg(tmp_path, **{"[planner]\nname": '"gnn"', "model": f'"{model}"'}))
+    rig.heartbeat()
+    for i in range(150):                                  # 3 s at 50 Hz, an obstacle closing in and moving round
+        k = (i // 5) % 72
+        ring = [4001] * 72
+        ring[k:k + 8] = [30 + (i * 7) % 50] * len(ring[k:k + 8])          # 0.3-0.8 m: inside the zone
+        rig.step(dt_s=0.02, scan=ring)
+    rig.svc.flightlog.close()
+    path = tmp_path / "flight.jsonl"
+    lines = path.read_text().splitlines()
+    n, bad = replay(path)
+    assert bad == 0 and n >= 140
+    # as if rotation had started the file 1.3 s into the flight: no memory to start from
+    cut = tmp_path / "cut.jsonl"
+    cut.write_text("\n".join(lines[65:]) + "\n")
+    n, bad = replay(cut)
+    assert bad == 0 and 0 < n < len(lines) - 65                 # replayed from the next snapshot on, exactly
+    assert "before the first logged planner state skipped" in capsys.readouterr().err

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -62,6 +63,31 @@ class GnnPlanner:
 
     def reset(self) -> None:
         self._hist, self._last, self._last_t, self._arrived_at = None, None, -math.inf, None
+
+    def snapshot(self) -> dict[str, Any]:
+        """The state plan() carries between ticks (image history, the held output, arrival), as JSON
+        values: a flight log that holds it can be replayed from that tick on, to the bit."""
+        last = self._last
+        return {"hist": None if self._hist is None else self._hist.flatten().tolist(),
+                "last_t": self._last_t if math.isfinite(self._last_t) else None,
+                "last": None if last is None or last.rates_rad_s is None else {
+                    "pos_m": last.pos_m.tolist(), "vel_mps": last.vel_mps.tolist(), "dir": last.dir.tolist(),
+                    "arrived": last.arrived, "rates_rad_s": last.rates_rad_s.tolist(), "climb_mps": last.climb_mps},
+                "arrived_at": None if self._arrived_at is None else self._arrived_at.tolist()}
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        a = self.arch
+        h = snap.get("hist")
+        self._hist = None if h is None else torch.tensor(h, dtype=torch.float32).reshape(1, a.history, a.pool_phi,
+                                                                                         a.pool_theta)
+        self._last_t = -math.inf if snap.get("last_t") is None else float(snap["last_t"])
+        last = snap.get("last")
+        self._last = None if last is None else Setpoint(
+            pos_m=np.array(last["pos_m"]), vel_mps=np.array(last["vel_mps"]), dir=np.array(last["dir"]),
+            arrived=bool(last["arrived"]), rates_rad_s=np.array(last["rates_rad_s"]),
+            climb_mps=float(last["climb_mps"]))
+        at = snap.get("arrived_at")
+        self._arrived_at = None if at is None else np.array(at, dtype=np.float64)
 
     def _ranges(self, pos: torch.Tensor, yaw: torch.Tensor, speed: float, obstacles: Obstacles) -> torch.Tensor:
         g = self.grid
