@@ -228,7 +228,7 @@ class Service:
         if not (commanding or streaming or self.cfg.lockstep):
             self.hold_m = self.yaw_hold = None      # a later engagement starts from where the vehicle is then
             self._set_reason(Reason.NOT_ENGAGED, t)
-            sent = v.dialect.name == "px4" and math.isfinite(v.state_t)
+            sent = v.dialect.name == "px4" and t - v.state_t <= self.cfg.failsafe.state_timeout_s   # fresh state only
             if sent:
                 # PX4 takes OFFBOARD only while setpoints already stream: offer "hold here" until the pilot
                 # switches (it is ignored in every other mode)
