@@ -31,7 +31,7 @@ def _rows_appear(path: Path, n: int, proc: subprocess.Popen[str], timeout_s: flo
             rows = path.read_text().count("\n") - 1
             if rows >= n:
                 return rows
-        time.sleep(0.05)              # polling the bridge's own output, not standing in for it
+        time.sleep(0.05)              # the poll interval of a wait on the file's contents (another process)
     raise AssertionError(f"{path} did not reach {n} rows")
 
 
@@ -46,7 +46,12 @@ def test_help_and_clear_errors() -> None:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_stops_cleanly_on_a_signal(tmp_path: Path, sig: int) -> None:
     proc = _bridge(tmp_path)
-    _rows_appear(tmp_path / "gt.csv", 50, proc)
+    assert proc.stdout is not None
+    for started in proc.stdout:                 # pybullet's banner first, then ours once the handlers are in place
+        if started.startswith("hil-bridge: single-static"):
+            break
+    else:
+        raise AssertionError("the bridge never said it had started")
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0 and "stopped at t=" in out and "Traceback" not in out

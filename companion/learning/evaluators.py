@@ -35,7 +35,7 @@ def fly_chunk(policy: Policy, genomes: torch.Tensor, worlds: Worlds, cfg: SimCon
               device: str = "cpu") -> Rollout:
     """One simulator call on `device`; the results on the CPU."""
     dev = resolve_device(device)
-    r = rollout(policy, genomes.to(dev), worlds.to(dev), cfg, compiled)
+    r = rollout(policy, genomes.to(dev), worlds, cfg, compiled)      # rollout moves the worlds to the genomes
     return Rollout(r.fitness.cpu(), r.arrived.cpu(), r.collided.cpu(), r.time_s.cpu(), r.member_steps)
 
 

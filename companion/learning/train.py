@@ -145,19 +145,15 @@ def _model(cfg: TrainConfig, genome: torch.Tensor, meta: dict[str, object]) -> G
     return GnnModel(cfg.gnn, genome, asdict(cfg.dvz), cfg.sim.control_hz, cfg.airframe, meta)
 
 
+def _write_text(text: str, path: Path) -> None:
+    path.write_text(text)
+
+
 def _atomic(path: Path, write: Callable[[Path], None]) -> None:
     """Write via a temporary file and rename, so a crash mid-write never leaves a torn file behind."""
     tmp = path.with_name(path.name + ".tmp")
     write(tmp)
     os.replace(tmp, path)
-
-
-def _save_to(obj: object, path: Path) -> None:
-    torch.save(obj, path)
-
-
-def _text_to(text: str, path: Path) -> None:
-    path.write_text(text)
 
 
 def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, evaluator: Evaluator | None = None,
@@ -229,8 +225,9 @@ def _run(cfg: TrainConfig, out: Path, ckpt_path: Path, resume: bool, ev: Evaluat
         genomes = next_generation(genomes, res.fitness, cfg.ga, _gen(cfg.seed, 2, g)).genomes
         state = {"config": cfg_json, "genomes": genomes, "history": json.dumps(history), "next": g + 1,
                  "best_val": best_val}
-        _atomic(ckpt_path, functools.partial(_save_to, state))
-        _atomic(out / "history.json", functools.partial(_text_to, json.dumps(history, indent=1) + "\n"))
+        text = json.dumps(history, indent=1) + "\n"
+        _atomic(ckpt_path, functools.partial(torch.save, state))
+        _atomic(out / "history.json", functools.partial(_write_text, text))
         plot_history(history, out / "fitness.png")
         if not quiet:
             bar.show(g, rec)

@@ -38,8 +38,11 @@ def _orientation_frd(name: str) -> tuple[float, float, float] | None:
     for w, a in zip(words[::2], words[1::2], strict=True):
         angles[w] = math.radians(float(a))
     p, y = angles["PITCH"], angles["YAW"]
-    v = (math.cos(y) * math.cos(p), math.sin(y) * math.cos(p), -math.sin(p))
-    return tuple(0.0 if abs(c) < 1e-12 else c for c in v)  # type: ignore[return-value]
+
+    def clean(c: float) -> float:
+        return 0.0 if abs(c) < 1e-12 else c
+
+    return clean(math.cos(y) * math.cos(p)), clean(math.sin(y) * math.cos(p)), clean(-math.sin(p))
 
 
 # body FRD unit direction of every MAV_SENSOR_ORIENTATION that names a rotation (all but CUSTOM)
