@@ -27,7 +27,9 @@ def test_vectorised_scores_match_the_literal_formulas(name: str, rng: np.random.
         dirs = planner.directions(prev)
         got = planner.scores(state, obstacles, goal, dirs)
         want = reference_scores(planner.spec, state, obstacles, goal, dirs)
-        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+        # the candidate x obstacle arrays are float32 (apf.py): offsets keep ~1e-6 m, so 1/d^2 near
+        # an obstacle keeps ~1e-4 relative; a cone flipped by rounding would be off by C (>= 7%)
+        np.testing.assert_allclose(got, want, rtol=5e-4, atol=1e-6)
         prev = planner.plan(state, obstacles, goal, prev)
 
 
