@@ -9,6 +9,7 @@ from north: yaw_ned = pi/2 - yaw_enu (wrapped to (-pi, pi]). Quaternions are (w,
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -69,6 +70,15 @@ def quat_enu_flu_to_ned_frd(q: FloatArray) -> FloatArray:
     return out if out[0] >= 0 else -out
 
 
+def quat_enu_flu_to_ned_frd_scalar(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """quat_enu_flu_to_ned_frd written out for four floats (a hot path: every state message).
+
+    conj(q_ned_enu) * q * q_frd_flu expands to sqrt(1/2) (w + z, x + y, x - y, w - z).
+    """
+    s = math.sqrt(0.5) if w + z >= 0 else -math.sqrt(0.5)
+    return s * (w + z), s * (x + y), s * (x - y), s * (w - z)
+
+
 def quat_ned_frd_to_enu_flu(q: FloatArray) -> FloatArray:
     out = quat_mul(_Q_NED_TO_ENU, quat_mul(np.asarray(q, dtype=np.float64), quat_conj(_Q_FRD_TO_FLU)))
     return out if out[0] >= 0 else -out
@@ -87,7 +97,7 @@ def quat_to_matrix(q: FloatArray) -> FloatArray:
     return np.array(quat_to_rows(w, x, y, z))
 
 
-def quat_to_euler(q: FloatArray) -> tuple[float, float, float]:
+def quat_to_euler(q: FloatArray | Sequence[float]) -> tuple[float, float, float]:
     """(roll, pitch, yaw) of a (w, x, y, z) quaternion, aerospace ZYX order."""
     w, x, y, z = (float(c) for c in q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))

@@ -33,6 +33,9 @@ class Bridge:
     zenoh: ZenohPublisher | None = None
     steps: int = 0
 
+    def __post_init__(self) -> None:
+        self._sensor_every = max(1, round(self.cfg.physics_hz / self.cfg.sensors.rate_hz))
+
     @classmethod
     def create(cls, cfg: BridgeConfig) -> Bridge:
         cfg.validate()
@@ -75,12 +78,12 @@ class Bridge:
 
     @property
     def sensor_every(self) -> int:
-        return max(1, round(self.cfg.physics_hz / self.cfg.sensors.rate_hz))
+        return self._sensor_every
 
     def step(self) -> None:
         """One physics step: publish what is due at t, then advance to t + dt."""
         st = self.physics.state()
-        scan: Scan | None = self.sensors.scan(st) if self.steps % self.sensor_every == 0 else None
+        scan: Scan | None = self.sensors.scan(st) if self.steps % self._sensor_every == 0 else None
         self.face.publish(st, scan)
         self.face.apply_due(st.t_s)
         contacts = self.physics.contacts()
@@ -101,17 +104,26 @@ class Bridge:
         self.steps += 1
 
     def run(self, stop: threading.Event | None = None) -> None:
-        """Serve until `stop` is set, or for cfg.duration_s of simulated time."""
+        """Serve until `stop` is set, or for cfg.duration_s of simulated time.
+
+        Lockstep reads its sockets only when the grant runs out (and at least every 50 ms of
+        simulated time): a stamped setpoint always arrives before the time it applies at (its
+        stamp + lead is past the grant in force when it was sent), so reading later changes no
+        result, and the loop saves two empty socket reads a step.
+        """
         stop = stop or threading.Event()
         end = self.cfg.duration_s
         socks = self.face.links
+        lockstep = self.clock.lockstep
+        read_every = max(1, round(0.05 * self.cfg.physics_hz))
         while not stop.is_set() and (end is None or self.clock.t_s < end - 1e-9):
             wait = self.clock.wait_s()
             if wait > 0:
                 ready, _, _ = select.select(socks, [], [], min(wait, 0.2))
-                if not ready and self.clock.lockstep and self.steps:
+                if not ready and lockstep and self.steps:
                     self.face.repeat_state()    # a client that joins late still hears where we are
-            self.face.poll()
+            if not lockstep or wait > 0 or self.steps % read_every == 0:
+                self.face.poll()
             if self.clock.may_step():
                 self.step()
 

@@ -78,7 +78,7 @@ class MavlinkFace:
     after_ack: list[Callable[[], None]] = field(default_factory=list)
     scheduled: list[tuple[float, Callable[[], None]]] = field(default_factory=list)
     _state: RigidState | None = None
-    _ned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    _ned: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None
     _ned_t: float = -1.0
 
     sensor_period_s: float = 0.05             # the sensors' own rate: sensor messages stream at most this often
@@ -109,14 +109,19 @@ class MavlinkFace:
                 self.handle(link, msg)
         return n
 
+    def flush(self) -> None:
+        """Send what every link has encoded (Link.flush); each public entry point ends with it."""
+        for link in self.links:
+            if link.pending:
+                link.flush()
+
     def submit(self, time_boot_ms: int, sp: OffboardSetpoint) -> None:
         """Hand a setpoint to the autopilot: now, or (lockstep, stamped) at its stamp + lead."""
         apply_at = self.clock.grant_stamped(time_boot_ms / 1000.0)
         if apply_at is None:
             self.autopilot.offboard_setpoint(sp)
         else:
-            timed = replace(sp, t_s=apply_at)
-            self.scheduled.append((apply_at, lambda: self.autopilot.offboard_setpoint(timed)))
+            self.scheduled.append((apply_at, partial(self.autopilot.offboard_setpoint, replace(sp, t_s=apply_at))))
 
     def apply_due(self, t_s: float) -> None:
         """Run the scheduled setpoints and commands whose time has come (lockstep), in arrival order."""
@@ -129,6 +134,7 @@ class MavlinkFace:
             else:
                 keep.append((at, action))
         self.scheduled = keep
+        self.flush()
 
     def handle(self, link: Link, msg: Any) -> None:
         ts = getattr(msg, "target_system", None)
@@ -143,6 +149,8 @@ class MavlinkFace:
             handler(self, link, msg)
         except Exception:   # a hostile field must never stop the simulation
             self.stats.handler_errors += 1
+        if link.pending:
+            link.flush()
 
     def _ack(self, link: Link, msg: Any, result: int) -> None:
         link.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
@@ -151,6 +159,7 @@ class MavlinkFace:
     def statustext(self, severity: int, text: str) -> None:
         for link in self.links:
             link.mav.statustext_send(severity, text.encode()[:50])
+        self.flush()
 
     def publish(self, st: RigidState, scan: Scan | None) -> None:
         """Send whatever is due on each link at this simulated time; scan is set when sensors ran."""
@@ -172,6 +181,8 @@ class MavlinkFace:
                         self.stats.handler_errors += 1
             if scan is not None:
                 self._send_scan(link, scan, encoded)
+            if link.pending:
+                link.flush()
 
     def repeat_state(self) -> None:
         """Send HEARTBEAT and LOCAL_POSITION_NED again for the current (unchanged) simulated time."""
@@ -180,12 +191,20 @@ class MavlinkFace:
         for link in self.links:
             _heartbeat(self, link, self._state)
             _local_position(self, link, self._state)
+        self.flush()
 
-    def ned(self, st: RigidState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(position, velocity, quaternion, body rates) in NED / FRD, computed once per step."""
+    def ned(self, st: RigidState) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """(position, velocity, quaternion, body rates) in NED / FRD as floats, computed once per step.
+
+        Scalar forms of frames.enu_to_ned, quat_enu_flu_to_ned_frd and flu_to_frd (tests hold them equal).
+        """
         if self._ned is None or self._ned_t != st.t_s:
-            self._ned = (frames.enu_to_ned(st.pos_m - self.autopilot.home_m), frames.enu_to_ned(st.vel_mps),
-                         frames.quat_enu_flu_to_ned_frd(st.quat), frames.flu_to_frd(st.rates_rad_s))
+            x, y, z = st.pos_m.tolist()
+            hx, hy, hz = self.autopilot.home_m.tolist()
+            vx, vy, vz = st.vel_mps.tolist()
+            p, q, r = st.rates_rad_s.tolist()
+            q_ned = frames.quat_enu_flu_to_ned_frd_scalar(*st.quat.tolist())
+            self._ned = ((y - hy, x - hx, hz - z), (vy, vx, -vz), q_ned, (p, -q, -r))
             self._ned_t = st.t_s
         return self._ned
 
@@ -266,18 +285,18 @@ def _extended(f: MavlinkFace, link: Link, st: RigidState) -> None:
 
 def _local_position(f: MavlinkFace, link: Link, st: RigidState) -> None:
     p, v, _, _ = f.ned(st)
-    link.mav.local_position_ned_send(f.clock.time_boot_ms, *p.tolist(), *v.tolist())
+    link.mav.local_position_ned_send(f.clock.time_boot_ms, *p, *v)
 
 
 def _attitude(f: MavlinkFace, link: Link, st: RigidState) -> None:
     _, _, q, w = f.ned(st)
     r, p, y = frames.quat_to_euler(q)
-    link.mav.attitude_send(f.clock.time_boot_ms, r, p, y, *w.tolist())
+    link.mav.attitude_send(f.clock.time_boot_ms, r, p, y, *w)
 
 
 def _attitude_q(f: MavlinkFace, link: Link, st: RigidState) -> None:
     _, _, q, w = f.ned(st)
-    link.mav.attitude_quaternion_send(f.clock.time_boot_ms, *q.tolist(), *w.tolist())
+    link.mav.attitude_quaternion_send(f.clock.time_boot_ms, *q, *w)
 
 
 def _global_position(f: MavlinkFace, link: Link, st: RigidState) -> None:

@@ -214,14 +214,17 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
             f.stats.frame_warned = True
             f.statustext(M.MAV_SEVERITY_WARNING, f"offboard: frame {msg.coordinate_frame} not supported")
         return
-    pos = np.where(pos_axes, [msg.x, msg.y, msg.z], np.nan) if use_pos else None
-    vel = np.where(vel_axes, [msg.vx, msg.vy, msg.vz], np.nan) if use_vel else None
-    yaw = msg.yaw if not mask & YAW_IGNORE else None
-    yaw_rate = msg.yaw_rate if yaw is None and not mask & YAW_RATE_IGNORE else None
-    for arr, axes in ((pos, pos_axes), (vel, vel_axes)):
-        if arr is not None and not np.all(np.isfinite(arr[axes])):
+    # scalar checks: this runs for every setpoint the client streams
+    pos_v = [v if on else math.nan for v, on in zip((msg.x, msg.y, msg.z), pos_axes, strict=True)]
+    vel_v = [v if on else math.nan for v, on in zip((msg.vx, msg.vy, msg.vz), vel_axes, strict=True)]
+    for values, axes in ((pos_v, pos_axes), (vel_v, vel_axes)):
+        if not all(math.isfinite(v) for v, on in zip(values, axes, strict=True) if on):
             f.stats.rejected += 1
             return
+    pos = np.array(pos_v) if use_pos else None
+    vel = np.array(vel_v) if use_vel else None
+    yaw = msg.yaw if not mask & YAW_IGNORE else None
+    yaw_rate = msg.yaw_rate if yaw is None and not mask & YAW_RATE_IGNORE else None
     if yaw is not None and not math.isfinite(yaw):
         yaw = None
     if yaw_rate is not None and not math.isfinite(yaw_rate):

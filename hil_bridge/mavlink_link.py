@@ -11,6 +11,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 MAX_DATAGRAM = 65535
+MAX_PAYLOAD = 1400    # frames sent together stay within one Ethernet MTU, as PX4 packs its UDP datagrams
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,7 +40,7 @@ class _Sink:
         self.link = link
 
     def write(self, buf: bytes) -> None:
-        self.link.send_bytes(buf)
+        self.link.pending.append(buf)
 
 
 @dataclass
@@ -54,6 +55,7 @@ class Link:
     next_due_s: dict[int, float] = field(default_factory=dict)
     sensor_due_s: dict[int, float] = field(default_factory=dict)      # sensor messages go out with the scans
     earliest_s: float = 0.0
+    pending: list[bytes] = field(default_factory=list)                # frames encoded since the last flush
     received: int = 0
     bad: int = 0
     send_errors: int = 0
@@ -66,6 +68,24 @@ class Link:
         self.peer = (self.cfg.host, self.cfg.remote_port)
         self.mav = mavlink.MAVLink(_Sink(self), srcSystem=self.sysid, srcComponent=self.compid)
         self.mav.robust_parsing = True
+
+    def flush(self) -> None:
+        """Send the frames encoded since the last flush, several to a datagram (up to MAX_PAYLOAD bytes).
+
+        One datagram per step and link instead of one per message: each sendto costs about 10 us.
+        """
+        if not self.pending:
+            return
+        frames, self.pending = self.pending, []
+        batch: list[bytes] = []
+        size = 0
+        for f in frames:
+            if batch and size + len(f) > MAX_PAYLOAD:
+                self.send_bytes(b"".join(batch))
+                batch, size = [], 0
+            batch.append(f)
+            size += len(f)
+        self.send_bytes(b"".join(batch))
 
     def send_bytes(self, buf: bytes) -> None:
         try:
@@ -142,4 +162,5 @@ class Link:
         return self.sock.fileno()
 
     def close(self) -> None:
+        self.flush()
         self.sock.close()

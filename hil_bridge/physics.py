@@ -101,6 +101,7 @@ class Physics:
         hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
         start_airborne = start[2] > BODY_HEIGHT_M
         self.thrust_n = np.full(4, hover if start_airborne else 0.0)
+        self._thrust: list[float] = self.thrust_n.tolist()      # the same as floats, for the step's scalar math
         self._mix = np.array(mixer_matrix(airframe))
         self._unmix = np.linalg.inv(self._mix)
         self._unmix_rows = self._unmix.tolist()
@@ -110,8 +111,8 @@ class Physics:
 
     @property
     def rotor_speed_rad_s(self) -> FloatArray:
-        out: FloatArray = np.sqrt(np.maximum(self.thrust_n, 0.0) / self._kf)
-        return out
+        kf = self._kf
+        return np.array([math.sqrt(max(t, 0.0) / kf) for t in self._thrust])
 
     def allocate(self, collective_n: float, torque_nm: tuple[float, float, float] | FloatArray) -> FloatArray:
         """Motor thrust commands for a collective thrust and body torques, within [0, max].
@@ -143,10 +144,12 @@ class Physics:
         af = self.af
         top, alpha = af.max_thrust_per_motor_n, self._alpha
         cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motor_cmd_n.tolist()]
-        thrust = [t + (c - t) * alpha for t, c in zip(self.thrust_n.tolist(), cmd, strict=True)]
+        thrust = [t + (c - t) * alpha for t, c in zip(self._thrust, cmd, strict=True)]
+        self._thrust = thrust
         self.thrust_n = np.array(thrust)
         st = st or self.state()
-        total, tx, ty, tz = (sum(m * t for m, t in zip(row, thrust, strict=True)) for row in self._mix_rows)
+        t1, t2, t3, t4 = thrust
+        total, tx, ty, tz = (a * t1 + b * t2 + c * t3 + d * t4 for a, b, c, d in self._mix_rows)
         w, x, y, z = st.quat.tolist()
         r = quat_to_rows(w, x, y, z)
         k = -af.linear_drag_per_s * af.mass_kg
@@ -180,10 +183,10 @@ class Physics:
         return RigidState(self.t_s, np.array(pos), np.array(vel), np.array([w, x, y, z]), rates, (roll, pitch, yaw))
 
     def contacts(self) -> list[Contact]:
-        pts = self.client.getContactPoints(bodyA=self.vehicle)
+        pts = pb.getContactPoints(bodyA=self.vehicle, physicsClientId=self.cid)
         if not pts:
             return []
-        vel, _ = self.client.getBaseVelocity(self.vehicle)
+        vel, _ = pb.getBaseVelocity(self.vehicle, physicsClientId=self.cid)
         speed = math.sqrt(sum(v * v for v in vel))
         seen: dict[int, Contact] = {}
         for pt in pts:
@@ -195,13 +198,13 @@ class Physics:
 
     def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
         """Hit fractions (K,) of rays from origins to ends (K, 3), 1.0 for no hit; the vehicle is ignored."""
-        parts = []
+        vehicle, cid = self.vehicle, self.cid
+        frac: list[float] = []
         for s in range(0, len(origins), MAX_RAY_BATCH):
-            res = self.client.rayTestBatch(origins[s:s + MAX_RAY_BATCH].tolist(), ends[s:s + MAX_RAY_BATCH].tolist())
-            hit = np.array([(r[0], r[2]) for r in res], dtype=np.float64).reshape(-1, 2)
-            parts.append(np.where((hit[:, 0] >= 0) & (hit[:, 0] != self.vehicle), hit[:, 1], 1.0))
-        out: FloatArray = np.concatenate(parts) if parts else np.ones(0)
-        return out
+            res = pb.rayTestBatch(origins[s:s + MAX_RAY_BATCH].tolist(), ends[s:s + MAX_RAY_BATCH].tolist(),
+                                  physicsClientId=cid)
+            frac += [r[2] if r[0] >= 0 and r[0] != vehicle else 1.0 for r in res]   # (body, link, fraction, ...)
+        return np.array(frac, dtype=np.float64)
 
     def start_motion(self) -> None:
         """Start the scenario's obstacle clock now (scripted paths run from here)."""

@@ -91,13 +91,19 @@ class Sensors:
         e, a = np.meshgrid(el, az, indexing="ij")
         self._grid_el, self._grid_az = e, a
         self._grid_flu = np.stack([np.cos(e) * np.cos(a), -np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
+        # the scanner and the single beams go out in one batch: scan bins, down, then up and forward if fitted
+        beams = [c.down_range_m] + [c.beam_range_m] * (int(c.up) + int(c.forward))
+        self._max_m = np.array([c.scan_range_m] * n + beams)[:, None]
 
-    def _cast(self, origin: FloatArray, dirs_world: FloatArray, max_m: float) -> FloatArray:
-        """Ranges along unit directions (K, 3) from just outside the vehicle; NaN beyond max, -1 dropped."""
+    def _cast(self, origin: FloatArray, dirs_world: FloatArray, max_m: float | FloatArray) -> FloatArray:
+        """Ranges along unit directions (K, 3) from just outside the vehicle; NaN beyond max, -1 dropped.
+
+        max_m is one range or one per ray (K, 1).
+        """
         start = origin + dirs_world * (self.radius_m + 0.01)
         end = origin + dirs_world * max_m
         frac = self.physics.ray_test(start, end)
-        rng = (self.radius_m + 0.01) + frac * (max_m - self.radius_m - 0.01)
+        rng = (self.radius_m + 0.01) + frac * (np.ravel(max_m) - self.radius_m - 0.01)
         out = np.where(frac < 1.0, rng, np.nan)
         if self.cfg.noise_std_m > 0:
             out = out + self.rng.normal(0.0, self.cfg.noise_std_m, out.shape)
@@ -111,10 +117,13 @@ class Sensors:
         yaw = st.euler_rad[2]
         level = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1.0]])
         scan_rot = level if c.stabilised else rot
-        scan = self._cast(st.pos_m, self._scan_flu @ scan_rot.T, c.scan_range_m)
-        down = float(self._cast(st.pos_m, -rot[:, 2][None, :], c.down_range_m)[0])
-        up = float(self._cast(st.pos_m, rot[:, 2][None, :], c.beam_range_m)[0]) if c.up else None
-        fwd = float(self._cast(st.pos_m, rot[:, 0][None, :], c.beam_range_m)[0]) if c.forward else None
+        n = c.scan_bins
+        beams = [-rot[:, 2]] + ([rot[:, 2]] if c.up else []) + ([rot[:, 0]] if c.forward else [])
+        ranges = self._cast(st.pos_m, np.concatenate([self._scan_flu @ scan_rot.T, beams]), self._max_m)
+        scan = ranges[:n]
+        down = float(ranges[n])
+        up = float(ranges[n + 1]) if c.up else None
+        fwd = float(ranges[n + 1 + int(c.up)]) if c.forward else None
         pts = img = None
         frame_q = None
         if c.scan3d:

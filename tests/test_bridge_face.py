@@ -160,15 +160,13 @@ def test_bridge_config_errors_name_the_field(tmp_path, text: str, field: str) ->
 
 
 def test_get_message_interval_answers_with_the_interval_in_force(bridge) -> None:  # type: ignore[no-untyped-def]
-    from hil_bridge.mavlink_handlers import _command
-
     got: list[Any] = []
     parser = M.MAVLink(None)
     on = bridge.face.links[0]
     on.send_bytes = lambda buf: got.extend(parser.parse_buffer(buf) or [])  # type: ignore[method-assign]
     for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
-        _command(bridge.face, on, M.MAVLink_command_long_message(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, mid,
-                                                                 0, 0, 0, 0, 0, 0))
+        bridge.face.handle(on, M.MAVLink_command_long_message(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, mid,
+                                                              0, 0, 0, 0, 0, 0))
     acks = [m for m in got if m.get_type() == "COMMAND_ACK"]
     answers = [(m.message_id, m.interval_us) for m in got if m.get_type() == "MESSAGE_INTERVAL"]
     assert [a.result for a in acks] == [M.MAV_RESULT_ACCEPTED] * 2
@@ -206,14 +204,12 @@ def test_body_ned_offsets_turn_with_the_heading(bridge) -> None:  # type: ignore
 
 
 def test_command_int_gets_the_same_acks(bridge) -> None:  # type: ignore[no-untyped-def]
-    from hil_bridge.mavlink_handlers import _command_int
-
     got: list[Any] = []
     parser = M.MAVLink(None)
     on = bridge.face.links[0]
     on.send_bytes = lambda buf: got.extend(parser.parse_buffer(buf) or [])  # type: ignore[method-assign]
     for cmd in (M.MAV_CMD_SET_MESSAGE_INTERVAL, 31999):
-        _command_int(bridge.face, on, M.MAVLink_command_int_message(
+        bridge.face.handle(on, M.MAVLink_command_int_message(
             1, 1, 0, cmd, 0, 0, M.MAVLINK_MSG_ID_ATTITUDE, 1e5, 0, 0, 0, 0, 0.0))
     assert [(m.command, m.result) for m in got if m.get_type() == "COMMAND_ACK"] == [
         (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_ACCEPTED), (31999, M.MAV_RESULT_UNSUPPORTED)]
@@ -234,3 +230,29 @@ def test_offboard_loss_lands_when_so_configured_and_a_crash_refuses_arming(bridg
     ap.update(st, [Contact("pole", 2.0)])                        # hits an obstacle
     assert ap.crashed and not ap.armed
     assert ap.arm(st.t_s) is not None                            # refused: crashed
+
+
+def test_state_messages_carry_the_frame_conversions_and_share_datagrams(bridge) -> None:  # type: ignore[no-untyped-def]
+    """The face's scalar NED forms equal companion.frames'; frames due together leave in one datagram."""
+    from companion import frames
+    from hil_bridge.mavlink_link import MAX_PAYLOAD
+
+    for _ in range(30):
+        bridge.step()
+    st = bridge.physics.state()
+    p, v, q, w = bridge.face.ned(st)
+    np.testing.assert_allclose(p, frames.enu_to_ned(st.pos_m - bridge.autopilot.home_m), atol=1e-12)
+    np.testing.assert_allclose(v, frames.enu_to_ned(st.vel_mps), atol=1e-12)
+    np.testing.assert_allclose(q, frames.quat_enu_flu_to_ned_frd(st.quat), atol=1e-12)
+    np.testing.assert_allclose(w, frames.flu_to_frd(st.rates_rad_s), atol=1e-12)
+    datagrams: list[bytes] = []
+    on = bridge.face.links[0]
+    on.send_bytes = datagrams.append  # type: ignore[method-assign]
+    for _ in range(48):                    # 0.2 s: state at 50 Hz, a scan at 20 Hz, the slower streams
+        bridge.step()
+    parser = M.MAVLink(None)
+    per_datagram = [[m.get_type() for m in parser.parse_buffer(d) or []] for d in datagrams]
+    assert all(len(d) <= MAX_PAYLOAD for d in datagrams)
+    assert sum(len(t) for t in per_datagram) > len(datagrams)             # some share a datagram
+    assert any({"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"} <= set(t) for t in per_datagram)
+    assert not any("BAD_DATA" in t for t in per_datagram)
