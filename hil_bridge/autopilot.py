@@ -175,7 +175,7 @@ class Autopilot:
                     self.armed = False
                     self.say(2, f"Crash: collision with {c.obstacle}, disarmed")
                 return
-        on_ground = st.pos_m[2] <= BODY_HEIGHT_M / 2 + 0.03 and abs(st.vel_mps[2]) < 0.3
+        on_ground = st.pos_f[2] <= BODY_HEIGHT_M / 2 + 0.03 and abs(st.vel_f[2]) < 0.3
         if on_ground and not self.landed:
             self.landed_since = t
         self.landed = on_ground and (self.mode is not Mode.AUTO_TAKEOFF or not self.armed)
@@ -197,8 +197,7 @@ class Autopilot:
         """Follow a position and/or velocity (NaN axes: not commanded) at a held heading or a yaw rate."""
         assert self._pc is not None
         self._pc.yaw_sp_rad = yaw_sp
-        cmd = self._pc.command_from(st.pos_m.tolist(), st.vel_mps.tolist(), st.euler_rad[2], pos_sp, vel_ff,
-                                    self.physics.dt)
+        cmd = self._pc.command_from(st.pos_f, st.vel_f, st.euler_rad[2], pos_sp, vel_ff, self.physics.dt)
         if vz_limit is not None or yaw_rate is not None:
             vz = cmd.vz_mps if vz_limit is None else max(-vz_limit, min(vz_limit, cmd.vz_mps))
             cmd = AttitudeCommand(cmd.roll_rad, cmd.pitch_rad, vz, cmd.yaw_rate_rad_s if yaw_rate is None
@@ -217,14 +216,14 @@ class Autopilot:
                     max(-yr_max, min(yr_max, cmd.yaw_rate_rad_s)))
         vz_c = max(-vz_max, min(vz_max, cmd.vz_mps))
         m = self.af.mass_kg
-        collective = m * (GRAVITY_MPS2 + VZ_GAIN * (vz_c - float(st.vel_mps[2]))) / max(
+        collective = m * (GRAVITY_MPS2 + VZ_GAIN * (vz_c - st.vel_f[2])) / max(
             math.cos(roll) * math.cos(pitch), 0.3)
         return self._rates(st, rates_sp, collective)
 
     def _rates(self, st: RigidState, rates_sp: tuple[float, float, float] | FloatArray,
                collective_n: float) -> FloatArray:
         ix, iy, iz = self.af.inertia_kgm2
-        p, q, r = st.rates_rad_s.tolist()
+        p, q, r = st.rates_f
         torque = (ix * RATE_GAIN * (rates_sp[0] - p), iy * RATE_GAIN * (rates_sp[1] - q),
                   iz * RATE_GAIN * (rates_sp[2] - r))
         return self.physics.allocate(min(max(collective_n, 0.0), self.af.max_thrust_n), torque)

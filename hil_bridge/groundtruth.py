@@ -38,7 +38,7 @@ class GroundTruthLog:
         rates = ([*np.asarray(sp.rates_rad_s, dtype=np.float64).tolist(),
                   sp.thrust if sp.thrust is not None else float("nan")]
                  if sp is not None and sp.rates_rad_s is not None else _NAN4)      # body FLU rates, thrust 0-1
-        self._f.write(_ROW % (st.t_s, *st.pos_m.tolist(), *st.quat.tolist(), *st.vel_mps.tolist(),
+        self._f.write(_ROW % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f,
                               *rotor_speed.tolist(), mode, int(armed), "" if sp is None else sp.kind, *pos, *vel,
                               *rates, contact))
 

@@ -199,11 +199,11 @@ class MavlinkFace:
         Scalar forms of frames.enu_to_ned, quat_enu_flu_to_ned_frd and flu_to_frd (tests hold them equal).
         """
         if self._ned is None or self._ned_t != st.t_s:
-            x, y, z = st.pos_m.tolist()
+            x, y, z = st.pos_f
             hx, hy, hz = self.autopilot.home_m.tolist()
-            vx, vy, vz = st.vel_mps.tolist()
-            p, q, r = st.rates_rad_s.tolist()
-            q_ned = frames.quat_enu_flu_to_ned_frd_scalar(*st.quat.tolist())
+            vx, vy, vz = st.vel_f
+            p, q, r = st.rates_f
+            q_ned = frames.quat_enu_flu_to_ned_frd_scalar(*st.quat_f)
             self._ned = ((y - hy, x - hx, hz - z), (vy, vx, -vz), q_ned, (p, -q, -r))
             self._ned_t = st.t_s
         return self._ned

@@ -41,6 +41,11 @@ class RigidState:
     quat: FloatArray
     rates_rad_s: FloatArray   # body FLU angular velocity
     euler_rad: tuple[float, float, float]
+    # the same vectors as floats, for the scalar math every step runs (autopilot, MAVLink, ground truth)
+    pos_f: tuple[float, float, float]
+    vel_f: tuple[float, float, float]
+    quat_f: tuple[float, float, float, float]
+    rates_f: tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,15 +155,15 @@ class Physics:
         st = st or self.state()
         t1, t2, t3, t4 = thrust
         total, tx, ty, tz = (a * t1 + b * t2 + c * t3 + d * t4 for a, b, c, d in self._mix_rows)
-        w, x, y, z = st.quat.tolist()
+        w, x, y, z = st.quat_f
         r = quat_to_rows(w, x, y, z)
         k = -af.linear_drag_per_s * af.mass_kg
-        vx, vy, vz = st.vel_mps.tolist()
+        vx, vy, vz = st.vel_f
         force = [r[0][2] * total + k * vx, r[1][2] * total + k * vy, r[2][2] * total + k * vz]
         torque = [r[0][0] * tx + r[0][1] * ty + r[0][2] * tz, r[1][0] * tx + r[1][1] * ty + r[1][2] * tz,
                   r[2][0] * tx + r[2][1] * ty + r[2][2] * tz]
         cid = self.cid
-        pb.applyExternalForce(self.vehicle, -1, force, st.pos_m.tolist(), pb.WORLD_FRAME, physicsClientId=cid)
+        pb.applyExternalForce(self.vehicle, -1, force, st.pos_f, pb.WORLD_FRAME, physicsClientId=cid)
         pb.applyExternalTorque(self.vehicle, -1, torque, pb.WORLD_FRAME, physicsClientId=cid)
         self.t_s += self.dt
         if self.moving and self.motion_t0_s is not None:
@@ -175,12 +180,14 @@ class Physics:
         x, y, z, w = orn
         r = quat_to_rows(w, x, y, z)
         ax, ay, az = ang
-        rates = np.array([r[0][0] * ax + r[1][0] * ay + r[2][0] * az, r[0][1] * ax + r[1][1] * ay + r[2][1] * az,
-                          r[0][2] * ax + r[1][2] * ay + r[2][2] * az])
+        rates = (r[0][0] * ax + r[1][0] * ay + r[2][0] * az, r[0][1] * ax + r[1][1] * ay + r[2][1] * az,
+                 r[0][2] * ax + r[1][2] * ay + r[2][2] * az)
         roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        return RigidState(self.t_s, np.array(pos), np.array(vel), np.array([w, x, y, z]), rates, (roll, pitch, yaw))
+        quat = (w, x, y, z)
+        return RigidState(self.t_s, np.array(pos), np.array(vel), np.array(quat), np.array(rates), (roll, pitch, yaw),
+                          pos, vel, quat, rates)
 
     def contacts(self) -> list[Contact]:
         pts = pb.getContactPoints(bodyA=self.vehicle, physicsClientId=self.cid)
