@@ -153,12 +153,12 @@ class Autopilot:
         return fresh and s.last_t - s.first_t >= self.params["COM_OF_ENTRY_T"] - 1e-9
 
     # ---- the loop ------------------------------------------------------------------------------
-    def update(self, st: RigidState, contacts: list[Contact]) -> FloatArray:
+    def update(self, st: RigidState, contacts: list[Contact]) -> list[float]:
         """Motor thrust commands for this step (zeros while disarmed)."""
         t = st.t_s
         self._watch(st, contacts)
         if not self.armed:
-            return np.zeros(4)
+            return [0.0, 0.0, 0.0, 0.0]
         if self.mode is Mode.OFFBOARD and t - self._stream.last_t > self.params["COM_OF_LOSS_T"]:
             self.failsafe_at = t
             hold = self.params["COM_OBL_ACT"] == 1
@@ -193,7 +193,7 @@ class Autopilot:
                 self.say(6, "Disarmed: no takeoff")
 
     def _track(self, st: RigidState, pos_sp: FloatArray | None, vel_ff: FloatArray | None,
-               yaw_sp: float, vz_limit: float | None = None, yaw_rate: float | None = None) -> FloatArray:
+               yaw_sp: float, vz_limit: float | None = None, yaw_rate: float | None = None) -> list[float]:
         """Follow a position and/or velocity (NaN axes: not commanded) at a held heading or a yaw rate."""
         assert self._pc is not None
         self._pc.yaw_sp_rad = yaw_sp
@@ -204,7 +204,7 @@ class Autopilot:
                                   else yaw_rate)
         return self.firmware(st, cmd)
 
-    def firmware(self, st: RigidState, cmd: AttitudeCommand) -> FloatArray:
+    def firmware(self, st: RigidState, cmd: AttitudeCommand) -> list[float]:
         """The AR.Drone control interface: limits, attitude and vertical-speed loops, mixer."""
         tilt = math.radians(self.params["ARD_TILT_MAX"])
         vz_max = self.params["ARD_VZ_MAX"]
@@ -221,14 +221,14 @@ class Autopilot:
         return self._rates(st, rates_sp, collective)
 
     def _rates(self, st: RigidState, rates_sp: tuple[float, float, float] | FloatArray,
-               collective_n: float) -> FloatArray:
+               collective_n: float) -> list[float]:
         ix, iy, iz = self.af.inertia_kgm2
         p, q, r = st.rates_f
         torque = (ix * RATE_GAIN * (rates_sp[0] - p), iy * RATE_GAIN * (rates_sp[1] - q),
                   iz * RATE_GAIN * (rates_sp[2] - r))
         return self.physics.allocate(min(max(collective_n, 0.0), self.af.max_thrust_n), torque)
 
-    def fly_rates(self, st: RigidState, sp: OffboardSetpoint) -> FloatArray:
+    def fly_rates(self, st: RigidState, sp: OffboardSetpoint) -> list[float]:
         """Body rates + normalised thrust; the firmware's tilt limit still holds."""
         tilt = math.radians(self.params["ARD_TILT_MAX"])
         rates = np.array(sp.rates_rad_s if sp.rates_rad_s is not None else np.zeros(3), dtype=np.float64)
@@ -242,11 +242,11 @@ class Autopilot:
         return self._rates(st, rates, thrust * self.af.max_thrust_n)
 
 
-def _hold(ap: Autopilot, st: RigidState) -> FloatArray:
+def _hold(ap: Autopilot, st: RigidState) -> list[float]:
     return ap._track(st, ap.hold_m, None, ap.hold_yaw)
 
 
-def _takeoff(ap: Autopilot, st: RigidState) -> FloatArray:
+def _takeoff(ap: Autopilot, st: RigidState) -> list[float]:
     if abs(st.pos_m[2] - ap.hold_m[2]) < 0.1:
         ap._enter(Mode.AUTO_LOITER)
         ap.hold_m[2] = ap.home_m[2] + ap.takeoff_alt_m
@@ -254,13 +254,13 @@ def _takeoff(ap: Autopilot, st: RigidState) -> FloatArray:
     return ap._track(st, ap.hold_m, None, ap.hold_yaw, ap.params["MPC_TKO_SPEED"])
 
 
-def _land(ap: Autopilot, st: RigidState) -> FloatArray:
+def _land(ap: Autopilot, st: RigidState) -> list[float]:
     target = np.array([ap.hold_m[0], ap.hold_m[1], st.pos_m[2]])
     cmd_vel = np.array([0.0, 0.0, -ap.params["MPC_LAND_SPEED"]])
     return ap._track(st, target, cmd_vel, ap.hold_yaw)
 
 
-def _offboard(ap: Autopilot, st: RigidState) -> FloatArray:
+def _offboard(ap: Autopilot, st: RigidState) -> list[float]:
     sp = ap.setpoint
     if sp is None:
         return _hold(ap, st)
@@ -276,7 +276,7 @@ def _offboard(ap: Autopilot, st: RigidState) -> FloatArray:
     return ap._track(st, pos, vel, yaw, yaw_rate=sp.yaw_rate_rad_s)
 
 
-_FLY: dict[Mode, Callable[[Autopilot, RigidState], FloatArray]] = {
+_FLY: dict[Mode, Callable[[Autopilot, RigidState], list[float]]] = {
     Mode.POSCTL: _hold, Mode.AUTO_LOITER: _hold, Mode.AUTO_TAKEOFF: _takeoff,
     Mode.AUTO_LAND: _land, Mode.OFFBOARD: _offboard,
 }

@@ -19,7 +19,8 @@ COLUMNS = ["t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_mps", "vy_mps
 
 
 _NAN3 = [float("nan")] * 3
-_ROW = ",".join(["%.6f"] * 11 + ["%.2f"] * 4 + ["%s", "%d", "%s"] + ["%.4f"] * 10 + ["%s"]) + "\n"
+_STATE = ",".join(["%.6f"] * 11 + ["%.2f"] * 4) + ","                # t, pose, velocity, rotor speeds
+_COMMAND = ",".join(["%s", "%d", "%s"] + ["%.4f"] * 10) + ","          # mode, armed, the setpoint in force
 _NAN4 = [float("nan")] * 4
 
 
@@ -30,17 +31,21 @@ class GroundTruthLog:
         self._f: TextIO = self.path.open("w", newline="", buffering=1)
         self._w = csv.writer(self._f)
         self._w.writerow(COLUMNS)
+        self._command: tuple[str, bool, OffboardSetpoint | None, str] | None = None   # (mode, armed, sp, text)
 
     def write(self, st: RigidState, rotor_speed: FloatArray, mode: str, armed: bool,
               sp: OffboardSetpoint | None, contact: str) -> None:
-        pos = sp.pos_m.tolist() if sp is not None and sp.pos_m is not None else _NAN3
-        vel = sp.vel_mps.tolist() if sp is not None and sp.vel_mps is not None else _NAN3
-        rates = ([*np.asarray(sp.rates_rad_s, dtype=np.float64).tolist(),
-                  sp.thrust if sp.thrust is not None else float("nan")]
-                 if sp is not None and sp.rates_rad_s is not None else _NAN4)      # body FLU rates, thrust 0-1
-        self._f.write(_ROW % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f,
-                              *rotor_speed.tolist(), mode, int(armed), "" if sp is None else sp.kind, *pos, *vel,
-                              *rates, contact))
+        c = self._command
+        if c is None or c[2] is not sp or c[0] != mode or c[1] != armed:   # it changes at the setpoint rate
+            pos = sp.pos_m.tolist() if sp is not None and sp.pos_m is not None else _NAN3
+            vel = sp.vel_mps.tolist() if sp is not None and sp.vel_mps is not None else _NAN3
+            rates = ([*np.asarray(sp.rates_rad_s, dtype=np.float64).tolist(),
+                      sp.thrust if sp.thrust is not None else float("nan")]
+                     if sp is not None and sp.rates_rad_s is not None else _NAN4)      # body FLU rates, thrust 0-1
+            text = _COMMAND % (mode, int(armed), "" if sp is None else sp.kind, *pos, *vel, *rates)
+            c = self._command = (mode, armed, sp, text)
+        self._f.write(_STATE % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f, *rotor_speed.tolist()) + c[3] + contact
+                      + "\n")
 
     def close(self) -> None:
         self._f.close()

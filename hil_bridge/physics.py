@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,14 +120,14 @@ class Physics:
         kf = self._kf
         return np.array([math.sqrt(max(t, 0.0) / kf) for t in self._thrust])
 
-    def allocate(self, collective_n: float, torque_nm: tuple[float, float, float] | FloatArray) -> FloatArray:
+    def allocate(self, collective_n: float, torque_nm: tuple[float, float, float] | FloatArray) -> list[float]:
         """Motor thrust commands for a collective thrust and body torques, within [0, max].
 
         Attitude keeps priority when motors saturate: the collective part is shifted down (or up)
         so the torque differences survive, and only if they alone exceed the range are they scaled.
         Scalar math: this runs every physics step.
         """
-        tx, ty, tz = (float(v) for v in torque_nm)
+        tx, ty, tz = torque_nm
         u = self._unmix_rows
         cmd = [r[0] * collective_n + r[1] * tx + r[2] * ty + r[3] * tz for r in u]
         top = self.af.max_thrust_per_motor_n
@@ -137,9 +138,9 @@ class Physics:
             cmd = [mean + (c - mean) * scale for c in cmd]
             hi, lo = max(cmd), min(cmd)
         shift = hi - top if hi > top else lo if lo < 0.0 else 0.0
-        return np.array([min(max(c - shift, 0.0), top) for c in cmd])
+        return [min(max(c - shift, 0.0), top) for c in cmd]
 
-    def step(self, motor_cmd_n: FloatArray, st: RigidState | None = None) -> None:
+    def step(self, motor_cmd_n: Sequence[float] | FloatArray, st: RigidState | None = None) -> None:
         """Advance one physics step with the given motor thrust commands (N, each clipped).
 
         The motors' thrust acts as one force along body z at the centre of mass plus the torques
@@ -148,7 +149,8 @@ class Physics:
         """
         af = self.af
         top, alpha = af.max_thrust_per_motor_n, self._alpha
-        cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motor_cmd_n.tolist()]
+        motors = motor_cmd_n.tolist() if isinstance(motor_cmd_n, np.ndarray) else motor_cmd_n
+        cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motors]
         thrust = [t + (c - t) * alpha for t, c in zip(self._thrust, cmd, strict=True)]
         self._thrust = thrust
         self.thrust_n = np.array(thrust)
