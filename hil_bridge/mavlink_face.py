@@ -46,9 +46,18 @@ DEFAULT_INTERVALS = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
 }
-# a ground station needs far less: state at 10 Hz
-GCS_INTERVALS = {**DEFAULT_INTERVALS, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1, M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
-                 M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.1, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2}
+# a ground station link streams as PX4's "normal" MAVLink mode does by default (mavlink_main.cpp):
+# ATTITUDE 15 Hz, GLOBAL_POSITION_INT 5 Hz, LOCAL_POSITION_NED, SYS_STATUS, EXTENDED_SYS_STATE and
+# GPS_RAW_INT 1 Hz, HOME_POSITION and BATTERY_STATUS 0.5 Hz, no ATTITUDE_QUATERNION; a client asks for
+# more with SET_MESSAGE_INTERVAL
+GCS_INTERVALS = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0, M.MAVLINK_MSG_ID_ATTITUDE: 1.0 / 15.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+}
+GCS_SENSOR_INTERVALS = {M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 2.0, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 1.0,
+                        M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D: 1.0}
 SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
                M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D)
 _STAMPED = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
@@ -257,9 +266,11 @@ class MavlinkFace:
 
 
 def link_defaults(link: Link, face: MavlinkFace) -> dict[int, float]:
-    """A link's default stream intervals: its profile's state streams, the sensors at their own rate."""
-    base = DEFAULT_INTERVALS if link.cfg.profile == "onboard" else GCS_INTERVALS
-    return {**base, **{mid: face.sensor_period_s for mid in SENSOR_MSGS}}
+    """A link's default stream intervals: onboard, the state streams and the sensors at their own rate;
+    a ground station, PX4's normal-mode rates (never faster than the sensors run)."""
+    if link.cfg.profile == "onboard":
+        return {**DEFAULT_INTERVALS, **{mid: face.sensor_period_s for mid in SENSOR_MSGS}}
+    return {**GCS_INTERVALS, **{mid: max(i, face.sensor_period_s) for mid, i in GCS_SENSOR_INTERVALS.items()}}
 
 
 # ---- periodic senders ------------------------------------------------------------------------------

@@ -83,7 +83,19 @@ def test_sensor_intervals_are_kept_and_interval_zero_restores_the_links_own_defa
                                            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0, 0, 0, 0, 0, 0)
     _message_interval(bridge.face, gcs, fast)
     _message_interval(bridge.face, gcs, reset)
-    assert gcs.intervals_s[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == pytest.approx(0.1)   # the GCS's 10 Hz
+    assert gcs.intervals_s[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == pytest.approx(1.0)   # PX4's normal mode: 1 Hz
+
+
+def test_a_ground_station_link_streams_at_px4_normal_mode_rates(bridge) -> None:  # type: ignore[no-untyped-def]
+    sent: list[str] = []
+    parser = M.MAVLink(None)
+    gcs = bridge.face.links[1]
+    gcs.send_bytes = lambda buf: sent.extend(m.get_type() for m in parser.parse_buffer(buf) or [])  # type: ignore[method-assign]
+    for _ in range(480):                                # 2 s
+        bridge.step()
+    assert 29 <= sent.count("ATTITUDE") <= 31 and 9 <= sent.count("GLOBAL_POSITION_INT") <= 11
+    assert 1 <= sent.count("LOCAL_POSITION_NED") <= 3 and 1 <= sent.count("OBSTACLE_DISTANCE") <= 3
+    assert "ATTITUDE_QUATERNION" not in sent and sent.count("HEARTBEAT") >= 2
 
 
 def test_only_a_valid_frame_moves_a_links_peer() -> None:

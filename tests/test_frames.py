@@ -63,5 +63,6 @@ def test_attitude_conversion_matches_the_vector_maps(roll: float, pitch: float, 
 @given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda c: sum(x * x for x in c) > 1e-3))
 def test_scalar_attitude_conversion_equals_the_array_one(c: list[float]) -> None:
     q = np.array(c) / math.sqrt(sum(x * x for x in c))
-    np.testing.assert_allclose(frames.quat_enu_flu_to_ned_frd_scalar(*q.tolist()), frames.quat_enu_flu_to_ned_frd(q),
-                               atol=1e-12)
+    got = np.array(frames.quat_enu_flu_to_ned_frd_scalar(*q.tolist()))
+    assert _same_rotation(got, frames.quat_enu_flu_to_ned_frd(q))     # the sign may differ where w + z ~ 0
+    assert got[0] >= 0.0

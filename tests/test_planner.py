@@ -166,3 +166,18 @@ def test_parameters_are_validated_and_named() -> None:
     spec = planner_spec("apf-cc", overrides={"k": 30.0, "eta": 3.0, "C": 2.0})
     assert spec.params.A == 10.0 and spec.params.k == pytest.approx(30.0) and spec.params.mu == 6.0
     assert planner_spec("apf-cc-3d", preset="thesis-apf-cc-3d-under").params.G_discount == 1.5
+
+
+def test_a_candidate_on_the_goal_scores_finitely() -> None:
+    """|g - r d|^2 is computed expanded; rounding must not take it below zero (NaN after the root)."""
+    planner = make_planner("apf-cc")
+    state = VehicleState.at([15.261457633663838, -22.61509014004428, 1.0], [0.1, 0.0, 0.0])
+    goal = np.array([15.120036277408595, -22.756511496299524, 1.0])
+    sp = planner.plan(state, Obstacles.build([[14.0, -21.0, 1.0]], 0.3), goal)
+    assert sp.scores is not None and np.all(np.isfinite(sp.scores))
+
+
+def test_a_bad_obstacle_is_refused_even_with_the_goal_within_one_step() -> None:
+    obstacles = Obstacles.build([[1.0, math.nan, 1.0]], 0.2)
+    with pytest.raises(PlannerInputError, match="obstacle positions"):
+        make_planner("apf").plan(VehicleState.at([0, 4.9, 1]), obstacles, np.array([0.0, 5.0, 1.0]))

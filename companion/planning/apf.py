@@ -99,6 +99,12 @@ def _check_finite(*named: tuple[str, FloatArray]) -> None:
     raise PlannerInputError("planner input too large to plan with (float32 overflow)")
 
 
+def _check_obstacles(obstacles: Obstacles) -> None:
+    """Raise naming the obstacle array with a NaN or infinity (before any float32 arithmetic on them)."""
+    _check_finite(("obstacle positions", obstacles.pos_m), ("obstacle velocities", obstacles.vel_mps),
+                  ("obstacle radii", obstacles.radius_m), ("obstacle half-heights", obstacles.half_height_m))
+
+
 @dataclass(frozen=True, slots=True)
 class MultipointAPF:
     """The multipoint APF(-CC) planner; structure from a PlannerSpec, no I/O, no hidden state.
@@ -147,17 +153,15 @@ class MultipointAPF:
         # |g - r d|^2 = |g|^2 + r^2 - 2 r g.d for unit d
         d2_goal: FloatArray = dirs @ np.array([-2.0 * r * ox, -2.0 * r * oy, -2.0 * r * oz])
         d2_goal += ox * ox + oy * oy + oz * oz + r * r
+        np.maximum(d2_goal, 0.0, out=d2_goal)               # a candidate on the goal can round below 0
         score = (0.5 * p.A) * d2_goal
         if n == 0 and not ground:
             return score
         cone = self.spec.cone and p.C > 0.0 and n > 0
         planes = self.spec.dims - 1 if cone else 0          # P = 1 planar, 2 in 3-D; 0 without cones
+        if n:
+            _check_obstacles(obstacles)
         w, cyl = self._product(state, obstacles, ground, planes)
-        if n and not math.isfinite(float(_add_reduce(w[:3 * (n + ground), 0], axis=None))
-                                   + float(_add_reduce(cyl, axis=None))
-                                   + float(_add_reduce(obstacles.vel_mps, axis=None))):
-            _check_finite(("obstacle positions", obstacles.pos_m), ("obstacle velocities", obstacles.vel_mps),
-                          ("obstacle radii", obstacles.radius_m), ("obstacle half-heights", obstacles.half_height_m))
         f = np.empty((4, len(dirs)), dtype=_DT)
         f[0] = 1.0
         f[1:] = dirs.T
@@ -304,7 +308,9 @@ class MultipointAPF:
         ox, oy, oz = gx - px, gy - py, (0.0 if planar else gz - pz)
         dist = math.sqrt(ox * ox + oy * oy + oz * oz)
         if dist <= p.r_m:
-            # goal within one step: aim at it directly and stop there
+            # goal within one step: aim at it directly and stop there (bad obstacles still refused)
+            if len(obstacles):
+                _check_obstacles(obstacles)
             d = np.array([ox, oy, oz]) / dist if dist > 0.0 else np.zeros(3)
             return Setpoint(pos_m=goal.copy(), vel_mps=np.zeros(3), dir=d, index=-1, arrived=True)
         dirs = self.directions(prev)
