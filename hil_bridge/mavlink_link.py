@@ -21,7 +21,7 @@ class LinkConfig:
     remote_port: int
     host: str = "127.0.0.1"
     lockstep_client: bool = False     # this client's messages pace lockstep
-    profile: str = "onboard"          # stream rates: onboard (state at 50 Hz) or gcs (state at 10 Hz)
+    profile: str = "onboard"          # stream rates: onboard (state at 50 Hz) or gcs (PX4 normal mode)
 
     def validate(self) -> LinkConfig:
         for field_name in ("local_port", "remote_port"):
