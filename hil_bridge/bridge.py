@@ -15,6 +15,7 @@ from hil_bridge.config import BridgeConfig, ConfigError
 from hil_bridge.groundtruth import GroundTruthLog
 from hil_bridge.mavlink_face import DEFAULT_INTERVALS, M, MavlinkFace
 from hil_bridge.mavlink_link import Link
+from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
 from hil_bridge.physics import Physics
 from hil_bridge.sensors import Scan, Sensors
@@ -88,12 +89,13 @@ class Bridge:
         self.face.apply_due(st.t_s)
         contacts = self.physics.contacts()
         motors = self.autopilot.update(st, contacts)
-        if self.autopilot.mode.name == "OFFBOARD":
+        offboard = self.autopilot.mode is Mode.OFFBOARD
+        if offboard:
             self.physics.start_motion()
-        contact = ";".join(c.obstacle for c in contacts)
+        contact = ";".join(c.obstacle for c in contacts) if contacts else ""
         if self.log is not None:
-            self.log.write(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value, self.autopilot.armed,
-                           self.autopilot.setpoint if self.autopilot.mode.name == "OFFBOARD" else None, contact)
+            self.log.write(st, self.physics.rotor_speeds(), self.autopilot.mode.value, self.autopilot.armed,
+                           self.autopilot.setpoint if offboard else None, contact)
         if self.zenoh is not None:
             self.zenoh.ground_truth(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value,
                                     self.autopilot.armed, contact)

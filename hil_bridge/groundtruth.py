@@ -33,7 +33,7 @@ class GroundTruthLog:
         self._w.writerow(COLUMNS)
         self._command: tuple[str, bool, OffboardSetpoint | None, str] | None = None   # (mode, armed, sp, text)
 
-    def write(self, st: RigidState, rotor_speed: FloatArray, mode: str, armed: bool,
+    def write(self, st: RigidState, rotor_speed: FloatArray | list[float], mode: str, armed: bool,
               sp: OffboardSetpoint | None, contact: str) -> None:
         c = self._command
         if c is None or c[2] is not sp or c[0] != mode or c[1] != armed:   # it changes at the setpoint rate
@@ -44,7 +44,7 @@ class GroundTruthLog:
                      if sp is not None and sp.rates_rad_s is not None else _NAN4)      # body FLU rates, thrust 0-1
             text = _COMMAND % (mode, int(armed), "" if sp is None else sp.kind, *pos, *vel, *rates)
             c = self._command = (mode, armed, sp, text)
-        self._f.write(_STATE % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f, *rotor_speed.tolist()) + c[3] + contact
+        self._f.write(_STATE % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f, *rotor_speed) + c[3] + contact
                       + "\n")
 
     def close(self) -> None:

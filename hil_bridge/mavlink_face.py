@@ -181,7 +181,7 @@ class MavlinkFace:
         self._ned = None
         encoded = self._encode_scan(scan) if scan is not None else []
         for link in self.links:
-            for msg_id in link.due_now(t):
+            for msg_id in (link.due_now(t) if t + 1e-9 >= link.earliest_s else ()):
                 sender = _PERIODIC.get(msg_id)
                 if sender is not None:
                     try:

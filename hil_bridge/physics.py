@@ -37,16 +37,29 @@ class RigidState:
     """Vehicle state read from PyBullet: world ENU, body FLU, quaternion (w, x, y, z)."""
 
     t_s: float
-    pos_m: FloatArray
-    vel_mps: FloatArray
-    quat: FloatArray
-    rates_rad_s: FloatArray   # body FLU angular velocity
-    euler_rad: tuple[float, float, float]
-    # the same vectors as floats, for the scalar math every step runs (autopilot, MAVLink, ground truth)
+    # vectors as floats: the scalar math every step runs (autopilot, MAVLink, ground truth) reads these
     pos_f: tuple[float, float, float]
     vel_f: tuple[float, float, float]
     quat_f: tuple[float, float, float, float]
-    rates_f: tuple[float, float, float]
+    rates_f: tuple[float, float, float]       # body FLU angular velocity
+    euler_rad: tuple[float, float, float]
+
+    # the same as arrays, built on access (the sensors and the slower streams use them)
+    @property
+    def pos_m(self) -> FloatArray:
+        return np.array(self.pos_f)
+
+    @property
+    def vel_mps(self) -> FloatArray:
+        return np.array(self.vel_f)
+
+    @property
+    def quat(self) -> FloatArray:
+        return np.array(self.quat_f)
+
+    @property
+    def rates_rad_s(self) -> FloatArray:
+        return np.array(self.rates_f)
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,8 +119,7 @@ class Physics:
                          linearDamping=0.0, angularDamping=0.0, lateralFriction=0.8)
         hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
         start_airborne = start[2] > BODY_HEIGHT_M
-        self.thrust_n = np.full(4, hover if start_airborne else 0.0)
-        self._thrust: list[float] = self.thrust_n.tolist()      # the same as floats, for the step's scalar math
+        self._thrust: list[float] = [hover if start_airborne else 0.0] * 4    # each motor's thrust (N)
         self._mix = np.array(mixer_matrix(airframe))
         self._unmix = np.linalg.inv(self._mix)
         self._unmix_rows = self._unmix.tolist()
@@ -116,9 +128,17 @@ class Physics:
         self._kf = airframe.max_thrust_per_motor_n / airframe.max_rotor_speed_rad_s ** 2
 
     @property
-    def rotor_speed_rad_s(self) -> FloatArray:
+    def thrust_n(self) -> FloatArray:
+        """Each motor's thrust (N), after the motors' lag."""
+        return np.array(self._thrust)
+
+    def rotor_speeds(self) -> list[float]:
         kf = self._kf
-        return np.array([math.sqrt(max(t, 0.0) / kf) for t in self._thrust])
+        return [math.sqrt(max(t, 0.0) / kf) for t in self._thrust]
+
+    @property
+    def rotor_speed_rad_s(self) -> FloatArray:
+        return np.array(self.rotor_speeds())
 
     def allocate(self, collective_n: float, torque_nm: tuple[float, float, float] | FloatArray) -> list[float]:
         """Motor thrust commands for a collective thrust and body torques, within [0, max].
@@ -153,7 +173,6 @@ class Physics:
         cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motors]
         thrust = [t + (c - t) * alpha for t, c in zip(self._thrust, cmd, strict=True)]
         self._thrust = thrust
-        self.thrust_n = np.array(thrust)
         st = st or self.state()
         t1, t2, t3, t4 = thrust
         total, tx, ty, tz = (a * t1 + b * t2 + c * t3 + d * t4 for a, b, c, d in self._mix_rows)
@@ -187,9 +206,7 @@ class Physics:
         roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        quat = (w, x, y, z)
-        return RigidState(self.t_s, np.array(pos), np.array(vel), np.array(quat), np.array(rates), (roll, pitch, yaw),
-                          pos, vel, quat, rates)
+        return RigidState(self.t_s, pos, vel, (w, x, y, z), rates, (roll, pitch, yaw))
 
     def contacts(self) -> list[Contact]:
         pts = pb.getContactPoints(bodyA=self.vehicle, physicsClientId=self.cid)
