@@ -68,7 +68,7 @@ class Bridge:
                            scan_range_m=(cfg.sensors.scan_min_m, cfg.sensors.scan_range_m),
                            down_range_m=cfg.sensors.down_range_m, beam_range_m=cfg.sensors.beam_range_m)
         try:
-            log = GroundTruthLog(cfg.ground_truth) if cfg.ground_truth else None
+            log = GroundTruthLog(cfg.ground_truth, cfg.ground_truth_flush_rows) if cfg.ground_truth else None
         except OSError as e:
             for lk in links:
                 lk.close()

@@ -1,4 +1,10 @@
-"""Per-step ground truth as CSV, one line per physics step, line-buffered so a killed run keeps it."""
+"""Per-step ground truth as CSV, one line per physics step.
+
+Rows are written out every `flush_rows` rows and at exit: a killed run keeps every row but at most
+the last flush_rows - 1 (the bridge's default 12 is 50 ms at 240 Hz; 1 writes every row out, one
+write call a step, which costs lockstep about 5% of its speed). A row cut by a kill is skipped by the
+reader.
+"""
 
 from __future__ import annotations
 
@@ -25,12 +31,15 @@ _NAN4 = [float("nan")] * 4
 
 
 class GroundTruthLog:
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, flush_rows: int = 1) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f: TextIO = self.path.open("w", newline="", buffering=1)
+        self.flush_rows = max(1, int(flush_rows))
+        self._f: TextIO = self.path.open("w", newline="", buffering=1 << 20)   # flushed by hand below
         self._w = csv.writer(self._f)
         self._w.writerow(COLUMNS)
+        self._f.flush()
+        self._rows = 0
         self._command: tuple[str, bool, OffboardSetpoint | None, str] | None = None   # (mode, armed, sp, text)
 
     def write(self, st: RigidState, rotor_speed: FloatArray | list[float], mode: str, armed: bool,
@@ -46,6 +55,10 @@ class GroundTruthLog:
             c = self._command = (mode, armed, sp, text)
         self._f.write(_STATE % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f, *rotor_speed) + c[3] + contact
                       + "\n")
+        self._rows += 1
+        if self._rows >= self.flush_rows:
+            self._f.flush()
+            self._rows = 0
 
     def close(self) -> None:
         self._f.close()

@@ -56,6 +56,7 @@ GCS_INTERVALS = {
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,
     M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
 }
+GCS_FLUSH_S = 0.1
 GCS_SENSOR_INTERVALS = {M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 2.0, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 1.0,
                         M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D: 1.0}
 SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
@@ -190,8 +191,11 @@ class MavlinkFace:
                         self.stats.handler_errors += 1
             if scan is not None:
                 self._send_scan(link, scan, encoded)
-            if link.pending:
+            # the offboard link's stream leaves every step (its client answers each state); a ground
+            # station's at most every GCS_FLUSH_S, several steps' frames to a datagram
+            if link.pending and (link.cfg.profile == "onboard" or t + 1e-9 >= link.flush_due_s):
                 link.flush()
+                link.flush_due_s = t + GCS_FLUSH_S
 
     def repeat_state(self) -> None:
         """Send HEARTBEAT and LOCAL_POSITION_NED again for the current (unchanged) simulated time."""

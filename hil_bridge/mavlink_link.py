@@ -56,6 +56,7 @@ class Link:
     sensor_due_s: dict[int, float] = field(default_factory=dict)      # sensor messages go out with the scans
     earliest_s: float = 0.0
     pending: list[bytes] = field(default_factory=list)                # frames encoded since the last flush
+    flush_due_s: float = 0.0                                          # a ground station's next stream flush
     received: int = 0
     bad: int = 0
     send_errors: int = 0

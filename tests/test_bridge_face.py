@@ -98,6 +98,38 @@ def test_a_ground_station_link_streams_at_px4_normal_mode_rates(bridge) -> None:
     assert "ATTITUDE_QUATERNION" not in sent and sent.count("HEARTBEAT") >= 2
 
 
+def test_a_ground_station_gets_its_stream_every_100_ms_in_whole_frames(bridge) -> None:  # type: ignore[no-untyped-def]
+    datagrams: list[bytes] = []
+    gcs = bridge.face.links[1]
+    gcs.send_bytes = datagrams.append  # type: ignore[method-assign]
+    for _ in range(480):                                # 2 s
+        bridge.step()
+    parser = M.MAVLink(None)
+    types = [m.get_type() for d in datagrams for m in parser.parse_buffer(d) or []]
+    assert 19 <= len(datagrams) <= 21 and types.count("ATTITUDE") >= 29 and "BAD_DATA" not in types
+
+
+def test_ground_truth_rows_are_written_out_every_n_rows_and_at_close(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from hil_bridge.groundtruth import GroundTruthLog
+
+    links = (LinkConfig("offboard", free_port(), free_port()),)
+    b = Bridge.create(replace(BridgeConfig(ground_truth=None, spawn="start"), links=links).validate())
+    path = tmp_path / "gt.csv"
+    try:
+        log = GroundTruthLog(path, flush_rows=12)
+        st = b.physics.state()
+        for _ in range(11):
+            log.write(st, b.physics.rotor_speeds(), "POSCTL", False, None, "")
+        assert len(path.read_text().splitlines()) == 1              # the header only
+        log.write(st, b.physics.rotor_speeds(), "POSCTL", False, None, "")
+        assert len(path.read_text().splitlines()) == 13
+        log.write(st, b.physics.rotor_speeds(), "POSCTL", False, None, "")
+        log.close()
+        assert len(path.read_text().splitlines()) == 14
+    finally:
+        b.close()
+
+
 def test_only_a_valid_frame_moves_a_links_peer() -> None:
     local, remote = free_port(), free_port()
     link = Link(LinkConfig("offboard", local, remote))
@@ -159,7 +191,9 @@ def test_scan_messages_state_the_configured_ranges() -> None:
 @pytest.mark.parametrize("text,field", [('physics_hz = "240"', "physics_hz"), ('lockstep = "yes"', "lockstep"),
                                         ('seed = "abc"', "seed"), ("scenario = 5", "scenario"),
                                         ("home_alt_m = nan", "home_alt_m"), ("link = []", r"\[\[link\]\]"),
-                                        ('ground_truth = "/proc/nope/gt.csv"', "ground_truth")])
+                                        ('ground_truth = "/proc/nope/gt.csv"', "ground_truth"),
+                                        ("ground_truth_flush_rows = 0", "ground_truth_flush_rows"),
+                                        ("ground_truth_flush_rows = 1.5", "ground_truth_flush_rows")])
 def test_bridge_config_errors_name_the_field(tmp_path, text: str, field: str) -> None:  # type: ignore[no-untyped-def]
     from hil_bridge.config import ConfigError, load_config
 
