@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from hil_bridge.bridge import Bridge  # noqa: E402
 from hil_bridge.config import BridgeConfig  # noqa: E402
-from hil_bridge.mavlink_link import LinkConfig  # noqa: E402
+from hil_bridge.mavlink_link import Link, LinkConfig  # noqa: E402
 
 CLIENT = r'''
 import sys, time
@@ -95,8 +95,8 @@ def lockstep(seconds: float) -> dict[str, float]:
     heard: list[tuple[float, float]] = []          # (wall, simulated) time the client was first heard
     poll = b.face.poll
 
-    def timed_poll() -> int:
-        n = poll()
+    def timed_poll(links: list[Link] | None = None) -> int:
+        n = poll(links)
         if n and not heard:
             heard.append((time.perf_counter(), b.clock.t_s))
         return n

@@ -124,7 +124,8 @@ class Bridge:
                 ready, _, _ = select.select(socks, [], [], min(wait, 0.2))
                 if not ready and lockstep and self.steps:
                     self.face.repeat_state()    # a client that joins late still hears where we are
-            if not lockstep or wait > 0 or self.steps % read_every == 0:
+                self.face.poll(ready)
+            elif not lockstep or self.steps % read_every == 0:
                 self.face.poll()
             if self.clock.may_step():
                 self.step()

@@ -57,6 +57,7 @@ GCS_INTERVALS = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
 }
 GCS_FLUSH_S = 0.1
+_STATE_MSG = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED      # the state a lockstep client answers
 GCS_SENSOR_INTERVALS = {M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 2.0, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 1.0,
                         M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D: 1.0}
 SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
@@ -101,14 +102,15 @@ class MavlinkFace:
             link.intervals_s.update(link_defaults(link, self))
 
     # ---- input ---------------------------------------------------------------------------------
-    def poll(self) -> int:
-        """Read and handle everything waiting on every link; returns how many messages were handled.
+    def poll(self, links: list[Link] | None = None) -> int:
+        """Read and handle everything waiting on every link (or on `links`, those select found ready);
+        returns how many messages were handled.
 
         In stamped lockstep the pacing client's other messages (commands, mode changes) take effect
         at the current grant boundary, like the setpoint they follow, so runs stay deterministic.
         """
         n = 0
-        for link in self.links:
+        for link in self.links if links is None else links:
             for msg in link.receive():
                 n += 1
                 if link.cfg.lockstep_client:
@@ -181,9 +183,12 @@ class MavlinkFace:
         t = st.t_s
         self._ned = None
         encoded = self._encode_scan(scan) if scan is not None else []
+        lockstep = self.clock.lockstep
         for link in self.links:
+            state_due = False
             for msg_id in (link.due_now(t) if t + 1e-9 >= link.earliest_s else ()):
                 sender = _PERIODIC.get(msg_id)
+                state_due |= msg_id == _STATE_MSG
                 if sender is not None:
                     try:
                         sender(self, link, st)
@@ -191,11 +196,23 @@ class MavlinkFace:
                         self.stats.handler_errors += 1
             if scan is not None:
                 self._send_scan(link, scan, encoded)
-            # the offboard link's stream leaves every step (its client answers each state); a ground
-            # station's at most every GCS_FLUSH_S, several steps' frames to a datagram
-            if link.pending and (link.cfg.profile == "onboard" or t + 1e-9 >= link.flush_due_s):
+            if link.pending and (state_due or t + 1e-9 >= link.flush_due_s
+                                 or (link.cfg.profile == "onboard" and not lockstep)):
                 link.flush()
-                link.flush_due_s = t + GCS_FLUSH_S
+                link.flush_due_s = t + self._hold_s(link)
+
+    @staticmethod
+    def _hold_s(link: Link) -> float:
+        """How long a link's stream frames may wait to share a datagram (each sendto wakes the client).
+
+        A ground station's: GCS_FLUSH_S. In lockstep, the offboard link's frames (the scans between
+        two states) wait for the next state message, at most one state period: the client reads them
+        in order just before the state it answers, which is when it acts on them. In real time they
+        leave every step.
+        """
+        if link.cfg.profile != "onboard":
+            return GCS_FLUSH_S
+        return link.intervals_s.get(_STATE_MSG) or DEFAULT_INTERVALS[_STATE_MSG]
 
     def repeat_state(self) -> None:
         """Send HEARTBEAT and LOCAL_POSITION_NED again for the current (unchanged) simulated time."""
