@@ -302,3 +302,31 @@ def test_state_messages_carry_the_frame_conversions_and_share_datagrams(bridge) 
     assert sum(len(t) for t in per_datagram) > len(datagrams)             # some share a datagram
     assert any({"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"} <= set(t) for t in per_datagram)
     assert not any("BAD_DATA" in t for t in per_datagram)
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_scans_between_states_wait_for_the_next_state_only_in_lockstep(lockstep: bool) -> None:
+    links = (LinkConfig("offboard", free_port(), free_port(), lockstep_client=True),)
+    cfg = replace(BridgeConfig(ground_truth=None, spawn="start", lockstep=lockstep), links=links)
+    b = Bridge.create(cfg.validate())
+    try:
+        datagrams: list[tuple[float, list[str]]] = []
+        parser = M.MAVLink(None)
+        on = b.face.links[0]
+        on.send_bytes = lambda buf: datagrams.append(  # type: ignore[method-assign]
+            (b.clock.t_s, [m.get_type() for m in parser.parse_buffer(buf) or []]))
+        for _ in range(48):                                   # 0.2 s: scans at 0.05, 0.10, 0.15
+            b.step()
+            b.clock.granted_s = b.clock.t_s + 1.0             # no client here: keep the lockstep clock open
+        with_scan = [(t, types) for t, types in datagrams if "OBSTACLE_DISTANCE" in types]
+        assert len(with_scan) == 4                            # 0.0, 0.05, 0.10, 0.15
+        for k, (t, types) in enumerate(with_scan):
+            if k % 2 == 0:                                    # 0.0, 0.10: taken in the same step as a state
+                assert "LOCAL_POSITION_NED" in types and round(t * 240) == 24 * (k // 2)
+            elif lockstep:                                    # 0.05, 0.15: held for the state at .06/.16
+                assert round(t * 240) == 24 * (k // 2) + 15 and "LOCAL_POSITION_NED" in types
+                assert types.index("OBSTACLE_DISTANCE") < types.index("LOCAL_POSITION_NED")
+            else:                                             # real time: the scan leaves in its own step
+                assert round(t * 240) == 24 * (k // 2) + 12 and "LOCAL_POSITION_NED" not in types
+    finally:
+        b.close()
