@@ -238,10 +238,17 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         yaw = None if yaw is None else h + yaw
     kind = "posvel" if pos is not None and vel is not None else "pos" if pos is not None else "vel"
     f.stats.setpoints += 1
+    if pos is not None:                                 # NED -> ENU (frames.ned_to_enu: y, x, -z), from home
+        n, e, d = pos.tolist()
+        hx, hy, hz = f.autopilot.home_m.tolist()
+        pos = np.array([e + hx, n + hy, hz - d])
+    if vel is not None:
+        n, e, d = vel.tolist()
+        vel = np.array([e, n, -d])
     f.submit(msg.time_boot_ms, OffboardSetpoint(
         kind, f.clock.t_s,
-        pos_m=None if pos is None else frames.ned_to_enu(pos) + f.autopilot.home_m,
-        vel_mps=None if vel is None else frames.ned_to_enu(vel),
+        pos_m=pos,
+        vel_mps=vel,
         yaw_rad=None if yaw is None else frames.yaw_ned_to_enu(yaw),
         yaw_rate_rad_s=None if yaw_rate is None else -yaw_rate))     # NED (clockwise) -> ENU (counter-clockwise)
 
