@@ -96,7 +96,7 @@ def _check_finite(*named: tuple[str, FloatArray]) -> None:
     for name, arr in named:
         if not np.all(np.isfinite(arr)):
             raise PlannerInputError(f"{name} contains non-finite values: {np.array2string(arr)[:160]}")
-    raise PlannerInputError("planner input too large to plan with (float32 overflow)")
+    raise PlannerInputError("planner input too large to sum finitely")
 
 
 def _check_obstacles(obstacles: Obstacles) -> None:
