@@ -36,6 +36,19 @@ def enu_to_ned(v: FloatArray) -> FloatArray:
 ned_to_enu = enu_to_ned
 
 
+def enu_to_ned_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """enu_to_ned for three floats (hot paths: every state message, every setpoint); its own inverse."""
+    return y, x, -z
+
+
+ned_to_enu_xyz = enu_to_ned_xyz
+
+
+def flu_to_frd_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """flu_to_frd for three floats; its own inverse."""
+    return x, -y, -z
+
+
 def flu_to_frd(v: FloatArray) -> FloatArray:
     """Body vector(s) (..., 3) from FLU to FRD; also FRD to FLU."""
     out: FloatArray = np.asarray(v, dtype=np.float64) * _FLIP

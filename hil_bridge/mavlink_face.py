@@ -226,15 +226,13 @@ class MavlinkFace:
     def ned(self, st: RigidState) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """(position, velocity, quaternion, body rates) in NED / FRD as floats, computed once per step.
 
-        Scalar forms of frames.enu_to_ned, quat_enu_flu_to_ned_frd and flu_to_frd (tests hold them equal).
+        The scalar forms of companion.frames' conversions (tests hold them equal to the array ones).
         """
         if self._ned is None or self._ned_t != st.t_s:
             x, y, z = st.pos_f
             hx, hy, hz = self.autopilot.home_m.tolist()
-            vx, vy, vz = st.vel_f
-            p, q, r = st.rates_f
-            q_ned = frames.quat_enu_flu_to_ned_frd_scalar(*st.quat_f)
-            self._ned = ((y - hy, x - hx, hz - z), (vy, vx, -vz), q_ned, (p, -q, -r))
+            self._ned = (frames.enu_to_ned_xyz(x - hx, y - hy, z - hz), frames.enu_to_ned_xyz(*st.vel_f),
+                         frames.quat_enu_flu_to_ned_frd_scalar(*st.quat_f), frames.flu_to_frd_xyz(*st.rates_f))
             self._ned_t = st.t_s
         return self._ned
 

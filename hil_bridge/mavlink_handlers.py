@@ -238,13 +238,10 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         yaw = None if yaw is None else h + yaw
     kind = "posvel" if pos is not None and vel is not None else "pos" if pos is not None else "vel"
     f.stats.setpoints += 1
-    if pos is not None:                                 # NED -> ENU (frames.ned_to_enu: y, x, -z), from home
-        n, e, d = pos.tolist()
-        hx, hy, hz = f.autopilot.home_m.tolist()
-        pos = np.array([e + hx, n + hy, hz - d])
+    if pos is not None:                                 # NED from home -> ENU
+        pos = np.add(frames.ned_to_enu_xyz(*pos.tolist()), f.autopilot.home_m)
     if vel is not None:
-        n, e, d = vel.tolist()
-        vel = np.array([e, n, -d])
+        vel = np.array(frames.ned_to_enu_xyz(*vel.tolist()))
     f.submit(msg.time_boot_ms, OffboardSetpoint(
         kind, f.clock.t_s,
         pos_m=pos,

@@ -43,6 +43,7 @@ class RigidState:
     quat_f: tuple[float, float, float, float]
     rates_f: tuple[float, float, float]       # body FLU angular velocity
     euler_rad: tuple[float, float, float]
+    rows: list[list[float]]                   # the attitude's rotation matrix (body -> world), row by row
 
     # the same as arrays, built on access (the sensors and the slower streams use them)
     @property
@@ -176,8 +177,7 @@ class Physics:
         st = st or self.state()
         t1, t2, t3, t4 = thrust
         total, tx, ty, tz = (a * t1 + b * t2 + c * t3 + d * t4 for a, b, c, d in self._mix_rows)
-        w, x, y, z = st.quat_f
-        r = quat_to_rows(w, x, y, z)
+        r = st.rows
         k = -af.linear_drag_per_s * af.mass_kg
         vx, vy, vz = st.vel_f
         force = [r[0][2] * total + k * vx, r[1][2] * total + k * vy, r[2][2] * total + k * vz]
@@ -206,7 +206,7 @@ class Physics:
         roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        return RigidState(self.t_s, pos, vel, (w, x, y, z), rates, (roll, pitch, yaw))
+        return RigidState(self.t_s, pos, vel, (w, x, y, z), rates, (roll, pitch, yaw), r)
 
     def contacts(self) -> list[Contact]:
         pts = pb.getContactPoints(bodyA=self.vehicle, physicsClientId=self.cid)

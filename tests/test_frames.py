@@ -66,3 +66,11 @@ def test_scalar_attitude_conversion_equals_the_array_one(c: list[float]) -> None
     got = np.array(frames.quat_enu_flu_to_ned_frd_scalar(*q.tolist()))
     assert _same_rotation(got, frames.quat_enu_flu_to_ned_frd(q))     # the sign may differ where w + z ~ 0
     assert got[0] >= 0.0
+
+
+@given(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-1e3, 1e3))
+def test_scalar_vector_maps_equal_the_array_ones(x: float, y: float, z: float) -> None:
+    v = np.array([x, y, z])
+    np.testing.assert_array_equal(frames.enu_to_ned_xyz(x, y, z), frames.enu_to_ned(v))
+    np.testing.assert_array_equal(frames.flu_to_frd_xyz(x, y, z), frames.flu_to_frd(v))
+    assert frames.ned_to_enu_xyz(*frames.enu_to_ned_xyz(x, y, z)) == (x, y, z)
