@@ -46,9 +46,19 @@ def extra_directions(prev_dir: FloatArray, dims: int) -> FloatArray:
 
     Each is d cos(pi/8) + w sin(pi/8) for a unit w perpendicular to d: planar, w = +-the horizontal
     normal (a turn about z); in 3-D also w = +-the "up" tangent (a climb or descent along the great
-    circle through the vertical). Scalar math: this runs every tick.
+    circle through the vertical).
     """
-    x, y, z = float(prev_dir[0]), float(prev_dir[1]), (0.0 if dims == 2 else float(prev_dir[2]))
+    x, y, z = (float(v) for v in prev_dir[:3])
+    return np.array(extra_direction_rows(x, y, z, dims)).T
+
+
+def extra_direction_rows(x: float, y: float, z: float, dims: int) -> list[list[float]]:
+    """extra_directions for a previous direction (x, y, z), as rows [xs, ys, zs] (one column a candidate).
+
+    Scalar math: the planner calls this every tick.
+    """
+    if dims == 2:
+        z = 0.0
     n = math.sqrt(x * x + y * y + z * z)
     x, y, z = x / n, y / n, z / n
     h = math.hypot(x, y)
@@ -58,9 +68,8 @@ def extra_directions(prev_dir: FloatArray, dims: int) -> FloatArray:
     else:                                               # straight up or down: any perpendicular pair
         lx, ly, ux, uy, uz = 0.0, 1.0, 1.0, 0.0, 0.0
     cx, cy, cz = x * _C8, y * _C8, z * _C8
-    left = [cx + lx * _S8, cy + ly * _S8, cz]
-    right = [cx - lx * _S8, cy - ly * _S8, cz]
     if dims == 2:
-        return np.array([left, right])
-    return np.array([left, right, [cx + ux * _S8, cy + uy * _S8, cz + uz * _S8],
-                     [cx - ux * _S8, cy - uy * _S8, cz - uz * _S8]])
+        return [[cx + lx * _S8, cx - lx * _S8], [cy + ly * _S8, cy - ly * _S8], [cz, cz]]
+    return [[cx + lx * _S8, cx - lx * _S8, cx + ux * _S8, cx - ux * _S8],
+            [cy + ly * _S8, cy - ly * _S8, cy + uy * _S8, cy - uy * _S8],
+            [cz, cz, cz + uz * _S8, cz - uz * _S8]]

@@ -1,0 +1,293 @@
+"""The candidate x obstacle arithmetic of the multipoint APF-CC planner (apf.py): W @ F and what follows.
+
+Every candidate x obstacle quantity comes from one float32 product M = W @ F, F = [1; d^T] (4, C) the
+candidate directions: each row of W (R, 4) is one obstacle's linear form in d_i. Row blocks of
+n1 = n + ground rows: R (radius), H (half-height), X, Y, Z (offsets o - x_i, x_i = p + r d_i); then
+P n rows R (w.a) and P n rows L (w.a') for the cone tests (P = 1 planar, 2 in 3-D, 0 without cones).
+The ground is a last row in each n1 block: radius 0, half-height K and Z = -(v + K), so that
+|Z| - H = v = G_discount (z_i - r_robot) + r_robot, the ground's distance grown by r_robot (K > 0
+keeps v + K positive).
+
+Cost model (why the code looks the way it does): the work is a fixed number of numpy calls whatever
+the number of obstacles, and on arrays this small each call costs its overhead: about 0.7 us when
+the operands are contiguous, of one dtype, the same shape or 0-d, passed positionally, and the same
+view objects as the call before; twice that or more when numpy has to broadcast, cast, convert a
+Python float or check a fresh view for overlap, and a maximum against a scalar is several times
+slower per element than against an array. So one thread's W, M and every view of them are built once
+per (n, P, C) and reused (`Work`), constants are 0-d or same-shape float32 arrays, and per-obstacle
+values (radii, the ground's offsets) ride through the product as rows of their own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cache, lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.state import FloatArray, Obstacles
+
+MIN_CLEARANCE_M = 1e-3  # clearances are clipped here so 1/d stays finite inside an obstacle
+# float32: a numpy call on these arrays costs about half as much as in float64, and the product
+# several times less. Positions within d_rep keep about 1e-6 m (scores agree with the float64 literal
+# formulas to about 1e-4 relative); the cone test can only change its answer within about 1e-6 rad
+# of a cone's edge.
+DT = np.float32
+F32Array = NDArray[np.float32]
+
+_abs, _add, _sqrt, _square, _subtract = np.abs, np.add, np.sqrt, np.square, np.subtract
+_maximum, _minimum, _multiply, _reciprocal = np.maximum, np.minimum, np.multiply, np.reciprocal
+_greater, _less_equal, _matmul = np.greater, np.less_equal, np.matmul
+
+
+def _f32(value: float) -> F32Array:
+    """A read-only 0-d float32 array: as a ufunc operand it keeps numpy on its fast path."""
+    out = np.array(value, dtype=DT)
+    out.setflags(write=False)
+    return out
+
+
+_ZERO = _f32(0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class CoreParams:
+    """The planner parameters the arithmetic needs (hashable: Work objects are cached by them)."""
+
+    r_m: float
+    robot_radius_m: float
+    d_rep_m: float
+    g_discount: float
+    c: float
+    dims: int
+    ground: int
+
+
+@lru_cache(maxsize=64)
+def _filled(value: float, cols: int, rows: int) -> F32Array:
+    out = np.full((rows, cols), value, dtype=DT)
+    out.setflags(write=False)
+    return out
+
+
+def _block(value: float, cols: int, rows: int) -> F32Array:
+    """A read-only (rows, cols) float32 array of `value`, cut from a cached block (rows rounded up to 2^k)."""
+    return _filled(value, cols, 1 << max(rows - 1, 0).bit_length())[:rows]
+
+
+@cache
+def plane_maps(dims: int, lat: int) -> tuple[F32Array, F32Array, F32Array]:
+    """Constant maps from an obstacle's offset to its cone-plane vectors.
+
+    Plane j is x-y (j = 0) or the vertical plane through axis `lat` (x = 0 or y = 1) and z. For each
+    plane the offset's projection a_j and its in-plane perpendicular a_j' (embedded in 3-D) are
+    linear in the offset: g (2P*3, 3) @ rel (3, N) gives rows [a_0, .., a_P-1, a_0', .., a_P-1'] x
+    (x, y, z). bil (2P, 9) gives -(v . a_j) from the flattened outer product rel x v (9, N); sq
+    (P + 1, 3) gives |a_j|^2 and |rel|^2 from rel^2 (3, N).
+    """
+    t = np.zeros((3, 4, 3))                  # (offset axis, block, output axis)
+    t[0, 0, 0] = t[1, 0, 1] = 1.0            # a_h = (x, y, 0)
+    t[lat, 1, lat] = t[2, 1, 2] = 1.0        # a_v = (lat, z)
+    t[1, 2, 0], t[0, 2, 1] = 1.0, -1.0       # a_h' = (y, -x, 0)
+    t[2, 3, lat], t[lat, 3, 2] = 1.0, -1.0   # a_v' = (z, -lat) on (lat, z)
+    if dims == 2:
+        t = t[:, [0, 2], :]
+    p = t.shape[1] // 2
+    sq = np.zeros((p + 1, 3), dtype=DT)
+    sq[0, 0] = sq[0, 1] = 1.0
+    if p == 2:
+        sq[1, lat] = sq[1, 2] = 1.0
+    sq[p, :] = 1.0
+    g = t.transpose(1, 2, 0).reshape(-1, 3).astype(DT)
+    bil = (-t.transpose(1, 0, 2).reshape(2 * p, 9)).astype(DT)
+    for arr in (g, bil, sq):
+        arr.setflags(write=False)
+    return g, bil, sq
+
+
+def _view(base: NDArray[np.generic], view: NDArray[np.generic]) -> NDArray[np.generic]:
+    """`view`, checked to share base's memory (a reshape that copied would lose every write into it)."""
+    if view.size and not np.shares_memory(base, view):
+        raise AssertionError("apf_core: a workspace view is a copy")
+    return view
+
+
+class Work:
+    """One thread's scratch arrays for n obstacles, P cone planes and C candidates, with their views.
+
+    Not shared between threads (apf.py keeps one set per thread); the planner's results never alias
+    them.
+    """
+
+    __slots__ = ("a", "a3", "big_l", "big_r", "big_r0", "col", "col_h", "col_r", "cyl", "cyl_p", "d_rep", "d_rep0",
+                 "floor", "h", "hz", "i_ground_h", "i_ground_z", "inv_d_rep", "lhs", "m", "n", "n1", "outer",
+                 "outer9", "planes", "reach", "rel", "rel2", "rel_b", "rhs", "rows0", "rows_a", "rr", "scale",
+                 "seen", "speed", "sq", "sq_all", "sq_planes", "ss", "ss_b", "sums", "tail", "u", "va", "vel32",
+                 "vel_b", "w", "x", "xy", "z", "zero")
+
+    def __init__(self, k: CoreParams, n: int, planes: int, cols: int) -> None:
+        self.n, self.planes = n, planes
+        n1 = self.n1 = n + k.ground
+        pn = planes * n
+        rows = 5 * n1 + 2 * pn
+        w = self.w = np.zeros((rows, 4), dtype=DT, order="F")
+        for ax in range(3):
+            w[(2 + ax) * n1:(2 + ax) * n1 + n, ax + 1] = -k.r_m
+        if k.ground:
+            w[5 * n1 - 1, 3] = -k.g_discount * k.r_m
+        self.i_ground_h, self.i_ground_z = 2 * n1 - 1, 5 * n1 - 1
+        col = self.col = _view(w, w[:, 0])
+        self.col_r, self.col_h = col[:n], col[n1:n1 + n]
+        self.rel = _view(w, col[2 * n1:5 * n1].reshape(3, n1)[:, :n])    # (3, N) vehicle -> obstacle centre
+        m = self.m = np.empty((rows, cols), dtype=DT)
+        self.cyl, self.xy, self.x, self.h = m[:2 * n1], m[2 * n1:4 * n1], m[2 * n1:3 * n1], m[3 * n1:4 * n1]
+        self.z, self.hz = m[4 * n1:5 * n1], m[3 * n1:5 * n1]
+        self.tail, self.lhs, self.rhs = m[4 * n1:5 * n1 + pn], m[5 * n1:5 * n1 + pn], m[5 * n1 + pn:]
+        u = self.u = np.zeros((2 if pn else 1, n1 + pn), dtype=DT)
+        u[0, :n1] = 0.5
+        if pn:
+            u[1, n1:] = k.c
+        self.sums = np.empty((len(u), cols), dtype=DT)
+        self.zero = _block(0.0, cols, 2 * n1)
+        self.floor = _block(float(DT(k.robot_radius_m + MIN_CLEARANCE_M)), cols, n1)
+        self.d_rep = _block(k.d_rep_m, cols, n1)
+        self.rr, self.inv_d_rep, self.d_rep0 = _f32(k.robot_radius_m), _f32(1.0 / k.d_rep_m), _f32(k.d_rep_m)
+        self.speed = np.zeros((), dtype=DT)
+        if not pn:
+            return
+        self.cyl_p = _view(w, col[:2 * n1].reshape(2, n1)[:planes, :n])
+        self.a = np.empty((2 * planes * 3, n), dtype=DT)
+        self.a3 = self.a.reshape(2 * planes, 3, n)
+        self.rel2, self.vel32 = np.empty((3, n), dtype=DT), np.empty((3, n), dtype=DT)
+        self.outer = np.empty((3, 3, n), dtype=DT)
+        self.rel_b, self.vel_b, self.outer9 = self.rel[:, None, :], self.vel32[None, :, :], self.outer.reshape(9, n)
+        self.sq, self.va = np.empty((planes + 1, n), dtype=DT), np.empty((2 * planes, n), dtype=DT)
+        self.sq_planes, self.sq_all = self.sq[:planes], self.sq[planes]
+        self.scale, self.ss = np.empty((2 * planes, n), dtype=DT), np.empty((2 * planes, n), dtype=DT)
+        self.ss_b = self.ss[:, None, :]
+        self.big_r, self.big_l, self.big_r0 = self.scale[:planes], self.scale[planes:], self.scale[0]
+        self.reach, self.seen = np.empty(n, dtype=DT), np.empty(n, dtype=bool)
+        self.rows0 = _view(w, w[5 * n1:, 0].reshape(2 * planes, n))
+        self.rows_a = _view(w, w[5 * n1:, 1:].reshape(2 * planes, n, 3).transpose(0, 2, 1))
+
+    def fill(self, k: CoreParams, pos_m: FloatArray, obstacles: Obstacles, vel_mps: tuple[float, float, float]) -> bool:
+        """Write this tick's W from the vehicle position and the obstacles; False if W is not finite.
+
+        Offset rows: [o - p along the axis, -r on that axis], so that row . [1; d] = (o - x_i).
+        """
+        n = self.n
+        col = self.col
+        if self.n1 > n:                                     # the ground (module docstring)
+            pz = float(pos_m[2])
+            gd, rr = k.g_discount, k.robot_radius_m
+            big_k = 1.0 + max(0.0, -(gd * (pz - k.r_m - rr) + rr))
+            col[self.i_ground_h] = big_k
+            col[self.i_ground_z] = -(gd * (pz - rr) + rr + big_k)
+        if n:
+            col_r, col_h = self.col_r, self.col_h
+            col_r[:] = obstacles.radius_m
+            col_h[:] = obstacles.half_height_m
+            _subtract(obstacles.pos_m.T, pos_m[:, None], self.rel)
+            if self.planes:
+                self._fill_cones(k, obstacles, vel_mps)
+        total = float(col.sum())                            # NaN, infinity or float32 overflow anywhere
+        if n and not self.planes:                           # (the cone rows carry the velocities)
+            total += float(obstacles.vel_mps.sum())
+        return math.isfinite(total)
+
+    def _fill_cones(self, k: CoreParams, obstacles: Obstacles, vel_mps: tuple[float, float, float]) -> None:
+        """The 2 P N cone rows of W.
+
+        For obstacle o and plane j with in-plane offset a and perpendicular a': the relative velocity
+        w_i = s d_i - v_o lies in the cone iff R (w.a) > L |w.a'|, R = r_robot + r_o (half-height in
+        the vertical plane), L = sqrt(|a|^2 - R^2) clipped at 0; both sides are linear in d_i:
+        R [-(v.a), s a] and L [-(v.a'), s a'] (thesis, "Addition of Collision Cone" and its 3-D
+        extension; the test is the angle test tan(angle) < R / L without arctangents, and holds as
+        L -> 0 inside the grown obstacle). An obstacle whose clearance from the vehicle exceeds d_rep
+        has R = L = 0, so it never matches. Improved cones (sensed axis and half-angle) take
+        a = (cos, sin), R = sin(half), L = cos(half) in the x-y plane. The vertical plane is y-z when
+        the vehicle moves faster along y than x, else x-z.
+        """
+        planes = self.planes
+        vx, vy, vz = vel_mps
+        if planes == 2:
+            lat = 1 if abs(vy) > abs(vx) else 0
+            speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        else:
+            lat, speed = 0, math.hypot(vx, vy)
+        g_map, bil, sq_map = plane_maps(k.dims, lat)
+        rel, a, sq, scale, big_r, big_l = self.rel, self.a, self.sq, self.scale, self.big_r, self.big_l
+        _matmul(g_map, rel, a)                              # (2P*3, N): a_j then a_j'
+        _square(rel, self.rel2)
+        _matmul(sq_map, self.rel2, sq)                      # (P + 1, N): |a_j|^2, |rel|^2
+        _add(self.cyl_p, self.rr, big_r)
+        _multiply(big_r, big_r, big_l)
+        _subtract(self.sq_planes, big_l, big_l)
+        _maximum(big_l, _ZERO, out=big_l)
+        _sqrt(big_l, big_l)
+        reach = self.reach
+        _add(self.big_r0, self.d_rep0, reach)
+        _square(reach, reach)
+        _less_equal(self.sq_all, reach, self.seen)
+        self.vel32[:] = obstacles.vel_mps.T
+        _multiply(self.rel_b, self.vel_b, self.outer)
+        va = self.va
+        _matmul(bil, self.outer9, va)                       # (2P, N): -(v . a_j)
+        if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:
+            improved_cones(obstacles, self.a3, va, scale, planes)
+        _multiply(scale, self.seen, scale)
+        _multiply(scale, va, self.rows0)
+        self.speed[()] = speed
+        _multiply(scale, self.speed, self.ss)
+        _multiply(self.a3, self.ss_b, self.rows_a)
+
+    def run(self, f32: F32Array) -> F32Array:
+        """M = W @ F, then the repulsion and the cone counts summed over obstacles: (1 or 2, C).
+
+        Row 0: 1/2 sum over obstacles (and the ground) of (1/d - 1/d_rep)^2 for d <= d_rep, d the
+        clearance from the candidate to the obstacle's cylinder less the vehicle radius, clipped at
+        MIN_CLEARANCE_M; row 1 (with cones): C times the number of cones the candidate lies in.
+        """
+        _matmul(self.w, f32, self.m)
+        xy, h, z, hz = self.xy, self.h, self.z, self.hz
+        _square(xy, xy)
+        _add(self.x, h, h)
+        _sqrt(h, h)                                         # horizontal distance to the axis
+        _abs(z, z)                                          # vertical distance to the centre
+        _subtract(hz, self.cyl, hz)                         # less the radius, the half-height
+        _maximum(hz, self.zero, out=hz)
+        _square(hz, hz)
+        _add(h, z, z)
+        _sqrt(z, z)                                         # distance to the cylinder
+        _maximum(z, self.floor, out=z)
+        _subtract(z, self.rr, z)                            # clearance d >= MIN_CLEARANCE_M
+        _minimum(z, self.d_rep, out=z)                          # d_rep: no repulsion beyond it
+        _reciprocal(z, z)
+        _subtract(z, self.inv_d_rep, z)
+        _square(z, z)                                       # (1/d - 1/d_rep)^2
+        if self.planes:
+            rhs, lhs = self.rhs, self.lhs
+            _abs(rhs, rhs)
+            _greater(lhs, rhs, lhs)                         # 1 inside the cone (R w.a > L |w.a'|), else 0
+        return _matmul(self.u, self.tail, self.sums)
+
+
+def improved_cones(obstacles: Obstacles, a: F32Array, va: F32Array, scale: F32Array, planes: int) -> None:
+    """Put sensed cones (axis, half-angle; NaN: none) in place of the circle's in the x-y plane."""
+    assert obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None
+    given = np.isfinite(obstacles.cone_axis_rad) & np.isfinite(obstacles.cone_half_rad)
+    if not given.any():
+        return
+    ax = obstacles.cone_axis_rad[given]
+    half = np.minimum(obstacles.cone_half_rad[given], math.pi / 2)
+    c, s = np.cos(ax), np.sin(ax)
+    zero = np.zeros_like(c)
+    a[0][:, given] = np.stack([c, s, zero])
+    a[planes][:, given] = np.stack([s, -c, zero])
+    vel = obstacles.vel_mps[given]
+    va[0, given] = -(vel[:, 0] * c + vel[:, 1] * s)
+    va[planes, given] = -(vel[:, 0] * s - vel[:, 1] * c)
+    scale[0, given] = np.sin(half)
+    scale[planes, given] = np.cos(half)
