@@ -66,10 +66,13 @@ class QuadModel:
     def step(self, cmd: AttitudeCommand, dt_s: float) -> None:
         """Advance one physics step under a firmware-level command (limits applied here)."""
         af = self.af
-        roll_c = _clip(cmd.roll_rad, af.max_tilt_rad)
-        pitch_c = _clip(cmd.pitch_rad, af.max_tilt_rad)
-        vz_c = _clip(cmd.vz_mps, af.max_vz_mps)
-        yaw_rate = _clip(cmd.yaw_rate_rad_s, af.max_yaw_rate_rad_s)
+        tilt, vz_max, yr_max = af.max_tilt_rad, af.max_vz_mps, af.max_yaw_rate_rad_s
+        # limits inline (this runs every physics step): clip to [-limit, limit]
+        roll_c, pitch_c, vz_c, yaw_rate = cmd.roll_rad, cmd.pitch_rad, cmd.vz_mps, cmd.yaw_rate_rad_s
+        roll_c = tilt if roll_c > tilt else -tilt if roll_c < -tilt else roll_c
+        pitch_c = tilt if pitch_c > tilt else -tilt if pitch_c < -tilt else pitch_c
+        vz_c = vz_max if vz_c > vz_max else -vz_max if vz_c < -vz_max else vz_c
+        yaw_rate = yr_max if yaw_rate > yr_max else -yr_max if yaw_rate < -yr_max else yaw_rate
         a_att = dt_s / (af.attitude_time_constant_s + dt_s)
         self.roll += (roll_c - self.roll) * a_att
         self.pitch += (pitch_c - self.pitch) * a_att
@@ -81,7 +84,7 @@ class QuadModel:
         vx, vy, vz = self.vel
         # firmware vertical-speed loop -> collective thrust, through the motors' lag
         t_cmd = m * (GRAVITY_MPS2 + af.vz_gain_per_s * (vz_c - vz)) / max(cr * cp, 0.2)
-        t_cmd = min(max(t_cmd, 0.0), af.max_thrust_n)
+        t_cmd = 0.0 if t_cmd < 0.0 else af.max_thrust_n if t_cmd > af.max_thrust_n else t_cmd
         self.thrust_n += (t_cmd - self.thrust_n) * (dt_s / (af.motor_time_constant_s + dt_s))
         a = self.thrust_n / m
         bx, by = cr * sp, -sr
@@ -131,7 +134,10 @@ class PositionController:
         fx, fy, fz = (0.0, 0.0, 0.0) if vel_ff is None else (_or0(vel_ff[0]), _or0(vel_ff[1]), _or0(vel_ff[2]))
         limit = af.max_speed_mps
         if pos_sp is not None:
-            x_sp, y_sp, z_sp = float(pos_sp[0]), float(pos_sp[1]), float(pos_sp[2])
+            if isinstance(pos_sp, np.ndarray):
+                x_sp, y_sp, z_sp = pos_sp.tolist()
+            else:
+                x_sp, y_sp, z_sp = float(pos_sp[0]), float(pos_sp[1]), float(pos_sp[2])
             if math.isfinite(x_sp) and math.isfinite(y_sp):
                 kp = af.pos_gain_per_s
                 ex, ey = x_sp - px, y_sp - py

@@ -42,6 +42,7 @@ __all__ = ["MIN_CLEARANCE_M", "MultipointAPF", "PlannerInputError"]
 
 _WORKS_PER_THREAD = 16   # scratch sets kept per thread and planner (one per obstacle count seen lately)
 _add_reduce = np.add.reduce
+_ZERO64 = np.zeros(())
 
 
 class PlannerInputError(ValueError):
@@ -90,12 +91,16 @@ class MultipointAPF:
     spec: PlannerSpec
     _core: CoreParams = field(init=False, repr=False, compare=False)
     _tls: threading.local = field(init=False, repr=False, compare=False)
+    _fast: tuple[bool, bool, int, float, FloatArray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         p, sp = self.spec.params, self.spec
         object.__setattr__(self, "_core", CoreParams(p.r_m, p.robot_radius_m, p.d_rep_m, p.G_discount, p.C,
                                                      sp.dims, 1 if sp.ground else 0))
         object.__setattr__(self, "_tls", threading.local())
+        # planar, ground, cone planes (P, when there are obstacles), r, A / 2 as a 0-d array
+        cones = sp.dims - 1 if sp.cone and p.C > 0.0 else 0
+        object.__setattr__(self, "_fast", (sp.dims == 2, sp.ground, cones, p.r_m, np.array(0.5 * p.A)))
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (MultipointAPF, (self.spec,))
@@ -121,15 +126,17 @@ class MultipointAPF:
             if math.isfinite(nrm) and nrm > 1e-9:
                 tls = self._tls
                 try:
-                    f, f32, ext, ext32 = tls.cand
+                    f, f32, ext, ext32, flat, rows = tls.cand
                 except AttributeError:
-                    c0 = base.shape[1]
-                    f = np.hstack([base, np.ones((4, 4 if dims == 3 else 2))])
+                    c0, k = base.shape[1], (4 if dims == 3 else 2)
+                    f = np.hstack([base, np.ones((4, k))])
                     f32 = f.astype(DT)
-                    ext, ext32 = f[1:, c0:], f32[1:, c0:]
-                    tls.cand = f, f32, ext, ext32
-                ext[:] = extra_direction_rows(x, y, z, dims)
-                ext32[:] = ext
+                    ext, ext32, flat = f[1:, c0:], f32[1:, c0:], np.empty(3 * k)
+                    rows = flat.reshape(3, k)
+                    tls.cand = f, f32, ext, ext32, flat, rows
+                flat[:] = extra_direction_rows(x, y, z, dims)
+                ext[:] = rows
+                ext32[:] = rows
                 return f, f32
         return base, base32
 
@@ -163,19 +170,18 @@ class MultipointAPF:
 
         The goal term is float64 here; the candidate x obstacle terms come from apf_core.Work.
         """
-        p = self.spec.params
         n = obstacles.pos_m.shape[0]
         px, py, pz = state.pos_m.tolist()
         gx, gy, gz = goal.tolist()
-        ox, oy, oz = gx - px, gy - py, (0.0 if self.spec.dims == 2 else gz - pz)
-        r = p.r_m
+        planar, ground, cones, r, half_a = self._fast
+        ox, oy, oz = gx - px, gy - py, (0.0 if planar else gz - pz)
         # |g - r d|^2 = |g|^2 + r^2 - 2 r g.d for unit d
         d2 = np.array([ox * ox + oy * oy + oz * oz + r * r, -2.0 * r * ox, -2.0 * r * oy, -2.0 * r * oz]) @ f
-        np.maximum(d2, 0.0, out=d2)                         # a candidate on the goal can round below 0
-        score = d2 * (0.5 * p.A)
-        if n == 0 and not self.spec.ground:
+        np.maximum(d2, _ZERO64, out=d2)                     # a candidate on the goal can round below 0
+        score = d2 * half_a
+        if n == 0 and not ground:
             return score
-        planes = self.spec.dims - 1 if self.spec.cone and p.C > 0.0 and n > 0 else 0
+        planes = cones if n else 0
         wk = self._work(n, planes, f.shape[1])
         if not wk.fill(self._core, state.pos_m, obstacles, state.vel_mps.tolist()):
             _check_obstacles(obstacles)
@@ -212,6 +218,5 @@ class MultipointAPF:
         _, dx, dy, dz = f[:, i].tolist()
         r = p.r_m
         s = p.speed_mps
-        return Setpoint(pos_m=np.array([px + r * dx, py + r * dy, gz if planar else pz + r * dz]),
-                        vel_mps=np.array([s * dx, s * dy, s * dz]), dir=np.array([dx, dy, dz]), index=i,
-                        arrived=False, scores=sc)
+        out = np.array([px + r * dx, py + r * dy, gz if planar else pz + r * dz, s * dx, s * dy, s * dz, dx, dy, dz])
+        return Setpoint(pos_m=out[:3], vel_mps=out[3:6], dir=out[6:], index=i, arrived=False, scores=sc)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cache, lru_cache
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,10 +37,11 @@ MIN_CLEARANCE_M = 1e-3  # clearances are clipped here so 1/d stays finite inside
 # of a cone's edge.
 DT = np.float32
 F32Array = NDArray[np.float32]
+_A = TypeVar("_A", bound=NDArray[Any])
 
 _abs, _add, _sqrt, _square, _subtract = np.abs, np.add, np.sqrt, np.square, np.subtract
 _maximum, _minimum, _multiply, _reciprocal = np.maximum, np.minimum, np.multiply, np.reciprocal
-_greater, _less_equal, _matmul = np.greater, np.less_equal, np.matmul
+_greater, _less_equal, _matmul, _add_reduce = np.greater, np.less_equal, np.matmul, np.add.reduce
 
 
 def _f32(value: float) -> F32Array:
@@ -78,16 +80,17 @@ def _block(value: float, cols: int, rows: int) -> F32Array:
 
 
 @cache
-def plane_maps(dims: int, lat: int) -> tuple[F32Array, F32Array, F32Array]:
-    """Constant maps from an obstacle's offset to its cone-plane vectors.
+def plane_maps(dims: int, lat: int) -> F32Array:
+    """The constant map G (8P + P + 1, 15) from Y = [s rel; rel x v; rel^2] (15, N) to the cone terms.
 
-    Plane j is x-y (j = 0) or the vertical plane through axis `lat` (x = 0 or y = 1) and z. For each
-    plane the offset's projection a_j and its in-plane perpendicular a_j' (embedded in 3-D) are
-    linear in the offset: g (2P*3, 3) @ rel (3, N) gives rows [a_0, .., a_P-1, a_0', .., a_P-1'] x
-    (x, y, z). bil (2P, 9) gives -(v . a_j) from the flattened outer product rel x v (9, N); sq
-    (P + 1, 3) gives |a_j|^2 and |rel|^2 from rel^2 (3, N).
+    Plane j is x-y (j = 0) or the vertical plane through axis `lat` (x = 0 or y = 1) and z; P = 1
+    planar, 2 in 3-D. For each plane the offset's projection a_j and its in-plane perpendicular a_j'
+    (embedded in 3-D) are linear in the offset rel, and v . a_j is linear in the outer product rel x v.
+    G @ Y gives, for each of the 2P vectors (a_0, .., a_P-1, a_0', .., a_P-1'), four rows
+    [-(v . a), s a_x, s a_y, s a_z]: the cone row of W before its scale; then P + 1 rows |a_j|^2 and
+    |rel|^2.
     """
-    t = np.zeros((3, 4, 3))                  # (offset axis, block, output axis)
+    t = np.zeros((3, 4, 3))                  # (offset axis, vector, output axis)
     t[0, 0, 0] = t[1, 0, 1] = 1.0            # a_h = (x, y, 0)
     t[lat, 1, lat] = t[2, 1, 2] = 1.0        # a_v = (lat, z)
     t[1, 2, 0], t[0, 2, 1] = 1.0, -1.0       # a_h' = (y, -x, 0)
@@ -95,19 +98,20 @@ def plane_maps(dims: int, lat: int) -> tuple[F32Array, F32Array, F32Array]:
     if dims == 2:
         t = t[:, [0, 2], :]
     p = t.shape[1] // 2
-    sq = np.zeros((p + 1, 3), dtype=DT)
-    sq[0, 0] = sq[0, 1] = 1.0
+    g = np.zeros((8 * p + p + 1, 15))
+    for j in range(2 * p):
+        g[4 * j, 3:12] = -t[:, j, :].reshape(9)           # -(v . a_j) from (rel x v) flattened (offset, v axis)
+        g[4 * j + 1:4 * j + 4, 0:3] = t[:, j, :].T        # s a_j from s rel
+    g[8 * p, 12:14] = 1.0                                 # |a_h|^2 = x^2 + y^2
     if p == 2:
-        sq[1, lat] = sq[1, 2] = 1.0
-    sq[p, :] = 1.0
-    g = t.transpose(1, 2, 0).reshape(-1, 3).astype(DT)
-    bil = (-t.transpose(1, 0, 2).reshape(2 * p, 9)).astype(DT)
-    for arr in (g, bil, sq):
-        arr.setflags(write=False)
-    return g, bil, sq
+        g[8 * p + 1, 12 + lat] = g[8 * p + 1, 14] = 1.0   # |a_v|^2
+    g[9 * p, 12:15] = 1.0                                 # |rel|^2
+    out = g.astype(DT)
+    out.setflags(write=False)
+    return out
 
 
-def _view(base: NDArray[np.generic], view: NDArray[np.generic]) -> NDArray[np.generic]:
+def _view(base: NDArray[Any], view: _A) -> _A:
     """`view`, checked to share base's memory (a reshape that copied would lose every write into it)."""
     if view.size and not np.shares_memory(base, view):
         raise AssertionError("apf_core: a workspace view is a copy")
@@ -121,11 +125,11 @@ class Work:
     them.
     """
 
-    __slots__ = ("a", "a3", "big_l", "big_r", "big_r0", "col", "col_h", "col_r", "cyl", "cyl_p", "d_rep", "d_rep0",
-                 "floor", "h", "hz", "i_ground_h", "i_ground_z", "inv_d_rep", "lhs", "m", "n", "n1", "outer",
-                 "outer9", "planes", "reach", "rel", "rel2", "rel_b", "rhs", "rows0", "rows_a", "rr", "scale",
-                 "seen", "speed", "sq", "sq_all", "sq_planes", "ss", "ss_b", "sums", "tail", "u", "va", "vel32",
-                 "vel_b", "w", "x", "xy", "z", "zero")
+    __slots__ = ("big_l", "big_r", "big_r0", "col", "col_h", "col_r", "cyl", "cyl_p", "d_rep", "d_rep0", "floor",
+                 "h", "hz", "i_ground_h", "i_ground_z", "inv_d_rep", "lhs", "m", "n", "n1", "planes", "reach",
+                 "rel", "rel_b", "rhs", "rows", "rr", "scale", "scale_b", "seen", "speed", "sq_all", "sq_planes",
+                 "sums", "tail", "u", "vel32", "vel_b", "w", "x", "x4", "xc", "xy", "y", "y_outer", "y_rel2",
+                 "y_srel", "z", "zero")
 
     def __init__(self, k: CoreParams, n: int, planes: int, cols: int) -> None:
         self.n, self.planes = n, planes
@@ -158,19 +162,19 @@ class Work:
         if not pn:
             return
         self.cyl_p = _view(w, col[:2 * n1].reshape(2, n1)[:planes, :n])
-        self.a = np.empty((2 * planes * 3, n), dtype=DT)
-        self.a3 = self.a.reshape(2 * planes, 3, n)
-        self.rel2, self.vel32 = np.empty((3, n), dtype=DT), np.empty((3, n), dtype=DT)
-        self.outer = np.empty((3, 3, n), dtype=DT)
-        self.rel_b, self.vel_b, self.outer9 = self.rel[:, None, :], self.vel32[None, :, :], self.outer.reshape(9, n)
-        self.sq, self.va = np.empty((planes + 1, n), dtype=DT), np.empty((2 * planes, n), dtype=DT)
-        self.sq_planes, self.sq_all = self.sq[:planes], self.sq[planes]
-        self.scale, self.ss = np.empty((2 * planes, n), dtype=DT), np.empty((2 * planes, n), dtype=DT)
-        self.ss_b = self.ss[:, None, :]
+        y = self.y = np.empty((15, n), dtype=DT)
+        self.y_srel, self.y_rel2 = y[0:3], y[12:15]
+        self.y_outer = _view(y, y[3:12].reshape(3, 3, n))
+        self.vel32 = np.empty((3, n), dtype=DT)
+        self.rel_b, self.vel_b = self.rel[:, None, :], self.vel32[None, :, :]
+        x = self.xc = np.empty((9 * planes + 1, n), dtype=DT)
+        self.x4 = _view(x, x[:8 * planes].reshape(2 * planes, 4, n))
+        self.sq_planes, self.sq_all = x[8 * planes:9 * planes], x[9 * planes]
+        self.scale = np.empty((2 * planes, n), dtype=DT)
+        self.scale_b = self.scale[:, None, :]
         self.big_r, self.big_l, self.big_r0 = self.scale[:planes], self.scale[planes:], self.scale[0]
         self.reach, self.seen = np.empty(n, dtype=DT), np.empty(n, dtype=bool)
-        self.rows0 = _view(w, w[5 * n1:, 0].reshape(2 * planes, n))
-        self.rows_a = _view(w, w[5 * n1:, 1:].reshape(2 * planes, n, 3).transpose(0, 2, 1))
+        self.rows = _view(w, w[5 * n1:, :].reshape(2 * planes, n, 4).transpose(0, 2, 1))
 
     def fill(self, k: CoreParams, pos_m: FloatArray, obstacles: Obstacles, vel_mps: tuple[float, float, float]) -> bool:
         """Write this tick's W from the vehicle position and the obstacles; False if W is not finite.
@@ -192,9 +196,9 @@ class Work:
             _subtract(obstacles.pos_m.T, pos_m[:, None], self.rel)
             if self.planes:
                 self._fill_cones(k, obstacles, vel_mps)
-        total = float(col.sum())                            # NaN, infinity or float32 overflow anywhere
+        total = float(_add_reduce(col))                     # NaN, infinity or float32 overflow anywhere
         if n and not self.planes:                           # (the cone rows carry the velocities)
-            total += float(obstacles.vel_mps.sum())
+            total += float(_add_reduce(obstacles.vel_mps, None))
         return math.isfinite(total)
 
     def _fill_cones(self, k: CoreParams, obstacles: Obstacles, vel_mps: tuple[float, float, float]) -> None:
@@ -217,11 +221,14 @@ class Work:
             speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         else:
             lat, speed = 0, math.hypot(vx, vy)
-        g_map, bil, sq_map = plane_maps(k.dims, lat)
-        rel, a, sq, scale, big_r, big_l = self.rel, self.a, self.sq, self.scale, self.big_r, self.big_l
-        _matmul(g_map, rel, a)                              # (2P*3, N): a_j then a_j'
-        _square(rel, self.rel2)
-        _matmul(sq_map, self.rel2, sq)                      # (P + 1, N): |a_j|^2, |rel|^2
+        speed0 = self.speed
+        speed0[()] = speed
+        _multiply(self.rel, speed0, self.y_srel)
+        self.vel32[:] = obstacles.vel_mps.T
+        _multiply(self.rel_b, self.vel_b, self.y_outer)
+        _square(self.rel, self.y_rel2)
+        _matmul(plane_maps(k.dims, lat), self.y, self.xc)  # (2P, 4, N) unscaled cone rows, then |a_j|^2, |rel|^2
+        big_r, big_l = self.big_r, self.big_l
         _add(self.cyl_p, self.rr, big_r)
         _multiply(big_r, big_r, big_l)
         _subtract(self.sq_planes, big_l, big_l)
@@ -231,17 +238,11 @@ class Work:
         _add(self.big_r0, self.d_rep0, reach)
         _square(reach, reach)
         _less_equal(self.sq_all, reach, self.seen)
-        self.vel32[:] = obstacles.vel_mps.T
-        _multiply(self.rel_b, self.vel_b, self.outer)
-        va = self.va
-        _matmul(bil, self.outer9, va)                       # (2P, N): -(v . a_j)
+        scale = self.scale
         if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:
-            improved_cones(obstacles, self.a3, va, scale, planes)
+            improved_cones(obstacles, self.x4, scale, planes, speed)
         _multiply(scale, self.seen, scale)
-        _multiply(scale, va, self.rows0)
-        self.speed[()] = speed
-        _multiply(scale, self.speed, self.ss)
-        _multiply(self.a3, self.ss_b, self.rows_a)
+        _multiply(self.x4, self.scale_b, self.rows)
 
     def run(self, f32: F32Array) -> F32Array:
         """M = W @ F, then the repulsion and the cone counts summed over obstacles: (1 or 2, C).
@@ -274,8 +275,11 @@ class Work:
         return _matmul(self.u, self.tail, self.sums)
 
 
-def improved_cones(obstacles: Obstacles, a: F32Array, va: F32Array, scale: F32Array, planes: int) -> None:
-    """Put sensed cones (axis, half-angle; NaN: none) in place of the circle's in the x-y plane."""
+def improved_cones(obstacles: Obstacles, x4: F32Array, scale: F32Array, planes: int, speed: float) -> None:
+    """Put sensed cones (axis, half-angle; NaN: none) in place of the circle's in the x-y plane.
+
+    x4 (2P, 4, N) holds the unscaled cone rows [-(v . a), s a], scale (2P, N) the R and L rows.
+    """
     assert obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None
     given = np.isfinite(obstacles.cone_axis_rad) & np.isfinite(obstacles.cone_half_rad)
     if not given.any():
@@ -283,11 +287,9 @@ def improved_cones(obstacles: Obstacles, a: F32Array, va: F32Array, scale: F32Ar
     ax = obstacles.cone_axis_rad[given]
     half = np.minimum(obstacles.cone_half_rad[given], math.pi / 2)
     c, s = np.cos(ax), np.sin(ax)
-    zero = np.zeros_like(c)
-    a[0][:, given] = np.stack([c, s, zero])
-    a[planes][:, given] = np.stack([s, -c, zero])
     vel = obstacles.vel_mps[given]
-    va[0, given] = -(vel[:, 0] * c + vel[:, 1] * s)
-    va[planes, given] = -(vel[:, 0] * s - vel[:, 1] * c)
+    zero = np.zeros_like(c)
+    x4[0][:, given] = np.stack([-(vel[:, 0] * c + vel[:, 1] * s), speed * c, speed * s, zero])
+    x4[planes][:, given] = np.stack([-(vel[:, 0] * s - vel[:, 1] * c), speed * s, -speed * c, zero])
     scale[0, given] = np.sin(half)
     scale[planes, given] = np.cos(half)

@@ -49,11 +49,11 @@ def extra_directions(prev_dir: FloatArray, dims: int) -> FloatArray:
     circle through the vertical).
     """
     x, y, z = (float(v) for v in prev_dir[:3])
-    return np.array(extra_direction_rows(x, y, z, dims)).T
+    return np.array(extra_direction_rows(x, y, z, dims)).reshape(3, -1).T
 
 
-def extra_direction_rows(x: float, y: float, z: float, dims: int) -> list[list[float]]:
-    """extra_directions for a previous direction (x, y, z), as rows [xs, ys, zs] (one column a candidate).
+def extra_direction_rows(x: float, y: float, z: float, dims: int) -> list[float]:
+    """extra_directions for a previous direction (x, y, z), flattened by rows: xs, then ys, then zs.
 
     Scalar math: the planner calls this every tick.
     """
@@ -69,7 +69,7 @@ def extra_direction_rows(x: float, y: float, z: float, dims: int) -> list[list[f
         lx, ly, ux, uy, uz = 0.0, 1.0, 1.0, 0.0, 0.0
     cx, cy, cz = x * _C8, y * _C8, z * _C8
     if dims == 2:
-        return [[cx + lx * _S8, cx - lx * _S8], [cy + ly * _S8, cy - ly * _S8], [cz, cz]]
-    return [[cx + lx * _S8, cx - lx * _S8, cx + ux * _S8, cx - ux * _S8],
-            [cy + ly * _S8, cy - ly * _S8, cy + uy * _S8, cy - uy * _S8],
-            [cz, cz, cz + uz * _S8, cz - uz * _S8]]
+        return [cx + lx * _S8, cx - lx * _S8, cy + ly * _S8, cy - ly * _S8, cz, cz]
+    return [cx + lx * _S8, cx - lx * _S8, cx + ux * _S8, cx - ux * _S8,
+            cy + ly * _S8, cy - ly * _S8, cy + uy * _S8, cy - uy * _S8,
+            cz, cz, cz + uz * _S8, cz - uz * _S8]
