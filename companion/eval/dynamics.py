@@ -60,8 +60,9 @@ class QuadModel:
         return (self.x, self.y, self.z)
 
     def vehicle_state(self, t_s: float) -> VehicleState:
-        return VehicleState(np.array([self.x, self.y, self.z]), np.array(self.vel), self.yaw, t_s, self.roll,
-                            self.pitch)
+        vx, vy, vz = self.vel
+        pv = np.array([self.x, self.y, self.z, vx, vy, vz])
+        return VehicleState(pv[:3], pv[3:], self.yaw, t_s, self.roll, self.pitch)
 
     def step(self, cmd: AttitudeCommand, dt_s: float) -> None:
         """Advance one physics step under a firmware-level command (limits applied here)."""

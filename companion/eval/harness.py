@@ -122,18 +122,21 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     next_tick = 0.0
     gx, gy, gz = scenario.goal_m
     tol2 = scenario.goal_tolerance_m ** 2
+    moving = world.has_moving
     static_obstacles = Obstacles(world.start_m, world.velocities(0.0), world.bound_radius_m,
-                                 world.bound_half_height_m) if n_obs and not world.has_moving else None
+                                 world.bound_half_height_m) if n_obs and not moving else None
+    if not moving:                  # static centres are written once, not copied every step
+        obs_hist[:] = world.start_m
     wall0 = time.perf_counter()
     i = 0
     checked = 0          # steps [0, checked) have been tested against the true geometry
     collision_at = -1
     while True:
         t = i * dt
-        centres = world.centres(t)
+        if moving:
+            centres = obs_hist[i] = world.centres(t)
         x, y, z = model.pos if rate_vehicle is None else rate_vehicle.pos
         ps[i] = (x, y, z)
-        obs_hist[i] = centres
         if (x - gx) ** 2 + (y - gy) ** 2 + (z - gz) ** 2 <= tol2:
             reached = True
         # collisions are tested in batches of steps against the true geometry (one vectorised call);

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from companion.planning.apf_core import DT, MIN_CLEARANCE_M, CoreParams, F32Array, Work
-from companion.planning.candidates import circle_directions, extra_direction_rows, sphere_directions
+from companion.planning.candidates import circle_directions, extra_direction_block, sphere_directions
 from companion.planning.params import APFParams, PlannerSpec
 from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
@@ -126,17 +126,16 @@ class MultipointAPF:
             if math.isfinite(nrm) and nrm > 1e-9:
                 tls = self._tls
                 try:
-                    f, f32, ext, ext32, flat, rows = tls.cand
+                    f, f32, ext, ext32 = tls.cand
                 except AttributeError:
-                    c0, k = base.shape[1], (4 if dims == 3 else 2)
-                    f = np.hstack([base, np.ones((4, k))])
+                    c0 = base.shape[1]
+                    f = np.hstack([base, np.ones((4, 4 if dims == 3 else 2))])
                     f32 = f.astype(DT)
-                    ext, ext32, flat = f[1:, c0:], f32[1:, c0:], np.empty(3 * k)
-                    rows = flat.reshape(3, k)
-                    tls.cand = f, f32, ext, ext32, flat, rows
-                flat[:] = extra_direction_rows(x, y, z, dims)
-                ext[:] = rows
-                ext32[:] = rows
+                    ext, ext32 = f[1:, c0:], f32[1:, c0:]
+                    tls.cand = f, f32, ext, ext32
+                extra = extra_direction_block(x, y, z, dims)
+                ext[:] = extra
+                ext32[:] = extra
                 return f, f32
         return base, base32
 
@@ -219,4 +218,4 @@ class MultipointAPF:
         r = p.r_m
         s = p.speed_mps
         out = np.array([px + r * dx, py + r * dy, gz if planar else pz + r * dz, s * dx, s * dy, s * dz, dx, dy, dz])
-        return Setpoint(pos_m=out[:3], vel_mps=out[3:6], dir=out[6:], index=i, arrived=False, scores=sc)
+        return Setpoint(out[:3], out[3:6], out[6:], i, False, sc)     # pos_m, vel_mps, dir, index, arrived, scores

@@ -3,7 +3,7 @@
 Every candidate x obstacle quantity comes from one float32 product M = W @ F, F = [1; d^T] (4, C) the
 candidate directions: each row of W (R, 4) is one obstacle's linear form in d_i. Row blocks of
 n1 = n + ground rows: R (radius), H (half-height), X, Y, Z (offsets o - x_i, x_i = p + r d_i); then
-P n rows R (w.a) and P n rows L (w.a') for the cone tests (P = 1 planar, 2 in 3-D, 0 without cones).
+P n rows L (w.a') and P n rows R (w.a) for the cone tests (P = 1 planar, 2 in 3-D, 0 without cones).
 The ground is a last row in each n1 block: radius 0, half-height K and Z = -(v + K), so that
 |Z| - H = v = G_discount (z_i - r_robot) + r_robot, the ground's distance grown by r_robot (K > 0
 keeps v + K positive).
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cache, lru_cache
+from functools import lru_cache
 from typing import Any, TypeVar
 
 import numpy as np
@@ -79,33 +79,39 @@ def _block(value: float, cols: int, rows: int) -> F32Array:
     return _filled(value, cols, 1 << max(rows - 1, 0).bit_length())[:rows]
 
 
-@cache
-def plane_maps(dims: int, lat: int) -> F32Array:
-    """The constant map G (8P + P + 1, 15) from Y = [s rel; rel x v; rel^2] (15, N) to the cone terms.
+@lru_cache(maxsize=64)
+def plane_maps(dims: int, lat: int, robot_radius_m: float, d_rep_m: float) -> F32Array:
+    """The constant map G (10P + 1, 16 + 2P) from Y = [s rel; rel x v; rel^2; c; c^2; 1] (16 + 2P, N).
 
-    Plane j is x-y (j = 0) or the vertical plane through axis `lat` (x = 0 or y = 1) and z; P = 1
-    planar, 2 in 3-D. For each plane the offset's projection a_j and its in-plane perpendicular a_j'
-    (embedded in 3-D) are linear in the offset rel, and v . a_j is linear in the outer product rel x v.
-    G @ Y gives, for each of the 2P vectors (a_0, .., a_P-1, a_0', .., a_P-1'), four rows
-    [-(v . a), s a_x, s a_y, s a_z]: the cone row of W before its scale; then P + 1 rows |a_j|^2 and
-    |rel|^2.
+    rel is the offset to the obstacle, v its velocity, s the vehicle's speed, c (P, N) its cylinder's
+    sizes (radius, and half-height in 3-D). Plane j is x-y (j = 0) or the vertical plane through axis
+    `lat` (x = 0 or y = 1) and z; P = 1 planar, 2 in 3-D. The offset's projection a_j on a plane and
+    its in-plane perpendicular a_j' (embedded in 3-D) are linear in rel, v . a_j is linear in rel x v,
+    and R_j = c_j + r_robot, L_j^2 = |a_j|^2 - R_j^2 and the range margin |rel|^2 - (R_0 + d_rep)^2
+    are linear in Y. So G @ Y gives in one product, for each of the 2P vectors (a_0', .., a_P-1', a_0,
+    .., a_P-1), four rows [-(v . a), s a_x, s a_y, s a_z] (a cone row of W before its scale); then
+    P rows L_j^2, P rows R_j (the scales of those vectors, in their order) and the margin.
     """
     t = np.zeros((3, 4, 3))                  # (offset axis, vector, output axis)
     t[0, 0, 0] = t[1, 0, 1] = 1.0            # a_h = (x, y, 0)
     t[lat, 1, lat] = t[2, 1, 2] = 1.0        # a_v = (lat, z)
     t[1, 2, 0], t[0, 2, 1] = 1.0, -1.0       # a_h' = (y, -x, 0)
     t[2, 3, lat], t[lat, 3, 2] = 1.0, -1.0   # a_v' = (z, -lat) on (lat, z)
-    if dims == 2:
-        t = t[:, [0, 2], :]
+    t = t[:, [2, 0], :] if dims == 2 else t[:, [2, 3, 0, 1], :]   # perpendiculars first
     p = t.shape[1] // 2
-    g = np.zeros((8 * p + p + 1, 15))
+    c, c2, one = 15, 15 + p, 15 + 2 * p      # columns of Y: c_j, c_j^2, 1
+    rr, reach = robot_radius_m, robot_radius_m + d_rep_m
+    g = np.zeros((10 * p + 1, 16 + 2 * p))
     for j in range(2 * p):
         g[4 * j, 3:12] = -t[:, j, :].reshape(9)           # -(v . a_j) from (rel x v) flattened (offset, v axis)
         g[4 * j + 1:4 * j + 4, 0:3] = t[:, j, :].T        # s a_j from s rel
-    g[8 * p, 12:14] = 1.0                                 # |a_h|^2 = x^2 + y^2
-    if p == 2:
-        g[8 * p + 1, 12 + lat] = g[8 * p + 1, 14] = 1.0   # |a_v|^2
-    g[9 * p, 12:15] = 1.0                                 # |rel|^2
+    for j in range(p):
+        g[9 * p + j, c + j], g[9 * p + j, one] = 1.0, rr  # R_j = c_j + r_robot
+        row = g[8 * p + j]                                # L_j^2 = |a_j|^2 - c_j^2 - 2 r_robot c_j - r_robot^2
+        row[12:15] = [1.0, 1.0, 0.0] if j == 0 else [float(lat == 0), float(lat == 1), 1.0]
+        row[c2 + j], row[c + j], row[one] = -1.0, -2.0 * rr, -rr * rr
+    g[10 * p, 12:15] = 1.0                                # |rel|^2 - (c_0 + r_robot + d_rep)^2
+    g[10 * p, c2], g[10 * p, c], g[10 * p, one] = -1.0, -2.0 * reach, -reach * reach
     out = g.astype(DT)
     out.setflags(write=False)
     return out
@@ -125,11 +131,10 @@ class Work:
     them.
     """
 
-    __slots__ = ("big_l", "big_r", "big_r0", "col", "col_h", "col_r", "cyl", "cyl_p", "d_rep", "d_rep0", "floor",
-                 "h", "hz", "i_ground_h", "i_ground_z", "inv_d_rep", "lhs", "m", "n", "n1", "planes", "reach",
-                 "rel", "rel_b", "rhs", "rows", "rr", "scale", "scale_b", "seen", "speed", "sq_all", "sq_planes",
-                 "sums", "tail", "u", "vel32", "vel_b", "w", "x", "x4", "xc", "xy", "y", "y_outer", "y_rel2",
-                 "y_srel", "z", "zero")
+    __slots__ = ("big_l", "col", "col_h", "col_r", "cyl", "cyl_p", "d_rep", "floor", "h", "hz", "i_ground_h",
+                 "i_ground_z", "inv_d_rep", "lhs", "m", "margin", "n", "n1", "planes", "rel", "rel_b", "rhs",
+                 "rows", "rr", "scale", "scale_b", "seen", "speed", "sums", "tail", "u", "vel32", "vel_b", "w",
+                 "x", "x4", "xc", "xy", "y", "y_c", "y_c2", "y_outer", "y_rel2", "y_srel", "z", "z_rhs", "zero")
 
     def __init__(self, k: CoreParams, n: int, planes: int, cols: int) -> None:
         self.n, self.planes = n, planes
@@ -147,33 +152,32 @@ class Work:
         self.rel = _view(w, col[2 * n1:5 * n1].reshape(3, n1)[:, :n])    # (3, N) vehicle -> obstacle centre
         m = self.m = np.empty((rows, cols), dtype=DT)
         self.cyl, self.xy, self.x, self.h = m[:2 * n1], m[2 * n1:4 * n1], m[2 * n1:3 * n1], m[3 * n1:4 * n1]
-        self.z, self.hz = m[4 * n1:5 * n1], m[3 * n1:5 * n1]
-        self.tail, self.lhs, self.rhs = m[4 * n1:5 * n1 + pn], m[5 * n1:5 * n1 + pn], m[5 * n1 + pn:]
-        u = self.u = np.zeros((2 if pn else 1, n1 + pn), dtype=DT)
+        self.z, self.hz, self.z_rhs = m[4 * n1:5 * n1], m[3 * n1:5 * n1], m[4 * n1:5 * n1 + pn]
+        self.tail, self.rhs, self.lhs = m[4 * n1:], m[5 * n1:5 * n1 + pn], m[5 * n1 + pn:]
+        u = self.u = np.zeros((2 if pn else 1, n1 + 2 * pn), dtype=DT)
         u[0, :n1] = 0.5
         if pn:
-            u[1, n1:] = k.c
+            u[1, n1 + pn:] = k.c
         self.sums = np.empty((len(u), cols), dtype=DT)
         self.zero = _block(0.0, cols, 2 * n1)
         self.floor = _block(float(DT(k.robot_radius_m + MIN_CLEARANCE_M)), cols, n1)
         self.d_rep = _block(k.d_rep_m, cols, n1)
-        self.rr, self.inv_d_rep, self.d_rep0 = _f32(k.robot_radius_m), _f32(1.0 / k.d_rep_m), _f32(k.d_rep_m)
+        self.rr, self.inv_d_rep = _f32(k.robot_radius_m), _f32(1.0 / k.d_rep_m)
         self.speed = np.zeros((), dtype=DT)
         if not pn:
             return
         self.cyl_p = _view(w, col[:2 * n1].reshape(2, n1)[:planes, :n])
-        y = self.y = np.empty((15, n), dtype=DT)
-        self.y_srel, self.y_rel2 = y[0:3], y[12:15]
+        y = self.y = np.empty((16 + 2 * planes, n), dtype=DT)
+        y[-1] = 1.0
+        self.y_srel, self.y_rel2, self.y_c, self.y_c2 = y[0:3], y[12:15], y[15:15 + planes], y[15 + planes:-1]
         self.y_outer = _view(y, y[3:12].reshape(3, 3, n))
         self.vel32 = np.empty((3, n), dtype=DT)
         self.rel_b, self.vel_b = self.rel[:, None, :], self.vel32[None, :, :]
-        x = self.xc = np.empty((9 * planes + 1, n), dtype=DT)
+        x = self.xc = np.empty((10 * planes + 1, n), dtype=DT)
         self.x4 = _view(x, x[:8 * planes].reshape(2 * planes, 4, n))
-        self.sq_planes, self.sq_all = x[8 * planes:9 * planes], x[9 * planes]
-        self.scale = np.empty((2 * planes, n), dtype=DT)
+        self.scale, self.big_l, self.margin = x[8 * planes:10 * planes], x[8 * planes:9 * planes], x[10 * planes]
         self.scale_b = self.scale[:, None, :]
-        self.big_r, self.big_l, self.big_r0 = self.scale[:planes], self.scale[planes:], self.scale[0]
-        self.reach, self.seen = np.empty(n, dtype=DT), np.empty(n, dtype=bool)
+        self.seen = np.empty(n, dtype=bool)
         self.rows = _view(w, w[5 * n1:, :].reshape(2 * planes, n, 4).transpose(0, 2, 1))
 
     def fill(self, k: CoreParams, pos_m: FloatArray, obstacles: Obstacles, vel_mps: tuple[float, float, float]) -> bool:
@@ -227,17 +231,15 @@ class Work:
         self.vel32[:] = obstacles.vel_mps.T
         _multiply(self.rel_b, self.vel_b, self.y_outer)
         _square(self.rel, self.y_rel2)
-        _matmul(plane_maps(k.dims, lat), self.y, self.xc)  # (2P, 4, N) unscaled cone rows, then |a_j|^2, |rel|^2
-        big_r, big_l = self.big_r, self.big_l
-        _add(self.cyl_p, self.rr, big_r)
-        _multiply(big_r, big_r, big_l)
-        _subtract(self.sq_planes, big_l, big_l)
+        y_c = self.y_c
+        y_c[:] = self.cyl_p
+        _square(y_c, self.y_c2)
+        # (2P, 4, N) unscaled cone rows, then R_j, L_j^2 and the range margin (plane_maps)
+        _matmul(plane_maps(k.dims, lat, k.robot_radius_m, k.d_rep_m), self.y, self.xc)
+        big_l = self.big_l
         _maximum(big_l, _ZERO, out=big_l)
         _sqrt(big_l, big_l)
-        reach = self.reach
-        _add(self.big_r0, self.d_rep0, reach)
-        _square(reach, reach)
-        _less_equal(self.sq_all, reach, self.seen)
+        _less_equal(self.margin, _ZERO, self.seen)
         scale = self.scale
         if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:
             improved_cones(obstacles, self.x4, scale, planes, speed)
@@ -256,7 +258,7 @@ class Work:
         _square(xy, xy)
         _add(self.x, h, h)
         _sqrt(h, h)                                         # horizontal distance to the axis
-        _abs(z, z)                                          # vertical distance to the centre
+        _abs(self.z_rhs, self.z_rhs)                        # vertical distance to the centre (and |L w.a'|)
         _subtract(hz, self.cyl, hz)                         # less the radius, the half-height
         _maximum(hz, self.zero, out=hz)
         _square(hz, hz)
@@ -269,16 +271,16 @@ class Work:
         _subtract(z, self.inv_d_rep, z)
         _square(z, z)                                       # (1/d - 1/d_rep)^2
         if self.planes:
-            rhs, lhs = self.rhs, self.lhs
-            _abs(rhs, rhs)
-            _greater(lhs, rhs, lhs)                         # 1 inside the cone (R w.a > L |w.a'|), else 0
+            lhs = self.lhs
+            _greater(lhs, self.rhs, lhs)                         # 1 inside the cone (R w.a > L |w.a'|), else 0
         return _matmul(self.u, self.tail, self.sums)
 
 
 def improved_cones(obstacles: Obstacles, x4: F32Array, scale: F32Array, planes: int, speed: float) -> None:
     """Put sensed cones (axis, half-angle; NaN: none) in place of the circle's in the x-y plane.
 
-    x4 (2P, 4, N) holds the unscaled cone rows [-(v . a), s a], scale (2P, N) the R and L rows.
+    x4 (2P, 4, N) holds the unscaled cone rows [-(v . a), s a] (perpendiculars first), scale (2P, N)
+    the L and R rows.
     """
     assert obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None
     given = np.isfinite(obstacles.cone_axis_rad) & np.isfinite(obstacles.cone_half_rad)
@@ -289,7 +291,7 @@ def improved_cones(obstacles: Obstacles, x4: F32Array, scale: F32Array, planes: 
     c, s = np.cos(ax), np.sin(ax)
     vel = obstacles.vel_mps[given]
     zero = np.zeros_like(c)
-    x4[0][:, given] = np.stack([-(vel[:, 0] * c + vel[:, 1] * s), speed * c, speed * s, zero])
-    x4[planes][:, given] = np.stack([-(vel[:, 0] * s - vel[:, 1] * c), speed * s, -speed * c, zero])
-    scale[0, given] = np.sin(half)
-    scale[planes, given] = np.cos(half)
+    x4[planes][:, given] = np.stack([-(vel[:, 0] * c + vel[:, 1] * s), speed * c, speed * s, zero])
+    x4[0][:, given] = np.stack([-(vel[:, 0] * s - vel[:, 1] * c), speed * s, -speed * c, zero])
+    scale[planes, given] = np.sin(half)
+    scale[0, given] = np.cos(half)

@@ -8,7 +8,7 @@ previous choice (+-pi/8 in azimuth, +-pi/8 in elevation).
 from __future__ import annotations
 
 import math
-from functools import cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -73,3 +73,11 @@ def extra_direction_rows(x: float, y: float, z: float, dims: int) -> list[float]
     return [cx + lx * _S8, cx - lx * _S8, cx + ux * _S8, cx - ux * _S8,
             cy + ly * _S8, cy - ly * _S8, cy + uy * _S8, cy - uy * _S8,
             cz, cz, cz + uz * _S8, cz - uz * _S8]
+
+
+@lru_cache(maxsize=1024)
+def extra_direction_block(x: float, y: float, z: float, dims: int) -> FloatArray:
+    """extra_direction_rows as a read-only (3, k) array, memoised: a planner's choices repeat tick to tick."""
+    out = np.array(extra_direction_rows(x, y, z, dims)).reshape(3, -1)
+    out.setflags(write=False)
+    return out
