@@ -119,7 +119,6 @@ class MultipointAPF:
         With extras these are this thread's scratch arrays, valid until its next call.
         """
         dims = self.spec.dims
-        base, base32 = _base_candidates(dims)
         if self.spec.arc_points and prev is not None and not prev.arrived:
             x, y, z = prev.dir.tolist()
             nrm = math.hypot(x, y) if dims == 2 else math.sqrt(x * x + y * y + z * z)
@@ -128,16 +127,16 @@ class MultipointAPF:
                 try:
                     f, f32, ext, ext32 = tls.cand
                 except AttributeError:
-                    c0 = base.shape[1]
+                    base = _base_candidates(dims)[0]
                     f = np.hstack([base, np.ones((4, 4 if dims == 3 else 2))])
                     f32 = f.astype(DT)
-                    ext, ext32 = f[1:, c0:], f32[1:, c0:]
+                    ext, ext32 = f[1:, base.shape[1]:], f32[1:, base.shape[1]:]
                     tls.cand = f, f32, ext, ext32
-                extra = extra_direction_block(x, y, z, dims)
+                extra = extra_direction_block(x, y, z, dims)   # memoised: choices repeat tick to tick
                 ext[:] = extra
                 ext32[:] = extra
                 return f, f32
-        return base, base32
+        return _base_candidates(dims)
 
     def directions(self, prev: Setpoint | None) -> FloatArray:
         """Candidate unit directions (C, 3): the fixed set, plus extras around prev.dir if enabled."""
@@ -147,7 +146,8 @@ class MultipointAPF:
                dirs: FloatArray) -> FloatArray:
         """U / eta at each candidate point, shape (C,), for unit directions dirs (C, 3)."""
         f = np.vstack([np.ones(len(dirs)), np.asarray(dirs, dtype=np.float64).T])
-        return self._scores(state, obstacles, np.asarray(goal_m, dtype=np.float64), f, f.astype(DT))
+        goal = np.asarray(goal_m, dtype=np.float64).tolist()
+        return self._scores(state, obstacles, state.pos_m.tolist(), goal, f, f.astype(DT))
 
     def _work(self, n: int, planes: int, cols: int) -> Work:
         tls = self._tls
@@ -163,15 +163,15 @@ class MultipointAPF:
             wk = works[key] = Work(self._core, n, planes, cols)
         return wk
 
-    def _scores(self, state: VehicleState, obstacles: Obstacles, goal: FloatArray, f: FloatArray,
-                f32: F32Array) -> FloatArray:
+    def _scores(self, state: VehicleState, obstacles: Obstacles, pos: list[float], goal: list[float],
+                f: FloatArray, f32: F32Array) -> FloatArray:
         """U / eta for candidates F = [1; d^T] (4, C) (float64 and float32 copies): (C,), a new array.
 
         The goal term is float64 here; the candidate x obstacle terms come from apf_core.Work.
         """
         n = obstacles.pos_m.shape[0]
-        px, py, pz = state.pos_m.tolist()
-        gx, gy, gz = goal.tolist()
+        px, py, pz = pos
+        gx, gy, gz = goal
         planar, ground, cones, r, half_a = self._fast
         ox, oy, oz = gx - px, gy - py, (0.0 if planar else gz - pz)
         # |g - r d|^2 = |g|^2 + r^2 - 2 r g.d for unit d
@@ -182,15 +182,15 @@ class MultipointAPF:
             return score
         planes = cones if n else 0
         wk = self._work(n, planes, f.shape[1])
-        if not wk.fill(self._core, state.pos_m, obstacles, state.vel_mps.tolist()):
+        if not wk.fill(self._core, state.pos_m, pz, obstacles, state.vel_mps.tolist()):
             _check_obstacles(obstacles)
             raise PlannerInputError("obstacle values too large for the planner's float32 arithmetic (> 3e38)")
-        sums = wk.run(f32)
+        wk.run(f32)
         rep = np.sqrt(d2)
-        rep *= sums[0]
+        rep *= wk.sums0                                     # 1/2 sum (1/d - 1/d_rep)^2 d_goal
         score += rep
         if planes:
-            score += sums[1]
+            score += wk.sums1                               # C * cones
         return score
 
     def plan(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,
@@ -212,7 +212,7 @@ class MultipointAPF:
             d = np.array([ox, oy, oz]) / dist if dist > 0.0 else np.zeros(3)
             return Setpoint(pos_m=goal.copy(), vel_mps=np.zeros(3), dir=d, index=-1, arrived=True)
         f, f32 = self._candidates(prev)
-        sc = self._scores(state, obstacles, goal, f, f32)
+        sc = self._scores(state, obstacles, pos, [gx, gy, gz], f, f32)
         i = int(sc.argmin())
         _, dx, dy, dz = f[:, i].tolist()
         r = p.r_m

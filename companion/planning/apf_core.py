@@ -133,8 +133,9 @@ class Work:
 
     __slots__ = ("big_l", "col", "col_h", "col_r", "cyl", "cyl_p", "d_rep", "floor", "h", "hz", "i_ground_h",
                  "i_ground_z", "inv_d_rep", "lhs", "m", "margin", "n", "n1", "planes", "rel", "rel_b", "rhs",
-                 "rows", "rr", "scale", "scale_b", "seen", "speed", "sums", "tail", "u", "vel32", "vel_b", "w",
-                 "x", "x4", "xc", "xy", "y", "y_c", "y_c2", "y_outer", "y_rel2", "y_srel", "z", "z_rhs", "zero")
+                 "rows", "rr", "scale", "scale_b", "seen", "speed", "sums", "sums0", "sums1", "tail", "u",
+                 "vel32", "vel_b", "w", "x", "x4", "xc", "xy", "y", "y_c", "y_c2", "y_outer", "y_rel2", "y_srel",
+                 "z", "z_rhs", "zero")
 
     def __init__(self, k: CoreParams, n: int, planes: int, cols: int) -> None:
         self.n, self.planes = n, planes
@@ -159,6 +160,7 @@ class Work:
         if pn:
             u[1, n1 + pn:] = k.c
         self.sums = np.empty((len(u), cols), dtype=DT)
+        self.sums0, self.sums1 = self.sums[0], self.sums[-1]
         self.zero = _block(0.0, cols, 2 * n1)
         self.floor = _block(float(DT(k.robot_radius_m + MIN_CLEARANCE_M)), cols, n1)
         self.d_rep = _block(k.d_rep_m, cols, n1)
@@ -180,15 +182,15 @@ class Work:
         self.seen = np.empty(n, dtype=bool)
         self.rows = _view(w, w[5 * n1:, :].reshape(2 * planes, n, 4).transpose(0, 2, 1))
 
-    def fill(self, k: CoreParams, pos_m: FloatArray, obstacles: Obstacles, vel_mps: tuple[float, float, float]) -> bool:
-        """Write this tick's W from the vehicle position and the obstacles; False if W is not finite.
+    def fill(self, k: CoreParams, pos_m: FloatArray, pz: float, obstacles: Obstacles,
+             vel_mps: list[float]) -> bool:
+        """Write this tick's W from the vehicle position (pz: its height) and the obstacles; False if not finite.
 
         Offset rows: [o - p along the axis, -r on that axis], so that row . [1; d] = (o - x_i).
         """
         n = self.n
         col = self.col
         if self.n1 > n:                                     # the ground (module docstring)
-            pz = float(pos_m[2])
             gd, rr = k.g_discount, k.robot_radius_m
             big_k = 1.0 + max(0.0, -(gd * (pz - k.r_m - rr) + rr))
             col[self.i_ground_h] = big_k
@@ -205,7 +207,7 @@ class Work:
             total += float(_add_reduce(obstacles.vel_mps, None))
         return math.isfinite(total)
 
-    def _fill_cones(self, k: CoreParams, obstacles: Obstacles, vel_mps: tuple[float, float, float]) -> None:
+    def _fill_cones(self, k: CoreParams, obstacles: Obstacles, vel_mps: list[float]) -> None:
         """The 2 P N cone rows of W.
 
         For obstacle o and plane j with in-plane offset a and perpendicular a': the relative velocity
@@ -213,8 +215,8 @@ class Work:
         the vertical plane), L = sqrt(|a|^2 - R^2) clipped at 0; both sides are linear in d_i:
         R [-(v.a), s a] and L [-(v.a'), s a'] (thesis, "Addition of Collision Cone" and its 3-D
         extension; the test is the angle test tan(angle) < R / L without arctangents, and holds as
-        L -> 0 inside the grown obstacle). An obstacle whose clearance from the vehicle exceeds d_rep
-        has R = L = 0, so it never matches. Improved cones (sensed axis and half-angle) take
+        L -> 0 inside the grown obstacle). An obstacle farther than R_h + d_rep from the vehicle has
+        R = L = 0, so it never matches. Improved cones (sensed axis and half-angle) take
         a = (cos, sin), R = sin(half), L = cos(half) in the x-y plane. The vertical plane is y-z when
         the vehicle moves faster along y than x, else x-z.
         """
@@ -246,8 +248,8 @@ class Work:
         _multiply(scale, self.seen, scale)
         _multiply(self.x4, self.scale_b, self.rows)
 
-    def run(self, f32: F32Array) -> F32Array:
-        """M = W @ F, then the repulsion and the cone counts summed over obstacles: (1 or 2, C).
+    def run(self, f32: F32Array) -> None:
+        """M = W @ F, then the repulsion and the cone counts summed over obstacles into sums (1 or 2, C).
 
         Row 0: 1/2 sum over obstacles (and the ground) of (1/d - 1/d_rep)^2 for d <= d_rep, d the
         clearance from the candidate to the obstacle's cylinder less the vehicle radius, clipped at
@@ -266,14 +268,14 @@ class Work:
         _sqrt(z, z)                                         # distance to the cylinder
         _maximum(z, self.floor, out=z)
         _subtract(z, self.rr, z)                            # clearance d >= MIN_CLEARANCE_M
-        _minimum(z, self.d_rep, out=z)                          # d_rep: no repulsion beyond it
+        _minimum(z, self.d_rep, out=z)                      # d_rep: no repulsion beyond it
         _reciprocal(z, z)
         _subtract(z, self.inv_d_rep, z)
         _square(z, z)                                       # (1/d - 1/d_rep)^2
         if self.planes:
             lhs = self.lhs
-            _greater(lhs, self.rhs, lhs)                         # 1 inside the cone (R w.a > L |w.a'|), else 0
-        return _matmul(self.u, self.tail, self.sums)
+            _greater(lhs, self.rhs, lhs)                    # 1 inside the cone (R w.a > L |w.a'|), else 0
+        _matmul(self.u, self.tail, self.sums)
 
 
 def improved_cones(obstacles: Obstacles, x4: F32Array, scale: F32Array, planes: int, speed: float) -> None:
