@@ -42,7 +42,7 @@ __all__ = ["MIN_CLEARANCE_M", "MultipointAPF", "PlannerInputError"]
 
 _WORKS_PER_THREAD = 16   # scratch sets kept per thread and planner (one per obstacle count seen lately)
 _add_reduce = np.add.reduce
-_ZERO64 = np.zeros(())
+_dot = np.dot
 
 
 class PlannerInputError(ValueError):
@@ -175,8 +175,8 @@ class MultipointAPF:
         planar, ground, cones, r, half_a = self._fast
         ox, oy, oz = gx - px, gy - py, (0.0 if planar else gz - pz)
         # |g - r d|^2 = |g|^2 + r^2 - 2 r g.d for unit d
-        d2 = np.array([ox * ox + oy * oy + oz * oz + r * r, -2.0 * r * ox, -2.0 * r * oy, -2.0 * r * oz]) @ f
-        np.maximum(d2, _ZERO64, out=d2)                     # a candidate on the goal can round below 0
+        d2 = _dot(np.array([ox * ox + oy * oy + oz * oz + r * r, -2.0 * r * ox, -2.0 * r * oy, -2.0 * r * oz]), f)
+        np.abs(d2, out=d2)                                  # a candidate on the goal can round below 0
         score = d2 * half_a
         if n == 0 and not ground:
             return score
