@@ -111,10 +111,11 @@ class PositionController:
     heading frame; altitude error gives the vertical-speed command. Yaw is held at yaw_sp_rad.
     """
 
-    __slots__ = ("af", "ix", "iy", "yaw_sp_rad")
+    __slots__ = ("af", "brake2", "ix", "iy", "yaw_sp_rad")
 
     def __init__(self, airframe: Airframe, yaw_sp_rad: float = 0.0) -> None:
         self.af = airframe
+        self.brake2 = GRAVITY_MPS2 * math.tan(airframe.max_tilt_rad)   # 2 x half the tilt-limited deceleration
         self.ix = 0.0
         self.iy = 0.0
         self.yaw_sp_rad = yaw_sp_rad
@@ -145,8 +146,7 @@ class PositionController:
                 fx += kp * ex
                 fy += kp * ey
                 # never faster than can be stopped within the distance left at half the tilt-limited deceleration
-                brake = 0.5 * GRAVITY_MPS2 * math.tan(af.max_tilt_rad)
-                limit = min(limit, math.sqrt(2.0 * brake * math.hypot(ex, ey)) + 0.1)
+                limit = min(limit, math.sqrt(self.brake2 * math.hypot(ex, ey)) + 0.1)
             if math.isfinite(z_sp):
                 fz += af.alt_gain_per_s * (z_sp - pz)
         speed = math.hypot(fx, fy)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,13 @@ from companion.planning.apf import PlannerInputError
 from companion.planning.base import Planner
 from companion.state import FloatArray, Obstacles, Setpoint
 
-SETPOINT_MODES = ("position", "position+velocity", "velocity")
+# what the emulated autopilot follows for each setpoint mode: (position setpoint, velocity feed-forward)
+_TRACK: dict[str, Callable[[Setpoint], tuple[FloatArray | None, FloatArray | None]]] = {
+    "position": lambda sp: (sp.pos_m, None),
+    "position+velocity": lambda sp: (sp.pos_m, sp.vel_mps),
+    "velocity": lambda sp: (sp.pos_m, None) if sp.arrived else (None, sp.vel_mps),   # arrived: hold there
+}
+SETPOINT_MODES = tuple(_TRACK)
 _BATCH = 48  # physics steps per vectorised collision test
 
 
@@ -109,14 +116,14 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
 
         rate_vehicle = RateVehicle(af, scenario.start)
     radius = af.collision_radius_m
-    mode = cfg.setpoint_mode
+    follow = _TRACK[cfg.setpoint_mode]
     n_obs = len(world)
     ts: FloatArray = np.arange(n_max + 1, dtype=np.float64) * dt
-    ps = np.empty((n_max + 1, 3))
+    path: list[tuple[float, float, float]] = []        # positions per step (an array at each collision test)
     obs_hist = np.empty((n_max + 1, n_obs, 3))
     compute: list[float] = []
     sp: Setpoint | None = None
-    hold = scenario.start
+    track: tuple[FloatArray | None, FloatArray | None] = (scenario.start, None)
     errors = 0
     reached = False
     next_tick = 0.0
@@ -136,13 +143,13 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
         if moving:
             centres = obs_hist[i] = world.centres(t)
         x, y, z = model.pos if rate_vehicle is None else rate_vehicle.pos
-        ps[i] = (x, y, z)
+        path.append((x, y, z))
         if (x - gx) ** 2 + (y - gy) ** 2 + (z - gz) ** 2 <= tol2:
             reached = True
         # collisions are tested in batches of steps against the true geometry (one vectorised call);
         # the flight is cut at the first contact, so the result equals testing every step
         if reached or i >= n_max or i - checked >= _BATCH or z <= radius:
-            hit = _first_contact(world, ps[checked:i + 1], obs_hist[checked:i + 1], radius)
+            hit = _first_contact(world, np.array(path[checked:i + 1]), obs_hist[checked:i + 1], radius)
             if hit >= 0:
                 collision_at = checked + hit
                 break
@@ -162,10 +169,11 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
             c0 = time.perf_counter_ns()
             try:
                 sp = planner.plan(state, obstacles, goal, sp)
+                track = follow(sp)
             except PlannerInputError:
                 errors += 1
                 sp = None
-                hold = state.pos_m
+                track = (state.pos_m, None)                 # hold where the vehicle is
             compute.append((time.perf_counter_ns() - c0) / 1000.0)
             if rate_vehicle is not None and not (sp is not None and sp.arrived):
                 rate_vehicle.command(sp)
@@ -175,16 +183,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
             rate_vehicle.step(dt)
             i += 1
             continue
-        if sp is None:
-            cmd = ctrl.command(model, hold, None, dt)
-        elif mode == "position":
-            cmd = ctrl.command(model, sp.pos_m, None, dt)
-        elif mode == "position+velocity":
-            cmd = ctrl.command(model, sp.pos_m, sp.vel_mps, dt)
-        else:
-            vel = sp.vel_mps if not sp.arrived else np.zeros(3)
-            cmd = ctrl.command(model, sp.pos_m if sp.arrived else None, vel, dt)
-        model.step(cmd, dt)
+        model.step(ctrl.command(model, track[0], track[1], dt), dt)
         i += 1
     wall = time.perf_counter() - wall0
     collided = collision_at >= 0
@@ -192,7 +191,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
         i = collision_at
         reached = False
     n = i + 1
-    ts, ps, obs_hist = ts[:n], ps[:n], obs_hist[:n]
+    ts, ps, obs_hist = ts[:n], np.array(path[:n]), obs_hist[:n]
     clear = (world.surface_distance(ps, obs_hist).min(axis=1) if n_obs else np.full(n, np.inf))
     cu = np.asarray(compute)
     metrics = compute_metrics(ts, ps, clear, reached=reached, collided=collided, compute_us=cu)

@@ -175,7 +175,8 @@ class MultipointAPF:
         planar, ground, cones, r, half_a = self._fast
         ox, oy, oz = gx - px, gy - py, (0.0 if planar else gz - pz)
         # |g - r d|^2 = |g|^2 + r^2 - 2 r g.d for unit d
-        d2 = _dot(np.array([ox * ox + oy * oy + oz * oz + r * r, -2.0 * r * ox, -2.0 * r * oy, -2.0 * r * oz]), f)
+        g4 = np.array([ox * ox + oy * oy + oz * oz + r * r, -2.0 * r * ox, -2.0 * r * oy, -2.0 * r * oz])
+        d2: FloatArray = _dot(g4, f)
         np.abs(d2, out=d2)                                  # a candidate on the goal can round below 0
         score = d2 * half_a
         if n == 0 and not ground:
