@@ -25,6 +25,7 @@ HARNESS_SCENARIO = {"apf": "line-of-obstacles", "apf-arc": "line-of-obstacles",
 HARNESS_PRESET = {"apf": "thesis-apf-line", "apf-arc": "thesis-apf-line", "apf-cc": "thesis-apf-cc",
                   "apf-cc-3d": "thesis-apf-cc-3d"}
 TARGETS = {"apf-cc-3d@100 p99 us": 250.0, "harness real-time factor": 30.0}
+HARNESS_FLIGHTS = 5      # the harness figure is the median over this many identical flights
 
 
 def _field(n: int, rng: np.random.Generator) -> Obstacles:
@@ -56,7 +57,11 @@ def time_planner(name: str, n_obstacles: int, ticks: int, seed: int) -> dict[str
             "mean_us": float(samples.mean())}
 
 
-def bench_planner(ticks: int = 2000, seed: int = 0) -> dict[str, Any]:
+def bench_planner(ticks: int = 2000, seed: int = 0, flights: int = HARNESS_FLIGHTS) -> dict[str, Any]:
+    """Per-tick timings of every planner, and the harness's real-time factor: the median of `flights`
+    identical flights (a shared machine slows single runs by several percent), each one listed."""
+    if flights < 1:
+        raise ValueError(f"flights={flights!r} must be >= 1")
     timings: dict[str, dict[str, dict[str, float]]] = {}
     for name in PLANNERS:
         timings[name] = {str(n): time_planner(name, n, ticks if n < 1000 else max(ticks // 4, 50), seed)
@@ -64,10 +69,12 @@ def bench_planner(ticks: int = 2000, seed: int = 0) -> dict[str, Any]:
     harness: dict[str, dict[str, Any]] = {}
     for name in PLANNERS:
         sc = load_scenario(HARNESS_SCENARIO[name])
-        res = fly(sc, make_planner(name, HARNESS_PRESET[name]))
+        runs = [fly(sc, make_planner(name, HARNESS_PRESET[name])) for _ in range(flights)]
+        res = runs[int(np.argsort([r.wall_s for r in runs])[len(runs) // 2])]     # the median flight
         harness[name] = {"scenario": sc.name, "sim_s": res.sim_s, "wall_s": res.wall_s,
                          "real_time_factor": res.real_time_factor, "planner_hz": 240.0,
-                         "reached_goal": res.metrics.reached_goal}
+                         "reached_goal": res.metrics.reached_goal, "flights": flights,
+                         "real_time_factors": [r.real_time_factor for r in runs]}
     return {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                         "numpy": np.__version__, "processor": platform.processor() or platform.machine()},
             "planner_us": timings, "harness": harness, "targets": TARGETS,
@@ -82,9 +89,10 @@ def format_planner_bench(data: dict[str, Any]) -> str:
         for n, t in by_n.items():
             lines.append(f"{name:<12} {n:>9} {t['p50_us']:>10.1f} {t['p99_us']:>10.1f} {t['mean_us']:>10.1f}")
     lines.append("")
-    lines.append("harness (240 Hz physics and planner)   scenario              real-time factor")
+    lines.append("harness (240 Hz physics and planner)   scenario              real-time factor (median; all flights)")
     for name, h in data["harness"].items():
-        lines.append(f"{name:<38} {h['scenario']:<21} {h['real_time_factor']:>8.1f}x")
+        each = ", ".join(f"{f:.1f}" for f in h["real_time_factors"])
+        lines.append(f"{name:<38} {h['scenario']:<21} {h['real_time_factor']:>8.1f}x  ({each})")
     lines.append("")
     c = data["checks"]
     lines.append(f"apf-cc-3d, 100 obstacles, p99: {c['apf-cc-3d@100 p99 us']:.1f} us (target <= 250 us)")

@@ -126,7 +126,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "planner":
         from companion.bench import bench_planner, format_planner_bench
 
-        data = bench_planner(ticks=args.ticks, seed=args.seed)
+        data = bench_planner(ticks=args.ticks, seed=args.seed, flights=args.flights)
         text = format_planner_bench(data)
     else:
         from companion.learning.bench import bench_gnn, format_gnn_bench
@@ -229,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("what", choices=["planner", "gnn"])
     be.add_argument("--json", metavar="FILE|-")
     be.add_argument("--ticks", type=int, default=2000, help="timed ticks per case")
+    be.add_argument("--flights", type=int, default=5,
+                    help="planner: harness flights per planner; the figure is their median")
     be.add_argument("--seed", type=int, default=0)
     be.add_argument("--device", help='gnn: where the training simulator flies ("cpu", the default; "auto", "cuda")')
     be.set_defaults(func=_cmd_bench)

@@ -72,14 +72,15 @@ def test_bad_param_name_is_rejected_by_the_parser(capsys: pytest.CaptureFixture[
 
 def test_bench_planner_json(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    assert main(["bench", "planner", "--ticks", "30", "--json", str(out)]) == 0
+    assert main(["bench", "planner", "--ticks", "30", "--flights", "3", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     for name in ("apf", "apf-arc", "apf-cc", "apf-cc-3d"):
         for n in ("10", "100", "1000"):
             t = data["planner_us"][name][n]
             assert 0 < t["p50_us"] <= t["p99_us"]
-        assert data["harness"][name]["real_time_factor"] > 1.0
-        assert data["harness"][name]["reached_goal"]
+        h = data["harness"][name]
+        assert h["real_time_factor"] > 1.0 and h["reached_goal"]
+        assert h["flights"] == 3 and sorted(h["real_time_factors"])[1] == h["real_time_factor"]
 
 
 def test_console_script_and_example_run_headless(tmp_path: Path) -> None:

@@ -19,8 +19,8 @@ cone. In 3-D a horizontal cone (x-y) uses the obstacle's radius and a vertical c
 moves faster along y, else x-z) its half-height, each adding C; the ground repels through U_rep at
 distance G_discount * (z - r_robot) and has no cone.
 
-
-The candidate x obstacle arithmetic lives in apf_core.py.
+This module is the planner (candidates, the goal term, the choice, bad input); the candidate x obstacle
+arithmetic, and why it is written the way it is, lives in apf_core.py.
 """
 
 from __future__ import annotations
