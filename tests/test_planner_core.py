@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from companion.planning import MultipointAPF, Planner, PlannerInputError, make_planner
+from companion.planning.apf import _WORKS_PER_THREAD
 from companion.state import Obstacles, Setpoint, VehicleState
 from tests.conftest import random_case
 from tests.reference_apf import reference_scores
@@ -37,7 +38,8 @@ def test_obstacle_counts_changing_every_tick_reuse_scratch_correctly(name: str, 
     literal formulas, so no scratch array is stale or sized for another count."""
     planner = make_planner(name, overrides={"C": 7.0} if "cc" in name else None)
     assert isinstance(planner, MultipointAPF)
-    counts = [int(c) for c in rng.permutation(np.r_[0:24, 0:24, 3, 3, 3])]
+    assert _WORKS_PER_THREAD < 40
+    counts = [int(c) for c in rng.permutation(np.r_[0:40, 0:40, 3, 3, 3])]
     for n in counts:
         state, obstacles, goal = random_case(rng, n)
         dirs = planner.directions(None)
@@ -112,3 +114,14 @@ def test_an_obstacle_beyond_float32_is_refused_with_a_clear_error(name: str) -> 
     obstacles = Obstacles.build([[1e39, 2.0, 1.0]], 0.2)
     with pytest.raises(PlannerInputError, match="too large"):
         make_planner(name).plan(VehicleState.at([0, 0, 1]), obstacles, np.array([0.0, 5.0, 1.0]))
+
+
+def test_scratch_in_use_survives_many_other_obstacle_counts() -> None:
+    """The per-thread cache drops the least recently used set, not the one planned with every tick."""
+    planner = make_planner("apf-cc-3d")
+    assert isinstance(planner, MultipointAPF)
+    kept = planner._work(5, 2, 68)
+    for n in range(6, 6 + 3 * _WORKS_PER_THREAD):
+        planner._work(n, 2, 68)
+        assert planner._work(5, 2, 68) is kept
+    assert planner._work(6, 2, 68) is not planner._work(6, 2, 64)

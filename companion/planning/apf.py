@@ -40,7 +40,7 @@ from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 __all__ = ["MIN_CLEARANCE_M", "MultipointAPF", "PlannerInputError"]
 
-_WORKS_PER_THREAD = 16   # scratch sets kept per thread and planner (one per obstacle count seen lately)
+_WORKS_PER_THREAD = 32   # scratch sets kept per thread and planner (one per obstacle count seen lately)
 _add_reduce = np.add.reduce
 _dot = np.dot
 
@@ -150,17 +150,19 @@ class MultipointAPF:
         return self._scores(state, obstacles, state.pos_m.tolist(), goal, f, f.astype(DT))
 
     def _work(self, n: int, planes: int, cols: int) -> Work:
+        """This thread's scratch for (N, P, C); the least recently used set goes when there are too many."""
         tls = self._tls
         try:
             works: dict[tuple[int, int, int], Work] = tls.works
         except AttributeError:
             works = tls.works = {}
         key = (n, planes, cols)
-        wk = works.get(key)
+        wk = works.pop(key, None)
         if wk is None:
             if len(works) >= _WORKS_PER_THREAD:
                 del works[next(iter(works))]
-            wk = works[key] = Work(self._core, n, planes, cols)
+            wk = Work(self._core, n, planes, cols)
+        works[key] = wk                                     # most recently used last
         return wk
 
     def _scores(self, state: VehicleState, obstacles: Obstacles, pos: list[float], goal: list[float],
