@@ -10,8 +10,7 @@ import threading
 import numpy as np
 import pytest
 
-from companion.planning import MultipointAPF, Planner, PlannerInputError, make_planner
-from companion.planning.apf import _WORKS_PER_THREAD
+from companion.planning import MultipointAPF, Planner, PlannerInputError, apf, make_planner
 from companion.state import Obstacles, Setpoint, VehicleState
 from tests.conftest import random_case
 from tests.reference_apf import reference_scores
@@ -33,13 +32,14 @@ def _flight(planner: Planner, cases: list[Case]) -> list[Setpoint]:
 
 
 @pytest.mark.parametrize("name", PLANNERS)
-def test_obstacle_counts_changing_every_tick_reuse_scratch_correctly(name: str, rng: np.random.Generator) -> None:
+def test_obstacle_counts_changing_every_tick_reuse_scratch_correctly(name: str, rng: np.random.Generator,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """More distinct obstacle counts than the per-thread cache holds, revisited: every score matches the
     literal formulas, so no scratch array is stale or sized for another count."""
+    monkeypatch.setattr(apf, "_WORKS_PER_THREAD", 8)
     planner = make_planner(name, overrides={"C": 7.0} if "cc" in name else None)
     assert isinstance(planner, MultipointAPF)
-    assert _WORKS_PER_THREAD < 40
-    counts = [int(c) for c in rng.permutation(np.r_[0:40, 0:40, 3, 3, 3])]
+    counts = [int(c) for c in rng.permutation(np.r_[0:24, 0:24, 3, 3, 3])]
     for n in counts:
         state, obstacles, goal = random_case(rng, n)
         dirs = planner.directions(None)
@@ -112,16 +112,47 @@ def test_every_planner_refuses_non_finite_obstacles(name: str, field: str, value
 @pytest.mark.parametrize("name", PLANNERS)
 def test_an_obstacle_beyond_float32_is_refused_with_a_clear_error(name: str) -> None:
     obstacles = Obstacles.build([[1e39, 2.0, 1.0]], 0.2)
-    with pytest.raises(PlannerInputError, match="too large"):
+    with pytest.raises(PlannerInputError, match="overflows its float32"):
         make_planner(name).plan(VehicleState.at([0, 0, 1]), obstacles, np.array([0.0, 5.0, 1.0]))
 
 
-def test_scratch_in_use_survives_many_other_obstacle_counts() -> None:
-    """The per-thread cache drops the least recently used set, not the one planned with every tick."""
+@pytest.mark.parametrize(("sets", "budget"), [(8, 1 << 30), (1000, 1 << 20)])
+def test_scratch_in_use_survives_many_other_obstacle_counts(sets: int, budget: int,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """The per-thread cache drops the least recently used sets, by count or by memory, never the one
+    planned with every tick, and holds no more memory than its budget (beyond that one set)."""
+    monkeypatch.setattr(apf, "_WORKS_PER_THREAD", sets)
+    monkeypatch.setattr(apf, "_SCRATCH_BYTES", budget)
     planner = make_planner("apf-cc-3d")
     assert isinstance(planner, MultipointAPF)
-    kept = planner._work(5, 2, 68)
-    for n in range(6, 6 + 3 * _WORKS_PER_THREAD):
+    kept = planner._work(50, 2, 68)
+    for n in range(51, 251, 3):
         planner._work(n, 2, 68)
-        assert planner._work(5, 2, 68) is kept
-    assert planner._work(6, 2, 68) is not planner._work(6, 2, 64)
+        assert planner._work(50, 2, 68) is kept
+        works = planner._tls.works
+        assert len(works) <= sets and planner._tls.nbytes == sum(w.nbytes for w in works.values())
+        assert len(works) == 2 or planner._tls.nbytes <= budget
+    assert planner._work(60, 2, 68) is not planner._work(60, 2, 64)
+
+
+@pytest.mark.parametrize("name", ["apf-cc", "apf-cc-3d"])
+def test_a_speed_that_overflows_the_cone_rows_is_refused_not_scored_nan(name: str) -> None:
+    state = VehicleState.at([0, 0, 1], [1e36, 0, 0])
+    with pytest.raises(PlannerInputError, match="overflows its float32"):
+        make_planner(name).plan(state, Obstacles.build([[30.0, 0.5, 1.0]], 0.2), np.array([5.0, 3.0, 1.0]))
+
+
+def test_misshapen_vehicle_or_goal_is_a_planner_input_error() -> None:
+    planner = make_planner("apf")
+    with pytest.raises(PlannerInputError, match="3 values each"):
+        planner.plan(VehicleState(np.zeros(2), np.zeros(3)), Obstacles(), np.array([0.0, 5.0, 1.0]))
+    with pytest.raises(PlannerInputError, match="3 values each"):
+        planner.plan(VehicleState.at([0, 0, 1]), Obstacles(), np.array([0.0, 5.0]))
+
+
+def test_scores_refuses_a_nan_goal() -> None:
+    planner = make_planner("apf-cc")
+    assert isinstance(planner, MultipointAPF)
+    dirs = planner.directions(None)
+    with pytest.raises(PlannerInputError, match="goal"):
+        planner.scores(VehicleState.at([0, 0, 1]), Obstacles(), np.array([0.0, math.nan, 1.0]), dirs)

@@ -29,7 +29,7 @@ import math
 import threading
 from dataclasses import dataclass, field
 from functools import cache
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -40,7 +40,8 @@ from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 __all__ = ["MIN_CLEARANCE_M", "MultipointAPF", "PlannerInputError"]
 
-_WORKS_PER_THREAD = 32   # scratch sets kept per thread and planner (one per obstacle count seen lately)
+_WORKS_PER_THREAD = 64            # scratch sets kept per thread and planner (one per obstacle count seen lately),
+_SCRATCH_BYTES = 32 * 1024 * 1024  # and at most this much memory in them
 _add_reduce = np.add.reduce
 _dot = np.dot
 
@@ -66,6 +67,14 @@ def _check_obstacles(obstacles: Obstacles) -> None:
     """Raise naming the obstacle array with a NaN or infinity."""
     _check_finite(("obstacle positions", obstacles.pos_m), ("obstacle velocities", obstacles.vel_mps),
                   ("obstacle radii", obstacles.radius_m), ("obstacle half-heights", obstacles.half_height_m))
+
+
+def _refuse(state: VehicleState, goal: FloatArray, obstacles: Obstacles) -> NoReturn:
+    """The arithmetic met a NaN or infinity: name the input that carried it, or say it overflowed."""
+    _check_finite(("vehicle position", state.pos_m), ("vehicle velocity", state.vel_mps), ("goal", goal))
+    _check_obstacles(obstacles)
+    raise PlannerInputError("planner input overflows its float32 arithmetic: offsets and sizes must stay below "
+                            "about 1e19 m, and the vehicle's speed below about 1e19 m/s")
 
 
 @cache
@@ -145,9 +154,14 @@ class MultipointAPF:
     def scores(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,
                dirs: FloatArray) -> FloatArray:
         """U / eta at each candidate point, shape (C,), for unit directions dirs (C, 3)."""
+        goal = np.asarray(goal_m, dtype=np.float64)
         f = np.vstack([np.ones(len(dirs)), np.asarray(dirs, dtype=np.float64).T])
-        goal = np.asarray(goal_m, dtype=np.float64).tolist()
-        return self._scores(state, obstacles, state.pos_m.tolist(), goal, f, f.astype(DT))
+        _check_finite(("vehicle position", state.pos_m), ("vehicle velocity", state.vel_mps), ("goal", goal),
+                      ("candidate directions", f))
+        out = self._scores(state, obstacles, state.pos_m.tolist(), state.vel_mps.tolist(), goal, f, f.astype(DT))
+        if not np.all(np.isfinite(out)):
+            _refuse(state, goal, obstacles)
+        return out
 
     def _work(self, n: int, planes: int, cols: int) -> Work:
         """This thread's scratch for (N, P, C); the least recently used set goes when there are too many."""
@@ -156,24 +170,27 @@ class MultipointAPF:
             works: dict[tuple[int, int, int], Work] = tls.works
         except AttributeError:
             works = tls.works = {}
+            tls.nbytes = 0
         key = (n, planes, cols)
         wk = works.pop(key, None)
         if wk is None:
-            if len(works) >= _WORKS_PER_THREAD:
-                del works[next(iter(works))]
             wk = Work(self._core, n, planes, cols)
+            tls.nbytes += wk.nbytes
+            while works and (len(works) >= _WORKS_PER_THREAD or tls.nbytes > _SCRATCH_BYTES):
+                tls.nbytes -= works.pop(next(iter(works))).nbytes
         works[key] = wk                                     # most recently used last
         return wk
 
-    def _scores(self, state: VehicleState, obstacles: Obstacles, pos: list[float], goal: list[float],
-                f: FloatArray, f32: F32Array) -> FloatArray:
+    def _scores(self, state: VehicleState, obstacles: Obstacles, pos: list[float], vel: list[float],
+                goal: FloatArray, f: FloatArray, f32: F32Array) -> FloatArray:
         """U / eta for candidates F = [1; d^T] (4, C) (float64 and float32 copies): (C,), a new array.
 
-        The goal term is float64 here; the candidate x obstacle terms come from apf_core.Work.
+        The goal term is float64 here; the candidate x obstacle terms come from apf_core.Work. The
+        caller checks the result (a NaN or infinity in the arithmetic shows in it).
         """
         n = obstacles.pos_m.shape[0]
         px, py, pz = pos
-        gx, gy, gz = goal
+        gx, gy, gz = goal.tolist()
         planar, ground, cones, r, half_a = self._fast
         ox, oy, oz = gx - px, gy - py, (0.0 if planar else gz - pz)
         # |g - r d|^2 = |g|^2 + r^2 - 2 r g.d for unit d
@@ -185,9 +202,8 @@ class MultipointAPF:
             return score
         planes = cones if n else 0
         wk = self._work(n, planes, f.shape[1])
-        if not wk.fill(self._core, state.pos_m, pz, obstacles, state.vel_mps.tolist()):
-            _check_obstacles(obstacles)
-            raise PlannerInputError("obstacle values too large for the planner's float32 arithmetic (> 3e38)")
+        if not wk.fill(self._core, state.pos_m, pz, obstacles, vel):
+            _refuse(state, goal, obstacles)
         wk.run(f32)
         rep = np.sqrt(d2)
         rep *= wk.sums0                                     # 1/2 sum (1/d - 1/d_rep)^2 d_goal
@@ -198,11 +214,17 @@ class MultipointAPF:
 
     def plan(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,
              prev: Setpoint | None = None) -> Setpoint:
-        """Choose the lowest-potential candidate. Raises PlannerInputError on non-finite input."""
+        """Choose the lowest-potential candidate. Raises PlannerInputError on non-finite or misshapen input."""
         goal = np.asarray(goal_m, dtype=np.float64)
-        px, py, pz = pos = state.pos_m.tolist()
-        gx, gy, gz = goal.tolist()
-        if not math.isfinite(sum(pos) + sum(state.vel_mps.tolist()) + gx + gy + gz):
+        try:
+            px, py, pz = pos = state.pos_m.tolist()
+            vx, vy, vz = vel = state.vel_mps.tolist()
+            gx, gy, gz = goal.tolist()
+        except (ValueError, TypeError):
+            raise PlannerInputError(
+                f"vehicle position, vehicle velocity and goal must be 3 values each (ENU); got shapes "
+                f"{np.shape(state.pos_m)}, {np.shape(state.vel_mps)}, {goal.shape}") from None
+        if not math.isfinite(px + py + pz + vx + vy + vz + gx + gy + gz):
             _check_finite(("vehicle position", state.pos_m), ("vehicle velocity", state.vel_mps), ("goal", goal))
         p = self.spec.params
         planar = self.spec.dims == 2
@@ -215,8 +237,10 @@ class MultipointAPF:
             d = np.array([ox, oy, oz]) / dist if dist > 0.0 else np.zeros(3)
             return Setpoint(pos_m=goal.copy(), vel_mps=np.zeros(3), dir=d, index=-1, arrived=True)
         f, f32 = self._candidates(prev)
-        sc = self._scores(state, obstacles, pos, [gx, gy, gz], f, f32)
-        i = int(sc.argmin())
+        sc = self._scores(state, obstacles, pos, vel, goal, f, f32)
+        i = int(sc.argmin())                                # the first NaN, if there is one
+        if not math.isfinite(sc[i]):
+            _refuse(state, goal, obstacles)
         _, dx, dy, dz = f[:, i].tolist()
         r = p.r_m
         s = p.speed_mps

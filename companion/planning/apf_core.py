@@ -33,7 +33,7 @@ from companion.state import FloatArray, Obstacles
 MIN_CLEARANCE_M = 1e-3  # clearances are clipped here so 1/d stays finite inside an obstacle
 # float32: a numpy call on these arrays costs about half as much as in float64, and the product
 # several times less. Positions within d_rep keep about 1e-6 m (scores agree with the float64 literal
-# formulas to about 1e-4 relative); the cone test can only change its answer within about 1e-6 rad
+# formulas to about 1e-4 relative); the cone test can only change its answer within about 1e-5 rad
 # of a cone's edge.
 DT = np.float32
 F32Array = NDArray[np.float32]
@@ -182,9 +182,18 @@ class Work:
         self.seen = np.empty(n, dtype=bool)
         self.rows = _view(w, w[5 * n1:, :].reshape(2 * planes, n, 4).transpose(0, 2, 1))
 
+    @property
+    def nbytes(self) -> int:
+        """Memory held by this set's own arrays."""
+        return sum(int(getattr(self, name).nbytes) for name in ("w", "m", "u", "sums", "y", "vel32", "xc", "seen")
+                   if hasattr(self, name))
+
     def fill(self, k: CoreParams, pos_m: FloatArray, pz: float, obstacles: Obstacles,
              vel_mps: list[float]) -> bool:
-        """Write this tick's W from the vehicle position (pz: its height) and the obstacles; False if not finite.
+        """Write this tick's W from the vehicle position (pz: its height) and the obstacles.
+
+        False if column 0 (offsets, sizes, the cone rows' velocity terms) is not finite; an overflow in
+        the speed-scaled columns shows as a NaN in the scores, which the planner checks.
 
         Offset rows: [o - p along the axis, -r on that axis], so that row . [1; d] = (o - x_i).
         """
@@ -192,7 +201,7 @@ class Work:
         col = self.col
         if self.n1 > n:                                     # the ground (module docstring)
             gd, rr = k.g_discount, k.robot_radius_m
-            big_k = 1.0 + max(0.0, -(gd * (pz - k.r_m - rr) + rr))
+            big_k = max(0.0, -(gd * (pz - k.r_m - rr) + rr))   # -(v of the lowest candidate), if that is < 0
             col[self.i_ground_h] = big_k
             col[self.i_ground_z] = -(gd * (pz - rr) + rr + big_k)
         if n:
