@@ -41,7 +41,7 @@ _A = TypeVar("_A", bound=NDArray[Any])
 
 _abs, _add, _sqrt, _square, _subtract = np.abs, np.add, np.sqrt, np.square, np.subtract
 _maximum, _minimum, _multiply, _reciprocal = np.maximum, np.minimum, np.multiply, np.reciprocal
-_greater, _less_equal, _matmul, _add_reduce = np.greater, np.less_equal, np.matmul, np.add.reduce
+_greater, _less_equal, _matmul, _add_reduce, _dot = np.greater, np.less_equal, np.matmul, np.add.reduce, np.dot
 
 
 def _f32(value: float) -> F32Array:
@@ -132,7 +132,7 @@ class Work:
     """
 
     __slots__ = ("big_l", "col", "col_h", "col_r", "cyl", "cyl_p", "d_rep", "floor", "h", "hz", "i_ground_h",
-                 "i_ground_z", "inv_d_rep", "lhs", "m", "margin", "n", "n1", "planes", "rel", "rel_b", "rhs",
+                 "i_ground_z", "inv_d_rep", "lhs", "m", "margin", "n", "n1", "ones", "planes", "rel", "rel_b", "rhs",
                  "rows", "rr", "scale", "scale_b", "seen", "speed", "sums", "sums0", "sums1", "tail", "u",
                  "vel32", "vel_b", "w", "x", "x4", "xc", "xy", "y", "y_c", "y_c2", "y_outer", "y_rel2", "y_srel",
                  "z", "z_rhs", "zero")
@@ -149,6 +149,7 @@ class Work:
             w[5 * n1 - 1, 3] = -k.g_discount * k.r_m
         self.i_ground_h, self.i_ground_z = 2 * n1 - 1, 5 * n1 - 1
         col = self.col = _view(w, w[:, 0])
+        self.ones = np.ones(rows, dtype=DT)
         self.col_r, self.col_h = col[:n], col[n1:n1 + n]
         self.rel = _view(w, col[2 * n1:5 * n1].reshape(3, n1)[:, :n])    # (3, N) vehicle -> obstacle centre
         m = self.m = np.empty((rows, cols), dtype=DT)
@@ -185,8 +186,8 @@ class Work:
     @property
     def nbytes(self) -> int:
         """Memory held by this set's own arrays."""
-        return sum(int(getattr(self, name).nbytes) for name in ("w", "m", "u", "sums", "y", "vel32", "xc", "seen")
-                   if hasattr(self, name))
+        owned = ("w", "m", "ones", "u", "sums", "y", "vel32", "xc", "seen")
+        return sum(int(getattr(self, name).nbytes) for name in owned if hasattr(self, name))
 
     def fill(self, k: CoreParams, pos_m: FloatArray, pz: float, obstacles: Obstacles,
              vel_mps: list[float]) -> bool:
@@ -211,7 +212,7 @@ class Work:
             _subtract(obstacles.pos_m.T, pos_m[:, None], self.rel)
             if self.planes:
                 self._fill_cones(k, obstacles, vel_mps)
-        total = float(_add_reduce(col))                     # NaN, infinity or float32 overflow anywhere
+        total = float(_dot(col, self.ones))                 # NaN, infinity or float32 overflow anywhere
         if n and not self.planes:                           # (the cone rows carry the velocities)
             total += float(_add_reduce(obstacles.vel_mps, None))
         return math.isfinite(total)
