@@ -48,14 +48,14 @@ def extra_directions(prev_dir: FloatArray, dims: int) -> FloatArray:
     normal (a turn about z); in 3-D also w = +-the "up" tangent (a climb or descent along the great
     circle through the vertical).
     """
-    x, y, z = (float(v) for v in prev_dir[:3])
+    x, y, z = float(prev_dir[0]), float(prev_dir[1]), (0.0 if dims == 2 else float(prev_dir[2]))
     return np.array(extra_direction_rows(x, y, z, dims)).reshape(3, -1).T
 
 
 def extra_direction_rows(x: float, y: float, z: float, dims: int) -> list[float]:
     """extra_directions for a previous direction (x, y, z), flattened by rows: xs, then ys, then zs.
 
-    Scalar math: the planner calls this every tick.
+    Scalar math: the planner needs it every tick (through extra_direction_block's memo).
     """
     if dims == 2:
         z = 0.0
