@@ -40,6 +40,7 @@ class Airframe:
     alt_gain_per_s: float
     vz_gain_per_s: float
     max_speed_mps: float
+    cruise_speed_mps: float      # the service's default cruise speed (companion.planning.cruise)
 
     @property
     def max_thrust_n(self) -> float:

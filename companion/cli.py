@@ -8,9 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from companion.eval.harness import SETPOINT_MODES, HarnessConfig
+from companion.eval.harness import HarnessConfig
 from companion.eval.scenario import ScenarioError, scenario_names
 from companion.planning import ParamError, all_planner_names
+from companion.planning.cruise import SETPOINT_MODES
 from companion.planning.params import PARAM_NAMES, preset_names
 
 
@@ -53,8 +54,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from companion.eval.evaluate import evaluate, format_sweep, sweep
 
     overrides = dict(p for group in (args.param or []) for p in group)
-    harness = HarnessConfig(planner_hz=args.planner_hz, setpoint_mode=args.setpoint_mode,
-                            airframe=args.airframe, max_time_s=args.max_time)
+    mode = args.setpoint_mode or ("position" if args.sweep else "cruise")
+    harness = HarnessConfig(planner_hz=args.planner_hz, setpoint_mode=mode,
+                            airframe=args.airframe, max_time_s=args.max_time, cruise_speed_mps=args.cruise_speed)
     if args.sweep:
         data = sweep(args.planner, args.scenario or "single-static", args.sweep, preset=args.preset,
                      overrides=overrides, harness=harness)
@@ -188,7 +190,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plot", metavar="FILE.png", help="write a plot of the flight")
     ev.add_argument("--sweep", nargs="+", metavar="NAME=V1,V2", help="k=... eta=...: the thesis's tables")
     ev.add_argument("--planner-hz", type=float, default=240.0, help="planner tick rate (default 240)")
-    ev.add_argument("--setpoint-mode", default="position", choices=SETPOINT_MODES)
+    ev.add_argument("--setpoint-mode", default=None, choices=SETPOINT_MODES,
+                    help="cruise (the default): the planner's direction at a speed that can always stop short "
+                         "of the obstacles; position (the default of --sweep, as the thesis), position+velocity, "
+                         "velocity: the thesis's setpoints")
+    ev.add_argument("--cruise-speed", type=float, default=None, metavar="MPS",
+                    help="cruise speed in m/s (default: the airframe's cruise_speed_mps)")
     ev.add_argument("--airframe", default="ardrone2-indoor")
     ev.add_argument("--max-time", type=float, default=None, help="override the scenario's time limit (s)")
     ev.set_defaults(func=_cmd_evaluate)

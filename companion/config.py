@@ -10,9 +10,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from companion.airframe import AirframeError, load_airframe
 from companion.mavlink.link import parse_url
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_planner_names
+from companion.planning.cruise import SETPOINT_MODES, CruiseConfig
 from companion.planning.params import PARAM_NAMES, parse_grid
 from companion.telemetry.zenoh_link import TelemetryConfig
 from companion.tomlio import dataclass_from_table, read_toml
@@ -39,7 +41,7 @@ class PlannerConfig:
     name: str = "apf-cc"
     preset: str = ""
     params: tuple[tuple[str, float], ...] = ()
-    setpoint_mode: str = "position"      # position | position+velocity | velocity
+    setpoint_mode: str = "cruise"        # cruise | position | position+velocity | velocity
     model: str = ""                      # gnn: the trained model file ("" -> models/gnn-72x36.pt)
     grid: str = ""                       # gnn: the DVZ grid the model must have ("" -> 72x36), e.g. "360x180"
 
@@ -72,6 +74,10 @@ class ServiceConfig:
     lockstep: bool = False               # SITL: tick on each state message, stamp setpoints with its time
     goal_m: tuple[float, float, float] | None = None
     goal_tolerance_m: float = 0.1
+    goal_release_m: float = 1.0          # once arrived, the goal is held until the vehicle is pushed this far
+    airframe: str = "ardrone2-indoor"    # braking deceleration and default cruise speed (companion/data/airframes)
+    cruise_speed_mps: float = 0.0        # 0: the airframe's cruise_speed_mps
+    cruise: CruiseConfig = field(default_factory=CruiseConfig)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     engage: EngageConfig = field(default_factory=EngageConfig)
@@ -115,8 +121,16 @@ class ServiceConfig:
                 parse_grid(p.grid)
             except ValueError as e:
                 raise ConfigError(f"service config: planner.grid: {e}") from None
-        need(p.setpoint_mode in ("position", "position+velocity", "velocity"), "planner.setpoint_mode",
-             p.setpoint_mode, "must be position, position+velocity or velocity")
+        need(p.setpoint_mode in SETPOINT_MODES, "planner.setpoint_mode", p.setpoint_mode,
+             f"must be one of {', '.join(SETPOINT_MODES)}")
+        need(math.isfinite(self.goal_release_m) and self.goal_tolerance_m < self.goal_release_m <= 100,
+             "goal_release_m", self.goal_release_m, "must be above goal_tolerance_m and at most 100 m")
+        need(math.isfinite(self.cruise_speed_mps) and 0 <= self.cruise_speed_mps <= 30, "cruise_speed_mps",
+             self.cruise_speed_mps, "must be in [0, 30] m/s (0: the airframe's)")
+        try:
+            load_airframe(self.airframe)
+        except AirframeError as e:
+            raise ConfigError(f"service config: airframe: {e}") from None
         need(all(isinstance(item, tuple) and len(item) == 2 for item in p.params), "planner.params", list(p.params),
              "must be a table of NAME = number, e.g. params = { A = 50.0, C = 40.0 }")
         for k, _ in p.params:
@@ -135,6 +149,7 @@ class ServiceConfig:
         try:
             self.perception.validate()
             self.telemetry.validate()
+            self.cruise.validate()
         except ValueError as e:
             raise ConfigError(f"service config: {e}") from None
         return self
@@ -149,7 +164,7 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
         data = read_toml(path, ConfigError, "config file")
     sections = {"mavlink": MavlinkConfig, "planner": PlannerConfig, "engage": EngageConfig,
                 "failsafe": FailsafeConfig, "perception": TrackerConfig, "log": LogConfig,
-                "telemetry": TelemetryConfig}
+                "telemetry": TelemetryConfig, "cruise": CruiseConfig}
     top = {f.name for f in fields(ServiceConfig)} - set(sections)
     unknown = sorted(set(data) - top - set(sections))
     if unknown:

@@ -16,6 +16,7 @@ import logging
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -24,18 +25,22 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion import frames
+from companion.airframe import load_airframe
 from companion.config import ServiceConfig
 from companion.flightlog import FlightLog, hold_record, tick_record
 from companion.mavlink.dialect import ATT_IGNORE
 from companion.mavlink.link import Link, MavlinkLink
 from companion.perception.tracker import Tracker
 from companion.planning import PlannerInputError, make_planner
+from companion.planning.cruise import cruise_for
 from companion.sdnotify import Notifier
 from companion.state import Setpoint
 from companion.vehicle_view import VehicleView
 
 log = logging.getLogger("companion")
 SNAPSHOT_EVERY_S = 1.0      # a planner with memory logs its state this often: a rotated log replays from there
+COMPUTE_SAMPLES = 4096      # planner timings kept (the latest): bounded whatever the uptime
+STOP_HOLD_WAIT_S = 1.0      # on a clean stop, how long to wait for the autopilot to take its hold mode
 
 
 class Reason(Enum):
@@ -68,7 +73,7 @@ class Stats:
     ticks: int = 0
     sent: int = 0
     failsafes: dict[str, int] = field(default_factory=dict)
-    compute_us: list[float] = field(default_factory=list)
+    compute_us: deque[float] = field(default_factory=lambda: deque(maxlen=COMPUTE_SAMPLES))
 
 
 class Service:
@@ -84,6 +89,11 @@ class Service:
         self.planner = make_planner(p.name, p.preset or None, dict(p.params) or None, p.model or None,
                                     p.grid or None)
         self.rates = getattr(self.planner, "command", "setpoint") == "rates"   # GNN: SET_ATTITUDE_TARGET
+        # cruise (the default): the planner's direction at a speed that can stop short of what it sees
+        self.cruise = cruise_for(self.planner, load_airframe(cfg.airframe), cfg.cruise_speed_mps, cfg.cruise) \
+            if p.setpoint_mode == "cruise" else None
+        self._cruise_t: float | None = None
+        self.arrived_hold = False                 # at the goal: hold it until pushed beyond goal_release_m
         self.goal = None if cfg.goal_m is None else np.array(cfg.goal_m)
         self.prev: Setpoint | None = None
         self.reason = Reason.NOT_ENGAGED
@@ -132,6 +142,8 @@ class Service:
         self.goal = np.asarray(goal_m, dtype=np.float64)
         self.prev = None
         self.arrived_said = False
+        self.arrived_hold = False
+        self._restart_path()
         log.info("goal set to %s", self.goal.tolist())
 
     def _bad_input(self, why: str) -> None:
@@ -165,7 +177,8 @@ class Service:
         d = self.view.dialect
         if d is None:
             return
-        mask = {"position": d.mask_pos, "velocity": d.mask_vel, "position+velocity": d.mask_posvel}[mode]
+        mask = {"position": d.mask_pos, "velocity": d.mask_vel, "position+velocity": d.mask_posvel,
+                "cruise": d.mask_posvel}[mode]
         p = frames.enu_to_ned(pos_m - np.zeros(3)).tolist()
         v = frames.enu_to_ned(vel_mps).tolist()
         m = self.cfg.mavlink
@@ -268,7 +281,19 @@ class Service:
         if self.telemetry is not None:
             self.telemetry.tick(t, state, obstacles, sp, "ok")
 
+    def _restart_path(self) -> None:
+        """The next planned tick starts a new cruise path from where the vehicle is then."""
+        self._cruise_t = None
+        if self.cruise is not None:
+            self.cruise.reset()
+
     def _decide(self, t: float, commanding: bool) -> tuple[np.ndarray, np.ndarray, Reason]:
+        pos, vel, reason = self._decide_planned(t, commanding)
+        if reason is not Reason.OK:
+            self._restart_path()
+        return pos, vel, reason
+
+    def _decide_planned(self, t: float, commanding: bool) -> tuple[np.ndarray, np.ndarray, Reason]:
         v = self.view
         f = self.cfg.failsafe
         hold = self.hold_m if self.hold_m is not None else v.pos_m.copy()
@@ -281,6 +306,12 @@ class Service:
         if self.goal is None:
             self.hold_m = hold                # latched: holding means staying put, not following the drift
             return hold, np.zeros(3), Reason.NO_GOAL
+        if self.arrived_hold:                 # hold the goal itself until pushed well away from it
+            if float(np.linalg.norm(v.pos_m - self.goal)) <= self.cfg.goal_release_m:
+                return self.goal.copy(), np.zeros(3), Reason.ARRIVED
+            self.arrived_hold = self.arrived_said = False
+            self.prev = None
+            log.info("pushed %.2f m from the goal: flying back", float(np.linalg.norm(v.pos_m - self.goal)))
         range_stale = t - v.range_t > f.range_timeout_s
         if range_stale and f.range_speed_cap_mps <= 0:
             self.hold_m = hold
@@ -303,7 +334,6 @@ class Service:
             return hold, np.zeros(3), Reason.PLANNER_ERROR
         us = (time.perf_counter_ns() - c0) / 1000.0
         self.stats.compute_us.append(us)
-        del self.stats.compute_us[:-100_000]
         if not (np.all(np.isfinite(sp.pos_m)) and np.all(np.isfinite(sp.vel_mps))):
             self.hold_m = hold
             return hold, np.zeros(3), Reason.NON_FINITE
@@ -311,21 +341,27 @@ class Service:
         self._after_send = lambda: self._record(t, state, obstacles, goal, prev, sp, us, snap)
         self.prev = sp
         self.hold_m = None
-        vel = sp.vel_mps
+        pos, vel = sp.pos_m, sp.vel_mps
+        if self.cruise is not None and not sp.arrived:
+            dt = 0.0 if self._cruise_t is None else t - self._cruise_t
+            self._cruise_t = t
+            c = self.cruise.command(state, obstacles, self.goal, sp, dt)
+            pos, vel = c.pos_m, c.vel_mps
         if range_stale:          # configured to cap speed rather than hold
             speed = float(np.linalg.norm(vel))
             if speed > f.range_speed_cap_mps:
                 vel = vel * (f.range_speed_cap_mps / speed)
-            return sp.pos_m, vel, Reason.RANGE_STALE
+            return pos, vel, Reason.RANGE_STALE
         if sp.arrived and float(np.linalg.norm(v.pos_m - self.goal)) <= self.cfg.goal_tolerance_m:
+            self.arrived_hold = True
             if not self.arrived_said:
                 self.arrived_said = True
                 self.statustext("companion: arrived at goal")
                 log.info("arrived at goal %s", self.goal.tolist())
                 if self.telemetry is not None:
                     self.telemetry.status("arrived")
-            return sp.pos_m, np.zeros(3), Reason.ARRIVED
-        return sp.pos_m, vel, Reason.OK
+            return self.goal.copy(), np.zeros(3), Reason.ARRIVED
+        return pos, vel, Reason.OK
 
     def _set_reason(self, reason: Reason, t: float) -> None:
         if reason is self.reason:

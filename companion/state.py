@@ -6,6 +6,7 @@ in SI units; conversions from MAVLink's NED/FRD live in `companion.frames` only.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -108,3 +109,5 @@ class Setpoint:
     # vertical-speed loop; pos_m then holds the position the vehicle was at (the fallback hold point)
     rates_rad_s: FloatArray | None = None
     climb_mps: float = 0.0
+    # a planner that limits its own speed (px4-cp) says how fast it allows; cruise flies no faster
+    speed_cap_mps: float = math.inf

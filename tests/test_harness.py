@@ -98,6 +98,7 @@ def test_planner_rate_and_setpoint_modes() -> None:
 
 
 def test_collision_ends_the_flight_at_first_contact() -> None:
-    r = evaluate("apf", "moving-head-on", preset="thesis-apf").result
+    # the thesis's case II: A = 100 with its position setpoints is hit by the oncoming obstacle
+    r = evaluate("apf", "moving-head-on", preset="thesis-apf", harness=HarnessConfig(setpoint_mode="position")).result
     assert r.metrics.collided and r.metrics.lifetime_s == pytest.approx(r.t_s[-1])
     assert r.clearance_m[-1] <= 0.2 < r.clearance_m[-2]     # first sample inside the vehicle radius

@@ -154,11 +154,14 @@ def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode)
         rig.step(scan=EMPTY)
     sp = rig.setpoints()[-1]
     assert rig.svc.view.dialect is dialect
-    assert sp.type_mask == dialect.mask_pos and sp.coordinate_frame == M.MAV_FRAME_LOCAL_NED
+    # cruise (the default): position + velocity, the velocity north toward the goal (NED x), the position
+    # the path's anchor where the vehicle is (it has not been pushed off its line)
+    assert sp.type_mask == dialect.mask_posvel and sp.coordinate_frame == M.MAV_FRAME_LOCAL_NED
     assert sp.time_boot_ms == rig.ms                                   # lockstep: stamped with the state's time
-    assert (sp.x, sp.y, sp.z) == pytest.approx((0.2, 0.0, -1.0))       # north 0.2 m toward the goal, NED
+    assert (sp.x, sp.y, sp.z) == pytest.approx((0.0, 0.0, -1.0), abs=0.05)
+    assert sp.vx > 0.3 and abs(sp.vy) < 1e-9 and sp.vz == 0.0
     if dialect is ARDUPILOT:
-        assert sp.type_mask == 3576 and not sp.type_mask & 512         # FORCE never set for ArduCopter
+        assert sp.type_mask == 3520 and not sp.type_mask & 512         # GUIDED's pos+vel mask; FORCE never set
 
 
 def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:
@@ -222,7 +225,7 @@ def test_engagement_rules(tmp_path: Path) -> None:
     rig.heartbeat(custom_mode=PX4_OFFBOARD)
     rig.step(scan=EMPTY)
     sp = rig.setpoints()[-1]
-    assert rig.svc.reason is Reason.OK and sp.x > 0.1 and abs(sp.y) < 0.05   # NED: toward the goal 5 m north
+    assert rig.svc.reason is Reason.OK and sp.vx > 0.1 and abs(sp.vy) < 0.05   # NED: toward the goal 5 m north
     # auto_engage: arm, take off, stream, switch to OFFBOARD, then release when the pilot takes another mode
     auto = Rig(load_service_config(None, lockstep=True, goal_m=(0.0, 5.0, 1.0),
                                    **{"engage.auto": True, "log.path": str(cfg.log.path)}))

@@ -105,8 +105,8 @@ class QuadModel:
 class PositionController:
     """Cascaded position/velocity -> attitude controller (the emulated autopilot's outer loops).
 
-    Position error gives a velocity demand (plus an optional feed-forward), limited to max speed and
-    to what can still be stopped within the remaining distance;
+    Position error gives a velocity demand (plus an optional feed-forward), limited to max speed and,
+    for a position without a feed-forward, to what can still be stopped within the remaining distance;
     velocity error (PI, with drag feed-forward) gives an acceleration, turned into tilt angles in the
     heading frame; altitude error gives the vertical-speed command. Yaw is held at yaw_sp_rad.
     """
@@ -145,8 +145,11 @@ class PositionController:
                 ex, ey = x_sp - px, y_sp - py
                 fx += kp * ex
                 fy += kp * ey
-                # never faster than can be stopped within the distance left at half the tilt-limited deceleration
-                limit = min(limit, math.sqrt(self.brake2 * math.hypot(ex, ey)) + 0.1)
+                # a bare position: never faster than can be stopped within the distance left at half the
+                # tilt-limited deceleration; with a feed-forward the sender paces the motion (as PX4 and
+                # ArduCopter follow a position + velocity target), and only max speed bounds it
+                if vel_ff is None:
+                    limit = min(limit, math.sqrt(self.brake2 * math.hypot(ex, ey)) + 0.1)
             if math.isfinite(z_sp):
                 fz += af.alt_gain_per_s * (z_sp - pz)
         speed = math.hypot(fx, fy)

@@ -22,6 +22,7 @@ from companion.eval.scenario import Scenario
 from companion.eval.world import World
 from companion.planning.apf import PlannerInputError
 from companion.planning.base import Planner
+from companion.planning.cruise import CRUISE, SETPOINT_MODES, cruise_for
 from companion.state import FloatArray, Obstacles, Setpoint
 
 # what the emulated autopilot follows for each setpoint mode: (position setpoint, velocity feed-forward)
@@ -30,7 +31,7 @@ _TRACK: dict[str, Callable[[Setpoint], tuple[FloatArray | None, FloatArray | Non
     "position+velocity": lambda sp: (sp.pos_m, sp.vel_mps),
     "velocity": lambda sp: (sp.pos_m, None) if sp.arrived else (None, sp.vel_mps),   # arrived: hold there
 }
-SETPOINT_MODES = tuple(_TRACK)
+assert (CRUISE, *_TRACK) == SETPOINT_MODES
 _BATCH = 48  # physics steps per vectorised collision test
 
 
@@ -47,9 +48,10 @@ def _first_contact(world: World, pos: FloatArray, centres: FloatArray, radius: f
 class HarnessConfig:
     physics_hz: float = 240.0
     planner_hz: float = 240.0
-    setpoint_mode: str = "position"
+    setpoint_mode: str = CRUISE
     airframe: str = "ardrone2-indoor"
     max_time_s: float | None = None   # None: the scenario's own limit
+    cruise_speed_mps: float | None = None   # cruise mode; None: the airframe's
 
     def validate(self) -> HarnessConfig:
         if not (math.isfinite(self.physics_hz) and self.physics_hz > 0):
@@ -60,6 +62,9 @@ class HarnessConfig:
             raise ValueError(f"setpoint_mode={self.setpoint_mode!r} must be one of {SETPOINT_MODES}")
         if self.max_time_s is not None and not self.max_time_s > 0:
             raise ValueError(f"max_time_s={self.max_time_s!r} must be > 0")
+        if self.cruise_speed_mps is not None and not (math.isfinite(self.cruise_speed_mps)
+                                                      and self.cruise_speed_mps > 0):
+            raise ValueError(f"cruise_speed_mps={self.cruise_speed_mps!r} must be > 0")
         return self
 
 
@@ -116,7 +121,9 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
 
         rate_vehicle = RateVehicle(af, scenario.start)
     radius = af.collision_radius_m
-    follow = _TRACK[cfg.setpoint_mode]
+    cruise = cruise_for(planner, af, cfg.cruise_speed_mps) if cfg.setpoint_mode == CRUISE else None
+    follow = _TRACK.get(cfg.setpoint_mode, _TRACK["position"])     # cruise: followed through `cruise`
+    tick_dt = 1.0 / cfg.planner_hz
     n_obs = len(world)
     ts: FloatArray = np.arange(n_max + 1, dtype=np.float64) * dt
     path: list[tuple[float, float, float]] = []        # positions per step (an array at each collision test)
@@ -169,11 +176,17 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
             c0 = time.perf_counter_ns()
             try:
                 sp = planner.plan(state, obstacles, goal, sp)
-                track = follow(sp)
+                if cruise is not None:
+                    c = cruise.command(state, obstacles, goal, sp, tick_dt)
+                    track = (c.pos_m, c.vel_mps)
+                else:
+                    track = follow(sp)
             except PlannerInputError:
                 errors += 1
                 sp = None
                 track = (state.pos_m, None)                 # hold where the vehicle is
+                if cruise is not None:
+                    cruise.reset()
             compute.append((time.perf_counter_ns() - c0) / 1000.0)
             if rate_vehicle is not None and not (sp is not None and sp.arrived):
                 rate_vehicle.command(sp)

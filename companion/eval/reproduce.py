@@ -8,6 +8,7 @@ from importlib import resources
 from typing import Any
 
 from companion.eval.evaluate import evaluate
+from companion.eval.harness import HarnessConfig
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,8 +30,11 @@ def thesis_cases() -> list[ThesisCase]:
     return [ThesisCase(**c) for c in tomllib.loads(text)["case"]]
 
 
+THESIS_HARNESS = HarnessConfig(setpoint_mode="position")   # the thesis's setpoint: the chosen candidate point
+
+
 def run_case(case: ThesisCase) -> dict[str, Any]:
-    ev = evaluate(case.planner, case.scenario, preset=case.preset, overrides=case.params)
+    ev = evaluate(case.planner, case.scenario, preset=case.preset, overrides=case.params, harness=THESIS_HARNESS)
     out = ev.as_json(with_trajectory=False)
     out["id"] = case.id
     out["thesis"] = case.thesis

@@ -1,0 +1,188 @@
+"""Cruise: the planner chooses a direction, this decides how fast to fly along it, and anchors the path.
+
+The thesis's planners move the setpoint one candidate radius r (0.2 m) ahead each tick, so the
+speed is whatever the autopilot's position loop makes of a 0.2 m error: about 0.4 m/s on our
+emulated autopilot and 0.2 m/s on ArduCopter. Here the speed is a setting with a physical bound:
+
+    s = min(cruise, cap_planner, v_goal, min_o v_stop,o / (d . u_o))
+
+- v_stop(c) solves v t_lat + v^2 / (2 a) = c - margin: after the latency t_lat (perception, link,
+  the autopilot's response) the vehicle can still brake at a before it comes within `margin` of the
+  obstacle's surface; c is the clearance (hull to the obstacle's bounding cylinder), u_o the unit
+  vector toward the cylinder's nearest point, d the chosen direction. Only the component of the
+  motion toward an obstacle is limited (an obstacle beside the path does not slow the vehicle, as in
+  PX4's collision prevention), and an obstacle closing in lowers the bound by its closing speed.
+- v_goal = sqrt(2 a dist_goal) arrives at rest.
+
+The command is position + velocity: the velocity s d as a feed-forward, and a position that keeps
+the vehicle on the path it was told to fly. The anchor is integrated along the commands; only its
+offset across the current direction is kept (along the direction the feed-forward sets the pace,
+so the position term never adds speed), capped at `max_offset_m`. A vehicle pushed off its line,
+or an estimate that drifts, is pulled back to it instead of the path starting again from wherever
+the vehicle now is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.airframe import GRAVITY_MPS2, Airframe
+from companion.planning.base import Planner
+from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
+
+CRUISE = "cruise"
+# how a planner's setpoint reaches the autopilot: cruise (this module), or the thesis's own setpoints: the
+# candidate point (position), with the planner's velocity as a feed-forward, or that velocity alone
+SETPOINT_MODES = (CRUISE, "position", "position+velocity", "velocity")
+BRAKE_TILT_FRACTION = 0.5     # plan braking at half the tilt-limited deceleration: the rest is the controller's
+
+
+@dataclass(frozen=True, slots=True)
+class CruiseConfig:
+    """The governor's physics ([cruise] in the service config). decel_mps2 = 0: the airframe's (half its
+    tilt-limited deceleration); latency_s: perception + link + the autopilot's response."""
+
+    decel_mps2: float = 0.0
+    latency_s: float = 0.2
+    stop_margin_m: float = 0.1
+    max_offset_m: float = 0.5
+
+    def validate(self, where: str = "cruise") -> CruiseConfig:
+        checks = {"decel_mps2": 0 <= self.decel_mps2 <= 50, "latency_s": 0 <= self.latency_s <= 5,
+                  "stop_margin_m": 0 <= self.stop_margin_m <= 10, "max_offset_m": 0 <= self.max_offset_m <= 10}
+        for name, ok in checks.items():
+            v = getattr(self, name)
+            if not (math.isfinite(v) and ok):
+                raise ValueError(f"{where}.{name}={v!r} is out of range")
+        return self
+
+
+def stop_speed(clearance_m: FloatArray, decel_mps2: float, latency_s: float, margin_m: float) -> FloatArray:
+    """Largest speed (N,) from which the vehicle stops within clearance - margin after latency_s."""
+    room = np.maximum(clearance_m - margin_m, 0.0)
+    at = decel_mps2 * latency_s
+    out: FloatArray = np.sqrt(at * at + 2.0 * decel_mps2 * room) - at
+    return out
+
+
+def nearest_offsets(pos_m: FloatArray, obstacles: Obstacles) -> tuple[FloatArray, FloatArray]:
+    """From the vehicle to each obstacle's bounding cylinder: offset to its nearest point (N, 3) and
+    the distance (N,), 0 inside. Vectorised over obstacles."""
+    rel = obstacles.pos_m - pos_m                                     # (N, 3) vehicle -> centre
+    dxy = np.hypot(rel[:, 0], rel[:, 1])
+    scale = np.where(dxy > obstacles.radius_m, (dxy - obstacles.radius_m) / np.maximum(dxy, 1e-12), 0.0)
+    off = np.empty_like(rel)
+    off[:, :2] = rel[:, :2] * scale[:, None]
+    dz = np.abs(rel[:, 2]) - obstacles.half_height_m
+    off[:, 2] = np.where(dz > 0, np.sign(rel[:, 2]) * dz, 0.0)
+    return off, np.sqrt((off * off).sum(axis=1))
+
+
+def speed_bound(state: VehicleState, obstacles: Obstacles, dir_: FloatArray, robot_radius_m: float,
+                cfg: CruiseConfig, decel_mps2: float, ground: bool = False) -> float:
+    """The fastest speed along unit dir_ that can still stop short of every obstacle (and the ground)."""
+    bound = math.inf
+    a, lat, margin = decel_mps2, cfg.latency_s, cfg.stop_margin_m
+    if len(obstacles):
+        off, dist = nearest_offsets(state.pos_m, obstacles)
+        u = np.where(dist[:, None] > 1e-9, off / np.maximum(dist, 1e-9)[:, None],
+                     obstacles.pos_m - state.pos_m)
+        un = np.linalg.norm(u, axis=1)
+        u = u / np.maximum(un, 1e-12)[:, None]
+        toward = u @ dir_                                             # (N,) share of the motion toward each
+        away = (obstacles.vel_mps * u).sum(axis=1)                    # the obstacle's speed away from us
+        allowed = stop_speed(dist - robot_radius_m, a, lat, margin) + np.minimum(away, 0.0)
+        closing = toward > 1e-6
+        if closing.any():
+            bound = float(np.min(np.maximum(allowed[closing], 0.0) / toward[closing]))
+    if ground and dir_[2] < -1e-6:
+        clear = float(state.pos_m[2]) - robot_radius_m
+        bound = min(bound, float(stop_speed(np.array([clear]), a, lat, margin)[0]) / -float(dir_[2]))
+    return bound
+
+
+@dataclass(frozen=True, slots=True)
+class CruiseCommand:
+    """What the autopilot is sent: a position and a velocity feed-forward (ENU)."""
+
+    pos_m: FloatArray
+    vel_mps: FloatArray
+    speed_mps: float
+
+
+class Cruise:
+    """Turns a planner's setpoint into a cruise command; keeps the path's anchor between ticks."""
+
+    __slots__ = ("cfg", "decel", "offset", "planar", "radius", "speed")
+
+    def __init__(self, cfg: CruiseConfig, speed_mps: float, decel_mps2: float, robot_radius_m: float,
+                 planar: bool) -> None:
+        self.cfg = cfg.validate()
+        if not (math.isfinite(speed_mps) and speed_mps > 0 and math.isfinite(decel_mps2) and decel_mps2 > 0):
+            raise ValueError(f"cruise speed {speed_mps!r} m/s and deceleration {decel_mps2!r} m/s^2 must be > 0")
+        self.speed = float(speed_mps)
+        self.decel = float(decel_mps2)
+        self.radius = float(robot_radius_m)
+        self.planar = planar                 # a planar planner flies at the goal's altitude; 3-D ones mind the ground
+        self.offset = np.zeros(3)            # the anchor, relative to the vehicle, across the direction
+
+    @classmethod
+    def for_airframe(cls, af: Airframe, robot_radius_m: float, planar: bool, speed_mps: float | None = None,
+                     cfg: CruiseConfig | None = None) -> Cruise:
+        """speed_mps None or <= 0: the airframe's cruise speed; cfg.decel_mps2 0: half its tilt-limited one."""
+        c = cfg or CruiseConfig()
+        speed = af.cruise_speed_mps if speed_mps is None or speed_mps <= 0 else speed_mps
+        decel = c.decel_mps2 if c.decel_mps2 > 0 else BRAKE_TILT_FRACTION * GRAVITY_MPS2 * math.tan(af.max_tilt_rad)
+        return cls(c, min(speed, af.max_speed_mps), decel, robot_radius_m, planar)
+
+    def reset(self) -> None:
+        """Start a new path from where the vehicle is (engagement, a new goal, after a hold)."""
+        self.offset = np.zeros(3)
+
+    def command(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray, sp: Setpoint,
+                dt_s: float) -> CruiseCommand:
+        """The command for this tick; dt_s is the time since the previous command."""
+        if sp.arrived:
+            self.reset()
+            return CruiseCommand(np.asarray(goal_m, dtype=np.float64).copy(), np.zeros(3), 0.0)
+        d = np.asarray(sp.dir, dtype=np.float64)
+        pos = state.pos_m
+        planar = self.planar
+        to_goal = np.asarray(goal_m, dtype=np.float64) - pos
+        if planar:
+            to_goal = np.array([to_goal[0], to_goal[1], 0.0])
+        cfg = self.cfg
+        s = min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * float(np.linalg.norm(to_goal))),
+                speed_bound(state, obstacles, d, self.radius, cfg, self.decel, not planar))
+        s = max(s, 0.0)
+        vel = d * s
+        # the anchor moved with the previous command; the vehicle moved as it did: keep the difference
+        # across the new direction only, bounded
+        off = self.offset - state.vel_mps * dt_s if dt_s > 0 else self.offset
+        off = off - (off @ d) * d
+        if planar:
+            off[2] = 0.0
+        n = float(np.linalg.norm(off))
+        if n > cfg.max_offset_m:
+            off *= cfg.max_offset_m / n
+        self.offset = off + vel * dt_s
+        target = pos + off
+        if planar:
+            target[2] = goal_m[2]
+        return CruiseCommand(target, vel, s)
+
+
+def cruise_for(planner: Planner, af: Airframe, speed_mps: float | None = None,
+               cfg: CruiseConfig | None = None) -> Cruise | None:
+    """The cruise governor for a direction planner; None for attitude-rate planners (they fly themselves).
+
+    A planner's dimensions and hull radius come from its spec and params where it has them (the APF
+    family); otherwise it is planar with the airframe's collision radius."""
+    if getattr(planner, "command", "setpoint") == "rates":
+        return None
+    dims = int(getattr(getattr(planner, "spec", None), "dims", 2))
+    radius = float(getattr(getattr(planner, "params", None), "robot_radius_m", af.collision_radius_m))
+    return Cruise.for_airframe(af, radius, dims == 2, speed_mps, cfg)
