@@ -15,6 +15,7 @@ from companion.mavlink.link import parse_url
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_planner_names
 from companion.planning.cruise import SETPOINT_MODES, CruiseConfig
+from companion.planning.escape import EscapeConfig
 from companion.planning.params import PARAM_NAMES, parse_grid
 from companion.telemetry.zenoh_link import TelemetryConfig
 from companion.tomlio import dataclass_from_table, read_toml
@@ -78,6 +79,7 @@ class ServiceConfig:
     airframe: str = "ardrone2-indoor"    # braking deceleration and default cruise speed (companion/data/airframes)
     cruise_speed_mps: float = 0.0        # 0: the airframe's cruise_speed_mps
     cruise: CruiseConfig = field(default_factory=CruiseConfig)
+    escape: EscapeConfig = field(default_factory=EscapeConfig)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     engage: EngageConfig = field(default_factory=EngageConfig)
@@ -150,6 +152,7 @@ class ServiceConfig:
             self.perception.validate()
             self.telemetry.validate()
             self.cruise.validate()
+            self.escape.validate()
         except ValueError as e:
             raise ConfigError(f"service config: {e}") from None
         return self
@@ -164,7 +167,7 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
         data = read_toml(path, ConfigError, "config file")
     sections = {"mavlink": MavlinkConfig, "planner": PlannerConfig, "engage": EngageConfig,
                 "failsafe": FailsafeConfig, "perception": TrackerConfig, "log": LogConfig,
-                "telemetry": TelemetryConfig, "cruise": CruiseConfig}
+                "telemetry": TelemetryConfig, "cruise": CruiseConfig, "escape": EscapeConfig}
     top = {f.name for f in fields(ServiceConfig)} - set(sections)
     unknown = sorted(set(data) - top - set(sections))
     if unknown:

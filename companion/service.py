@@ -32,7 +32,7 @@ from companion.mavlink.dialect import ATT_IGNORE
 from companion.mavlink.link import Link, MavlinkLink
 from companion.perception.tracker import Tracker
 from companion.planning import PlannerInputError, make_planner
-from companion.planning.cruise import cruise_for
+from companion.planning.cruise import cruise_for, escape_for
 from companion.sdnotify import Notifier
 from companion.state import Setpoint
 from companion.vehicle_view import VehicleView
@@ -90,8 +90,10 @@ class Service:
                                     p.grid or None)
         self.rates = getattr(self.planner, "command", "setpoint") == "rates"   # GNN: SET_ATTITUDE_TARGET
         # cruise (the default): the planner's direction at a speed that can stop short of what it sees
-        self.cruise = cruise_for(self.planner, load_airframe(cfg.airframe), cfg.cruise_speed_mps, cfg.cruise) \
-            if p.setpoint_mode == "cruise" else None
+        af = load_airframe(cfg.airframe)
+        cruising = p.setpoint_mode == "cruise"
+        self.cruise = cruise_for(self.planner, af, cfg.cruise_speed_mps, cfg.cruise) if cruising else None
+        self.escape = escape_for(self.planner, af, cfg.escape) if cruising else None
         self._cruise_t: float | None = None
         self.arrived_hold = False                 # at the goal: hold it until pushed beyond goal_release_m
         self.goal = None if cfg.goal_m is None else np.array(cfg.goal_m)
@@ -144,6 +146,8 @@ class Service:
         self.arrived_said = False
         self.arrived_hold = False
         self._restart_path()
+        if self.escape is not None:
+            self.escape.reset()
         log.info("goal set to %s", self.goal.tolist())
 
     def _bad_input(self, why: str) -> None:
@@ -317,7 +321,12 @@ class Service:
             self.hold_m = hold
             return hold, np.zeros(3), Reason.RANGE_STALE
         state = v.state()
-        obstacles = v.tracker.obstacles(t, float(v.pos_m[2]))
+        sensed = obstacles = v.tracker.obstacles(t, float(v.pos_m[2]))
+        if self.escape is not None:              # virtual obstacles where progress stalled (local minima)
+            if self.escape.update(t, v.pos_m, self.goal):
+                log.info("no progress toward the goal for %.1f s: virtual obstacle %d placed",
+                         self.escape.cfg.stall_s, len(self.escape.centres))
+            obstacles = self.escape.augment(sensed, float(self.goal[2]))
         if self.rates:                        # the GNN's DVZ is cast on the sensed points themselves
             obstacles = dataclasses.replace(obstacles, points_m=v.sensed_points(t, f.range_timeout_s))
         snap = None
@@ -345,7 +354,7 @@ class Service:
         if self.cruise is not None and not sp.arrived:
             dt = 0.0 if self._cruise_t is None else t - self._cruise_t
             self._cruise_t = t
-            c = self.cruise.command(state, obstacles, self.goal, sp, dt)
+            c = self.cruise.command(state, sensed, self.goal, sp, dt)
             pos, vel = c.pos_m, c.vel_mps
         if range_stale:          # configured to cap speed rather than hold
             speed = float(np.linalg.norm(vel))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,7 +22,8 @@ from companion.eval.scenario import Scenario
 from companion.eval.world import World
 from companion.planning.apf import PlannerInputError
 from companion.planning.base import Planner
-from companion.planning.cruise import CRUISE, SETPOINT_MODES, cruise_for
+from companion.planning.cruise import CRUISE, SETPOINT_MODES, cruise_for, escape_for
+from companion.planning.escape import EscapeConfig
 from companion.state import FloatArray, Obstacles, Setpoint
 
 # what the emulated autopilot follows for each setpoint mode: (position setpoint, velocity feed-forward)
@@ -52,6 +53,7 @@ class HarnessConfig:
     airframe: str = "ardrone2-indoor"
     max_time_s: float | None = None   # None: the scenario's own limit
     cruise_speed_mps: float | None = None   # cruise mode; None: the airframe's
+    escape: EscapeConfig = field(default_factory=EscapeConfig)    # cruise mode: virtual obstacles where progress stalls
 
     def validate(self) -> HarnessConfig:
         if not (math.isfinite(self.physics_hz) and self.physics_hz > 0):
@@ -122,6 +124,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
         rate_vehicle = RateVehicle(af, scenario.start)
     radius = af.collision_radius_m
     cruise = cruise_for(planner, af, cfg.cruise_speed_mps) if cfg.setpoint_mode == CRUISE else None
+    escape = escape_for(planner, af, cfg.escape) if cfg.setpoint_mode == CRUISE else None
     follow = _TRACK.get(cfg.setpoint_mode, _TRACK["position"])     # cruise: followed through `cruise`
     tick_dt = 1.0 / cfg.planner_hz
     n_obs = len(world)
@@ -173,9 +176,13 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
                                       world.bound_half_height_m)
             else:
                 obstacles = Obstacles()
+            seen = obstacles
+            if escape is not None:
+                escape.update(t, state.pos_m, goal)
+                seen = escape.augment(obstacles, gz)
             c0 = time.perf_counter_ns()
             try:
-                sp = planner.plan(state, obstacles, goal, sp)
+                sp = planner.plan(state, seen, goal, sp)
                 if cruise is not None:
                     c = cruise.command(state, obstacles, goal, sp, tick_dt)
                     track = (c.pos_m, c.vel_mps)

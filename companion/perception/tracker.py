@@ -84,7 +84,8 @@ def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = 
     Successive points more than gap_m apart start a new obstacle, and a long run (a wall) is cut
     every max_width_m of its length, so each obstacle is a compact circle as the cone assumes.
     A sensor sees only an obstacle's near side: with the sensor's origin given, each centre is set
-    one radius (at most half max_width_m) behind the visible surface. footprint_m (K,) is each
+    one radius (at most half max_width_m) behind the visible surface, and the radius grown so that the
+    circle still holds every point. footprint_m (K,) is each
     return's half-width (range x tan(half a bin)): a far obstacle hit by one beam is that wide.
     """
     k = len(points)
@@ -103,6 +104,10 @@ def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = 
         ok = n > 1e-6
         push = np.minimum(radius, cfg.max_width_m / 2)[ok] / n[ok]
         centre[ok, :2] += away[ok] * push[:, None]
+        # the circle must still hold every point seen: a flat piece (a wall) whose circle only touched the
+        # surface at its middle would leave a notch as deep as the push where two pieces meet
+        reach = np.linalg.norm(points - centre[owner], axis=1) + foot
+        radius = np.maximum(np.maximum.reduceat(reach, starts), cfg.min_radius_m)
     return centre, radius
 
 

@@ -105,7 +105,7 @@ class MultipointAPF:
     def __post_init__(self) -> None:
         p, sp = self.spec.params, self.spec
         object.__setattr__(self, "_core", CoreParams(p.r_m, p.robot_radius_m, p.d_rep_m, p.G_discount, p.C,
-                                                     sp.dims, 1 if sp.ground else 0))
+                                                     sp.dims, 1 if sp.ground else 0, p.cone_cut))
         object.__setattr__(self, "_tls", threading.local())
         # planar, ground, cone planes (P, when there are obstacles), r, A / 2 as a 0-d array
         cones = sp.dims - 1 if sp.cone and p.C > 0.0 else 0
@@ -202,7 +202,7 @@ class MultipointAPF:
             return score
         planes = cones if n else 0
         wk = self._work(n, planes, f.shape[1])
-        if not wk.fill(self._core, state.pos_m, pz, obstacles, vel):
+        if not wk.fill(self._core, state.pos_m, pz, obstacles, vel, math.sqrt(ox * ox + oy * oy + oz * oz)):
             _refuse(state, goal, obstacles)
         wk.run(f32)
         rep = np.sqrt(d2)

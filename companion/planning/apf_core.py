@@ -65,6 +65,7 @@ class CoreParams:
     c: float
     dims: int
     ground: int
+    cone_cut: float = 0.0     # > 0: cones only for obstacles nearer than cone_cut x the goal's distance
 
 
 @lru_cache(maxsize=64)
@@ -190,7 +191,7 @@ class Work:
         return sum(int(getattr(self, name).nbytes) for name in owned if hasattr(self, name))
 
     def fill(self, k: CoreParams, pos_m: FloatArray, pz: float, obstacles: Obstacles,
-             vel_mps: list[float]) -> bool:
+             vel_mps: list[float], goal_dist_m: float = math.inf) -> bool:
         """Write this tick's W from the vehicle position (pz: its height) and the obstacles.
 
         False if column 0 (offsets, sizes, the cone rows' velocity terms) is not finite; an overflow in
@@ -211,13 +212,13 @@ class Work:
             col_h[:] = obstacles.half_height_m
             _subtract(obstacles.pos_m.T, pos_m[:, None], self.rel)
             if self.planes:
-                self._fill_cones(k, obstacles, vel_mps)
+                self._fill_cones(k, obstacles, vel_mps, goal_dist_m)
         total = float(_dot(col, self.ones))                 # NaN, infinity or float32 overflow anywhere
         if n and not self.planes:                           # (the cone rows carry the velocities)
             total += float(_add_reduce(obstacles.vel_mps, None))
         return math.isfinite(total)
 
-    def _fill_cones(self, k: CoreParams, obstacles: Obstacles, vel_mps: list[float]) -> None:
+    def _fill_cones(self, k: CoreParams, obstacles: Obstacles, vel_mps: list[float], goal_dist_m: float) -> None:
         """The 2 P N cone rows of W.
 
         For obstacle o and plane j with in-plane offset a and perpendicular a': the relative velocity
@@ -252,6 +253,9 @@ class Work:
         _maximum(big_l, _ZERO, out=big_l)
         _sqrt(big_l, big_l)
         _less_equal(self.margin, _ZERO, self.seen)
+        if k.cone_cut > 0.0:            # an obstacle beyond the goal is never on the way: no cone for it
+            reach = self.cyl_p[0] + DT(k.robot_radius_m + min(k.d_rep_m, k.cone_cut * goal_dist_m))
+            self.seen &= _add_reduce(self.y_rel2, 0) <= reach * reach
         scale = self.scale
         if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:
             improved_cones(obstacles, self.x4, scale, planes, speed)

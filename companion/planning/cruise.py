@@ -31,6 +31,7 @@ import numpy as np
 
 from companion.airframe import GRAVITY_MPS2, Airframe
 from companion.planning.base import Planner
+from companion.planning.escape import Escape, EscapeConfig
 from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 CRUISE = "cruise"
@@ -116,7 +117,7 @@ class CruiseCommand:
 class Cruise:
     """Turns a planner's setpoint into a cruise command; keeps the path's anchor between ticks."""
 
-    __slots__ = ("cfg", "decel", "offset", "planar", "radius", "speed")
+    __slots__ = ("accel", "cfg", "decel", "offset", "planar", "radius", "speed", "vel")
 
     def __init__(self, cfg: CruiseConfig, speed_mps: float, decel_mps2: float, robot_radius_m: float,
                  planar: bool) -> None:
@@ -125,6 +126,8 @@ class Cruise:
             raise ValueError(f"cruise speed {speed_mps!r} m/s and deceleration {decel_mps2!r} m/s^2 must be > 0")
         self.speed = float(speed_mps)
         self.decel = float(decel_mps2)
+        self.accel = 2.0 * self.decel        # the command changes no faster than the vehicle can follow
+        self.vel: FloatArray | None = None   # the previous command's velocity
         self.radius = float(robot_radius_m)
         self.planar = planar                 # a planar planner flies at the goal's altitude; 3-D ones mind the ground
         self.offset = np.zeros(3)            # the anchor, relative to the vehicle, across the direction
@@ -141,6 +144,7 @@ class Cruise:
     def reset(self) -> None:
         """Start a new path from where the vehicle is (engagement, a new goal, after a hold)."""
         self.offset = np.zeros(3)
+        self.vel = None
 
     def command(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray, sp: Setpoint,
                 dt_s: float) -> CruiseCommand:
@@ -158,7 +162,19 @@ class Cruise:
         s = min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * float(np.linalg.norm(to_goal))),
                 speed_bound(state, obstacles, d, self.radius, cfg, self.decel, not planar))
         s = max(s, 0.0)
-        vel = d * s
+        # the velocity moves toward s d at most `accel` per second: a planner flipping between candidate
+        # directions, or a speed bound that drops, never asks for a step the vehicle cannot fly; braking at
+        # accel >= decel keeps the stopping distance the bound assumed
+        want = d * s
+        base = state.vel_mps if self.vel is None else self.vel
+        step = want - base
+        n_step = float(np.linalg.norm(step))
+        lim = self.accel * dt_s
+        vel = want.copy() if n_step <= lim else base + step * (lim / n_step)
+        if planar:
+            vel[2] = 0.0
+        self.vel = vel
+        s = float(np.linalg.norm(vel))
         # the anchor moved with the previous command; the vehicle moved as it did: keep the difference
         # across the new direction only, bounded
         off = self.offset - state.vel_mps * dt_s if dt_s > 0 else self.offset
@@ -175,14 +191,27 @@ class Cruise:
         return CruiseCommand(target, vel, s)
 
 
-def cruise_for(planner: Planner, af: Airframe, speed_mps: float | None = None,
-               cfg: CruiseConfig | None = None) -> Cruise | None:
-    """The cruise governor for a direction planner; None for attitude-rate planners (they fly themselves).
+def _shape(planner: Planner, af: Airframe) -> tuple[bool, float] | None:
+    """(planar, hull radius) of a direction planner, None for attitude-rate planners (they fly themselves).
 
-    A planner's dimensions and hull radius come from its spec and params where it has them (the APF
-    family); otherwise it is planar with the airframe's collision radius."""
+    From the planner's spec and params where it has them (the APF family); otherwise planar with the
+    airframe's collision radius."""
     if getattr(planner, "command", "setpoint") == "rates":
         return None
     dims = int(getattr(getattr(planner, "spec", None), "dims", 2))
     radius = float(getattr(getattr(planner, "params", None), "robot_radius_m", af.collision_radius_m))
-    return Cruise.for_airframe(af, radius, dims == 2, speed_mps, cfg)
+    return dims == 2, radius
+
+
+def cruise_for(planner: Planner, af: Airframe, speed_mps: float | None = None,
+               cfg: CruiseConfig | None = None) -> Cruise | None:
+    """The cruise governor for a direction planner; None for attitude-rate planners."""
+    shape = _shape(planner, af)
+    return None if shape is None else Cruise.for_airframe(af, shape[1], shape[0], speed_mps, cfg)
+
+
+def escape_for(planner: Planner, af: Airframe, cfg: EscapeConfig | None = None) -> Escape | None:
+    """Local-minimum escape for a direction planner (None for attitude-rate planners, or switched off)."""
+    shape = _shape(planner, af)
+    esc = None if shape is None else Escape(cfg or EscapeConfig(), shape[1], shape[0])
+    return esc if esc is not None and esc.enabled else None

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 from importlib import resources
 from typing import Any
 
-PARAM_NAMES = ("k", "eta", "A", "C", "r", "d_rep", "G_discount", "robot_radius", "speed")
+PARAM_NAMES = ("k", "eta", "A", "C", "r", "d_rep", "G_discount", "robot_radius", "speed", "cone_cut")
 
 
 class ParamError(ValueError):
@@ -32,7 +32,10 @@ class APFParams:
     C: collision-cone weight, mu = eta * C. r_m: candidate circle/sphere radius. d_rep_m: repulsion
     range. G_discount: multiplier on the ground distance (3-D). robot_radius_m: vehicle bounding
     radius (repulsion acts on clearance; cones use r_robot + r_obstacle). speed_mps: cruise speed of
-    the velocity feed-forward and of the velocity-mode setpoint.
+    the velocity feed-forward and of the velocity-mode setpoint. cone_cut: > 0 counts an obstacle's
+    collision cone only while it is nearer than cone_cut x the goal's distance (1: an obstacle beyond
+    the goal, which the thesis's "obstacle behind the goal" case oscillates in front of, has none);
+    0 is the thesis's cone.
     """
 
     A: float = 100.0
@@ -43,6 +46,7 @@ class APFParams:
     G_discount: float = 1.0
     robot_radius_m: float = 0.2
     speed_mps: float = 0.5
+    cone_cut: float = 0.0
 
     @property
     def k(self) -> float:
@@ -56,21 +60,21 @@ class APFParams:
         checks = {
             "A": self.A > 0, "eta": self.eta > 0, "C": self.C >= 0, "r": self.r_m > 0,
             "d_rep": self.d_rep_m > 0, "G_discount": self.G_discount > 0,
-            "robot_radius": self.robot_radius_m >= 0, "speed": self.speed_mps > 0,
+            "robot_radius": self.robot_radius_m >= 0, "speed": self.speed_mps > 0, "cone_cut": self.cone_cut >= 0,
         }
         values = {"A": self.A, "eta": self.eta, "C": self.C, "r": self.r_m, "d_rep": self.d_rep_m,
                   "G_discount": self.G_discount, "robot_radius": self.robot_radius_m,
-                  "speed": self.speed_mps}
+                  "speed": self.speed_mps, "cone_cut": self.cone_cut}
         for name, ok in checks.items():
             if not (math.isfinite(values[name]) and ok):
-                bound = ">= 0" if name in ("C", "robot_radius") else "> 0"
+                bound = ">= 0" if name in ("C", "robot_radius", "cone_cut") else "> 0"
                 raise ParamError(f"planner parameter {name}={values[name]!r} must be finite and {bound}")
         return self
 
     def as_dict(self) -> dict[str, float]:
         return {"k": self.k, "eta": self.eta, "A": self.A, "C": self.C, "r": self.r_m,
                 "d_rep": self.d_rep_m, "G_discount": self.G_discount,
-                "robot_radius": self.robot_radius_m, "speed": self.speed_mps}
+                "robot_radius": self.robot_radius_m, "speed": self.speed_mps, "cone_cut": self.cone_cut}
 
     def with_overrides(self, overrides: dict[str, float]) -> APFParams:
         """Apply NAME=VALUE overrides by their CLI names; k sets A = k / eta (with the final eta)."""
@@ -80,7 +84,8 @@ class APFParams:
         if "k" in overrides and "A" in overrides:
             raise ParamError("give either k or A (A = k / eta), not both")
         field_of = {"A": "A", "eta": "eta", "C": "C", "r": "r_m", "d_rep": "d_rep_m",
-                    "G_discount": "G_discount", "robot_radius": "robot_radius_m", "speed": "speed_mps"}
+                    "G_discount": "G_discount", "robot_radius": "robot_radius_m", "speed": "speed_mps",
+                    "cone_cut": "cone_cut"}
         changes: dict[str, float] = {}
         for name, value in overrides.items():
             if name != "k":

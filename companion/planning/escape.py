@@ -1,0 +1,103 @@
+"""Escape from the potential field's local minima: virtual obstacles where progress stalls.
+
+The multipoint APF stalls where attraction and repulsion balance: in front of a wall wider than its
+candidate circle sees round (the thesis's A = 100 line-of-obstacles case), at the bottom of a U. The
+fix keeps the method's character, a potential: when the distance to the goal has not shrunk by
+`progress_m` for `stall_s`, a virtual obstacle (a cylinder of `radius_m`) is placed just ahead of the
+vehicle, toward the goal. It fills the minimum, so the field's lowest point moves off it; the vehicle
+slides along the obstacle, and where it stalls again another is added, until the field has no minimum
+left between it and the goal. Virtual obstacles live until the goal changes (at most `max_virtual`,
+the oldest dropped first). They are the planner's only: speed limits and collision tests see the real
+obstacles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.state import FloatArray, Obstacles
+
+
+@dataclass(frozen=True, slots=True)
+class EscapeConfig:
+    """[escape] in the service config; stall_s = 0 switches escape off."""
+
+    stall_s: float = 2.0
+    progress_m: float = 0.25
+    radius_m: float = 0.4
+    max_virtual: int = 32
+
+    def validate(self, where: str = "escape") -> EscapeConfig:
+        checks = {"stall_s": 0 <= self.stall_s <= 600, "progress_m": 0 < self.progress_m <= 10,
+                  "radius_m": 0 < self.radius_m <= 10}
+        for name, ok in checks.items():
+            v = getattr(self, name)
+            if not (math.isfinite(v) and ok):
+                raise ValueError(f"{where}.{name}={v!r} is out of range")
+        if not 1 <= self.max_virtual <= 1000:
+            raise ValueError(f"{where}.max_virtual={self.max_virtual!r} must be in [1, 1000]")
+        return self
+
+
+class Escape:
+    """Watches progress toward the goal and adds virtual obstacles where it stalls."""
+
+    __slots__ = ("best_m", "best_t", "centres", "cfg", "clear_m", "planar")
+
+    def __init__(self, cfg: EscapeConfig, robot_radius_m: float, planar: bool) -> None:
+        self.cfg = cfg.validate()
+        self.planar = planar
+        self.clear_m = float(robot_radius_m) + 0.1     # the vehicle's clearance to a new virtual obstacle
+        self.centres = np.zeros((0, 3))
+        self.best_m = math.inf
+        self.best_t = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        return self.cfg.stall_s > 0
+
+    def reset(self) -> None:
+        """A new goal: forget the virtual obstacles and the progress made."""
+        self.centres = np.zeros((0, 3))
+        self.best_m = math.inf
+
+    def update(self, t_s: float, pos_m: FloatArray, goal_m: FloatArray) -> bool:
+        """Note this tick's position; True when a virtual obstacle was just added."""
+        if not self.enabled:
+            return False
+        to_goal = np.asarray(goal_m, dtype=np.float64) - pos_m
+        if self.planar:
+            to_goal[2] = 0.0
+        dist = float(np.linalg.norm(to_goal))
+        if dist < self.best_m - self.cfg.progress_m or not math.isfinite(self.best_m):
+            self.best_m, self.best_t = dist, t_s
+            return False
+        if t_s - self.best_t < self.cfg.stall_s or dist <= self.cfg.radius_m + self.clear_m:
+            return False
+        centre = pos_m + to_goal / max(dist, 1e-9) * (self.cfg.radius_m + self.clear_m)
+        self.centres = np.vstack([self.centres, centre])[-self.cfg.max_virtual:]
+        self.best_m, self.best_t = dist, t_s        # a fresh chance from here
+        return True
+
+    def augment(self, obstacles: Obstacles, flight_z_m: float) -> Obstacles:
+        """The obstacles the planner sees: the real ones and the virtual ones (still, at flight level
+        when planar)."""
+        k = len(self.centres)
+        if k == 0:
+            return obstacles
+        r = self.cfg.radius_m
+        centres = self.centres.copy()
+        if self.planar:
+            centres[:, 2] = flight_z_m
+        cat = np.concatenate
+        cones = (None, None)
+        if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:
+            cones = (cat([obstacles.cone_axis_rad, np.full(k, np.nan)]),
+                     cat([obstacles.cone_half_rad, np.full(k, np.nan)]))
+        return Obstacles(cat([obstacles.pos_m, centres]), cat([obstacles.vel_mps, np.zeros((k, 3))]),
+                         cat([obstacles.radius_m, np.full(k, r)]),
+                         cat([obstacles.half_height_m, np.full(k, r if not self.planar else 1.5)]),
+                         *cones, obstacles.points_m)
