@@ -6,11 +6,12 @@ from companion.planning.apf import MultipointAPF, PlannerInputError
 from companion.planning.base import Planner
 from companion.planning.params import APFParams, ParamError, PlannerSpec, planner_names, planner_spec
 
-__all__ = ["GNN", "APFParams", "MultipointAPF", "ParamError", "Planner", "PlannerInputError", "PlannerSpec",
+__all__ = ["GNN", "PEERS", "APFParams", "MultipointAPF", "ParamError", "Planner", "PlannerInputError", "PlannerSpec",
            "all_planner_names", "make_planner", "planner_names", "planner_spec"]
 
 
 GNN = "gnn"
+PEERS = ("bendyruler", "px4-cp")   # reference planners from ArduPilot and PX4 (companion/planning/peers.toml)
 
 
 def make_planner(name: str, preset: str | None = None, overrides: dict[str, float] | None = None,
@@ -19,6 +20,8 @@ def make_planner(name: str, preset: str | None = None, overrides: dict[str, floa
     (a trained model file; default models/gnn-72x36.pt), which needs the [gnn] extra (torch).
 
     grid ("72x36" when None) is the DVZ grid the gnn model must have been trained on."""
+    if name in PEERS:
+        return _make_peer(name, preset, overrides, model, grid)
     if name != GNN and grid:
         raise ParamError(f"a DVZ grid ({grid!r}) is a gnn setting; planner {name} has none")
     if name == GNN:
@@ -40,5 +43,18 @@ def make_planner(name: str, preset: str | None = None, overrides: dict[str, floa
     return MultipointAPF(planner_spec(name, preset, overrides))
 
 
+def _make_peer(name: str, preset: str | None, overrides: dict[str, float] | None, model: str | None,
+               grid: str | None) -> Planner:
+    """bendyruler or px4-cp, from the autopilot's defaults, an optional preset and overrides."""
+    if model or grid:
+        raise ParamError(f"a model file and a DVZ grid are gnn settings; planner {name} has neither")
+    from companion.planning.bendyruler import BendyRuler
+    from companion.planning.px4_cp import CollisionPrevention
+
+    if name == "bendyruler":
+        return BendyRuler.build(preset, overrides)
+    return CollisionPrevention.build(preset, overrides)
+
+
 def all_planner_names() -> list[str]:
-    return [*planner_names(), GNN]
+    return [*planner_names(), *PEERS, GNN]
