@@ -10,16 +10,15 @@ from typing import Any
 
 from companion.eval.harness import SETPOINT_MODES, HarnessConfig
 from companion.eval.scenario import ScenarioError, scenario_names
-from companion.planning import ParamError, all_planner_names
-from companion.planning.params import PARAM_NAMES, preset_names
+from companion.planning import ParamError, all_param_names, all_planner_names, all_preset_names
 
 
 def _param(spec: str) -> tuple[str, float]:
     name, sep, val = spec.partition("=")
     if not sep:
         raise argparse.ArgumentTypeError(f"{spec!r} must look like NAME=VALUE")
-    if name not in PARAM_NAMES:
-        raise argparse.ArgumentTypeError(f"unknown parameter {name!r}; known: {', '.join(PARAM_NAMES)}")
+    if name not in all_param_names():
+        raise argparse.ArgumentTypeError(f"unknown parameter {name!r}; known: {', '.join(all_param_names())}")
     try:
         return name, float(val)
     except ValueError:
@@ -181,9 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
     ev.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
     ev.add_argument("--seed", type=int, default=None, help="seed for generated scenarios (random-dense)")
-    ev.add_argument("--preset", choices=preset_names(), help="a named parameter set from the thesis")
+    ev.add_argument("--preset", choices=all_preset_names(),
+                    help="a named parameter set (the thesis's; 'indoor' for bendyruler and px4-cp)")
     ev.add_argument("--param", type=_param, nargs="+", action="append", metavar="NAME=VALUE",
-                    help=f"planner parameter override; names: {', '.join(PARAM_NAMES)} (A sets k = A * eta)")
+                    help=f"planner parameter override; names: {', '.join(all_param_names())} (A sets k = A * eta)")
     ev.add_argument("--json", metavar="FILE|-", help="write the JSON to FILE (default: stdout)")
     ev.add_argument("--plot", metavar="FILE.png", help="write a plot of the flight")
     ev.add_argument("--sweep", nargs="+", metavar="NAME=V1,V2", help="k=... eta=...: the thesis's tables")

@@ -12,8 +12,8 @@ from typing import Any
 
 from companion.mavlink.link import parse_url
 from companion.perception.tracker import TrackerConfig
-from companion.planning import all_planner_names
-from companion.planning.params import PARAM_NAMES, parse_grid
+from companion.planning import all_param_names, all_planner_names
+from companion.planning.params import parse_grid
 from companion.telemetry.zenoh_link import TelemetryConfig
 from companion.tomlio import dataclass_from_table, read_toml
 
@@ -120,7 +120,7 @@ class ServiceConfig:
         need(all(isinstance(item, tuple) and len(item) == 2 for item in p.params), "planner.params", list(p.params),
              "must be a table of NAME = number, e.g. params = { A = 50.0, C = 40.0 }")
         for k, _ in p.params:
-            need(k in PARAM_NAMES, "planner.params", k, f"is not a parameter; known: {list(PARAM_NAMES)}")
+            need(k in all_param_names(), "planner.params", k, f"is not a parameter; known: {all_param_names()}")
         need(0.2 <= self.engage.takeoff_alt_m <= 50, "engage.takeoff_alt_m", self.engage.takeoff_alt_m,
              "must be in [0.2, 50]")
         f = self.failsafe

@@ -261,3 +261,18 @@ def test_peers_fly_the_harness_without_collision(name: str, preset: str | None, 
         assert m.reached_goal is want, (name, scenario)
         assert m.closest_approach_m is not None and m.closest_approach_m > 0.2
         assert res.planner_errors == 0
+
+
+def test_evaluate_cli_flies_a_peer_with_its_own_parameter_names(tmp_path: object) -> None:
+    import json
+    from pathlib import Path
+
+    from companion.cli import main
+
+    out = Path(str(tmp_path)) / "ev.json"
+    code = main(["evaluate", "--planner", "bendyruler", "--preset", "indoor", "--scenario", "head-on",
+                 "--param", "OA_MARGIN_MAX=0.5", "--max-time", "40", "--json", str(out)])
+    d = json.loads(out.read_text())
+    assert code == 0 and d["planner"] == "bendyruler" and d["reached_goal"] and not d["collided"]
+    assert main(["evaluate", "--planner", "px4-cp", "--scenario", "head-on", "--param", "OA_MARGIN_MAX=1",
+                 "--json", str(out)]) == 2            # another planner's parameter: refused, naming it

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from companion.planning.apf import MultipointAPF, PlannerInputError
 from companion.planning.base import Planner
-from companion.planning.params import APFParams, ParamError, PlannerSpec, planner_names, planner_spec
+from companion.planning.params import PARAM_NAMES, APFParams, ParamError, PlannerSpec, planner_names, planner_spec
+from companion.planning.params import preset_names as apf_preset_names
 
 __all__ = ["GNN", "PEERS", "APFParams", "MultipointAPF", "ParamError", "Planner", "PlannerInputError", "PlannerSpec",
-           "all_planner_names", "make_planner", "planner_names", "planner_spec"]
+           "all_param_names", "all_planner_names", "all_preset_names", "make_planner", "planner_names", "planner_spec"]
 
 
 GNN = "gnn"
@@ -58,3 +59,17 @@ def _make_peer(name: str, preset: str | None, overrides: dict[str, float] | None
 
 def all_planner_names() -> list[str]:
     return [*planner_names(), *PEERS, GNN]
+
+
+def all_param_names() -> list[str]:
+    """Every --param name some planner takes: the APF planners' and the peers' (their autopilots' names)."""
+    from companion.planning import bendyruler, px4_cp
+
+    return list(dict.fromkeys([*PARAM_NAMES, *(s.name for s in (*bendyruler.PARAMS, *px4_cp.PARAMS))]))
+
+
+def all_preset_names() -> list[str]:
+    """Every --preset name: the APF presets (presets.toml) and the peers' (peers.toml)."""
+    from companion.planning import peer_params
+
+    return sorted({*apf_preset_names(), *(n for peer in PEERS for n in peer_params.preset_names(peer))})
