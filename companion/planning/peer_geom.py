@@ -46,13 +46,15 @@ def segment_margins(start: FloatArray, end: FloatArray, centres: FloatArray, rad
     """
     if centres.shape[0] == 0:
         return np.full(start.shape[:-1], np.inf)
-    seg = end - start                                             # (..., 2)
-    rel = centres - start[..., None, :]                           # (..., N, 2)
-    len2 = np.einsum("...i,...i->...", seg, seg)[..., None]       # (..., 1)
-    t = np.einsum("...ni,...i->...n", rel, seg) / np.where(len2 > 0.0, len2, 1.0)
+    sx, sy = start[..., 0, None], start[..., 1, None]                 # (..., 1)
+    dx, dy = end[..., 0, None] - sx, end[..., 1, None] - sy           # segment vectors, (..., 1)
+    rx, ry = centres[:, 0] - sx, centres[:, 1] - sy                   # centres from the start, (..., N)
+    len2 = dx * dx + dy * dy
+    t = (rx * dx + ry * dy) / np.where(len2 > 0.0, len2, 1.0)
     np.clip(t, 0.0, 1.0, out=t)
-    off = rel - t[..., None] * seg[..., None, :]                  # centre minus its closest point on the segment
-    dist = np.sqrt(np.einsum("...ni,...ni->...n", off, off)) - radii
+    rx -= t * dx                                                      # centre minus its closest point
+    ry -= t * dy
+    dist = np.sqrt(rx * rx + ry * ry) - radii
     out: FloatArray = dist.min(axis=-1)
     return out
 
