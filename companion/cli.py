@@ -168,6 +168,55 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    """Every planner x every scenario (x seeds): docs/comparison.md, its JSON and figures."""
+    from companion.eval.compare import DEFAULT_PLANNERS, CompareConfig, compare
+    from companion.eval.compare_report import write_report
+
+    planners = tuple(args.planners or DEFAULT_PLANNERS) + (("gnn",) if args.gnn else ())
+    cfg = CompareConfig(sim=args.sim, seeds=args.seeds, planners=planners, scenarios=tuple(args.scenarios or ()),
+                        densities=tuple(args.densities), jobs=args.jobs or CompareConfig().jobs,
+                        max_time_s=args.max_time, quiet=args.quiet)
+    result = compare(cfg)
+    paths = write_report(result, args.out, _compare_command(args))
+    print(f"{result['flights_flown']} flights in {result['wall_s']:.0f} s; wrote {paths[0]}, {paths[1]} "
+          f"and {len(paths) - 2} figures")
+    return 0
+
+
+def _compare_command(args: argparse.Namespace) -> str:
+    """The command line that regenerates this comparison (written into the markdown)."""
+    parts = ["companion compare", f"--sim {args.sim}", f"--seeds {args.seeds}"]
+    parts += [f"--planners {' '.join(args.planners)}"] if args.planners else []
+    parts += ["--gnn"] if args.gnn else []
+    parts += [f"--scenarios {' '.join(args.scenarios)}"] if args.scenarios else []
+    parts += [f"--densities {' '.join(f'{d:g}' for d in args.densities)}"]
+    parts += [f"--max-time {args.max_time:g}"] if args.max_time else []
+    parts += [f"--out {args.out}"]
+    return " ".join(parts)
+
+
+def _add_compare(sub: Any) -> None:
+    from companion.eval.compare import DEFAULT_DENSITIES, DEFAULT_PLANNERS
+
+    co = sub.add_parser("compare", help="every planner x every scenario x seeds: docs/comparison.md",
+                        description="Fly every planner on every scenario (generated ones over --seeds seeds) and "
+                                    "write the comparison (markdown, JSON, figures).")
+    co.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
+    co.add_argument("--seeds", type=int, default=10, help="seeds of random-dense and forest-fast (default 10)")
+    co.add_argument("--planners", nargs="+", metavar="NAME[:PRESET]",
+                    help=f"default: {' '.join(DEFAULT_PLANNERS)}")
+    co.add_argument("--gnn", action="store_true", help="add the gnn planner (slow)")
+    co.add_argument("--scenarios", nargs="+", metavar="S", help="default: every shipped scenario")
+    co.add_argument("--densities", type=float, nargs="*", default=list(DEFAULT_DENSITIES), metavar="X",
+                    help="random-dense obstacle-count multiples for the density sweep (none: no sweep)")
+    co.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
+    co.add_argument("--max-time", type=float, default=None, help="cap every flight's time limit (s)")
+    co.add_argument("--out", default="docs/comparison.md", help="markdown path; JSON and PNGs go beside it")
+    co.add_argument("--quiet", action="store_true", help="no progress bar")
+    co.set_defaults(func=_cmd_compare)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="companion", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -234,6 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--seed", type=int, default=0)
     be.add_argument("--device", help='gnn: where the training simulator flies ("cpu", the default; "auto", "cuda")')
     be.set_defaults(func=_cmd_bench)
+    _add_compare(sub)
     return ap
 
 
