@@ -10,17 +10,16 @@ from typing import Any
 
 from companion.eval.harness import HarnessConfig
 from companion.eval.scenario import ScenarioError, scenario_names
-from companion.planning import ParamError, all_planner_names
+from companion.planning import ParamError, all_param_names, all_planner_names, all_preset_names
 from companion.planning.cruise import SETPOINT_MODES
-from companion.planning.params import PARAM_NAMES, preset_names
 
 
 def _param(spec: str) -> tuple[str, float]:
     name, sep, val = spec.partition("=")
     if not sep:
         raise argparse.ArgumentTypeError(f"{spec!r} must look like NAME=VALUE")
-    if name not in PARAM_NAMES:
-        raise argparse.ArgumentTypeError(f"unknown parameter {name!r}; known: {', '.join(PARAM_NAMES)}")
+    if name not in all_param_names():
+        raise argparse.ArgumentTypeError(f"unknown parameter {name!r}; known: {', '.join(all_param_names())}")
     try:
         return name, float(val)
     except ValueError:
@@ -171,6 +170,55 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    """Every planner x every scenario (x seeds): docs/comparison.md, its JSON and figures."""
+    from companion.eval.compare import DEFAULT_PLANNERS, CompareConfig, compare
+    from companion.eval.compare_report import write_report
+
+    planners = tuple(args.planners or DEFAULT_PLANNERS) + (("gnn",) if args.gnn else ())
+    cfg = CompareConfig(sim=args.sim, seeds=args.seeds, planners=planners, scenarios=tuple(args.scenarios or ()),
+                        densities=tuple(args.densities), jobs=args.jobs or CompareConfig().jobs,
+                        max_time_s=args.max_time, quiet=args.quiet)
+    result = compare(cfg)
+    paths = write_report(result, args.out, _compare_command(args))
+    print(f"{result['flights_flown']} flights in {result['wall_s']:.0f} s; wrote {paths[0]}, {paths[1]} "
+          f"and {len(paths) - 2} figures")
+    return 0
+
+
+def _compare_command(args: argparse.Namespace) -> str:
+    """The command line that regenerates this comparison (written into the markdown)."""
+    parts = ["companion compare", f"--sim {args.sim}", f"--seeds {args.seeds}"]
+    parts += [f"--planners {' '.join(args.planners)}"] if args.planners else []
+    parts += ["--gnn"] if args.gnn else []
+    parts += [f"--scenarios {' '.join(args.scenarios)}"] if args.scenarios else []
+    parts += [f"--densities {' '.join(f'{d:g}' for d in args.densities)}"]
+    parts += [f"--max-time {args.max_time:g}"] if args.max_time else []
+    parts += [f"--out {args.out}"]
+    return " ".join(parts)
+
+
+def _add_compare(sub: Any) -> None:
+    from companion.eval.compare import DEFAULT_DENSITIES, DEFAULT_PLANNERS
+
+    co = sub.add_parser("compare", help="every planner x every scenario x seeds: docs/comparison.md",
+                        description="Fly every planner on every scenario (generated ones over --seeds seeds) and "
+                                    "write the comparison (markdown, JSON, figures).")
+    co.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
+    co.add_argument("--seeds", type=int, default=10, help="seeds of random-dense and forest-fast (default 10)")
+    co.add_argument("--planners", nargs="+", metavar="NAME[:PRESET]",
+                    help=f"default: {' '.join(DEFAULT_PLANNERS)}")
+    co.add_argument("--gnn", action="store_true", help="add the gnn planner (slow)")
+    co.add_argument("--scenarios", nargs="+", metavar="S", help="default: every shipped scenario")
+    co.add_argument("--densities", type=float, nargs="*", default=list(DEFAULT_DENSITIES), metavar="X",
+                    help="random-dense obstacle-count multiples for the density sweep (none: no sweep)")
+    co.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
+    co.add_argument("--max-time", type=float, default=None, help="cap every flight's time limit (s)")
+    co.add_argument("--out", default="docs/comparison.md", help="markdown path; JSON and PNGs go beside it")
+    co.add_argument("--quiet", action="store_true", help="no progress bar")
+    co.set_defaults(func=_cmd_compare)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="companion", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -183,9 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
     ev.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
     ev.add_argument("--seed", type=int, default=None, help="seed for generated scenarios (random-dense)")
-    ev.add_argument("--preset", choices=preset_names(), help="a named parameter set from the thesis")
+    ev.add_argument("--preset", choices=all_preset_names(),
+                    help="a named parameter set (the thesis's; 'indoor' for bendyruler and px4-cp)")
     ev.add_argument("--param", type=_param, nargs="+", action="append", metavar="NAME=VALUE",
-                    help=f"planner parameter override; names: {', '.join(PARAM_NAMES)} (A sets k = A * eta)")
+                    help=f"planner parameter override; names: {', '.join(all_param_names())} (A sets k = A * eta)")
     ev.add_argument("--json", metavar="FILE|-", help="write the JSON to FILE (default: stdout)")
     ev.add_argument("--plot", metavar="FILE.png", help="write a plot of the flight")
     ev.add_argument("--sweep", nargs="+", metavar="NAME=V1,V2", help="k=... eta=...: the thesis's tables")
@@ -241,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--seed", type=int, default=0)
     be.add_argument("--device", help='gnn: where the training simulator flies ("cpu", the default; "auto", "cuda")')
     be.set_defaults(func=_cmd_bench)
+    _add_compare(sub)
     return ap
 
 

@@ -93,7 +93,7 @@ class Escape:
         if self.planar:
             centres[:, 2] = flight_z_m
         cat = np.concatenate
-        cones = (None, None)
+        cones: tuple[FloatArray | None, FloatArray | None] = (None, None)
         if obstacles.cone_axis_rad is not None and obstacles.cone_half_rad is not None:
             cones = (cat([obstacles.cone_axis_rad, np.full(k, np.nan)]),
                      cat([obstacles.cone_half_rad, np.full(k, np.nan)]))
