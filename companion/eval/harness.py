@@ -20,6 +20,7 @@ from companion.eval.dynamics import PositionController, QuadModel
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.eval.scenario import Scenario
 from companion.eval.world import World
+from companion.perception.tracker import TrackerConfig
 from companion.planning.apf import PlannerInputError
 from companion.planning.base import Planner
 from companion.planning.cruise import CRUISE, SETPOINT_MODES, cruise_for, escape_for
@@ -54,6 +55,9 @@ class HarnessConfig:
     max_time_s: float | None = None   # None: the scenario's own limit
     cruise_speed_mps: float | None = None   # cruise mode; None: the airframe's
     escape: EscapeConfig = field(default_factory=EscapeConfig)    # cruise mode: virtual obstacles where progress stalls
+    # the planner sees a box longer than this as pieces (as the service's tracker cuts a sensed wall); None:
+    # one bounding cylinder per obstacle, the thesis's perfect knowledge
+    piece_m: float | None = TrackerConfig().max_width_m
 
     def validate(self) -> HarnessConfig:
         if not (math.isfinite(self.physics_hz) and self.physics_hz > 0):
@@ -140,8 +144,16 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     gx, gy, gz = scenario.goal_m
     tol2 = scenario.goal_tolerance_m ** 2
     moving = world.has_moving
-    static_obstacles = Obstacles(world.start_m, world.velocities(0.0), world.bound_radius_m,
-                                 world.bound_half_height_m) if n_obs and not moving else None
+    if cfg.piece_m is not None:
+        owner, offset, p_radius, p_hh = world.pieces(cfg.piece_m)
+    else:
+        owner, offset = np.arange(n_obs), np.zeros((n_obs, 3))
+        p_radius, p_hh = world.bound_radius_m, world.bound_half_height_m
+
+    def seen_as(centres_m: FloatArray, vel_mps: FloatArray) -> Obstacles:
+        return Obstacles(centres_m[owner] + offset, vel_mps[owner], p_radius, p_hh)
+
+    static_obstacles = seen_as(world.start_m, world.velocities(0.0)) if n_obs and not moving else None
     if not moving:                  # static centres are written once, not copied every step
         obs_hist[:] = world.start_m
     wall0 = time.perf_counter()
@@ -172,8 +184,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
             if static_obstacles is not None:
                 obstacles = static_obstacles
             elif n_obs:
-                obstacles = Obstacles(centres, world.velocities(t), world.bound_radius_m,
-                                      world.bound_half_height_m)
+                obstacles = seen_as(centres, world.velocities(t))
             else:
                 obstacles = Obstacles()
             seen = obstacles

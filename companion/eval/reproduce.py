@@ -30,7 +30,8 @@ def thesis_cases() -> list[ThesisCase]:
     return [ThesisCase(**c) for c in tomllib.loads(text)["case"]]
 
 
-THESIS_HARNESS = HarnessConfig(setpoint_mode="position")   # the thesis's setpoint: the chosen candidate point
+# the thesis's setpoint (the chosen candidate point) and its perfect knowledge (one bounding cylinder each)
+THESIS_HARNESS = HarnessConfig(setpoint_mode="position", piece_m=None)
 
 
 def run_case(case: ThesisCase) -> dict[str, Any]:

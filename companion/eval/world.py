@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.state import FloatArray, Obstacles
 
@@ -160,6 +161,38 @@ class World:
             out[..., self.is_cyl] = (np.hypot(np.maximum(dr, 0.0), np.maximum(dz, 0.0))
                                      + np.minimum(np.maximum(dr, dz), 0.0))
         return out
+
+    def pieces(self, max_width_m: float) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray]:
+        """The obstacles as a sensor's tracker sees them: a box longer than max_width_m is cut along its
+        longer horizontal axis into equal pieces no longer than that, each its own bounding cylinder.
+
+        Returns owner (M,) (the obstacle of each piece), offset (M, 3) from the owner's centre, radius
+        (M,) and half-height (M,). One bounding cylinder for a long wall would cover the space beside it
+        (a 3.4 m bar's circle reaches 1.7 m out of its 0.2 m face)."""
+        owner: list[int] = []
+        offset: list[tuple[float, float, float]] = []
+        radius: list[float] = []
+        hh: list[float] = []
+        for i, o in enumerate(self.obstacles):
+            hx, hy, hz = o.half_extents_m
+            long_x = hx >= hy
+            length, width = (2 * hx, hy) if long_x else (2 * hy, hx)
+            k = max(1, math.ceil(length / max_width_m - 1e-9)) if o.shape is Shape.BOX else 1
+            if k == 1:
+                owner.append(i)
+                offset.append((0.0, 0.0, 0.0))
+                radius.append(float(self.bound_radius_m[i]))
+                hh.append(float(self.bound_half_height_m[i]))
+                continue
+            piece = length / k
+            for j in range(k):
+                a = -length / 2 + (j + 0.5) * piece
+                owner.append(i)
+                offset.append((a, 0.0, 0.0) if long_x else (0.0, a, 0.0))
+                radius.append(math.hypot(piece / 2, width))
+                hh.append(hz)
+        return (np.array(owner, dtype=np.intp), np.array(offset, dtype=np.float64).reshape(-1, 3),
+                np.array(radius), np.array(hh))
 
     def planner_view(self, t_s: float) -> Obstacles:
         """Ground-truth obstacles as the planner's bounding cylinders (perfect knowledge, as the thesis)."""

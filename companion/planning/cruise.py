@@ -4,17 +4,19 @@ The thesis's planners move the setpoint one candidate radius r (0.2 m) ahead eac
 speed is whatever the autopilot's position loop makes of a 0.2 m error: about 0.4 m/s on our
 emulated autopilot and 0.2 m/s on ArduCopter. Here the speed is a setting with a physical bound:
 
-    s = min(cruise, cap_planner, v_goal, min_o v_stop,o / (d . u_o))
+    v = s d,  s = min(cruise, cap_planner, v_goal),  then  v . u_o <= v_stop(c_o)  for every obstacle o
 
+- v_goal = sqrt(2 a dist_goal) arrives at rest.
 - v_stop(c) solves v t_lat + v^2 / (2 a) = c - margin: after the latency t_lat (perception, link,
   the autopilot's response) the vehicle can still brake at a before it comes within `margin` of the
   obstacle's surface; c is the clearance (hull to the obstacle's bounding cylinder), u_o the unit
-  vector toward the cylinder's nearest point, d the chosen direction. Only the component of the
-  motion toward an obstacle is limited (an obstacle beside the path does not slow the vehicle, as in
-  PX4's collision prevention), and an obstacle closing in lowers the bound by its closing speed.
-- v_goal = sqrt(2 a dist_goal) arrives at rest.
+  vector toward the cylinder's nearest point, d the planner's direction. Only the component of the
+  motion toward an obstacle is cut (an obstacle beside the path does not slow the vehicle, and one in
+  the way leaves the motion along it, as in PX4's collision prevention), and an obstacle closing in
+  lowers its bound by its closing speed. The velocity then changes at most at the tilt-limited
+  acceleration.
 
-The command is position + velocity: the velocity s d as a feed-forward, and a position that keeps
+The command is position + velocity: the velocity as a feed-forward, and a position that keeps
 the vehicle on the path it was told to fly. The anchor is integrated along the commands; only its
 offset across the current direction is kept (along the direction the feed-forward sets the pace,
 so the position term never adds speed), capped at `max_offset_m`. A vehicle pushed off its line,
@@ -49,7 +51,7 @@ class CruiseConfig:
     decel_mps2: float = 0.0
     latency_s: float = 0.2
     stop_margin_m: float = 0.1
-    max_offset_m: float = 0.5
+    max_offset_m: float = 0.3
 
     def validate(self, where: str = "cruise") -> CruiseConfig:
         checks = {"decel_mps2": 0 <= self.decel_mps2 <= 50, "latency_s": 0 <= self.latency_s <= 5,
@@ -82,27 +84,41 @@ def nearest_offsets(pos_m: FloatArray, obstacles: Obstacles) -> tuple[FloatArray
     return off, np.sqrt((off * off).sum(axis=1))
 
 
-def speed_bound(state: VehicleState, obstacles: Obstacles, dir_: FloatArray, robot_radius_m: float,
-                cfg: CruiseConfig, decel_mps2: float, ground: bool = False) -> float:
-    """The fastest speed along unit dir_ that can still stop short of every obstacle (and the ground)."""
-    bound = math.inf
+def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArray, robot_radius_m: float,
+                   cfg: CruiseConfig, decel_mps2: float, ground: bool = False, passes: int = 3) -> FloatArray:
+    """vel_mps (3,) with its component toward each obstacle (and the ground) cut to what can still stop short
+    of it; the rest of the motion is kept, so the vehicle slides along what it may not approach (as PX4's
+    collision prevention does) instead of stopping dead in front of it.
+
+    The constraint of obstacle o is v . u_o <= allowed_o (u_o (N, 3) toward its nearest point); each pass
+    removes the excess of the worst-violated one (a few passes: one per face met at once; vectorised over
+    obstacles within a pass)."""
     a, lat, margin = decel_mps2, cfg.latency_s, cfg.stop_margin_m
+    rows: list[FloatArray] = []
+    lims: list[FloatArray] = []
     if len(obstacles):
         off, dist = nearest_offsets(state.pos_m, obstacles)
-        u = np.where(dist[:, None] > 1e-9, off / np.maximum(dist, 1e-9)[:, None],
-                     obstacles.pos_m - state.pos_m)
-        un = np.linalg.norm(u, axis=1)
-        u = u / np.maximum(un, 1e-12)[:, None]
-        toward = u @ dir_                                             # (N,) share of the motion toward each
-        away = (obstacles.vel_mps * u).sum(axis=1)                    # the obstacle's speed away from us
-        allowed = stop_speed(dist - robot_radius_m, a, lat, margin) + np.minimum(away, 0.0)
-        closing = toward > 1e-6
-        if closing.any():
-            bound = float(np.min(np.maximum(allowed[closing], 0.0) / toward[closing]))
-    if ground and dir_[2] < -1e-6:
-        clear = float(state.pos_m[2]) - robot_radius_m
-        bound = min(bound, float(stop_speed(np.array([clear]), a, lat, margin)[0]) / -float(dir_[2]))
-    return bound
+        u = np.where(dist[:, None] > 1e-9, off, obstacles.pos_m - state.pos_m)
+        u = u / np.maximum(np.linalg.norm(u, axis=1), 1e-12)[:, None]
+        away = (obstacles.vel_mps * u).sum(axis=1)                    # the obstacle's own speed away from us
+        rows.append(u)
+        lims.append(np.maximum(stop_speed(dist - robot_radius_m, a, lat, margin) + np.minimum(away, 0.0), 0.0))
+    if ground:
+        rows.append(np.array([[0.0, 0.0, -1.0]]))
+        lims.append(stop_speed(np.array([float(state.pos_m[2]) - robot_radius_m]), a, lat, margin))
+    if not rows:
+        return vel_mps
+    u_all, lim = np.concatenate(rows), np.concatenate(lims)
+    v = np.array(vel_mps, dtype=np.float64)
+    for _ in range(passes):
+        excess = u_all @ v - lim
+        i = int(np.argmax(excess))
+        if excess[i] <= 1e-9:
+            break
+        v -= excess[i] * u_all[i]
+    # the passes can leave a small excess on a face met at an angle: scale what is left so none remains
+    worst = float(np.max((u_all @ v) / np.maximum(lim, 1e-9), initial=0.0))
+    return v / worst if worst > 1.0 else v
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,46 +165,45 @@ class Cruise:
     def command(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray, sp: Setpoint,
                 dt_s: float) -> CruiseCommand:
         """The command for this tick; dt_s is the time since the previous command."""
+        goal = np.asarray(goal_m, dtype=np.float64)
         if sp.arrived:
             self.reset()
-            return CruiseCommand(np.asarray(goal_m, dtype=np.float64).copy(), np.zeros(3), 0.0)
+            return CruiseCommand(goal.copy(), np.zeros(3), 0.0)
         d = np.asarray(sp.dir, dtype=np.float64)
         pos = state.pos_m
         planar = self.planar
-        to_goal = np.asarray(goal_m, dtype=np.float64) - pos
+        to_goal = goal - pos
         if planar:
-            to_goal = np.array([to_goal[0], to_goal[1], 0.0])
-        cfg = self.cfg
-        s = min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * float(np.linalg.norm(to_goal))),
-                speed_bound(state, obstacles, d, self.radius, cfg, self.decel, not planar))
-        s = max(s, 0.0)
-        # the velocity moves toward s d at most `accel` per second: a planner flipping between candidate
-        # directions, or a speed bound that drops, never asks for a step the vehicle cannot fly; braking at
-        # accel >= decel keeps the stopping distance the bound assumed
-        want = d * s
+            to_goal[2] = 0.0
+        s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * float(np.linalg.norm(to_goal)))), 0.0)
+        want = limit_velocity(state, obstacles, d * s, self.radius, self.cfg, self.decel, not planar)
+        # the velocity moves toward what is wanted at most `accel` per second: a planner flipping between
+        # candidate directions, or a limit that tightens, never asks for a step the vehicle cannot fly
+        # (braking at accel >= decel keeps the stopping distances the limit assumed)
         base = state.vel_mps if self.vel is None else self.vel
         step = want - base
         n_step = float(np.linalg.norm(step))
-        lim = self.accel * dt_s
-        vel = want.copy() if n_step <= lim else base + step * (lim / n_step)
+        lim = self.accel * max(dt_s, 0.0)
+        vel = want if n_step <= lim else base + step * (lim / n_step)
         if planar:
             vel[2] = 0.0
         self.vel = vel
-        s = float(np.linalg.norm(vel))
-        # the anchor moved with the previous command; the vehicle moved as it did: keep the difference
-        # across the new direction only, bounded
-        off = self.offset - state.vel_mps * dt_s if dt_s > 0 else self.offset
-        off = off - (off @ d) * d
+        speed = float(np.linalg.norm(vel))
+        along = vel / speed if speed > 1e-3 else d
+        # the anchor moved with the previous command and the vehicle as it did: keep their difference across
+        # this command's direction only, bounded
+        off = self.offset - state.vel_mps * dt_s if dt_s > 0 else self.offset.copy()
+        off -= (off @ along) * along
         if planar:
             off[2] = 0.0
         n = float(np.linalg.norm(off))
-        if n > cfg.max_offset_m:
-            off *= cfg.max_offset_m / n
+        if n > self.cfg.max_offset_m:
+            off *= self.cfg.max_offset_m / n
         self.offset = off + vel * dt_s
         target = pos + off
         if planar:
-            target[2] = goal_m[2]
-        return CruiseCommand(target, vel, s)
+            target[2] = goal[2]
+        return CruiseCommand(target, vel, speed)
 
 
 def _shape(planner: Planner, af: Airframe) -> tuple[bool, float] | None:

@@ -75,8 +75,8 @@ class Escape:
         if dist < self.best_m - self.cfg.progress_m or not math.isfinite(self.best_m):
             self.best_m, self.best_t = dist, t_s
             return False
-        if t_s - self.best_t < self.cfg.stall_s or dist <= self.cfg.radius_m + self.clear_m:
-            return False
+        if t_s - self.best_t < self.cfg.stall_s or dist <= 2.0 * (self.cfg.radius_m + self.clear_m):
+            return False                             # near the goal a virtual obstacle would cover it
         centre = pos_m + to_goal / max(dist, 1e-9) * (self.cfg.radius_m + self.clear_m)
         self.centres = np.vstack([self.centres, centre])[-self.cfg.max_virtual:]
         self.best_m, self.best_t = dist, t_s        # a fresh chance from here
