@@ -54,8 +54,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     overrides = dict(p for group in (args.param or []) for p in group)
     mode = args.setpoint_mode or ("position" if args.sweep else "cruise")
-    harness = HarnessConfig(planner_hz=args.planner_hz, setpoint_mode=mode,
-                            airframe=args.airframe, max_time_s=args.max_time, cruise_speed_mps=args.cruise_speed)
+    harness = HarnessConfig(planner_hz=args.planner_hz, setpoint_mode=mode, airframe=args.airframe,
+                            max_time_s=args.max_time, cruise_speed_mps=args.cruise_speed,
+                            piece_m=None if args.sweep else HarnessConfig().piece_m)   # the sweep: as the thesis
     if args.sweep:
         data = sweep(args.planner, args.scenario or "single-static", args.sweep, preset=args.preset,
                      overrides=overrides, harness=harness)

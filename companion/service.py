@@ -293,7 +293,7 @@ class Service:
 
     def _decide(self, t: float, commanding: bool) -> tuple[np.ndarray, np.ndarray, Reason]:
         pos, vel, reason = self._decide_planned(t, commanding)
-        if reason is not Reason.OK:
+        if reason not in (Reason.OK, Reason.RANGE_STALE):     # stale range with a speed cap still flies
             self._restart_path()
         return pos, vel, reason
 

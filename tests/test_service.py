@@ -13,6 +13,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion import frames
+from companion.airframe import load_airframe
 from companion.config import ConfigError, ServiceConfig, load_service_config
 from companion.flightlog import replay
 from companion.mavlink.dialect import ARDUPILOT, PX4
@@ -159,7 +160,10 @@ def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode)
     assert sp.type_mask == dialect.mask_posvel and sp.coordinate_frame == M.MAV_FRAME_LOCAL_NED
     assert sp.time_boot_ms == rig.ms                                   # lockstep: stamped with the state's time
     assert (sp.x, sp.y, sp.z) == pytest.approx((0.0, 0.0, -1.0), abs=0.05)
-    assert sp.vx > 0.3 and abs(sp.vy) < 1e-9 and sp.vz == 0.0
+    assert sp.vx > 0.0 and abs(sp.vy) < 1e-9 and sp.vz == 0.0
+    for _ in range(60):                                                # the velocity ramps up to cruise speed
+        rig.step(scan=EMPTY)
+    assert rig.setpoints()[-1].vx == pytest.approx(load_airframe("ardrone2-indoor").cruise_speed_mps)
     if dialect is ARDUPILOT:
         assert sp.type_mask == 3520 and not sp.type_mask & 512         # GUIDED's pos+vel mask; FORCE never set
 
@@ -223,9 +227,11 @@ def test_engagement_rules(tmp_path: Path) -> None:
     assert ardu.setpoints() == []                          # GUIDED needs no stream: nothing until it
     # the pilot switches to OFFBOARD: the planner takes over, heading kept as it was
     rig.heartbeat(custom_mode=PX4_OFFBOARD)
-    rig.step(scan=EMPTY)
+    for _ in range(10):
+        rig.step(scan=EMPTY)
     sp = rig.setpoints()[-1]
-    assert rig.svc.reason is Reason.OK and sp.vx > 0.1 and abs(sp.vy) < 0.05   # NED: toward the goal 5 m north
+    # NED: toward the goal 5 m north (the speed ramps up on the service's own clock)
+    assert rig.svc.reason is Reason.OK and sp.vx > 0.0 and abs(sp.vy) < 1e-3 * sp.vx
     # auto_engage: arm, take off, stream, switch to OFFBOARD, then release when the pilot takes another mode
     auto = Rig(load_service_config(None, lockstep=True, goal_m=(0.0, 5.0, 1.0),
                                    **{"engage.auto": True, "log.path": str(cfg.log.path)}))

@@ -8,7 +8,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any
 
-from companion.eval.harness import FlightResult, HarnessConfig, fly
+from companion.eval.harness import THESIS_HARNESS, FlightResult, HarnessConfig, fly
 from companion.eval.scenario import Scenario, load_scenario
 from companion.eval.sitl import SitlResult
 from companion.planning import MultipointAPF, Planner, make_planner
@@ -109,7 +109,7 @@ def sweep(planner: str, scenario: str, specs: list[str], *, preset: str | None =
     for k in axes["k"]:
         for eta in axes["eta"]:
             ov = {**(overrides or {}), "k": k, "eta": eta}
-            ev = evaluate(planner, scenario, preset=preset, overrides=ov, harness=harness)
+            ev = evaluate(planner, scenario, preset=preset, overrides=ov, harness=harness or THESIS_HARNESS)
             m = ev.result.metrics
             cells.append({"k": k, "eta": eta, "A": ev.params["A"],
                           "time_s": m.path_time_s if m.reached_goal else None,

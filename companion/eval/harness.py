@@ -74,6 +74,11 @@ class HarnessConfig:
         return self
 
 
+# the thesis's setpoint (the chosen candidate point) and its perfect knowledge (one bounding cylinder each):
+# `companion reproduce` and the k/eta sweep fly with it
+THESIS_HARNESS = HarnessConfig(setpoint_mode="position", piece_m=None)
+
+
 class FlightRecord:
     """What every flight result offers beside its samples: t_s (T,), pos_m (T, 3), sim_s and wall_s."""
 

@@ -8,7 +8,7 @@ from importlib import resources
 from typing import Any
 
 from companion.eval.evaluate import evaluate
-from companion.eval.harness import HarnessConfig
+from companion.eval.harness import THESIS_HARNESS
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,10 +28,6 @@ class ThesisCase:
 def thesis_cases() -> list[ThesisCase]:
     text = resources.files("companion.eval").joinpath("thesis_cases.toml").read_text()
     return [ThesisCase(**c) for c in tomllib.loads(text)["case"]]
-
-
-# the thesis's setpoint (the chosen candidate point) and its perfect knowledge (one bounding cylinder each)
-THESIS_HARNESS = HarnessConfig(setpoint_mode="position", piece_m=None)
 
 
 def run_case(case: ThesisCase) -> dict[str, Any]:
