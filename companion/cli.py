@@ -292,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--device", help='gnn: where the training simulator flies ("cpu", the default; "auto", "cuda")')
     be.set_defaults(func=_cmd_bench)
     _add_compare(sub)
+    from companion.eval.tune import add_subcommand as add_tune
+
+    add_tune(sub)
     return ap
 
 

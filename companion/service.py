@@ -415,9 +415,34 @@ class Service:
                 await stop.wait()
                 raise _Stop
         except* _Stop:
-            pass
+            await self._hand_back()
         finally:
             self.close()
+
+    async def _hand_back(self) -> None:
+        """A clean stop (SIGTERM, systemctl stop) while commanding: ask the autopilot for its hold mode (PX4
+        AUTO.LOITER, ArduCopter BRAKE) and keep a hold setpoint streaming until it reports that mode, for at
+        most STOP_HOLD_WAIT_S; then go quiet. Without this PX4 takes the silence for offboard loss (RTL by
+        default). On a crash the autopilot's own failsafe remains the net."""
+        v, d = self.view, self.view.dialect
+        if d is None or not v.offboard or self.phase is Phase.RELEASED:
+            return
+        name = d.custom_mode_name(d.hold_mode)
+        log.info("stopping: asking the autopilot to hold (%s)", name)
+        hold = self.hold_m if self.hold_m is not None else v.pos_m.copy()
+        deadline = time.monotonic() + STOP_HOLD_WAIT_S
+        while time.monotonic() < deadline:
+            with contextlib.suppress(Exception):
+                self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                              *mode_params(d.name, d.hold_mode))
+                self.send_setpoint(hold, np.zeros(3), "position")
+            await asyncio.sleep(0.1)
+            if v.custom_mode == d.hold_mode:
+                log.info("the autopilot holds in %s", name)
+                self.statustext(f"companion: stopped, vehicle in {name}")
+                return
+        log.warning("the autopilot did not take %s within %.1f s; its offboard-loss failsafe takes over",
+                    name, STOP_HOLD_WAIT_S)
 
     async def _heartbeats(self, stop: asyncio.Event) -> None:
         period = 1.0 / self.cfg.mavlink.heartbeat_hz
@@ -473,6 +498,13 @@ class Service:
 
 class _Stop(Exception):
     pass
+
+
+def mode_params(dialect: str, custom_mode: int) -> tuple[int, ...]:
+    """DO_SET_MODE params 2.. for a custom mode: PX4 takes its main and sub mode, ArduPilot the number."""
+    if dialect == "px4":
+        return ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+    return (custom_mode,)
 
 
 def _phase_wait(s: Service, t: float, due: bool) -> Phase:

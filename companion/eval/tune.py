@@ -125,3 +125,41 @@ def write(planner: str, sim: str, rows: list[dict[str, Any]], out_dir: str | Pat
     js.write_text(json.dumps({"planner": planner, "sim": sim, "rows": rows}, indent=1) + "\n")
     md.write_text(markdown(planner, sim, rows))
     return js, md
+
+
+def add_subcommand(sub: Any) -> None:
+    """`companion tune` on the command line (wired by companion.cli)."""
+    tu = sub.add_parser("tune", help="the search that picks a planner's default parameters (docs/defaults/)",
+                        description="Fly every combination of the planner's parameter grid over its scenario "
+                                    "set in the fast harness (or only the best --top in SITL) and rank them.")
+    tu.add_argument("--planner", required=True, choices=sorted(GRIDS))
+    tu.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"])
+    tu.add_argument("--top", type=int, default=0, metavar="N",
+                    help="fly only the N best of an earlier kinematic search (its JSON in --out) in --sim")
+    tu.add_argument("--seeds", type=int, default=None, help="random-dense seeds (default: the planner's)")
+    tu.add_argument("--jobs", type=int, default=2)
+    tu.add_argument("--out", default="docs/defaults", help="folder for PLANNER-SIM.json and .md")
+    tu.set_defaults(func=run)
+
+
+def run(args: Any) -> int:
+    import sys
+
+    cands = None
+    if args.top:
+        prior = json.loads((Path(args.out) / f"{args.planner}-kinematic.json").read_text())
+        cands = [r["params"] for r in prior["rows"][:args.top]]
+    tty = sys.stderr.isatty()
+
+    def progress(i: int, n: int) -> None:
+        if tty:
+            print(f"\rtune {args.planner} ({args.sim}): {i}/{n} flights", end="" if i < n else "\n",
+                  file=sys.stderr, flush=True)
+
+    rows = search(args.planner, sim=args.sim, candidates=cands, seeds=args.seeds, jobs=args.jobs,
+                  progress=progress)
+    js, md = write(args.planner, args.sim, rows, args.out)
+    best = rows[0]
+    print(f"best {args.planner} ({args.sim}): {best['params']} missed {best['missed']:g}, "
+          f"mean time {best['mean_time_s']} s; wrote {js} and {md}")
+    return 0

@@ -1,0 +1,141 @@
+"""Cruise (planning/cruise.py), escape (planning/escape.py) and the pieces the harness sees long boxes as."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.airframe import load_airframe
+from companion.eval.harness import HarnessConfig, fly
+from companion.eval.scenario import load_scenario
+from companion.eval.world import Shape, World, WorldObstacle
+from companion.planning import make_planner
+from companion.planning.cruise import Cruise, CruiseConfig, limit_velocity, nearest_offsets, stop_speed
+from companion.planning.escape import Escape, EscapeConfig
+from companion.state import Obstacles, Setpoint, VehicleState
+
+AF = load_airframe("ardrone2-indoor")
+DECEL = 0.5 * 9.80665 * math.tan(AF.max_tilt_rad)
+
+
+def test_stop_speed_stops_within_the_room() -> None:
+    clear = np.array([0.0, 0.1, 0.5, 1.0, 5.0])
+    v = stop_speed(clear, DECEL, 0.2, 0.1)
+    travelled = v * 0.2 + v * v / (2 * DECEL)                # latency, then braking at DECEL
+    np.testing.assert_allclose(travelled, np.maximum(clear - 0.1, 0.0), atol=1e-12)
+    assert v[0] == 0.0 and v[1] == 0.0 and np.all(np.diff(v[1:]) > 0)
+
+
+def test_nearest_offsets_reach_the_cylinder() -> None:
+    obs = Obstacles.build([[2.0, 0.0, 1.0], [0.0, 0.0, 5.0]], [0.5, 0.5], half_height_m=[1.0, 1.0])
+    off, dist = nearest_offsets(np.array([0.0, 0.0, 1.0]), obs)
+    np.testing.assert_allclose(off[0], [1.5, 0.0, 0.0])      # beside the first: horizontally to its face
+    np.testing.assert_allclose(off[1], [0.0, 0.0, 3.0])      # under the second: up to its bottom
+    np.testing.assert_allclose(dist, [1.5, 3.0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(0.05, 0.8), st.floats(-1, 1),
+                          st.floats(-1, 1)), min_size=1, max_size=8),
+       st.floats(-math.pi, math.pi), st.floats(0.0, 3.0))
+def test_limit_velocity_never_closes_faster_than_it_can_stop(obs, heading, speed) -> None:  # type: ignore[no-untyped-def]
+    pos = np.array([[x, y, 1.0] for x, y, *_ in obs])
+    far = np.hypot(pos[:, 0], pos[:, 1]) > np.array([r for *_, r, _, _ in obs]) + 0.25
+    if not far.all():                                         # start outside every obstacle's hull
+        return
+    o = Obstacles(pos, np.array([[vx, vy, 0.0] for *_, vx, vy in obs]), np.array([r for _, _, r, _, _ in obs]),
+                  np.full(len(obs), 1.5))
+    state = VehicleState.at([0.0, 0.0, 1.0])
+    want = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+    cfg = CruiseConfig()
+    v = limit_velocity(state, o, want, 0.2, cfg, DECEL)
+    off, dist = nearest_offsets(state.pos_m, o)
+    u = off / dist[:, None]
+    allowed = np.maximum(stop_speed(dist - 0.2, DECEL, cfg.latency_s, cfg.stop_margin_m)
+                         + np.minimum((o.vel_mps * u).sum(axis=1), 0.0), 0.0)
+    assert np.all(u @ v <= allowed + 1e-9)
+    assert np.linalg.norm(v) <= np.linalg.norm(want) + 1e-9
+    if np.all(u @ want <= allowed):                           # nothing to cut: untouched
+        np.testing.assert_allclose(v, want)
+
+
+def test_a_wall_ahead_leaves_the_motion_along_it() -> None:
+    wall = Obstacles.build([[0.0, 0.6, 1.0]], [0.2])           # 0.2 m of room beyond the hull
+    v = limit_velocity(VehicleState.at([0.0, 0.0, 1.0]), wall, np.array([1.0, 1.0, 0.0]), 0.2, CruiseConfig(), DECEL)
+    assert v[0] == pytest.approx(1.0) and v[1] < 0.3          # slides east, barely closes north
+
+
+def _sp(d: tuple[float, float, float], arrived: bool = False) -> Setpoint:
+    return Setpoint(np.zeros(3), np.zeros(3), np.array(d), arrived=arrived)
+
+
+def test_cruise_ramps_to_speed_and_slows_for_the_goal() -> None:
+    c = Cruise.for_airframe(AF, 0.2, planar=True)
+    goal = np.array([0.0, 20.0, 1.0])
+    speeds = [c.command(VehicleState.at([0.0, 0.0, 1.0]), Obstacles(), goal, _sp((0, 1, 0)), 0.02).speed_mps
+              for _ in range(100)]
+    assert 0.0 < speeds[0] <= c.accel * 0.02 + 1e-12 and np.all(np.diff(speeds) >= -1e-12)
+    assert np.max(np.diff(speeds)) <= c.accel * 0.02 + 1e-12   # never a step the vehicle cannot fly
+    assert speeds[-1] == pytest.approx(AF.cruise_speed_mps)
+    near = c.command(VehicleState.at([0.0, 19.9, 1.0]), Obstacles(), goal, _sp((0, 1, 0)), 0.02)
+    assert near.speed_mps <= math.sqrt(2 * c.decel * 0.1) + 1e-9
+    held = c.command(VehicleState.at([0.0, 19.95, 1.0]), Obstacles(), goal, _sp((0, 1, 0), arrived=True), 0.02)
+    np.testing.assert_allclose(held.pos_m, goal)
+    assert held.speed_mps == 0.0
+
+
+def test_cruise_anchor_pulls_a_drifting_vehicle_back_to_its_line() -> None:
+    c = Cruise.for_airframe(AF, 0.2, planar=True)
+    goal = np.array([0.0, 20.0, 1.0])
+    x = 0.0
+    for _ in range(50):                 # flying north while something pushes the vehicle east at 0.2 m/s
+        s = VehicleState.at([x, 0.0, 1.0], [0.2, 1.0, 0.0])
+        cmd = c.command(s, Obstacles(), goal, _sp((0, 1, 0)), 0.02)
+        x += 0.2 * 0.02
+    assert cmd.pos_m[0] < x - 0.15      # the position target lies west, on the line it was told to fly
+    assert cmd.pos_m[0] >= x - CruiseConfig().max_offset_m - 1e-9
+    assert abs(cmd.vel_mps[0]) < 1e-12  # and the feed-forward still points along the path
+
+
+def test_escape_places_virtual_obstacles_only_where_progress_stalls() -> None:
+    e = Escape(EscapeConfig(stall_s=2.0), 0.2, planar=True)
+    goal = np.array([0.0, 5.0, 1.0])
+    assert not any(e.update(t, np.array([0.0, t, 1.0]), goal) for t in np.arange(0.0, 3.0, 0.1))   # moving
+    stalled = [e.update(3.0 + t, np.array([0.0, 3.0, 1.0]), goal) for t in np.arange(0.0, 4.5, 0.1)]
+    assert sum(stalled) == 2 and len(e.centres) == 2          # one per 2 s of no progress
+    np.testing.assert_allclose(e.centres[0], [0.0, 3.0 + 0.4 + 0.3, 1.0])
+    seen = e.augment(Obstacles.build([[1.0, 1.0, 1.0]], [0.3]), 1.0)
+    assert len(seen) == 3 and seen.radius_m[-1] == pytest.approx(0.4)
+    e.reset()
+    assert len(e.centres) == 0
+    near = Escape(EscapeConfig(stall_s=1.0), 0.2, planar=True)     # stalled next to the goal: never covers it
+    assert not any(near.update(t, np.array([0.0, 4.0, 1.0]), goal) for t in np.arange(0.0, 5.0, 0.1))
+
+
+@pytest.mark.parametrize("scenario,params", [("wall-9", {"A": 100.0}), ("u-trap", {})])
+def test_escape_gets_apf_cc_out_of_the_local_minimum(scenario: str, params: dict[str, float]) -> None:
+    sc = load_scenario(scenario)            # wall-9: the thesis's A = 100, which stalls in front of a wide wall
+    stuck = fly(sc, make_planner("apf-cc", overrides=params), HarnessConfig(escape=EscapeConfig(stall_s=0.0),
+                                                                            max_time_s=40.0))
+    out = fly(sc, make_planner("apf-cc", overrides=params), HarnessConfig())
+    assert not stuck.metrics.reached_goal and not stuck.metrics.collided
+    assert out.metrics.reached_goal and not out.metrics.collided
+
+
+def test_long_boxes_are_seen_in_pieces() -> None:
+    bar = WorldObstacle(Shape.BOX, (0.0, 4.0, 1.0), (1.7, 0.2, 1.0))
+    pole = WorldObstacle(Shape.CYLINDER, (2.0, 0.0, 1.0), (0.3, 0.3, 1.0))
+    owner, offset, radius, hh = World([bar, pole]).pieces(0.8)
+    assert owner.tolist() == [0, 0, 0, 0, 0, 1]               # 3.4 m in pieces of at most 0.8 m: 5
+    np.testing.assert_allclose(offset[:5, 0], np.linspace(-1.36, 1.36, 5), atol=1e-12)
+    np.testing.assert_allclose(radius[:5], math.hypot(0.34, 0.2))
+    assert radius[5] == pytest.approx(0.3) and hh.tolist() == [1.0] * 6
+    # every point of the bar's top face lies inside some piece's cylinder
+    xs = np.linspace(-1.7, 1.7, 50)
+    for y in (3.8, 4.2):
+        d = np.hypot(xs[:, None] - offset[None, :5, 0], y - 4.0)
+        assert np.all(d.min(axis=1) <= radius[0] + 1e-9)
