@@ -32,6 +32,16 @@ class MavlinkConfig:
     heartbeat_hz: float = 1.0
     state_hz: float = 50.0
     scan_hz: float = 20.0
+    # besides the autopilot, who may send range messages (DISTANCE_SENSOR, OBSTACLE_DISTANCE[_3D]):
+    # None = the companion's own system_id with MAV_COMP_ID_PERIPHERAL (158) and OBSTACLE_AVOIDANCE (196),
+    # where depth-camera and lidar drivers send from; TOML: sensor_sources = [[1, 158], [1, 196]]
+    sensor_sources: tuple[tuple[int, int], ...] | None = None
+
+    def range_sources(self) -> frozenset[tuple[int, int]]:
+        """The (system, component) pairs whose range messages are read, the autopilot's own aside."""
+        if self.sensor_sources is None:
+            return frozenset({(self.system_id, 158), (self.system_id, 196)})
+        return frozenset(self.sensor_sources)
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,7 +57,8 @@ class PlannerConfig:
 @dataclass(frozen=True, slots=True)
 class EngageConfig:
     auto: bool = False                   # SITL/bench: arm, take off, stream, switch mode ourselves
-    takeoff_alt_m: float = 1.0
+    takeoff_alt_m: float = 1.0           # above home
+    climb_timeout_s: float = 10.0        # after this long climbing, a climb that has stopped short is done
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +114,9 @@ class ServiceConfig:
         need(1 <= m.component_id <= 255, "mavlink.component_id", m.component_id, "must be 1-255")
         need(1 <= m.autopilot_component <= 255, "mavlink.autopilot_component", m.autopilot_component,
              "must be 1-255 (the autopilot's own component, usually 1)")
+        for pair in m.sensor_sources or ():
+            need(len(pair) == 2 and 1 <= pair[0] <= 255 and 1 <= pair[1] <= 255, "mavlink.sensor_sources", pair,
+                 "must be [system, component], each 1-255")
         for name in ("heartbeat_hz", "state_hz", "scan_hz"):
             v = getattr(m, name)
             need(math.isfinite(v) and 0.1 <= v <= 500, f"mavlink.{name}", v, "must be in [0.1, 500] Hz")
@@ -123,6 +137,8 @@ class ServiceConfig:
             need(k in PARAM_NAMES, "planner.params", k, f"is not a parameter; known: {list(PARAM_NAMES)}")
         need(0.2 <= self.engage.takeoff_alt_m <= 50, "engage.takeoff_alt_m", self.engage.takeoff_alt_m,
              "must be in [0.2, 50]")
+        need(math.isfinite(self.engage.climb_timeout_s) and 1 <= self.engage.climb_timeout_s <= 300,
+             "engage.climb_timeout_s", self.engage.climb_timeout_s, "must be in [1, 300] s")
         f = self.failsafe
         for name in ("state_timeout_s", "range_timeout_s", "link_timeout_s"):
             v = getattr(f, name)
@@ -138,6 +154,17 @@ class ServiceConfig:
         except ValueError as e:
             raise ConfigError(f"service config: {e}") from None
         return self
+
+
+def _sensor_sources(raw: Any, where: str) -> tuple[tuple[int, int], ...]:
+    """[[system, component], ...] from TOML as pairs of ints (ranges are checked by validate)."""
+    ok = isinstance(raw, list) and all(
+        isinstance(p, list) and len(p) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in p)
+        for p in raw)
+    if not ok:
+        raise ConfigError(f"{where}: mavlink.sensor_sources={raw!r} must be a list of [system, component] "
+                          "integer pairs, e.g. [[1, 158], [1, 196]]")
+    return tuple((int(p[0]), int(p[1])) for p in raw)
 
 
 def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceConfig:
@@ -168,8 +195,12 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
                 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in g)):
             raise ConfigError(f"{where}: goal_m={g!r} must be [x, y, z] (ENU, m)")
         kw["goal_m"] = (float(g[0]), float(g[1]), float(g[2]))
+    table = data.get("mavlink", {})
+    sources = table.pop("sensor_sources", None) if isinstance(table, dict) else None
     for name, cls in sections.items():
         kw[name] = dataclass_from_table(data.get(name, {}), cls, where, name, ConfigError)
+    if sources is not None:
+        kw["mavlink"] = replace(kw["mavlink"], sensor_sources=_sensor_sources(sources, where))
     for k, v in overrides.items():
         if v is None:
             continue

@@ -28,6 +28,7 @@ from companion.config import ServiceConfig
 from companion.flightlog import FlightLog, hold_record, tick_record
 from companion.mavlink.dialect import ATT_IGNORE
 from companion.mavlink.link import Link, MavlinkLink
+from companion.mavlink.streams import StreamRequests
 from companion.perception.tracker import Tracker
 from companion.planning import PlannerInputError, make_planner
 from companion.sdnotify import Notifier
@@ -77,7 +78,8 @@ class Service:
         self.link = link
         self._t0 = time.monotonic()
         self.view = VehicleView(cfg.mavlink.autopilot_system, cfg.mavlink.autopilot_component,
-                                Tracker(cfg.perception), self.now)
+                                Tracker(cfg.perception), self.now, sensor_sources=cfg.mavlink.range_sources(),
+                                outage_s=cfg.failsafe.link_timeout_s)
         p = cfg.planner
         self.planner_spec = {"name": p.name, "preset": p.preset, "params": dict(p.params), "model": p.model,
                              "grid": p.grid}
@@ -178,12 +180,18 @@ class Service:
         self.stats.sent += 1
 
     def send_rates(self, sp: Setpoint) -> None:
-        """SET_ATTITUDE_TARGET: body rates (FRD) and a thrust from the vertical-speed loop on sp.climb_mps."""
+        """SET_ATTITUDE_TARGET: body rates (FRD) and the thrust field in the dialect's meaning: on ArduCopter
+        (unless its GUID_OPTIONS says thrust) the climb-rate demand for sp.climb_mps, 0.5 holding altitude;
+        elsewhere the normalised collective from the vertical-speed loop the GNN was trained with."""
         v = self.view
-        if v.dialect is None or sp.rates_rad_s is None:
+        d = v.dialect
+        if d is None or sp.rates_rad_s is None:
             return
-        roll, pitch, _ = frames.quat_to_euler(v.quat)
-        thrust = self.planner.thrust_fraction(sp.climb_mps, float(v.vel_mps[2]), roll, pitch)  # type: ignore[attr-defined]
+        if d.climb_thrust is not None and d.climb_thrust.applies(v.params):
+            thrust = d.climb_thrust.thrust(sp.climb_mps, v.params)
+        else:
+            roll, pitch, _ = frames.quat_to_euler(v.quat)
+            thrust = self.planner.thrust_fraction(sp.climb_mps, float(v.vel_mps[2]), roll, pitch)  # type: ignore[attr-defined]
         p, q, r = frames.flu_to_frd(sp.rates_rad_s).tolist()
         m = self.cfg.mavlink
         msg = self.link.mav.set_attitude_target_encode(
@@ -382,29 +390,9 @@ class Service:
             await asyncio.sleep(period)
 
     async def _request_streams(self, stop: asyncio.Event) -> None:
-        """Ask for our streams with SET_MESSAGE_INTERVAL once the autopilot is heard, twice more, and again
-        whenever state or range data has been missing for 2 s (an autopilot reboot forgets them). Every
-        round also logs the inputs dropped since the last one."""
-        m = self.cfg.mavlink
-        wanted = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: m.state_hz, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: m.state_hz,
-                  M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: m.scan_hz, M.MAVLINK_MSG_ID_DISTANCE_SENSOR: m.scan_hz,
-                  M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0}
-        rounds = 0
-        reported: dict[str, int] = {}
-        while not stop.is_set():
-            while self.view.dialect is None and not stop.is_set():
-                await asyncio.sleep(0.1)
-            t, v = self.now(), self.view
-            if rounds < 3 or t - v.state_t > 2.0 or t - v.range_t > 2.0:
-                for mid, hz in wanted.items():
-                    self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
-                rounds += 1
-            new = {k: n - reported.get(k, 0) for k, n in v.dropped.items() if n > reported.get(k, 0)}
-            if new or v.ignored_source > reported.get("_foreign", 0):
-                log.warning("dropped input since the last report: %s; from foreign sources: %d", new,
-                            v.ignored_source - reported.get("_foreign", 0))
-                reported = {**dict(v.dropped), "_foreign": v.ignored_source}
-            await asyncio.sleep(5.0)
+        """Ask for the dialect's streams and parameters, never again for one refused, and report the input
+        dropped (companion.mavlink.streams)."""
+        await StreamRequests(self.view, self.link, self.cfg.mavlink, self.now).run(stop)
 
     async def _ticks(self, stop: asyncio.Event) -> None:
         """Ticks run on each state message (see create); this timer ticks only when the state stream is

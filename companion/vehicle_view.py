@@ -3,6 +3,18 @@ converted once to ENU at this boundary; rangefinder messages folded into the obs
 
 Message handling is a table by type. Values that are non-finite or out of range are dropped and
 counted per message type (`dropped`), never passed on.
+
+Sources: everything is read from the autopilot's system/component; range messages (RANGE_TYPES) also
+from the configured sensor sources (a depth camera or lidar driver on the companion sends from its
+own component); every other frame is counted in `ignored_source` and otherwise ignored.
+
+Freshness: `autopilot_t` is when the autopilot was last heard (any CRC-valid frame of its own, not
+HEARTBEAT alone); `resumed_t` when it was heard again after a silence of `outage_s` or more.
+`range_t` is when range data last said something: an obstacle, "nothing seen" (a reading at or
+beyond the sensor's maximum), or, where the dialect reports proximity in SYS_STATUS (ArduPilot), a
+proximity sensor that is present, enabled and healthy: ArduPilot sends no DISTANCE_SENSOR at all
+while none of its sectors has a return, so a healthy sensor with nothing to report means clear.
+No proximity bit, or an unhealthy one, means no sensor: range_t ages and the service holds.
 """
 
 from __future__ import annotations
@@ -14,13 +26,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion import frames
-from companion.mavlink.dialect import Dialect, dialect_for
+from companion.mavlink.dialect import PROXIMITY, Dialect, dialect_for
 from companion.perception.points import (
     DOWN,
     ORIENTATION_FRD,
     UP,
+    beyond_range,
     distance_sensor_point,
     is_horizontal,
     obstacle_3d_point,
@@ -33,6 +47,8 @@ from companion.wire import RangeImage
 
 RANGE_IMAGE_SUPERSEDES_S = 0.5     # a range image this fresh replaces the planar scan in the tracker
 MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage
+RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "OBSTACLE_DISTANCE_3D"})
+MAX_FOREIGN_KEPT = 16              # foreign (system, component) pairs remembered for the log; the count is exact
 
 
 @dataclass
@@ -46,6 +62,16 @@ class VehicleView:
     armed: bool = False
     landed_state: int = 0
     heartbeat_t: float = -math.inf
+    sensor_sources: frozenset[tuple[int, int]] = frozenset()   # (system, component) also sending range data
+    outage_s: float = 1.5             # an autopilot silence this long is a link outage (resumed_t)
+    autopilot_t: float = -math.inf    # any frame of the autopilot's
+    resumed_t: float = -math.inf      # the autopilot heard again after an outage
+    home_m: FloatArray | None = None  # HOME_POSITION's local position, ENU
+    arm_z_m: float | None = None      # height when armed on the ground (home height without HOME_POSITION)
+    proximity_t: float = -math.inf    # the last SYS_STATUS with a healthy proximity sensor
+    params: dict[str, float] = field(default_factory=dict)      # the dialect's parameters read so far
+    ack_count: Counter[int] = field(default_factory=Counter)    # COMMAND_ACKs per command (a new one arrived?)
+    foreign_sources: set[tuple[int, int]] = field(default_factory=set)
     pos_m: FloatArray = field(default_factory=lambda: np.zeros(3))
     vel_mps: FloatArray = field(default_factory=lambda: np.zeros(3))
     quat: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
@@ -70,18 +96,27 @@ class VehicleView:
         return np.concatenate(fresh) if fresh else np.zeros((0, 3))
 
     def handle(self, msg: Any) -> None:
-        if msg.get_srcSystem() != self.autopilot_system or msg.get_srcComponent() != self.autopilot_component:
-            self.ignored_source += 1
-            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = msg.get_type()
+        autopilot = src == (self.autopilot_system, self.autopilot_component)
+        if not autopilot and not (mtype in RANGE_TYPES and src in self.sensor_sources):
+            self.ignored_source += 1
+            if len(self.foreign_sources) < MAX_FOREIGN_KEPT:
+                self.foreign_sources.add(src)
+            return
         fn = _HANDLERS.get(mtype)
+        if autopilot:                     # a sensor's own clock is not the vehicle's (lockstep) clock
+            stamp = getattr(msg, "time_boot_ms", None)
+            if stamp is None and mtype == "OBSTACLE_DISTANCE":
+                stamp = msg.time_usec // 1000
+            if isinstance(stamp, int) and (self.sim_ms == 0 or 0 <= stamp - self.sim_ms < 600_000):
+                self.sim_ms = stamp       # time only moves forward, and never jumps by more than 10 min
+            t = self.clock()              # before the handler: the tick a state message runs sees a live link
+            if t - self.autopilot_t >= self.outage_s and math.isfinite(self.autopilot_t):
+                self.resumed_t = t
+            self.autopilot_t = t
         if fn is None:
             return
-        stamp = getattr(msg, "time_boot_ms", None)
-        if stamp is None and mtype == "OBSTACLE_DISTANCE":
-            stamp = msg.time_usec // 1000
-        if isinstance(stamp, int) and (self.sim_ms == 0 or 0 <= stamp - self.sim_ms < 600_000):
-            self.sim_ms = stamp           # time only moves forward, and never jumps by more than 10 min
         self.received[mtype] += 1
         try:
             ok = fn(self, msg)
@@ -113,6 +148,13 @@ class VehicleView:
         self.range_t = t
         self.received["range_image"] += 1
 
+    def home_z_m(self) -> float:
+        """Home's height in the local frame: HOME_POSITION's, else where the vehicle armed on the ground,
+        else the local origin's (both autopilots take off relative to home, whose local z varies)."""
+        if self.home_m is not None:
+            return float(self.home_m[2])
+        return self.arm_z_m if self.arm_z_m is not None else 0.0
+
     def state(self) -> VehicleState:
         roll, pitch, _ = frames.quat_to_euler(self.quat)
         return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t, roll, pitch)
@@ -132,8 +174,39 @@ def _heartbeat(v: VehicleView, m: Any) -> bool:
         return False
     v.dialect = d
     v.custom_mode = int(m.custom_mode)
-    v.armed = bool(m.base_mode & 128)
+    armed = bool(m.base_mode & 128)
+    if armed and not v.armed:             # armed on the ground: that height is home's
+        on_ground = v.landed_state == M.MAV_LANDED_STATE_ON_GROUND and math.isfinite(v.state_t)
+        v.arm_z_m = float(v.pos_m[2]) if on_ground else None
+    v.armed = armed
     v.heartbeat_t = v.clock()
+    return True
+
+
+def _sys_status(v: VehicleView, m: Any) -> bool:
+    d = v.dialect
+    working = m.onboard_control_sensors_present & m.onboard_control_sensors_enabled \
+        & m.onboard_control_sensors_health
+    if d is not None and d.proximity_in_sys_status and working & PROXIMITY:
+        v.proximity_t = v.range_t = v.clock()    # healthy and sending nothing: nothing within its range
+    return True
+
+
+def _home_position(v: VehicleView, m: Any) -> bool:
+    if not _finite(m.x, m.y, m.z) or max(abs(m.x), abs(m.y), abs(m.z)) > 1e5:
+        return False
+    v.home_m = frames.ned_to_enu(np.array([m.x, m.y, m.z]))
+    return True
+
+
+def _param_value(v: VehicleView, m: Any) -> bool:
+    name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
+    name = name.rstrip("\x00")
+    if v.dialect is None or name not in v.dialect.params:
+        return True                       # someone else's parameter: not ours to keep
+    if not math.isfinite(m.param_value):
+        return False
+    v.params[name] = float(m.param_value)
     return True
 
 
@@ -207,11 +280,11 @@ def _distance_sensor(v: VehicleView, m: Any) -> bool:
                 v.height_agl_m = m.current_distance / 100.0
             else:
                 v.overhead_m = m.current_distance / 100.0
-        return p is not None or no_reading or m.current_distance > m.max_distance
+        return p is not None or no_reading or m.current_distance >= m.max_distance
     if not no_reading and is_horizontal(m.orientation):
         v.range_t = t                     # a sideways sensor that measured (an obstacle, or nothing in range)
-    if p is None:
-        return no_reading or m.current_distance > m.max_distance
+    if p is None:                         # at or beyond max_distance: nothing seen (ArduPilot's empty sector)
+        return no_reading or m.current_distance >= m.max_distance
     if p[2] > v.tracker.cfg.ground_clear_m:
         c, r = cluster(p[None, :], v.tracker.cfg)
         v.tracker.update(c, r, t)
@@ -224,6 +297,9 @@ def _obstacle_3d(v: VehicleView, m: Any) -> bool:
     p = obstacle_3d_point(m, v.pos_m, v.quat)
     if p is None:
         return False
+    if beyond_range(m, p, v.pos_m):       # nothing seen within the sensor's range
+        v.range_t = v.clock()
+        return True
     if p[2] > v.tracker.cfg.ground_clear_m and not _image_fresh(v):
         c, r = cluster(p[None, :], v.tracker.cfg)
         v.tracker.update(c, r, v.clock(), r.copy())       # a 3-D point: as tall as it is wide, not a pole
@@ -247,6 +323,7 @@ def _statustext(v: VehicleView, m: Any) -> bool:
 
 def _ack(v: VehicleView, m: Any) -> bool:
     v.acks[int(m.command)] = int(m.result)
+    v.ack_count[int(m.command)] += 1
     return True
 
 
@@ -254,5 +331,5 @@ _HANDLERS: dict[str, Callable[[VehicleView, Any], bool]] = {
     "HEARTBEAT": _heartbeat, "LOCAL_POSITION_NED": _local_position, "ATTITUDE_QUATERNION": _attitude_q,
     "ATTITUDE": _attitude, "EXTENDED_SYS_STATE": _extended, "OBSTACLE_DISTANCE": _obstacle_distance,
     "DISTANCE_SENSOR": _distance_sensor, "OBSTACLE_DISTANCE_3D": _obstacle_3d, "STATUSTEXT": _statustext,
-    "COMMAND_ACK": _ack,
+    "COMMAND_ACK": _ack, "SYS_STATUS": _sys_status, "HOME_POSITION": _home_position, "PARAM_VALUE": _param_value,
 }

@@ -158,7 +158,7 @@ def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode)
     assert sp.time_boot_ms == rig.ms                                   # lockstep: stamped with the state's time
     assert (sp.x, sp.y, sp.z) == pytest.approx((0.2, 0.0, -1.0))       # north 0.2 m toward the goal, NED
     if dialect is ARDUPILOT:
-        assert sp.type_mask == 3576 and not sp.type_mask & 512         # FORCE never set for ArduCopter
+        assert sp.type_mask == 2552 and not sp.type_mask & (512 | 1024)   # no FORCE; GUIDED follows the yaw field
 
 
 def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:

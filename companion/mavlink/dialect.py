@@ -1,7 +1,22 @@
-"""What differs between PX4 and ArduPilot Copter for an offboard companion (design.md section 8)."""
+"""What differs between PX4 and ArduPilot Copter for an offboard companion (design.md section 8).
+
+Each fact is a field of the dialect, so the service reads a table instead of branching on names:
+
+- Yaw: both autopilots follow SET_POSITION_TARGET_LOCAL_NED.yaw when the yaw-ignore bit (1024) is
+  clear (PX4's offboard mode; ArduCopter's GUIDED passes it on as a heading target). The service
+  holds the heading it engaged with, so on both the yaw bit stays clear and the yaw-rate bit set.
+- Thrust: PX4 reads SET_ATTITUDE_TARGET.thrust as normalised collective thrust. ArduCopter reads it
+  as a climb-rate demand (0.5 holds altitude, 1 climbs at WPNAV_SPEED_UP, 0 descends at
+  WPNAV_SPEED_DN) unless GUID_OPTIONS bit 3 (value 8) is set, when it is thrust as on PX4.
+- Streams: what each autopilot can be asked for with SET_MESSAGE_INTERVAL. ArduPilot streams no
+  OBSTACLE_DISTANCE (it answers "No ap_message for mavlink id (330)"); it re-sends its proximity
+  sensor as one DISTANCE_SENSOR per 45-degree sector and says in SYS_STATUS whether that sensor is
+  healthy (MAV_SYS_STATUS_SENSOR_PROXIMITY), which is how "healthy, nothing seen" shows.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -16,6 +31,46 @@ YAW_RATE_IGNORE = 2048
 # SET_ATTITUDE_TARGET type_mask bits
 ATT_IGNORE = 128
 THROTTLE_IGNORE = 64
+# SYS_STATUS: a proximity sensor counts as working only when present, enabled and healthy
+PROXIMITY = M.MAV_SYS_STATUS_SENSOR_PROXIMITY
+
+# stream rates by kind: the service's configured state / scan rates, or a fixed rate in Hz
+RATE_STATE = "state"
+RATE_SCAN = "scan"
+STATUS_HZ = 5.0          # EXTENDED_SYS_STATE, SYS_STATUS (range health, faster than range_timeout_s)
+HOME_HZ = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class ClimbRateThrust:
+    """ArduCopter's SET_ATTITUDE_TARGET thrust as a climb rate: thrust = 0.5 + vz / (2 v_max), v_max the
+    climb (WPNAV_SPEED_UP) or descent (WPNAV_SPEED_DN) limit in cm/s, clipped to [0, 1]."""
+
+    option_param: str = "GUID_OPTIONS"
+    thrust_bit: int = 8                  # SetAttitudeTarget_ThrustAsThrust
+    up_param: str = "WPNAV_SPEED_UP"
+    down_param: str = "WPNAV_SPEED_DN"
+    up_default_mps: float = 2.5          # ArduCopter's defaults, used until the parameters are read
+    down_default_mps: float = 1.5
+
+    @property
+    def params(self) -> tuple[str, ...]:
+        return self.option_param, self.up_param, self.down_param
+
+    def applies(self, params: Mapping[str, float]) -> bool:
+        """True unless GUID_OPTIONS (read from the autopilot; 0 until then) makes thrust real thrust."""
+        return not int(params.get(self.option_param, 0.0)) & self.thrust_bit
+
+    def thrust(self, climb_mps: float, params: Mapping[str, float]) -> float:
+        """The thrust field that asks ArduCopter for climb_mps (up positive)."""
+        up = _speed_mps(params.get(self.up_param), self.up_default_mps)
+        down = _speed_mps(params.get(self.down_param), self.down_default_mps)
+        v_max = up if climb_mps > 0 else down
+        return min(1.0, max(0.0, 0.5 + climb_mps / (2.0 * v_max)))
+
+
+def _speed_mps(cm_s: float | None, default_mps: float) -> float:
+    return cm_s / 100.0 if cm_s is not None and 1.0 <= cm_s <= 10_000.0 else default_mps
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,10 +78,31 @@ class Dialect:
     name: str
     offboard_mode: int          # custom_mode value of the mode that follows companion setpoints
     hold_mode: int
-    mask_pos: int
-    mask_vel: int
-    mask_posvel: int
     min_stream_s: float         # setpoints must stream this long before switching into offboard_mode
+    follows_yaw: bool           # the yaw field is sent (yaw-ignore bit clear) and followed
+    streams: tuple[tuple[int, str | float], ...]    # SET_MESSAGE_INTERVAL requests: (message id, rate)
+    proximity_in_sys_status: bool = False           # a healthy proximity bit with no range message = clear
+    climb_thrust: ClimbRateThrust | None = None     # None: SET_ATTITUDE_TARGET thrust is thrust
+
+    @property
+    def mask_pos(self) -> int:
+        return self._yaw(VEL_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE)
+
+    @property
+    def mask_vel(self) -> int:
+        return self._yaw(POS_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE)
+
+    @property
+    def mask_posvel(self) -> int:
+        return self._yaw(ACC_IGNORE | YAW_RATE_IGNORE)
+
+    @property
+    def params(self) -> tuple[str, ...]:
+        """Parameters the service reads from this autopilot (PARAM_REQUEST_READ)."""
+        return self.climb_thrust.params if self.climb_thrust is not None else ()
+
+    def _yaw(self, mask: int) -> int:
+        return mask if self.follows_yaw else mask | YAW_IGNORE
 
     def custom_mode_name(self, custom_mode: int) -> str:
         return _MODE_NAMES.get((self.name, custom_mode), f"{self.name}:{custom_mode}")
@@ -36,13 +112,16 @@ def _px4(main: int, sub: int) -> int:
     return (main << 16) | (sub << 24)
 
 
-PX4 = Dialect("px4", offboard_mode=_px4(6, 0), hold_mode=_px4(4, 3),
-              mask_pos=VEL_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE,
-              mask_vel=POS_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE,
-              mask_posvel=ACC_IGNORE | YAW_RATE_IGNORE, min_stream_s=1.2)
-# ArduCopter GUIDED (mode 4) accepts these exact masks; FORCE is rejected, yaw is ignored (3576 etc.)
-ARDUPILOT = Dialect("ardupilot", offboard_mode=4, hold_mode=5,
-                    mask_pos=3576, mask_vel=3527, mask_posvel=3520, min_stream_s=0.0)
+_STATE = ((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, RATE_STATE), (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, RATE_STATE),
+          (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, STATUS_HZ), (M.MAVLINK_MSG_ID_HOME_POSITION, HOME_HZ))
+PX4 = Dialect("px4", offboard_mode=_px4(6, 0), hold_mode=_px4(4, 3), min_stream_s=1.2, follows_yaw=True,
+              streams=(*_STATE, (M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, RATE_SCAN),
+                       (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, RATE_SCAN)))
+# ArduCopter GUIDED (mode 4): FORCE is rejected; the masks are PX4's (pos 2552, vel 2503, pos+vel 2496)
+ARDUPILOT = Dialect("ardupilot", offboard_mode=4, hold_mode=5, min_stream_s=0.0, follows_yaw=True,
+                    streams=(*_STATE, (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, RATE_SCAN),
+                             (M.MAVLINK_MSG_ID_SYS_STATUS, STATUS_HZ)),
+                    proximity_in_sys_status=True, climb_thrust=ClimbRateThrust())
 
 _MODE_NAMES = {("px4", _px4(3, 0)): "POSCTL", ("px4", _px4(6, 0)): "OFFBOARD", ("px4", _px4(4, 2)): "AUTO.TAKEOFF",
                ("px4", _px4(4, 3)): "AUTO.LOITER", ("px4", _px4(4, 6)): "AUTO.LAND", ("ardupilot", 4): "GUIDED",

@@ -2,10 +2,13 @@
 
 OBSTACLE_DISTANCE: bin i lies at angle_offset + i * increment (increment_f when set, else the
 integer increment), clockwise, from the vehicle's heading in MAV_FRAME_BODY_FRD or from north in
-LOCAL_NED / GLOBAL (the message's default frame). 0 and UINT16_MAX are no reading, max_distance + 1
-is "nothing within range", values below min_distance are dropped. The scanner is taken as level.
-DISTANCE_SENSOR: one point along its MAV_SENSOR_ORIENTATION. OBSTACLE_DISTANCE_3D: one point in
-BODY_FRD or LOCAL_NED. Non-finite input is dropped and counted by the caller.
+LOCAL_NED / GLOBAL (the message's default frame). 0 and UINT16_MAX are no reading, values below
+min_distance are dropped. The scanner is taken as level. DISTANCE_SENSOR: one point along its
+MAV_SENSOR_ORIENTATION. OBSTACLE_DISTANCE_3D: one point in BODY_FRD or LOCAL_NED.
+
+A reading at or beyond the sensor's max_distance is "nothing seen" (a measurement, not an obstacle)
+for every message: the MAVLink spec writes max_distance + 1 for it, ArduPilot fills a proximity
+sector without a return with max_distance itself. Non-finite input is dropped and counted by the caller.
 """
 
 from __future__ import annotations
@@ -70,7 +73,7 @@ def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> tup
     n = min(len(d), round(360.0 / inc))
     d = d[:n]
     offset = float(msg.angle_offset) if math.isfinite(msg.angle_offset) else 0.0
-    valid = (d > 0) & (d != UINT16_MAX) & (d >= msg.min_distance) & (d <= msg.max_distance)
+    valid = (d > 0) & (d != UINT16_MAX) & (d >= msg.min_distance) & (d < msg.max_distance)
     if not valid.any():
         return np.zeros((0, 3)), np.zeros(0)
     ang = np.radians(offset + np.arange(n)[valid] * inc)       # clockwise
@@ -91,7 +94,7 @@ def scan_increment_deg(msg: Any) -> float | None:
 
 def scan_usable(msg: Any) -> bool:
     """Whether an OBSTACLE_DISTANCE says anything: a known frame, a bin width, min <= max, and at least one
-    bin that is a reading (a distance, or max_distance + 1: nothing within range), not all 'unknown'."""
+    bin that is a reading (a distance, or max_distance and beyond: nothing seen), not all 'unknown'."""
     if msg.frame not in HEADING_FRAMES + NORTH_FRAMES or scan_increment_deg(msg) is None \
             or msg.min_distance > msg.max_distance:
         return False
@@ -100,9 +103,10 @@ def scan_usable(msg: Any) -> bool:
 
 
 def distance_sensor_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:
-    """The ENU point a DISTANCE_SENSOR reading names, or None (no reading, unknown orientation)."""
+    """The ENU point a DISTANCE_SENSOR reading names, or None (no reading, nothing seen within its range,
+    unknown orientation)."""
     cm = msg.current_distance
-    if cm == 0 or cm == UINT16_MAX or cm < msg.min_distance or cm > msg.max_distance:
+    if cm == 0 or cm == UINT16_MAX or cm < msg.min_distance or cm >= msg.max_distance:
         return None
     frd = ORIENTATION_FRD.get(msg.orientation)
     if frd is None:
@@ -113,13 +117,21 @@ def distance_sensor_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray)
 
 
 def obstacle_3d_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:
+    """The ENU point of an OBSTACLE_DISTANCE_3D, or None for a broken message (non-finite, unknown frame,
+    a body-frame point beyond any rangefinder)."""
     p = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
     if not np.all(np.isfinite(p)) or msg.frame not in (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_LOCAL_NED):
         return None
-    top = msg.max_distance if math.isfinite(msg.max_distance) and msg.max_distance > 0 else MAX_RANGE_M
-    if msg.frame == M.MAV_FRAME_BODY_FRD and float(np.linalg.norm(p)) > min(top, MAX_RANGE_M):
-        return None
     if msg.frame == M.MAV_FRAME_BODY_FRD:
+        if float(np.linalg.norm(p)) > MAX_RANGE_M:
+            return None
         out: FloatArray = pos_m + frames.quat_to_matrix(quat_enu_flu) @ frames.frd_to_flu(p)
         return out
     return frames.ned_to_enu(p)
+
+
+def beyond_range(msg: Any, point_m: FloatArray, pos_m: FloatArray) -> bool:
+    """Whether an OBSTACLE_DISTANCE_3D point lies at or beyond the message's max_distance from the
+    vehicle: nothing seen (a max_distance that is not a positive number says no range is known)."""
+    top = float(msg.max_distance)
+    return math.isfinite(top) and top > 0 and float(np.linalg.norm(point_m - pos_m)) >= top

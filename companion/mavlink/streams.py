@@ -1,0 +1,134 @@
+"""Asking the autopilot for the service's streams and parameters, and reporting dropped input.
+
+What to ask for is the dialect's table (`Dialect.streams`: ArduPilot gets no OBSTACLE_DISTANCE request,
+which it cannot stream). SET_MESSAGE_INTERVAL requests go out one at a time, each waiting for its
+COMMAND_ACK (an ACK names the command, not the message), so a refusal (DENIED, UNSUPPORTED, FAILED) is
+pinned on its message, which is never asked for again. Requests go out in the first three rounds after
+the autopilot is heard and again whenever state or range data has been missing for 2 s (an autopilot
+reboot forgets them). The dialect's parameters (ArduCopter's GUID_OPTIONS and climb limits) are read
+with PARAM_REQUEST_READ until answered, at most three times each.
+
+Each round also reports the input dropped since the last one: malformed or non-finite messages as a
+WARNING; frames from other sources on the link, which are normal behind mavlink-router, once at INFO
+and afterwards at DEBUG.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.mavlink.dialect import RATE_SCAN, RATE_STATE
+
+if TYPE_CHECKING:
+    from companion.config import MavlinkConfig
+    from companion.mavlink.link import Link
+    from companion.vehicle_view import VehicleView
+
+log = logging.getLogger("companion")
+ROUND_S = 5.0                # between rounds
+ACK_WAIT_S = 0.5             # an autopilot answers a command within this (PX4, ArduPilot: milliseconds)
+PARAM_TRIES = 3
+EAGER_ROUNDS = 3             # rounds that ask whatever the data says
+DATA_GONE_S = 2.0            # state or range data missing this long: ask again
+REFUSED = frozenset({M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED})
+
+
+async def _pause(stop: asyncio.Event, seconds: float) -> None:
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(stop.wait(), seconds)
+
+
+@dataclass
+class StreamRequests:
+    """The request rounds of one service run: what was refused, which parameters were asked for, and what
+    was reported dropped so far."""
+
+    view: VehicleView
+    link: Link
+    cfg: MavlinkConfig
+    clock: Callable[[], float]
+    refused: set[int] = field(default_factory=set)
+    param_tries: Counter[str] = field(default_factory=Counter)
+    rounds: int = 0
+    reported: Counter[str] = field(default_factory=Counter)
+    foreign_reported: int = 0
+    foreign_said: bool = False
+
+    async def run(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            if self.view.dialect is None:     # nothing is asked before the autopilot is heard
+                await _pause(stop, 0.1)
+                continue
+            await self.round(stop)
+            self.report()
+            await _pause(stop, ROUND_S)
+
+    async def round(self, stop: asyncio.Event) -> None:
+        """One round: the streams (when due) and the parameters not read yet."""
+        v, m = self.view, self.cfg
+        d = v.dialect
+        if d is None:
+            return
+        t = self.clock()
+        if self.rounds < EAGER_ROUNDS or t - v.state_t > DATA_GONE_S or t - v.range_t > DATA_GONE_S:
+            rates = {RATE_STATE: m.state_hz, RATE_SCAN: m.scan_hz}
+            for mid, rate in d.streams:
+                if mid in self.refused or stop.is_set():
+                    continue
+                hz = rates[rate] if isinstance(rate, str) else rate
+                result = await self._ask(stop, M.MAV_CMD_SET_MESSAGE_INTERVAL, float(mid), 1e6 / hz)
+                if result in REFUSED:
+                    self.refused.add(mid)
+                    log.info("the autopilot refused to stream %s (MAV_RESULT %d): not asked again",
+                             _msg_name(mid), result)
+            self.rounds += 1
+        for name in d.params:
+            if name not in v.params and self.param_tries[name] < PARAM_TRIES:
+                self.param_tries[name] += 1
+                self.link.send(self.link.mav.param_request_read_encode(m.autopilot_system, m.autopilot_component,
+                                                                       name.encode(), -1))
+                if self.param_tries[name] == PARAM_TRIES:
+                    log.info("asked for %s %d times; until it answers the dialect's default applies", name,
+                             PARAM_TRIES)
+
+    async def _ask(self, stop: asyncio.Event, cmd: int, *params: float) -> int | None:
+        """Send a COMMAND_LONG and wait for its ACK: the result, or None when none came in time."""
+        v, m = self.view, self.cfg
+        before = v.ack_count[cmd]
+        p = list(params) + [0.0] * (7 - len(params))
+        self.link.send(self.link.mav.command_long_encode(m.autopilot_system, m.autopilot_component, cmd, 0, *p))
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + ACK_WAIT_S
+        while v.ack_count[cmd] == before and loop.time() < deadline and not stop.is_set():
+            await asyncio.sleep(0.01)
+        return v.acks.get(cmd) if v.ack_count[cmd] > before else None
+
+    def report(self) -> None:
+        """Log what was dropped since the last report (see the module docstring for the levels)."""
+        v = self.view
+        new = {k: n - self.reported[k] for k, n in v.dropped.items() if n > self.reported[k]}
+        if new:
+            log.warning("dropped input since the last report: %s", new)
+            self.reported = Counter(v.dropped)
+        foreign = v.ignored_source - self.foreign_reported
+        if foreign > 0:
+            if not self.foreign_said:
+                log.info("ignoring frames from other sources on the link (%d so far, from %s): normal when other "
+                         "components share it", foreign, sorted(v.foreign_sources))
+                self.foreign_said = True
+            else:
+                log.debug("ignored %d frames from other sources since the last report", foreign)
+            self.foreign_reported = v.ignored_source
+
+
+def _msg_name(mid: int) -> str:
+    cls = M.mavlink_map.get(mid)
+    return str(cls.msgname) if cls is not None else str(mid)
