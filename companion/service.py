@@ -418,12 +418,38 @@ class _Stop(Exception):
     pass
 
 
+# Auto-engagement phases. Climb: the takeoff is done when the height above home (HOME_POSITION, else where
+# the vehicle armed) is within CLIMB_TOLERANCE of engage.takeoff_alt_m, or when after engage.climb_timeout_s
+# the climb has stopped above half of it (an autopilot that levels off short of the asked altitude).
+# Link outages (no autopilot frame for failsafe.link_timeout_s; the tick sends nothing meanwhile):
+# - the autopilot comes back still in OFFBOARD/GUIDED: commanding goes on (ArduCopter stays in GUIDED);
+# - it comes back in another mode, first seen within OUTAGE_MODE_S of its return: that is its own
+#   offboard-loss failsafe (PX4), not a pilot, so auto-engage takes offboard back the way it took it first
+#   (stream, then ask for the mode);
+# - a mode change while the link is up is the pilot's: stand by (RELEASED) until OFFBOARD/GUIDED is
+#   selected again, by the pilot or a ground station, then command again (on PX4 the service's "hold here"
+#   stream keeps OFFBOARD selectable meanwhile).
+CLIMB_STOPPED_MPS = 0.1
+OUTAGE_MODE_S = 3.0
+
+
+def _climb_tolerance_m(alt_m: float) -> float:
+    """How far below the asked altitude a takeoff counts as done: PX4 and ArduCopter end their takeoffs a
+    little short and settle there."""
+    return max(0.2, 0.1 * alt_m)
+
+
+def _above_home_m(s: Service) -> float:
+    return float(s.view.pos_m[2]) - s.view.home_z_m()
+
+
 def _phase_wait(s: Service, t: float, due: bool) -> Phase:
     v = s.view
     if v.offboard:
         return Phase.ENGAGED
     if math.isfinite(v.state_t) and v.dialect is not None:
-        return Phase.ARM if not v.armed else Phase.STREAM if v.pos_m[2] > s.cfg.engage.takeoff_alt_m - 0.15 \
+        alt = s.cfg.engage.takeoff_alt_m
+        return Phase.ARM if not v.armed else Phase.STREAM if _above_home_m(s) >= alt - _climb_tolerance_m(alt) \
             else Phase.TAKEOFF
     return Phase.WAIT
 
@@ -459,7 +485,14 @@ def _phase_climb(s: Service, t: float, due: bool) -> Phase:
     v = s.view
     if not v.armed:
         return Phase.ARM
-    return Phase.STREAM if abs(v.pos_m[2] - s.cfg.engage.takeoff_alt_m) < 0.1 else Phase.CLIMB
+    alt, above = s.cfg.engage.takeoff_alt_m, _above_home_m(s)
+    if above >= alt - _climb_tolerance_m(alt):
+        return Phase.STREAM
+    if t - s.phase_t >= s.cfg.engage.climb_timeout_s and above >= 0.5 * alt \
+            and abs(float(v.vel_mps[2])) < CLIMB_STOPPED_MPS:
+        log.info("the climb stopped %.2f m above home (asked for %.2f m): going on from there", above, alt)
+        return Phase.STREAM
+    return Phase.CLIMB
 
 
 def _phase_stream(s: Service, t: float, due: bool) -> Phase:
@@ -481,10 +514,22 @@ def _phase_switch(s: Service, t: float, due: bool) -> Phase:
 
 
 def _phase_engaged(s: Service, t: float, due: bool) -> Phase:
-    return Phase.ENGAGED
+    v = s.view
+    if v.offboard:
+        return Phase.ENGAGED
+    if s.phase_t <= v.resumed_t and t - v.resumed_t <= OUTAGE_MODE_S:
+        s.statustext("companion: link back in failsafe, retaking", M.MAV_SEVERITY_WARNING)
+        log.warning("the autopilot came back from a link outage in %s: taking offboard back",
+                    v.dialect.custom_mode_name(v.custom_mode) if v.dialect is not None else v.custom_mode)
+        return Phase.STREAM
+    s.statustext("companion: pilot took control, standing by")
+    return Phase.RELEASED
 
 
 def _phase_released(s: Service, t: float, due: bool) -> Phase:
+    if s.view.offboard:
+        s.statustext("companion: offboard selected again, commanding")
+        return Phase.ENGAGED
     return Phase.RELEASED
 
 
