@@ -312,3 +312,28 @@ def test_both_dialects_hold_the_engaged_heading_through_the_yaw_field(
     dialect = ARDUPILOT if autopilot == ARDU else PX4
     assert sp.type_mask == {"position": dialect.mask_pos, "velocity": dialect.mask_vel,
                             "position+velocity": dialect.mask_posvel}[setpoint_mode]
+
+
+def test_the_request_loop_waits_for_the_autopilot_and_stops_at_once(tmp_path: Path) -> None:
+    from companion.service import Service
+
+    link = AnsweringLink(set(), {})
+    cfg = config(tmp_path)
+
+    async def go() -> None:
+        svc = await Service.create(cfg, link)
+        stop = asyncio.Event()
+        task = asyncio.create_task(svc._request_streams(stop))
+        await asyncio.sleep(0)                        # the loop runs up to its first wait
+        assert not link.sent                          # nothing asked of an autopilot not heard yet
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        link.feed(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, ARDU, base, GUIDED, 4, 3))
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 10.0
+        while len(_asked(link)) < len(ARDUPILOT.streams) and loop.time() < deadline:
+            await asyncio.sleep(0.01)
+        assert sorted(_asked(link)) == sorted(mid for mid, _ in ARDUPILOT.streams)
+        stop.set()                                    # in the middle of the 5 s between rounds
+        await asyncio.wait_for(task, 1.0)
+
+    asyncio.run(go())
