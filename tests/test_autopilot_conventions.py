@@ -337,3 +337,20 @@ def test_the_request_loop_waits_for_the_autopilot_and_stops_at_once(tmp_path: Pa
         await asyncio.wait_for(task, 1.0)
 
     asyncio.run(go())
+
+
+@settings(max_examples=60, deadline=None)
+@given(xyz=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=3, max_size=3),
+       value=st.floats(allow_nan=True, allow_infinity=True, width=32), climb=st.floats(-100.0, 100.0))
+def test_bad_home_and_parameter_values_are_dropped_and_thrust_stays_in_range(
+        tmp_path_factory: Any, xyz: list[float], value: float, climb: float) -> None:
+    ap = _ardupilot(tmp_path_factory.mktemp("h"))
+    ap.feed(M.MAVLink_home_position_message(0, 0, 0, *xyz, [1, 0, 0, 0], 0, 0, 0))
+    home = ap.view.home_m
+    assert (home is None and ap.view.dropped["HOME_POSITION"] == 1) or bool(np.all(np.isfinite(home)))
+    for name in (b"WPNAV_SPEED_UP", b"WPNAV_SPEED_DN", b"GUID_OPTIONS"):
+        ap.feed(M.MAVLink_param_value_message(name, value, M.MAV_PARAM_TYPE_REAL32, 900, 0))
+    assert all(math.isfinite(p) for p in ap.view.params.values())
+    ap.svc.planner = _Collective()                    # type: ignore[assignment]
+    ap.svc.send_rates(_rates(climb))
+    assert 0.0 <= ap.sent("SET_ATTITUDE_TARGET")[-1].thrust <= 1.0
