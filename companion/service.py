@@ -419,7 +419,7 @@ class _Stop(Exception):
 
 
 # Auto-engagement phases. Climb: the takeoff is done when the height above home (HOME_POSITION, else where
-# the vehicle armed) is within CLIMB_TOLERANCE of engage.takeoff_alt_m, or when after engage.climb_timeout_s
+# the vehicle armed) is within _climb_tolerance_m of engage.takeoff_alt_m, or when after engage.climb_timeout_s
 # the climb has stopped above half of it (an autopilot that levels off short of the asked altitude).
 # Link outages (no autopilot frame for failsafe.link_timeout_s; the tick sends nothing meanwhile):
 # - the autopilot comes back still in OFFBOARD/GUIDED: commanding goes on (ArduCopter stays in GUIDED);

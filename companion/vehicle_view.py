@@ -48,6 +48,7 @@ from companion.wire import RangeImage
 RANGE_IMAGE_SUPERSEDES_S = 0.5     # a range image this fresh replaces the planar scan in the tracker
 MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage
 RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "OBSTACLE_DISTANCE_3D"})
+MAX_ACKS_KEPT = 64                 # commands whose last ACK is kept (the service sends a handful)
 MAX_FOREIGN_KEPT = 16              # foreign (system, component) pairs remembered for the log; the count is exact
 
 
@@ -322,8 +323,12 @@ def _statustext(v: VehicleView, m: Any) -> bool:
 
 
 def _ack(v: VehicleView, m: Any) -> bool:
-    v.acks[int(m.command)] = int(m.result)
-    v.ack_count[int(m.command)] += 1
+    cmd = int(m.command)
+    if cmd not in v.acks and len(v.acks) >= MAX_ACKS_KEPT:    # bounded whatever arrives: the oldest goes
+        oldest = next(iter(v.acks))
+        del v.acks[oldest], v.ack_count[oldest]
+    v.acks[cmd] = int(m.result)
+    v.ack_count[cmd] += 1
     return True
 
 

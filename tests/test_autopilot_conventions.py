@@ -354,3 +354,14 @@ def test_bad_home_and_parameter_values_are_dropped_and_thrust_stays_in_range(
     ap.svc.planner = _Collective()                    # type: ignore[assignment]
     ap.svc.send_rates(_rates(climb))
     assert 0.0 <= ap.sent("SET_ATTITUDE_TARGET")[-1].thrust <= 1.0
+
+
+def test_acks_for_any_number_of_commands_are_bounded_and_the_latest_is_kept(tmp_path: Path) -> None:
+    ap = _ardupilot(tmp_path)
+    for cmd in range(1000, 1300):
+        ap.feed(M.MAVLink_command_ack_message(cmd, M.MAV_RESULT_DENIED))
+    ap.feed(M.MAVLink_command_ack_message(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_ACCEPTED))
+    v = ap.view
+    assert len(v.acks) <= 64 and len(v.ack_count) <= 64
+    assert v.acks[M.MAV_CMD_SET_MESSAGE_INTERVAL] == M.MAV_RESULT_ACCEPTED
+    assert v.ack_count[M.MAV_CMD_SET_MESSAGE_INTERVAL] == 1 and 1299 in v.acks and 1000 not in v.acks
