@@ -30,6 +30,7 @@ from companion.config import ServiceConfig
 from companion.flightlog import FlightLog, hold_record, tick_record
 from companion.mavlink.dialect import ATT_IGNORE
 from companion.mavlink.link import Link, MavlinkLink
+from companion.mavlink.streams import StreamRequests
 from companion.perception.tracker import Tracker
 from companion.planning import PlannerInputError, make_planner
 from companion.planning.cruise import cruise_for, escape_for
@@ -82,7 +83,8 @@ class Service:
         self.link = link
         self._t0 = time.monotonic()
         self.view = VehicleView(cfg.mavlink.autopilot_system, cfg.mavlink.autopilot_component,
-                                Tracker(cfg.perception), self.now)
+                                Tracker(cfg.perception), self.now, sensor_sources=cfg.mavlink.range_sources(),
+                                outage_s=cfg.failsafe.link_timeout_s)
         p = cfg.planner
         self.planner_spec = {"name": p.name, "preset": p.preset, "params": dict(p.params), "model": p.model,
                              "grid": p.grid}
@@ -195,12 +197,18 @@ class Service:
         self.stats.sent += 1
 
     def send_rates(self, sp: Setpoint) -> None:
-        """SET_ATTITUDE_TARGET: body rates (FRD) and a thrust from the vertical-speed loop on sp.climb_mps."""
+        """SET_ATTITUDE_TARGET: body rates (FRD) and the thrust field in the dialect's meaning: on ArduCopter
+        (unless its GUID_OPTIONS says thrust) the climb-rate demand for sp.climb_mps, 0.5 holding altitude;
+        elsewhere the normalised collective from the vertical-speed loop the GNN was trained with."""
         v = self.view
-        if v.dialect is None or sp.rates_rad_s is None:
+        d = v.dialect
+        if d is None or sp.rates_rad_s is None:
             return
-        roll, pitch, _ = frames.quat_to_euler(v.quat)
-        thrust = self.planner.thrust_fraction(sp.climb_mps, float(v.vel_mps[2]), roll, pitch)  # type: ignore[attr-defined]
+        if d.climb_thrust is not None and d.climb_thrust.applies(v.params):
+            thrust = d.climb_thrust.thrust(sp.climb_mps, v.params)
+        else:
+            roll, pitch, _ = frames.quat_to_euler(v.quat)
+            thrust = self.planner.thrust_fraction(sp.climb_mps, float(v.vel_mps[2]), roll, pitch)  # type: ignore[attr-defined]
         p, q, r = frames.flu_to_frd(sp.rates_rad_s).tolist()
         m = self.cfg.mavlink
         msg = self.link.mav.set_attitude_target_encode(
@@ -452,29 +460,9 @@ class Service:
             await asyncio.sleep(period)
 
     async def _request_streams(self, stop: asyncio.Event) -> None:
-        """Ask for our streams with SET_MESSAGE_INTERVAL once the autopilot is heard, twice more, and again
-        whenever state or range data has been missing for 2 s (an autopilot reboot forgets them). Every
-        round also logs the inputs dropped since the last one."""
-        m = self.cfg.mavlink
-        wanted = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: m.state_hz, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: m.state_hz,
-                  M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: m.scan_hz, M.MAVLINK_MSG_ID_DISTANCE_SENSOR: m.scan_hz,
-                  M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0}
-        rounds = 0
-        reported: dict[str, int] = {}
-        while not stop.is_set():
-            while self.view.dialect is None and not stop.is_set():
-                await asyncio.sleep(0.1)
-            t, v = self.now(), self.view
-            if rounds < 3 or t - v.state_t > 2.0 or t - v.range_t > 2.0:
-                for mid, hz in wanted.items():
-                    self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
-                rounds += 1
-            new = {k: n - reported.get(k, 0) for k, n in v.dropped.items() if n > reported.get(k, 0)}
-            if new or v.ignored_source > reported.get("_foreign", 0):
-                log.warning("dropped input since the last report: %s; from foreign sources: %d", new,
-                            v.ignored_source - reported.get("_foreign", 0))
-                reported = {**dict(v.dropped), "_foreign": v.ignored_source}
-            await asyncio.sleep(5.0)
+        """Ask for the dialect's streams and parameters, never again for one refused, and report the input
+        dropped (companion.mavlink.streams)."""
+        await StreamRequests(self.view, self.link, self.cfg.mavlink, self.now).run(stop)
 
     async def _ticks(self, stop: asyncio.Event) -> None:
         """Ticks run on each state message (see create); this timer ticks only when the state stream is
@@ -507,12 +495,38 @@ def mode_params(dialect: str, custom_mode: int) -> tuple[int, ...]:
     return (custom_mode,)
 
 
+# Auto-engagement phases. Climb: the takeoff is done when the height above home (HOME_POSITION, else where
+# the vehicle armed) is within _climb_tolerance_m of engage.takeoff_alt_m, or when after engage.climb_timeout_s
+# the climb has stopped above half of it (an autopilot that levels off short of the asked altitude).
+# Link outages (no autopilot frame for failsafe.link_timeout_s; the tick sends nothing meanwhile):
+# - the autopilot comes back still in OFFBOARD/GUIDED: commanding goes on (ArduCopter stays in GUIDED);
+# - it comes back in another mode, first seen within OUTAGE_MODE_S of its return: that is its own
+#   offboard-loss failsafe (PX4), not a pilot, so auto-engage takes offboard back the way it took it first
+#   (stream, then ask for the mode);
+# - a mode change while the link is up is the pilot's: stand by (RELEASED) until OFFBOARD/GUIDED is
+#   selected again, by the pilot or a ground station, then command again (on PX4 the service's "hold here"
+#   stream keeps OFFBOARD selectable meanwhile).
+CLIMB_STOPPED_MPS = 0.1
+OUTAGE_MODE_S = 3.0
+
+
+def _climb_tolerance_m(alt_m: float) -> float:
+    """How far below the asked altitude a takeoff counts as done: PX4 and ArduCopter end their takeoffs a
+    little short and settle there."""
+    return max(0.2, 0.1 * alt_m)
+
+
+def _above_home_m(s: Service) -> float:
+    return float(s.view.pos_m[2]) - s.view.home_z_m()
+
+
 def _phase_wait(s: Service, t: float, due: bool) -> Phase:
     v = s.view
     if v.offboard:
         return Phase.ENGAGED
     if math.isfinite(v.state_t) and v.dialect is not None:
-        return Phase.ARM if not v.armed else Phase.STREAM if v.pos_m[2] > s.cfg.engage.takeoff_alt_m - 0.15 \
+        alt = s.cfg.engage.takeoff_alt_m
+        return Phase.ARM if not v.armed else Phase.STREAM if _above_home_m(s) >= alt - _climb_tolerance_m(alt) \
             else Phase.TAKEOFF
     return Phase.WAIT
 
@@ -548,7 +562,14 @@ def _phase_climb(s: Service, t: float, due: bool) -> Phase:
     v = s.view
     if not v.armed:
         return Phase.ARM
-    return Phase.STREAM if abs(v.pos_m[2] - s.cfg.engage.takeoff_alt_m) < 0.1 else Phase.CLIMB
+    alt, above = s.cfg.engage.takeoff_alt_m, _above_home_m(s)
+    if above >= alt - _climb_tolerance_m(alt):
+        return Phase.STREAM
+    if t - s.phase_t >= s.cfg.engage.climb_timeout_s and above >= 0.5 * alt \
+            and abs(float(v.vel_mps[2])) < CLIMB_STOPPED_MPS:
+        log.info("the climb stopped %.2f m above home (asked for %.2f m): going on from there", above, alt)
+        return Phase.STREAM
+    return Phase.CLIMB
 
 
 def _phase_stream(s: Service, t: float, due: bool) -> Phase:
@@ -570,10 +591,22 @@ def _phase_switch(s: Service, t: float, due: bool) -> Phase:
 
 
 def _phase_engaged(s: Service, t: float, due: bool) -> Phase:
-    return Phase.ENGAGED
+    v = s.view
+    if v.offboard:
+        return Phase.ENGAGED
+    if s.phase_t <= v.resumed_t and t - v.resumed_t <= OUTAGE_MODE_S:
+        s.statustext("companion: link back in failsafe, retaking", M.MAV_SEVERITY_WARNING)
+        log.warning("the autopilot came back from a link outage in %s: taking offboard back",
+                    v.dialect.custom_mode_name(v.custom_mode) if v.dialect is not None else v.custom_mode)
+        return Phase.STREAM
+    s.statustext("companion: pilot took control, standing by")
+    return Phase.RELEASED
 
 
 def _phase_released(s: Service, t: float, due: bool) -> Phase:
+    if s.view.offboard:
+        s.statustext("companion: offboard selected again, commanding")
+        return Phase.ENGAGED
     return Phase.RELEASED
 
 

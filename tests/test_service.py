@@ -165,7 +165,7 @@ def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode)
         rig.step(scan=EMPTY)
     assert rig.setpoints()[-1].vx == pytest.approx(load_airframe("ardrone2-indoor").cruise_speed_mps)
     if dialect is ARDUPILOT:
-        assert sp.type_mask == 3520 and not sp.type_mask & 512         # GUIDED's pos+vel mask; FORCE never set
+        assert sp.type_mask == ARDUPILOT.mask_posvel == 2496 and not sp.type_mask & (512 | 1024)  # GUIDED pos+vel+yaw
 
 
 def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:
