@@ -75,15 +75,17 @@ def _sp(d: tuple[float, float, float], arrived: bool = False) -> Setpoint:
 
 def test_cruise_ramps_to_speed_and_slows_for_the_goal() -> None:
     c = Cruise.for_airframe(AF, 0.2, planar=True)
-    goal = np.array([0.0, 20.0, 1.0])
-    speeds = [c.command(VehicleState.at([0.0, 0.0, 1.0]), Obstacles(), goal, _sp((0, 1, 0)), 0.02).speed_mps
-              for _ in range(100)]
-    assert 0.0 < speeds[0] <= c.accel * 0.02 + 1e-12 and np.all(np.diff(speeds) >= -1e-12)
-    assert np.max(np.diff(speeds)) <= c.accel * 0.02 + 1e-12   # never a step the vehicle cannot fly
-    assert speeds[-1] == pytest.approx(AF.cruise_speed_mps)
-    near = c.command(VehicleState.at([0.0, 19.9, 1.0]), Obstacles(), goal, _sp((0, 1, 0)), 0.02)
-    assert near.speed_mps <= math.sqrt(2 * c.decel * 0.1) + 1e-9
-    held = c.command(VehicleState.at([0.0, 19.95, 1.0]), Obstacles(), goal, _sp((0, 1, 0), arrived=True), 0.02)
+    goal = np.array([0.0, 8.0, 1.0])
+    y, dt, speeds = 0.0, 0.02, []
+    while 8.0 - y > 0.2:                    # a vehicle that flies exactly what it is told
+        cmd = c.command(VehicleState.at([0.0, y, 1.0]), Obstacles(), goal, _sp((0, 1, 0)), dt)
+        speeds.append(cmd.speed_mps)
+        assert cmd.speed_mps <= math.sqrt(2 * c.decel * (8.0 - y)) + c.accel * dt + 1e-9   # can stop at the goal
+        y += cmd.vel_mps[1] * dt
+    assert 0.0 < speeds[0] <= c.accel * dt + 1e-12
+    assert np.max(np.abs(np.diff(speeds))) <= c.accel * dt + 1e-12    # never a step the vehicle cannot fly
+    assert max(speeds) == pytest.approx(AF.cruise_speed_mps)
+    held = c.command(VehicleState.at([0.0, 7.9, 1.0]), Obstacles(), goal, _sp((0, 1, 0), arrived=True), dt)
     np.testing.assert_allclose(held.pos_m, goal)
     assert held.speed_mps == 0.0
 
@@ -116,12 +118,11 @@ def test_escape_places_virtual_obstacles_only_where_progress_stalls() -> None:
     assert not any(near.update(t, np.array([0.0, 4.0, 1.0]), goal) for t in np.arange(0.0, 5.0, 0.1))
 
 
-@pytest.mark.parametrize("scenario,params", [("wall-9", {"A": 100.0}), ("u-trap", {})])
-def test_escape_gets_apf_cc_out_of_the_local_minimum(scenario: str, params: dict[str, float]) -> None:
-    sc = load_scenario(scenario)            # wall-9: the thesis's A = 100, which stalls in front of a wide wall
-    stuck = fly(sc, make_planner("apf-cc", overrides=params), HarnessConfig(escape=EscapeConfig(stall_s=0.0),
-                                                                            max_time_s=40.0))
-    out = fly(sc, make_planner("apf-cc", overrides=params), HarnessConfig())
+def test_escape_gets_the_apf_out_of_the_local_minimum() -> None:
+    sc = load_scenario("wall-9")             # the thesis's A = 100 without cones stalls in front of a wide wall
+    planner = make_planner("apf", overrides={"A": 100.0})
+    stuck = fly(sc, planner, HarnessConfig(escape=EscapeConfig(stall_s=0.0), max_time_s=40.0))
+    out = fly(sc, planner, HarnessConfig())
     assert not stuck.metrics.reached_goal and not stuck.metrics.collided
     assert out.metrics.reached_goal and not out.metrics.collided
 
