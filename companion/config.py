@@ -6,11 +6,13 @@ Every field is validated with a message that names it (deploy/companion.toml is 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from companion.mavlink.link import parse_url
+from companion.mavlink.link import parse_address, parse_url
+from companion.mavlink.signing import load_key
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_planner_names
 from companion.planning.params import PARAM_NAMES, parse_grid
@@ -32,6 +34,8 @@ class MavlinkConfig:
     heartbeat_hz: float = 1.0
     state_hz: float = 50.0
     scan_hz: float = 20.0
+    signing_key_file: str = ""           # MAVLink 2 signing: a 32-byte key (raw or hex); "" = unsigned
+    autopilot_address: str = ""          # udpin: talk only to HOST:PORT ("" = learn it from the first HEARTBEAT)
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +110,15 @@ class ServiceConfig:
         for name in ("heartbeat_hz", "state_hz", "scan_hz"):
             v = getattr(m, name)
             need(math.isfinite(v) and 0.1 <= v <= 500, f"mavlink.{name}", v, "must be in [0.1, 500] Hz")
+        try:
+            if m.signing_key_file:
+                load_key(m.signing_key_file, "mavlink.signing_key_file", warn=False)
+            if m.autopilot_address:
+                parse_address(m.autopilot_address, "mavlink.autopilot_address")
+        except ValueError as e:
+            raise ConfigError(f"service config: {e}") from None
+        need(not m.autopilot_address or m.url.startswith(("udpin:", "udp:")), "mavlink.autopilot_address",
+             m.autopilot_address, f"is for udpin: URLs only (mavlink.url={m.url!r} has one peer already)")
         p = self.planner
         need(p.name in all_planner_names(), "planner.name", p.name, f"must be one of {all_planner_names()}")
         need(not p.model or Path(p.model).is_file(), "planner.model", p.model, "is not a file")
@@ -130,6 +143,8 @@ class ServiceConfig:
                  "cannot be switched off by a huge timeout)")
         need(math.isfinite(f.range_speed_cap_mps) and 0 <= f.range_speed_cap_mps <= 20,
              "failsafe.range_speed_cap_mps", f.range_speed_cap_mps, "must be in [0, 20] m/s")
+        why = _log_path_problem(self.log.path)
+        need(why is None, "log.path", self.log.path, why or "")
         need(self.log.max_bytes >= 10_000, "log.max_bytes", self.log.max_bytes, "must be >= 10000")
         need(0 <= self.log.backups <= 1000, "log.backups", self.log.backups, "must be in [0, 1000]")
         try:
@@ -138,6 +153,25 @@ class ServiceConfig:
         except ValueError as e:
             raise ConfigError(f"service config: {e}") from None
         return self
+
+
+def _log_path_problem(path: str) -> str | None:
+    """Why the flight log could not be written at `path` (None: it can), checked before anything opens."""
+    if not path:
+        return "is empty (the flight log needs a file)"
+    p = Path(path)
+    if p.is_dir():
+        return "is a directory, not a file"
+    if p.exists():
+        return None if os.access(p, os.W_OK) else "is not writable"
+    for parent in p.parents:                 # the first ancestor that exists must be a writable directory
+        if parent.exists():
+            if not parent.is_dir():
+                return f"cannot be created: {str(parent)!r} is not a directory"
+            if not os.access(parent, os.W_OK | os.X_OK):
+                return f"cannot be created: {str(parent)!r} is not writable"
+            return None
+    return None
 
 
 def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceConfig:

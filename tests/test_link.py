@@ -22,7 +22,7 @@ def test_the_link_speaks_mavlink_2() -> None:
         assert frame[0] == 0xFD                       # MAVLink 2 start byte (MAVLink 1 is 0xFE)
         assert link.mav.srcComponent == 196
     finally:
-        link.conn.close()
+        link.close()
 
 
 @pytest.mark.parametrize("url,why", [("udpin:127.0.0.1:99999", "1-65535"), ("udpin:127.0.0.1", "HOST:PORT"),

@@ -1,24 +1,44 @@
-"""The service's MAVLink link: one URL, pymavlink kept off the event loop.
+"""The service's MAVLink link: one URL, pymavlink kept off the event loop, one autopilot only.
 
-A reader thread blocks in pymavlink and hands each message to the event loop; a writer thread
-sends, so neither a slow serial port nor a full socket ever blocks the tick. Only messages from the
-configured autopilot system/component are passed on. `FakeLink` feeds pymavlink-encoded bytes for
-tests, through the same decoding path, with no sockets.
+A reader thread blocks on the transport and hands each message to the event loop; serial and TCP
+writes go through a writer thread, so neither a slow port nor a full socket ever blocks the tick.
+
+UDP is our own socket under pymavlink's parser, not pymavlink's udpin mode: that mode answers every
+address that ever sent a datagram, for good, and binds with SO_REUSEADDR so a second instance shares
+the port silently. Here the socket binds exclusively (a port in use is a `PortInUseError` naming it)
+and the link talks to one peer: the configured address, or the sender of the first valid HEARTBEAT
+from the configured autopilot system/component. Datagrams from anyone else are counted and dropped
+unparsed; another address takes over only once the peer has been silent for `takeover_after_s`
+(and, with signing on, only with a verified signed HEARTBEAT). State stays bounded whatever arrives.
+
+`FakeLink` feeds pymavlink-encoded bytes for tests, through the same decoding path, with no sockets.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
+import math
 import os
 import queue
+import socket
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.mavlink import signing
+
+if TYPE_CHECKING:
+    from companion.config import MavlinkConfig
+
+MAX_DATAGRAM = 65535
+Address = tuple[str, int]
 
 
 class Link(Protocol):
@@ -29,6 +49,27 @@ class Link(Protocol):
     def send(self, msg: Any) -> None: ...
 
     def close(self) -> None: ...
+
+
+class PortInUseError(OSError):
+    """A UDP port another process (or another instance) holds; the message names the port."""
+
+
+def bind_udp(host: str, port: int, what: str) -> socket.socket:
+    """A UDP socket bound to host:port, exclusively (no SO_REUSEADDR): a held port raises PortInUseError.
+
+    `what` names the setting the port came from (it becomes the error's filename, e.g. mavlink.url=...).
+    """
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        sock.close()
+        if e.errno == errno.EADDRINUSE:
+            raise PortInUseError(errno.EADDRINUSE, f"UDP port {port} on {host} is already in use "
+                                 "(is another instance running?)", what) from None
+        raise OSError(e.errno, f"cannot bind UDP {host}:{port}: {e.strerror or e}", what) from None
+    return sock
 
 
 def parse_url(url: str) -> tuple[str, int | None]:
@@ -48,6 +89,76 @@ def parse_url(url: str) -> tuple[str, int | None]:
     raise ValueError(f"mavlink.url={url!r}: use udpin:, udpout:, tcp: or a serial device with :BAUD")
 
 
+def parse_address(text: str, field_name: str) -> Address:
+    """HOST:PORT as an IPv4 (address, port); raises ValueError naming the field."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"{field_name}={text!r}: expected HOST:PORT with a port 1-65535")
+    try:
+        return socket.gethostbyname(host), int(port)
+    except OSError:
+        raise ValueError(f"{field_name}={text!r}: {host!r} is not an IPv4 address or a known host name") from None
+
+
+@dataclass
+class PeerGate:
+    """Which one address a UDP link talks to (pure bookkeeping, bounded: one peer and counters)."""
+
+    takeover_after_s: float
+    fixed: Address | None = None
+    peer: Address | None = None
+    last_heard_s: float = -math.inf
+    strangers: int = 0            # datagrams from other addresses, dropped
+    takeovers: int = 0            # times a new address became the peer (the first included)
+
+    def __post_init__(self) -> None:
+        if self.fixed is not None:
+            self.peer = self.fixed
+
+    def is_peer(self, addr: Address) -> bool:
+        return addr == self.peer
+
+    def may_take_over(self, now_s: float) -> bool:
+        """True while no address is pinned and the peer (if any) has been silent long enough."""
+        return self.fixed is None and (self.peer is None or now_s - self.last_heard_s > self.takeover_after_s)
+
+    def heard(self, now_s: float) -> None:
+        self.last_heard_s = now_s
+
+    def adopt(self, addr: Address, now_s: float) -> None:
+        if addr != self.peer:
+            self.takeovers += 1
+        self.peer, self.last_heard_s = addr, now_s
+
+
+@dataclass(frozen=True, slots=True)
+class LinkCounters:
+    """What the link dropped and why (a snapshot; `signing` is all zero without a key)."""
+
+    strangers: int
+    takeovers: int
+    unsent: int                   # frames with no peer yet to go to
+    bad_frames: int               # garbage, wrong CRC, refused signature
+    peer: Address | None
+    signing: signing.SigningCounts
+
+
+class _UdpSink:
+    """pymavlink writes each encoded frame here; it goes to the peer, or nowhere before there is one."""
+
+    def __init__(self, sock: socket.socket, gate: PeerGate) -> None:
+        self.sock, self.gate = sock, gate
+        self.unsent = 0
+
+    def write(self, buf: bytes) -> None:
+        peer = self.gate.peer
+        if peer is None:
+            self.unsent += 1
+            return
+        with contextlib.suppress(OSError):        # full buffer or nobody listening: UDP drops it
+            self.sock.sendto(buf, peer)
+
+
 @dataclass
 class MavlinkLink:
     """A real link. Construct, then `start(deliver)`; `deliver` runs on the event loop."""
@@ -55,15 +166,39 @@ class MavlinkLink:
     url: str
     system_id: int
     component_id: int
-    conn: Any = field(init=False)
+    autopilot_system: int = 1
+    autopilot_component: int = 1
+    signing_key: bytes | None = field(default=None, repr=False)     # never printed
+    autopilot_address: str = ""            # UDP: pin the peer to HOST:PORT instead of learning it
+    takeover_after_s: float = 1.5          # UDP: a silent peer may be replaced after this long
+    link_id: int = 0                       # the signing stream's link id
+    conn: Any = field(init=False, default=None)
     mav: Any = field(init=False)
+    gate: PeerGate | None = field(init=False, default=None)
+    bad_frames: int = field(init=False, default=0)
+    _rx: Any = field(init=False, default=None)
+    _sock: socket.socket | None = field(init=False, default=None)
+    _sink: _UdpSink | None = field(init=False, default=None)
     _out: queue.Queue[Any] = field(default_factory=queue.Queue)
     _stop: threading.Event = field(default_factory=threading.Event)
     _threads: list[threading.Thread] = field(default_factory=list)
-    _udp: bool = field(init=False, default=False)
+
+    @classmethod
+    def from_config(cls, m: MavlinkConfig, link_timeout_s: float = 1.5) -> MavlinkLink:
+        """The link the service's [mavlink] config asks for (key loaded, peer pinned as configured)."""
+        key = signing.load_key(m.signing_key_file, "mavlink.signing_key_file") if m.signing_key_file else None
+        return cls(m.url, m.system_id, m.component_id, m.autopilot_system, m.autopilot_component, key,
+                   m.autopilot_address, link_timeout_s)
 
     def __post_init__(self) -> None:
         device, baud = parse_url(self.url)
+        if self.autopilot_address and not self.url.startswith(("udpin:", "udp:")):
+            raise ValueError(f"mavlink.autopilot_address={self.autopilot_address!r} is for udpin: URLs only "
+                             f"(mavlink.url={self.url!r} has one peer already)")
+        kind, _, rest = self.url.partition(":")
+        if kind in ("udpin", "udp", "udpout"):
+            self._open_udp(kind, rest)
+            return
         kw: dict[str, Any] = {"source_system": self.system_id, "source_component": self.component_id,
                               "dialect": "ardupilotmega", "autoreconnect": True}
         if baud is not None:
@@ -72,47 +207,122 @@ class MavlinkLink:
         # spec (and PX4's offboard API) wants MAVLink 2 on the wire
         os.environ["MAVLINK20"] = "1"
         self.conn = mavutil.mavlink_connection(device, **kw)
-        if not type(self.conn.mav).__module__.startswith("pymavlink.dialects.v20."):
-            raise RuntimeError("pymavlink did not open a MAVLink 2 connection")
-        self.conn.mav.robust_parsing = True
-        self.mav = self.conn.mav
-        self._udp = isinstance(self.conn, mavutil.mavudp)
-        if self._udp:
-            self.conn.port.setblocking(False)
+        self.conn.mav = signing.new_mav(self.conn, self.system_id, self.component_id, self.signing_key,
+                                        self.link_id)
+        self.mav = self._rx = self.conn.mav
+
+    def _open_udp(self, kind: str, host_port: str) -> None:
+        host, port = parse_address(host_port, "mavlink.url")
+        fixed = parse_address(self.autopilot_address, "mavlink.autopilot_address") if self.autopilot_address \
+            else None
+        if kind == "udpout":
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.connect((host, port))           # a connected socket hears only its peer
+            fixed = (host, port)
+        else:
+            sock = bind_udp(host, port, f"mavlink.url={self.url}")
+        sock.settimeout(0.2)
+        self._sock = sock
+        self.gate = PeerGate(self.takeover_after_s, fixed)
+        self._sink = _UdpSink(sock, self.gate)
+        self.mav = signing.new_mav(self._sink, self.system_id, self.component_id, self.signing_key, self.link_id)
+        self._rx = signing.new_mav(None, self.system_id, self.component_id, self.signing_key, self.link_id)
+
+    def counters(self) -> LinkCounters:
+        g, s = self.gate, self._sink
+        return LinkCounters(g.strangers if g else 0, g.takeovers if g else 0, s.unsent if s else 0,
+                            self.bad_frames, g.peer if g else None, signing.counts(self._rx))
+
+    def _parse(self, data: bytes) -> list[Any]:
+        """The valid messages in one datagram (the parser starts afresh: garbage never spills over)."""
+        rx = self._rx
+        rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, M.HEADER_LEN_V1 + 2
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except Exception:   # pymavlink raises on some corrupt frames even when robust
+            self.bad_frames += 1
+            return []
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        self.bad_frames += len(msgs) - len(good)
+        return good
+
+    def _is_autopilot_heartbeat(self, msg: Any) -> bool:
+        return bool(msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.autopilot_system
+                    and msg.get_srcComponent() == self.autopilot_component)
+
+    def accept_datagram(self, data: bytes, addr: Address, now_s: float) -> list[Any]:
+        """What one UDP datagram delivers: the peer's messages; a stranger's only when it takes over."""
+        gate = self.gate
+        assert gate is not None
+        if gate.is_peer(addr):
+            msgs = self._parse(data)
+            if msgs:
+                gate.heard(now_s)
+            return msgs
+        if not gate.may_take_over(now_s):
+            gate.strangers += 1
+            return []
+        msgs = self._parse(data)
+        if any(self._is_autopilot_heartbeat(m) for m in msgs):
+            gate.adopt(addr, now_s)
+            return msgs
+        gate.strangers += 1
+        return []
 
     def start(self, deliver: Callable[[Any], None]) -> None:
         loop = asyncio.get_running_loop()
 
-        def read() -> None:
-            while not self._stop.is_set():
-                try:
-                    msg = self.conn.recv_match(blocking=True, timeout=0.2)
-                except Exception:  # a broken frame or a device hiccup: keep reading
-                    continue
-                if msg is not None and msg.get_type() != "BAD_DATA":
-                    loop.call_soon_threadsafe(deliver, msg)
+        def hand(msg: Any) -> None:
+            loop.call_soon_threadsafe(deliver, msg)
 
-        def write() -> None:
-            while not self._stop.is_set():
-                try:
-                    msg = self._out.get(timeout=0.2)
-                except queue.Empty:
-                    continue
-                # nobody listening yet (UDP) or the port vanished: the next send retries
-                with contextlib.suppress(OSError):
-                    self.conn.mav.send(msg)
-
-        for fn in (read, write):
-            t = threading.Thread(target=fn, daemon=True, name=f"mavlink-{fn.__name__}")
+        for fn in (self._read_udp,) if self._sock is not None else (self._read_conn, self._write_conn):
+            t = threading.Thread(target=fn, args=(hand,), daemon=True, name=f"mavlink-{fn.__name__.strip('_')}")
             t.start()
             self._threads.append(t)
+
+    def _read_udp(self, hand: Callable[[Any], None]) -> None:
+        sock = self._sock
+        assert sock is not None
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM)
+            except TimeoutError:
+                continue
+            except OSError:                      # closed, or an ICMP error surfaced: keep reading until stopped
+                if self._stop.wait(0.05):
+                    return
+                continue
+            for msg in self.accept_datagram(data, (addr[0], addr[1]), time.monotonic()):
+                hand(msg)
+
+    def _read_conn(self, hand: Callable[[Any], None]) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            except Exception:  # a broken frame or a device hiccup: keep reading
+                continue
+            if msg is None:
+                continue
+            if msg.get_type() == "BAD_DATA":
+                self.bad_frames += 1
+            else:
+                hand(msg)
+
+    def _write_conn(self, hand: Callable[[Any], None]) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self._out.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            # the port vanished: the next send retries
+            with contextlib.suppress(OSError):
+                self.conn.mav.send(msg)
 
     def send(self, msg: Any) -> None:
         """UDP goes straight out from the caller (a non-blocking datagram send, dropped if the socket is
         full); serial and TCP writes, which can block, go through the writer thread."""
-        if self._udp:
-            with contextlib.suppress(OSError):        # full buffer or nobody listening: UDP drops it
-                self.conn.mav.send(msg)
+        if self._sock is not None:
+            self.mav.send(msg)
             return
         self._out.put(msg)
 
@@ -120,7 +330,10 @@ class MavlinkLink:
         self._stop.set()
         for t in self._threads:
             t.join(1.0)
-        self.conn.close()
+        if self._sock is not None:
+            self._sock.close()
+        if self.conn is not None:
+            self.conn.close()
 
 
 class FakeLink:

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -147,6 +149,17 @@ class GnnModel:
         torch.save({"header": json.dumps(header), "genome": self.genome.detach().to(torch.float32).clone()}, path)
 
 
+def _unreadable(exc: Exception) -> str:
+    """Why torch could not read a file, in our words: torch's own advice (load again with
+    weights_only=False) runs arbitrary code from a file of unknown origin, and our format never needs it."""
+    if isinstance(exc, pickle.UnpicklingError):
+        return "it holds objects other than tensors and plain data (corrupt, or not a model file)"
+    if isinstance(exc, EOFError | OSError) or "zip" in str(exc).lower():
+        return "it is corrupt or truncated (not a complete torch archive)"
+    first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    return type(exc).__name__ if "weights_only" in first else first
+
+
 def load_model(path: str | Path, grid: tuple[int, int] | None = None) -> GnnModel:
     """Load a model file; grid (n_theta, n_phi), when given, must be the one the model was trained on."""
     path = Path(path)
@@ -155,7 +168,9 @@ def load_model(path: str | Path, grid: tuple[int, int] | None = None) -> GnnMode
                          f"a {grid[0] if grid else 72} x {grid[1] if grid else 36} DVZ grid; train one "
                          f"with `companion train` or use models/gnn-72x36.pt)")
     try:
-        raw = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():      # torch warns about pickle protocols of files it cannot read anyway
+            warnings.simplefilter("ignore")
+            raw = torch.load(path, map_location="cpu", weights_only=True)
         header = json.loads(raw["header"])
         genome = raw["genome"]
         if header.get("format") != FORMAT:
@@ -164,10 +179,7 @@ def load_model(path: str | Path, grid: tuple[int, int] | None = None) -> GnnMode
     except ModelError:
         raise
     except Exception as exc:  # any unreadable content: name the file
-        # only the first line: torch's longer advice (retry with weights_only=False) is unsafe for files
-        # of unknown origin, and our format never needs it
-        why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ModelError(f"GNN model file {str(path)!r} is not a readable {FORMAT} file: {why}") from exc
+        raise ModelError(f"GNN model file {str(path)!r} is not a readable {FORMAT} file: {_unreadable(exc)}") from exc
     if grid is not None and (arch.n_theta, arch.n_phi) != tuple(grid):
         raise ModelError(f"GNN model file {str(path)!r} was trained on a {arch.n_theta} x {arch.n_phi} DVZ "
                          f"grid; the configured grid is {grid[0]} x {grid[1]}")
