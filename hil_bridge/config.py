@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from companion.mavlink.signing import load_key
 from companion.tomlio import dataclass_from_table, read_toml
 from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.sensors import SensorConfig
@@ -43,6 +44,13 @@ class BridgeConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     params: tuple[tuple[str, float], ...] = ()
+    signing_key_file: str = ""       # MAVLink 2 signing for every link that names no key of its own
+
+    def __post_init__(self) -> None:
+        if self.signing_key_file and isinstance(self.signing_key_file, str):
+            object.__setattr__(self, "links", tuple(lk if lk.signing_key_file else
+                                                    replace(lk, signing_key_file=self.signing_key_file)
+                                                    for lk in self.links))
 
     def validate(self) -> BridgeConfig:
         def bad(name: str, why: str) -> ConfigError:
@@ -68,6 +76,11 @@ class BridgeConfig:
             raise bad("home_alt_m", "must be an altitude in [-500, 10000] m")
         if self.duration_s is not None and not math.isfinite(self.duration_s):
             raise bad("duration_s", "must be finite")
+        if self.signing_key_file:
+            try:
+                load_key(self.signing_key_file, "bridge config: signing_key_file", warn=False)
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
         if not self.links:
             raise ConfigError("bridge config: at least one [[link]] is needed (the offboard API's)")
         ports = [lk.local_port for lk in self.links]

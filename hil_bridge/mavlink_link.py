@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import math
 import socket
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.mavlink import signing
 
 MAX_DATAGRAM = 65535
 MAX_PAYLOAD = 1400    # frames sent together stay within one Ethernet MTU, as PX4 packs its UDP datagrams
@@ -22,6 +25,7 @@ class LinkConfig:
     host: str = "127.0.0.1"
     lockstep_client: bool = False     # this client's messages pace lockstep
     profile: str = "onboard"          # stream rates: onboard (state at 50 Hz) or gcs (PX4 normal mode)
+    signing_key_file: str = ""        # MAVLink 2 signing key (32 bytes, raw or hex): sign all, refuse unsigned
 
     def validate(self) -> LinkConfig:
         for field_name in ("local_port", "remote_port"):
@@ -30,6 +34,10 @@ class LinkConfig:
                 raise ValueError(f"links.{self.name}.{field_name}={v!r} must be a port number 1-65535")
         if self.profile not in ("onboard", "gcs"):
             raise ValueError(f"links.{self.name}.profile={self.profile!r} must be 'onboard' or 'gcs'")
+        if not isinstance(self.signing_key_file, str):
+            raise ValueError(f"links.{self.name}.signing_key_file={self.signing_key_file!r} must be a path")
+        if self.signing_key_file:
+            signing.load_key(self.signing_key_file, f"links.{self.name}.signing_key_file", warn=False)
         return self
 
 
@@ -67,8 +75,10 @@ class Link:
         self.sock.bind((self.cfg.host, self.cfg.local_port))
         self.sock.setblocking(False)
         self.peer = (self.cfg.host, self.cfg.remote_port)
-        self.mav = mavlink.MAVLink(_Sink(self), srcSystem=self.sysid, srcComponent=self.compid)
-        self.mav.robust_parsing = True
+        key = signing.load_key(self.cfg.signing_key_file, f"links.{self.cfg.name}.signing_key_file") \
+            if self.cfg.signing_key_file else None
+        # each link its own signing stream id, so a client hearing two links sees two streams
+        self.mav = signing.new_mav(_Sink(self), self.sysid, self.compid, key, zlib.crc32(self.cfg.name.encode()))
 
     def flush(self) -> None:
         """Send the frames encoded since the last flush, several to a datagram (up to MAX_PAYLOAD bytes).
@@ -158,6 +168,10 @@ class Link:
             earliest = min(earliest, nxt)
         self.earliest_s = earliest
         return out
+
+    def signing_counts(self) -> signing.SigningCounts:
+        """Frames verified, and refused as badly signed or unsigned (all zero when signing is off)."""
+        return signing.counts(self.mav)
 
     def fileno(self) -> int:
         return self.sock.fileno()

@@ -1,22 +1,56 @@
-"""The real MAVLink link: MAVLink 2 on the wire, URLs checked before anything opens."""
+"""The real MAVLink link: MAVLink 2 on the wire, URLs checked before anything opens, one autopilot
+address only (strangers hear nothing), an exclusive port."""
 
 from __future__ import annotations
 
+import asyncio
 import socket
+import time
+from collections.abc import Callable
+from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion.mavlink.link import MavlinkLink, parse_url
+from companion import cli
+from companion.mavlink.link import MavlinkLink, PortInUseError, bind_udp, parse_url
+from tests.bridge_helpers import free_port
+
+AP = M.MAVLink(None, srcSystem=1, srcComponent=1)
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _hb(mav: M.MAVLink = AP) -> bytes:
+    return bytes(M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_PX4, 129, 6 << 16, 4, 3).pack(mav))
+
+
+def _udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def _drain(s: socket.socket) -> int:
+    n = 0
+    while True:
+        try:
+            s.recv(65535)
+        except BlockingIOError:
+            return n
+        n += 1
+
+
+async def _until(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
+    end = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < end, "condition not met in time"
+        await asyncio.sleep(0.005)
 
 
 def test_the_link_speaks_mavlink_2() -> None:
-    link = MavlinkLink(f"udpin:127.0.0.1:{_free_udp_port()}", 1, 196)
+    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196)
     try:
         frame = link.mav.heartbeat_encode(18, 8, 0, 0, 4).pack(link.mav)
         assert frame[0] == 0xFD                       # MAVLink 2 start byte (MAVLink 1 is 0xFE)
@@ -30,3 +64,123 @@ def test_the_link_speaks_mavlink_2() -> None:
 def test_bad_urls_are_refused_by_name(url: str, why: str) -> None:
     with pytest.raises(ValueError, match=why):
         parse_url(url)
+
+
+async def _strangers(n: int) -> dict[str, int]:
+    """A link with one real autopilot and n strangers (one datagram each: a byte, garbage, a foreign
+    heartbeat, even a well-formed heartbeat claiming to be the autopilot); count what each receives."""
+    port = free_port()
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 196)
+    got: list[object] = []
+    link.start(got.append)
+    ap, strangers = _udp(), [_udp() for _ in range(n)]
+    dest = ("127.0.0.1", port)
+    try:
+        ap.sendto(_hb(), dest)
+        await _until(lambda: link.counters().peer is not None)
+        foreign = M.MAVLink(None, srcSystem=7, srcComponent=1)
+        for i, s in enumerate(strangers):
+            s.sendto([b"\x00", b"\xfd\x09garbage", _hb(foreign), _hb()][i % 4], dest)
+        await _until(lambda: link.counters().strangers == n)
+        sent = 50
+        for _ in range(sent):
+            link.send(link.mav.heartbeat_encode(18, 8, 0, 0, 4))
+        received = 0
+        end = time.monotonic() + 5
+        while received < sent and time.monotonic() < end:
+            received += _drain(ap)
+            await asyncio.sleep(0.005)
+        return {"autopilot": received, "strangers": sum(_drain(s) for s in strangers),
+                "counted": link.counters().strangers, "takeovers": link.counters().takeovers,
+                "delivered": len(got)}
+    finally:
+        link.close()
+        for s in (ap, *strangers):
+            s.close()
+
+
+def test_a_stranger_that_sends_one_datagram_receives_nothing() -> None:
+    out = asyncio.run(_strangers(1))
+    assert out["autopilot"] == 50 and out["strangers"] == 0, out
+    assert out["counted"] == 1 and out["takeovers"] == 1 and out["delivered"] == 1
+
+
+def test_two_hundred_strangers_get_no_traffic_and_nothing_is_delivered_from_them() -> None:
+    out = asyncio.run(_strangers(200))
+    assert out["autopilot"] == 50 and out["strangers"] == 0, out
+    assert out["counted"] == 200 and out["takeovers"] == 1
+    assert out["delivered"] == 1                        # only the autopilot's own heartbeat
+
+
+def test_a_new_address_takes_over_only_after_the_peer_falls_silent() -> None:
+    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196, takeover_after_s=1.5)
+    a, b = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
+    try:
+        assert link.accept_datagram(b"\x00", a, 0.0) == []                       # garbage never pins
+        assert link.accept_datagram(bytes(M.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(
+            M.MAVLink(None, srcSystem=1, srcComponent=2))), a, 0.0) == []     # wrong component never pins
+        assert len(link.accept_datagram(_hb(), a, 0.0)) == 1
+        assert link.accept_datagram(_hb(), b, 1.0) == []                          # a is alive
+        assert len(link.accept_datagram(_hb(), a, 1.4)) == 1
+        assert link.accept_datagram(_hb(), b, 2.8) == []                          # 1.4 s of silence: not yet
+        assert len(link.accept_datagram(_hb(), b, 3.0)) == 1                      # 1.6 s: b takes over
+        assert link.counters().peer == b and link.counters().takeovers == 2
+        assert link.accept_datagram(_hb(), a, 3.1) == []
+    finally:
+        link.close()
+
+
+def test_a_configured_address_is_never_replaced() -> None:
+    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196, autopilot_address="127.0.0.1:40001")
+    try:
+        assert link.counters().peer == ("127.0.0.1", 40001)
+        assert link.accept_datagram(_hb(), ("127.0.0.1", 40002), 100.0) == []
+        assert len(link.accept_datagram(_hb(), ("127.0.0.1", 40001), 100.0)) == 1
+    finally:
+        link.close()
+    with pytest.raises(ValueError, match="autopilot_address"):
+        MavlinkLink(f"udpout:127.0.0.1:{free_port()}", 1, 196, autopilot_address="127.0.0.1:1")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.sampled_from(["hb", "foreign", "junk"]), st.floats(0.0, 1.0)),
+                max_size=60))
+def test_the_peer_changes_only_after_silence_and_state_stays_bounded(events: list[tuple[int, str, float]]) -> None:
+    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196, takeover_after_s=0.5)
+    gate = link.gate
+    assert gate is not None
+    foreign = M.MAVLink(None, srcSystem=9, srcComponent=1)
+    t = 0.0
+    for who, kind, dt in events:
+        t += dt
+        addr = ("127.0.0.1", 41000 + who)
+        before, silent = gate.peer, t - gate.last_heard_s
+        data = {"hb": _hb(), "foreign": _hb(foreign), "junk": b"\xfd\x01\x00"}[kind]
+        link.accept_datagram(data, addr, t)
+        if gate.peer != before:
+            assert kind == "hb" and gate.peer == addr
+            assert before is None or silent > 0.5
+    link.close()
+    assert gate.takeovers <= len(events) and len(link._rx.signing.stream_timestamps) == 0
+    assert len(link._rx.buf) <= 512                  # the parser starts afresh per datagram
+
+
+def test_a_port_in_use_is_an_error_naming_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)     # as pymavlink's udpin binds
+    holder.bind(("127.0.0.1", port))
+    try:
+        with pytest.raises(PortInUseError, match=str(port)):
+            MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 196)
+        first = bind_udp("127.0.0.1", free_port(), "x")
+        with pytest.raises(PortInUseError):
+            bind_udp("127.0.0.1", first.getsockname()[1], "x")
+        first.close()
+        cfg = tmp_path / "svc.toml"
+        cfg.write_text(f'[log]\npath = "{tmp_path}/flight.jsonl"\n')
+        code = cli.main(["run", "--config", str(cfg), "--url", f"udpin:127.0.0.1:{port}"])
+        err = capsys.readouterr().err.strip()
+        assert code != 0 and str(port) in err and "in use" in err and len(err.splitlines()) == 1, err
+    finally:
+        holder.close()
