@@ -164,13 +164,12 @@ def _log_path_problem(path: str) -> str | None:
         return "is a directory, not a file"
     if p.exists():
         return None if os.access(p, os.W_OK) else "is not writable"
-    for parent in p.parents:                 # the first ancestor that exists must be a writable directory
-        if parent.exists():
-            if not parent.is_dir():
-                return f"cannot be created: {str(parent)!r} is not a directory"
-            if not os.access(parent, os.W_OK | os.X_OK):
-                return f"cannot be created: {str(parent)!r} is not writable"
-            return None
+    if p.parent.is_dir():
+        return None if os.access(p.parent, os.W_OK | os.X_OK) else f"cannot be created: {str(p.parent)!r} is " \
+            "not writable"
+    for parent in p.parents:       # a missing directory is made at start (or by systemd's LogsDirectory=), but
+        if parent.exists():        # not through a file
+            return None if parent.is_dir() else f"cannot be created: {str(parent)!r} is not a directory"
     return None
 
 

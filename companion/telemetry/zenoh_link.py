@@ -2,7 +2,8 @@
 
 Publishes `companion/<vehicle>/{state,obstacles,setpoint,scores}` at most `rate_hz` (JSON) and
 `companion/<vehicle>/status` on events (arrival); subscribes to `companion/<vehicle>/goal` (JSON
-`{"goal_m": [x, y, z]}`, ENU) and `companion/<vehicle>/range_image` (companion.wire.RangeImage).
+`{"goal_m": [x, y, z]}`, ENU, refused beyond `goal_max_dist_m` from home or outside the optional
+`goal_box_m`) and `companion/<vehicle>/range_image` (companion.wire.RangeImage).
 Zenoh's callbacks run on its own threads; they only hand data to the event loop. Sessions get an
 explicit loopback config with scouting off (companion.wire.zenoh_config).
 """
@@ -14,6 +15,7 @@ import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,26 +30,81 @@ class TelemetryConfig:
     rate_hz: float = 10.0
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    goal_max_dist_m: float = 200.0                   # a Zenoh goal farther from home (the ENU origin) is refused
+    goal_box_m: tuple[tuple[str, float], ...] = ()   # optional bounds, e.g. { x_min = -20, x_max = 20, z_max = 5 }
+    zenoh_config_file: str = ""     # access control and user/password auth from a Zenoh JSON5 file (deploy/)
 
     def validate(self) -> TelemetryConfig:
         if not (math.isfinite(self.rate_hz) and 0 < self.rate_hz <= 240):
             raise ValueError(f"telemetry.rate_hz={self.rate_hz!r} must be in (0, 240]")
+        if not (math.isfinite(self.goal_max_dist_m) and 0 < self.goal_max_dist_m <= 100_000):
+            raise ValueError(f"telemetry.goal_max_dist_m={self.goal_max_dist_m!r} must be in (0, 100000] m")
+        if self.zenoh_config_file and not Path(self.zenoh_config_file).is_file():
+            raise ValueError(f"telemetry.zenoh_config_file={self.zenoh_config_file!r} is not a file")
+        box = dict(self.goal_box_m)
+        for k, v in self.goal_box_m:
+            if k not in BOX_KEYS or not math.isfinite(v):
+                raise ValueError(f"telemetry.goal_box_m.{k}={v!r}: keys are {', '.join(BOX_KEYS)}, values finite m")
+        for axis in "xyz":
+            lo, hi = box.get(f"{axis}_min", -math.inf), box.get(f"{axis}_max", math.inf)
+            if not lo < hi:
+                raise ValueError(f"telemetry.goal_box_m: {axis}_min={lo} must be below {axis}_max={hi}")
+        return self
         for ep in (*self.listen, *self.connect):
             if not ep.startswith(("tcp/", "udp/", "unixsock-stream/")):
                 raise ValueError(f"telemetry endpoint {ep!r} must look like tcp/127.0.0.1:PORT")
         return self
 
 
-def parse_goal(payload: bytes) -> np.ndarray:
-    """A goal message: {"goal_m": [x, y, z]} in ENU metres; raises ValueError naming what is wrong."""
+BOX_KEYS = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+SECURITY_KEYS = ("access_control", "transport/auth/usrpwd")
+
+
+def session_config(cfg: TelemetryConfig) -> Any:
+    """The service's Zenoh config: loopback endpoints with scouting off (companion.wire.zenoh_config), plus
+    the access control and user/password sections of `cfg.zenoh_config_file` when one is given (nothing
+    else of that file: endpoints and scouting stay as configured here)."""
+    conf = zenoh_config(list(cfg.listen), list(cfg.connect))
+    if cfg.zenoh_config_file:
+        import zenoh
+
+        try:
+            extra = zenoh.Config.from_file(cfg.zenoh_config_file)
+            for key in SECURITY_KEYS:
+                conf.insert_json5(key, extra.get_json(key))
+        except Exception as e:  # zenoh raises its own error type for unreadable or invalid files
+            raise ValueError(f"telemetry.zenoh_config_file={cfg.zenoh_config_file!r}: {_short(str(e), 200)}") \
+                from None
+    return conf
+
+
+def parse_goal(payload: bytes, cfg: TelemetryConfig | None = None) -> np.ndarray:
+    """A goal message: {"goal_m": [x, y, z]} in ENU metres, within cfg's bounds (default ones when None);
+    raises ValueError with a one-line message naming what is wrong."""
+    cfg = cfg or TelemetryConfig()
     try:
         data = json.loads(payload)
         g = np.array(data["goal_m"], dtype=np.float64)
-    except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"goal payload must be JSON {{\"goal_m\": [x, y, z]}}: {e}") from None
+    except (ValueError, KeyError, TypeError, OverflowError, RecursionError) as e:
+        raise ValueError(f"goal payload must be JSON {{\"goal_m\": [x, y, z]}}: {_short(e)}") from None
     if g.shape != (3,) or not np.all(np.isfinite(g)):
-        raise ValueError(f"goal_m must be 3 finite numbers, got {data.get('goal_m')!r}")
+        raise ValueError(f"goal_m must be 3 finite numbers, got {_short(data.get('goal_m'))}")
+    x, y, z = (float(v) for v in g)
+    dist = math.hypot(x, y, z)                    # no overflow (and no RuntimeWarning) even at 1e308
+    if dist > cfg.goal_max_dist_m:
+        raise ValueError(f"goal_m={_short([x, y, z])} is {dist:.4g} m from home, beyond "
+                         f"telemetry.goal_max_dist_m={cfg.goal_max_dist_m:g}")
+    for k, bound in cfg.goal_box_m:
+        v = {"x": x, "y": y, "z": z}[k[0]]
+        if (v < bound) if k.endswith("_min") else (v > bound):
+            raise ValueError(f"goal_m={_short([x, y, z])} is outside telemetry.goal_box_m ({k}={bound:g})")
     return g
+
+
+def _short(value: object, limit: int = 80) -> str:
+    """A value's repr on one line, cut to `limit` characters (a hostile payload must not flood the log)."""
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 class ZenohTelemetry:
@@ -57,7 +114,7 @@ class ZenohTelemetry:
         import zenoh
 
         self.cfg = cfg.validate()
-        self.session: Any = zenoh.open(zenoh_config(list(cfg.listen), list(cfg.connect)))
+        self.session: Any = zenoh.open(session_config(self.cfg))
         base = f"companion/{vehicle}"
         self._pub = {k: self.session.declare_publisher(f"{base}/{k}")
                      for k in ("state", "obstacles", "setpoint", "scores", "status")}
@@ -65,7 +122,7 @@ class ZenohTelemetry:
 
         def goal_cb(sample: Any) -> None:
             try:
-                g = parse_goal(bytes(sample.payload.to_bytes()))
+                g = parse_goal(bytes(sample.payload.to_bytes()), self.cfg)
             except ValueError as e:
                 loop.call_soon_threadsafe(on_bad, str(e))
                 return
