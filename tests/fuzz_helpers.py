@@ -212,10 +212,11 @@ def fuzz_service(n: int, seed: int, tmp: Path) -> FuzzResult:
     return out
 
 
-def fuzz_bridge(n: int, seed: int, burst: int = 50) -> FuzzResult:
-    """n hostile datagrams over loopback at the bridge's MAVLink face, the simulation stepping between bursts."""
+def fuzz_bridge(n: int, seed: int, burst: int = 50, profile: str = "onboard") -> FuzzResult:
+    """n hostile datagrams over loopback at the bridge's MAVLink face (an offboard-API link, or a ground
+    station's with profile="gcs"), the simulation stepping between bursts."""
     client_port = free_port()
-    links = (LinkConfig("offboard", free_port(), client_port),)
+    links = (LinkConfig("offboard" if profile == "onboard" else "gcs", free_port(), client_port, profile=profile),)
     bridge = Bridge.create(replace(BridgeConfig(ground_truth=None), links=links).validate())
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", client_port))

@@ -234,15 +234,16 @@ class MavlinkLink:
                             self.bad_frames, g.peer if g else None, signing.counts(self._rx))
 
     def _parse(self, data: bytes) -> list[Any]:
-        """The valid messages in one datagram (the parser starts afresh: garbage never spills over)."""
+        """The valid messages in one datagram (a datagram holds whole frames: nothing carries over)."""
         rx = self._rx
-        rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, M.HEADER_LEN_V1 + 2
         try:
             msgs = rx.parse_buffer(data) or []
         except Exception:   # pymavlink raises on some corrupt frames even when robust
-            self.bad_frames += 1
-            return []
-        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+            msgs = [None]
+        finally:            # a cut frame's bytes never wait for the next datagram (nor hold memory)
+            rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, M.HEADER_LEN_V1 + 2
+            rx.have_prefix_error = False
+        good = [m for m in msgs if m is not None and m.get_type() != "BAD_DATA"]
         self.bad_frames += len(msgs) - len(good)
         return good
 
