@@ -184,3 +184,55 @@ def test_a_port_in_use_is_an_error_naming_it(tmp_path: Path, capsys: pytest.Capt
         assert code != 0 and str(port) in err and "in use" in err and len(err.splitlines()) == 1, err
     finally:
         holder.close()
+
+
+async def _round_trip(url: str, serve: Callable[[bytes], bytes]) -> list[str]:
+    """Start a link on `url`, send one heartbeat, answer with whatever `serve` returns; what was delivered."""
+    got: list[str] = []
+    link = MavlinkLink(url, 1, 196)
+    link.start(lambda m: got.append(m.get_type()))
+    try:
+        link.send(link.mav.heartbeat_encode(18, 8, 0, 0, 4))
+        await asyncio.to_thread(serve, b"")
+        await _until(lambda: "HEARTBEAT" in got)
+        return got
+    finally:
+        link.close()
+
+
+def test_udpout_hears_only_its_peer() -> None:
+    peer, other = _udp(), _udp()
+    peer.settimeout(5)
+
+    def serve(_: bytes) -> bytes:
+        data, addr = peer.recvfrom(65535)
+        other.sendto(M.MAVLink_statustext_message(4, b"stranger").pack(AP), addr)   # first, never heard
+        peer.sendto(_hb(M.MAVLink(None, srcSystem=1, srcComponent=1)), addr)
+        return data
+
+    try:
+        got = asyncio.run(_round_trip(f"udpout:127.0.0.1:{peer.getsockname()[1]}", serve))
+        assert got == ["HEARTBEAT"]
+    finally:
+        peer.close()
+        other.close()
+
+
+def test_tcp_still_works() -> None:
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(5)
+
+    def serve(_: bytes) -> bytes:
+        conn, _addr = server.accept()
+        with conn:
+            conn.settimeout(5)
+            data = conn.recv(65535)
+            conn.sendall(_hb())
+            return data
+
+    try:
+        assert "HEARTBEAT" in asyncio.run(_round_trip(f"tcp:127.0.0.1:{server.getsockname()[1]}", serve))
+    finally:
+        server.close()
