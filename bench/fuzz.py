@@ -7,13 +7,16 @@ suite): random bytes, typed-random frames of the handled types and of any type, 
 bit-flipped frames (CRC broken or fixed), MAVLink 1, several frames to a datagram. Targets: the service
 (the real link's datagram decoding, VehicleView.handle, the tick on a FakeLink), the bridge's offboard
 link and its ground-station link (over loopback, the simulation stepping). A crash is an exception that
-escaped, or an error the service's tick loop had to catch.
+escaped, or an error the service's tick loop had to catch. Last, 200 strangers send one datagram each to
+a real service flying a scripted autopilot, and the datagrams each side receives in 3 s are counted.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
+import socket
 import sys
 import tempfile
 import time
@@ -22,7 +25,73 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.config import load_service_config
+from companion.service import Service
 from tests.fuzz_helpers import FuzzResult, fuzz_bridge, fuzz_service
+
+
+async def _strangers(n: int, seconds: float, tmp: Path) -> dict[str, int]:
+    """A real service (its UDP link) flying a scripted autopilot at 50 Hz while n strangers send it one
+    datagram each; datagrams counted at the autopilot and at the strangers."""
+    port = _port()
+    cfg = load_service_config(None, goal_m=(0.0, 5.0, 1.0), **{"mavlink.url": f"udpin:127.0.0.1:{port}",
+                                                              "log.path": str(tmp / "strangers.jsonl")})
+    svc = await Service.create(cfg)
+    stop = asyncio.Event()
+    task = asyncio.create_task(svc.run(stop))
+    ap, strangers = _udp(), [_udp() for _ in range(n)]
+    enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    dest = ("127.0.0.1", port)
+    got = {"autopilot": 0, "strangers": 0}
+    t0 = time.monotonic()
+    k = 0
+    try:
+        while (t := time.monotonic() - t0) < seconds:
+            if k % 50 == 0:
+                ap.sendto(M.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3).pack(enc), dest)
+            ap.sendto(M.MAVLink_local_position_ned_message(int(t * 1000), 0, 0, -1, 0, 0, 0).pack(enc), dest)
+            if k == 25:
+                for s in strangers:
+                    s.sendto(b"\x00", dest)
+            k += 1
+            await asyncio.sleep(0.02)
+            got["autopilot"] += _drain(ap)
+            got["strangers"] += sum(_drain(s) for s in strangers)
+        await asyncio.sleep(0.1)
+        got["autopilot"] += _drain(ap)
+        got["strangers"] += sum(_drain(s) for s in strangers)
+        c = svc.link.counters()  # type: ignore[attr-defined]
+        return {**got, "strangers_counted": c.strangers, "setpoints_sent": svc.stats.sent}
+    finally:
+        stop.set()
+        await task
+        for s in (ap, *strangers):
+            s.close()
+
+
+def _port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def _drain(s: socket.socket) -> int:
+    n = 0
+    while True:
+        try:
+            s.recv(65535)
+        except BlockingIOError:
+            return n
+        n += 1
 
 
 def run(frames: int, seed: int) -> dict[str, Any]:
@@ -38,6 +107,7 @@ def run(frames: int, seed: int) -> dict[str, Any]:
             out["targets"][name] = {"frames": r.frames, "crashes": r.crashes, "first_crash": r.first_crash,
                                     "nonfinite_setpoints": r.nonfinite_setpoints, "setpoints_seen": r.setpoints,
                                     "seconds": round(dt, 2), "frames_per_s": round(r.frames / dt), "state": r.sizes}
+        out["strangers_200_for_3s"] = asyncio.run(_strangers(200, 3.0, Path(tmp)))
     return out
 
 
@@ -53,6 +123,9 @@ def main() -> None:
               f"setpoints ({r['setpoints_seen']} seen), {r['frames_per_s']} frames/s; state {r['state']}")
         if r["first_crash"]:
             print(f"  first crash: {r['first_crash']}")
+    st = out["strangers_200_for_3s"]
+    print(f"200 strangers, one datagram each, 3 s of a flying service: {st['autopilot']} datagrams to the autopilot, "
+          f"{st['strangers']} to the strangers ({st['strangers_counted']} stranger datagrams dropped)")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
     sys.exit(1 if any(r["crashes"] or r["nonfinite_setpoints"] for r in out["targets"].values()) else 0)

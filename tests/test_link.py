@@ -113,12 +113,14 @@ def test_two_hundred_strangers_get_no_traffic_and_nothing_is_delivered_from_them
 
 
 def test_a_new_address_takes_over_only_after_the_peer_falls_silent() -> None:
-    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196, takeover_after_s=1.5)
+    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196, 1, 1, takeover_after_s=1.5)
     a, b = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
+    gcs = M.MAVLink_heartbeat_message(6, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
     try:
         assert link.accept_datagram(b"\x00", a, 0.0) == []                       # garbage never pins
         assert link.accept_datagram(bytes(M.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(
             M.MAVLink(None, srcSystem=1, srcComponent=2))), a, 0.0) == []     # wrong component never pins
+        assert link.accept_datagram(bytes(gcs.pack(AP)), a, 0.0) == []          # nor a ground station's
         assert len(link.accept_datagram(_hb(), a, 0.0)) == 1
         assert link.accept_datagram(_hb(), b, 1.0) == []                          # a is alive
         assert len(link.accept_datagram(_hb(), a, 1.4)) == 1
@@ -146,7 +148,7 @@ def test_a_configured_address_is_never_replaced() -> None:
 @given(st.lists(st.tuples(st.integers(0, 5), st.sampled_from(["hb", "foreign", "junk"]), st.floats(0.0, 1.0)),
                 max_size=60))
 def test_the_peer_changes_only_after_silence_and_state_stays_bounded(events: list[tuple[int, str, float]]) -> None:
-    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196, takeover_after_s=0.5)
+    link = MavlinkLink(f"udpin:127.0.0.1:{free_port()}", 1, 196, 1, 1, takeover_after_s=0.5)
     gate = link.gate
     assert gate is not None
     foreign = M.MAVLink(None, srcSystem=9, srcComponent=1)

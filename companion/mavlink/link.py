@@ -7,9 +7,10 @@ UDP is our own socket under pymavlink's parser, not pymavlink's udpin mode: that
 address that ever sent a datagram, for good, and binds with SO_REUSEADDR so a second instance shares
 the port silently. Here the socket binds exclusively (a port in use is a `PortInUseError` naming it)
 and the link talks to one peer: the configured address, or the sender of the first valid HEARTBEAT
-from the configured autopilot system/component. Datagrams from anyone else are counted and dropped
-unparsed; another address takes over only once the peer has been silent for `takeover_after_s`
-(and, with signing on, only with a verified signed HEARTBEAT). State stays bounded whatever arrives.
+of a flight controller (from the configured autopilot system/component: `from_config`). Datagrams
+from anyone else are counted and dropped unparsed; another address takes over only once the peer
+has been silent for `takeover_after_s` (and, with signing on, only with a verified signed
+HEARTBEAT). State stays bounded whatever arrives.
 
 `FakeLink` feeds pymavlink-encoded bytes for tests, through the same decoding path, with no sockets.
 """
@@ -166,8 +167,8 @@ class MavlinkLink:
     url: str
     system_id: int
     component_id: int
-    autopilot_system: int = 1
-    autopilot_component: int = 1
+    autopilot_system: int | None = None    # None: any system (from_config sets the configured one)
+    autopilot_component: int | None = None
     signing_key: bytes | None = field(default=None, repr=False)     # never printed
     autopilot_address: str = ""            # UDP: pin the peer to HOST:PORT instead of learning it
     takeover_after_s: float = 1.5          # UDP: a silent peer may be replaced after this long
@@ -248,8 +249,11 @@ class MavlinkLink:
         return good
 
     def _is_autopilot_heartbeat(self, msg: Any) -> bool:
-        return bool(msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.autopilot_system
-                    and msg.get_srcComponent() == self.autopilot_component)
+        """A flight controller's HEARTBEAT (a ground station's says MAV_AUTOPILOT_INVALID), from the
+        configured system and component when they are set."""
+        return bool(msg.get_type() == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID
+                    and self.autopilot_system in (None, msg.get_srcSystem())
+                    and self.autopilot_component in (None, msg.get_srcComponent()))
 
     def accept_datagram(self, data: bytes, addr: Address, now_s: float) -> list[Any]:
         """What one UDP datagram delivers: the peer's messages; a stranger's only when it takes over."""
