@@ -17,7 +17,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.config import load_service_config
 from companion.mavlink.link import FakeLink
 from companion.service import Service
-from companion.telemetry.zenoh_link import TelemetryConfig, parse_goal
+from companion.state import Obstacles, Setpoint, VehicleState
+from companion.telemetry.zenoh_link import TelemetryConfig, ZenohTelemetry, parse_goal
 from companion.wire import RangeImage, range_image_key, zenoh_config
 
 
@@ -176,3 +177,21 @@ def test_only_named_peers_may_put_goals_under_the_deploy_acl(tmp_path: Path) -> 
     assert out["goal"] == [3.0, 4.0, 1.5], out             # the operator's, never the sensor's or a stranger's
     assert out["dropped"] == 0                            # refused by Zenoh itself, before the service saw it
     assert out["operator_status"] > 0 and out["anonymous_status"] == 0, out
+
+
+def test_telemetry_never_raises_into_the_tick(tmp_path: Path) -> None:
+    """Zenoh closes its sessions on SIGINT before the service shuts down; JSON cannot carry inf."""
+    port = _tcp_port()
+    cfg = TelemetryConfig(enabled=True, listen=(f"tcp/127.0.0.1:{port}",), connect=())
+    loop = asyncio.new_event_loop()
+    tel = ZenohTelemetry(cfg, "cl", loop, lambda g: None, lambda i: None, lambda s: None)
+    state = VehicleState.at(np.zeros(3))
+    none = Obstacles()
+    sp = Setpoint(np.array([0.0, math.inf, 1.0]), np.zeros(3), np.array([0.0, 1.0, 0.0]))
+    tel.tick(0.0, state, none, sp, "ok")
+    assert tel.skipped == 1 and tel.failed == 0
+    tel.close()
+    tel.tick(1.0, state, none, None, "ok")
+    tel.status("arrived")
+    loop.close()
+    assert tel.failed == 3

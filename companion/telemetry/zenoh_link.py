@@ -119,6 +119,8 @@ class ZenohTelemetry:
         self._pub = {k: self.session.declare_publisher(f"{base}/{k}")
                      for k in ("state", "obstacles", "setpoint", "scores", "status")}
         self._last = -math.inf
+        self.skipped = 0                  # samples with a non-finite value
+        self.failed = 0                   # puts Zenoh refused (a closed session)
 
         def goal_cb(sample: Any) -> None:
             try:
@@ -144,19 +146,31 @@ class ZenohTelemetry:
         if t_s - self._last < 1.0 / self.cfg.rate_hz:
             return
         self._last = t_s
-        self._pub["state"].put(encode_json({"t_s": t_s, "pos_m": state.pos_m.tolist(),
-                                            "vel_mps": state.vel_mps.tolist(), "yaw_rad": state.yaw_rad}))
-        self._pub["obstacles"].put(encode_json({"t_s": t_s, "pos_m": obstacles.pos_m.tolist(),
-                                                "vel_mps": obstacles.vel_mps.tolist(),
-                                                "radius_m": obstacles.radius_m.tolist()}))
+        self._put("state", {"t_s": t_s, "pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(),
+                            "yaw_rad": state.yaw_rad})
+        self._put("obstacles", {"t_s": t_s, "pos_m": obstacles.pos_m.tolist(), "vel_mps": obstacles.vel_mps.tolist(),
+                                "radius_m": obstacles.radius_m.tolist()})
         if sp is not None:
-            self._pub["setpoint"].put(encode_json({"t_s": t_s, "pos_m": sp.pos_m.tolist(),
-                                                   "vel_mps": sp.vel_mps.tolist(), "reason": reason}))
+            self._put("setpoint", {"t_s": t_s, "pos_m": sp.pos_m.tolist(), "vel_mps": sp.vel_mps.tolist(),
+                                   "reason": reason})
             if sp.scores is not None:
-                self._pub["scores"].put(encode_json({"t_s": t_s, "scores": sp.scores.tolist(), "chosen": sp.index}))
+                self._put("scores", {"t_s": t_s, "scores": sp.scores.tolist(), "chosen": sp.index})
 
     def status(self, text: str) -> None:
-        self._pub["status"].put(encode_json({"status": text}))
+        self._put("status", {"status": text})
+
+    def _put(self, key: str, obj: dict[str, Any]) -> None:
+        """One sample out; telemetry never stops the tick: a value JSON cannot carry (inf) skips the sample,
+        and a session Zenoh has closed (it does on SIGINT, before the service's own shutdown) is counted."""
+        try:
+            payload = encode_json(obj)
+        except ValueError:
+            self.skipped += 1
+            return
+        try:
+            self._pub[key].put(payload)
+        except Exception:  # zenoh.ZError ("session closed"); zenoh is imported lazily, so its type is not named
+            self.failed += 1
 
     def close(self) -> None:
         self.session.close()
