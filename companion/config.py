@@ -6,12 +6,14 @@ Every field is validated with a message that names it (deploy/companion.toml is 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from companion.airframe import AirframeError, load_airframe
-from companion.mavlink.link import parse_url
+from companion.mavlink.link import parse_address, parse_url
+from companion.mavlink.signing import load_key
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_param_names, all_planner_names
 from companion.planning.cruise import SETPOINT_MODES, CruiseConfig
@@ -35,6 +37,8 @@ class MavlinkConfig:
     heartbeat_hz: float = 1.0
     state_hz: float = 50.0
     scan_hz: float = 20.0
+    signing_key_file: str = ""           # MAVLink 2 signing: a 32-byte key (raw or hex); "" = unsigned
+    autopilot_address: str = ""          # udpin: talk only to HOST:PORT ("" = learn it from the first HEARTBEAT)
     # besides the autopilot, who may send range messages (DISTANCE_SENSOR, OBSTACLE_DISTANCE[_3D]):
     # None = the companion's own system_id with MAV_COMP_ID_PERIPHERAL (158) and OBSTACLE_AVOIDANCE (196),
     # where depth-camera and lidar drivers send from; TOML: sensor_sources = [[1, 158], [1, 196]]
@@ -128,6 +132,15 @@ class ServiceConfig:
         for name in ("heartbeat_hz", "state_hz", "scan_hz"):
             v = getattr(m, name)
             need(math.isfinite(v) and 0.1 <= v <= 500, f"mavlink.{name}", v, "must be in [0.1, 500] Hz")
+        try:
+            if m.signing_key_file:
+                load_key(m.signing_key_file, "mavlink.signing_key_file", warn=False)
+            if m.autopilot_address:
+                parse_address(m.autopilot_address, "mavlink.autopilot_address")
+        except ValueError as e:
+            raise ConfigError(f"service config: {e}") from None
+        need(not m.autopilot_address or m.url.startswith(("udpin:", "udp:")), "mavlink.autopilot_address",
+             m.autopilot_address, f"is for udpin: URLs only (mavlink.url={m.url!r} has one peer already)")
         p = self.planner
         need(p.name in all_planner_names(), "planner.name", p.name, f"must be one of {all_planner_names()}")
         need(not p.model or Path(p.model).is_file(), "planner.model", p.model, "is not a file")
@@ -162,6 +175,8 @@ class ServiceConfig:
                  "cannot be switched off by a huge timeout)")
         need(math.isfinite(f.range_speed_cap_mps) and 0 <= f.range_speed_cap_mps <= 20,
              "failsafe.range_speed_cap_mps", f.range_speed_cap_mps, "must be in [0, 20] m/s")
+        why = _log_path_problem(self.log.path)
+        need(why is None, "log.path", self.log.path, why or "")
         need(self.log.max_bytes >= 10_000, "log.max_bytes", self.log.max_bytes, "must be >= 10000")
         need(0 <= self.log.backups <= 1000, "log.backups", self.log.backups, "must be in [0, 1000]")
         try:
@@ -183,6 +198,24 @@ def _sensor_sources(raw: Any, where: str) -> tuple[tuple[int, int], ...]:
         raise ConfigError(f"{where}: mavlink.sensor_sources={raw!r} must be a list of [system, component] "
                           "integer pairs, e.g. [[1, 158], [1, 196]]")
     return tuple((int(p[0]), int(p[1])) for p in raw)
+
+
+def _log_path_problem(path: str) -> str | None:
+    """Why the flight log could not be written at `path` (None: it can), checked before anything opens."""
+    if not path:
+        return "is empty (the flight log needs a file)"
+    p = Path(path)
+    if p.is_dir():
+        return "is a directory, not a file"
+    if p.exists():
+        return None if os.access(p, os.W_OK) else "is not writable"
+    if p.parent.is_dir():
+        return None if os.access(p.parent, os.W_OK | os.X_OK) else f"cannot be created: {str(p.parent)!r} is " \
+            "not writable"
+    for parent in p.parents:       # a missing directory is made at start (or by systemd's LogsDirectory=), but
+        if parent.exists():        # not through a file
+            return None if parent.is_dir() else f"cannot be created: {str(parent)!r} is not a directory"
+    return None
 
 
 def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceConfig:
