@@ -126,7 +126,7 @@ class Service:
         sys.setswitchinterval(0.0005)
         if link is None:
             m = cfg.mavlink
-            link = await asyncio.to_thread(MavlinkLink, m.url, m.system_id, m.component_id)
+            link = await asyncio.to_thread(MavlinkLink.from_config, m, cfg.failsafe.link_timeout_s)
         svc = cls(cfg, link)
         # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
         # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
@@ -188,7 +188,7 @@ class Service:
         p = frames.enu_to_ned(pos_m - np.zeros(3)).tolist()
         v = frames.enu_to_ned(vel_mps).tolist()
         m = self.cfg.mavlink
-        # the heading held since engagement (PX4 follows the yaw field; ArduPilot's masks ignore it)
+        # the heading held since engagement (both dialects follow the yaw field: see mavlink/dialect.py)
         yaw_ned = frames.yaw_enu_to_ned(self.yaw_hold if self.yaw_hold is not None else self.view.yaw_rad)
         msg = self.link.mav.set_position_target_local_ned_encode(
             self.view.state_ms, m.autopilot_system, m.autopilot_component, M.MAV_FRAME_LOCAL_NED, mask,
@@ -240,7 +240,7 @@ class Service:
         self.notifier.watchdog()             # systemd restarts us if the tick loop ever stalls
         if v.dialect is None:
             return
-        if t - v.heartbeat_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
+        if t - v.autopilot_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
             self._set_reason(Reason.LINK_LOST, t)   # the autopilot's own offboard-loss failsafe takes over
             return
         if self.cfg.engage.auto:

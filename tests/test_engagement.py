@@ -101,7 +101,8 @@ def _stall(ap: Autopilot, seconds: float) -> None:
 
 def _toward_goal(ap: Autopilot) -> bool:
     sp = ap.sent("SET_POSITION_TARGET_LOCAL_NED")[-1]
-    return bool(ap.svc.reason is Reason.OK and sp.x > 0.1)          # NED north, toward the goal 5 m north
+    # cruise: the velocity points NED north, toward the goal 5 m north (ramping up from rest)
+    return bool(ap.svc.reason is Reason.OK and sp.vx > 0.0 and abs(sp.vy) <= 1e-3 * sp.vx)
 
 
 def test_autopilot_frames_of_any_kind_keep_the_link_fresh(tmp_path: Path) -> None:

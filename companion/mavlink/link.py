@@ -52,6 +52,9 @@ class Link(Protocol):
     def close(self) -> None: ...
 
 
+RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "OBSTACLE_DISTANCE_3D"})
+
+
 class PortInUseError(OSError):
     """A UDP port another process (or another instance) holds; the message names the port."""
 
@@ -173,6 +176,10 @@ class MavlinkLink:
     autopilot_address: str = ""            # UDP: pin the peer to HOST:PORT instead of learning it
     takeover_after_s: float = 1.5          # UDP: a silent peer may be replaced after this long
     link_id: int = 0                       # the signing stream's link id
+    # UDP: range messages from these (system, component) pairs are read from any address (a depth camera's
+    # or lidar's driver beside the service sends from its own socket); nothing is ever sent to those
+    sensor_sources: frozenset[tuple[int, int]] = frozenset()
+    sensor_frames: int = field(init=False, default=0)
     conn: Any = field(init=False, default=None)
     mav: Any = field(init=False)
     gate: PeerGate | None = field(init=False, default=None)
@@ -189,7 +196,7 @@ class MavlinkLink:
         """The link the service's [mavlink] config asks for (key loaded, peer pinned as configured)."""
         key = signing.load_key(m.signing_key_file, "mavlink.signing_key_file") if m.signing_key_file else None
         return cls(m.url, m.system_id, m.component_id, m.autopilot_system, m.autopilot_component, key,
-                   m.autopilot_address, link_timeout_s)
+                   m.autopilot_address, link_timeout_s, sensor_sources=m.range_sources())
 
     def __post_init__(self) -> None:
         device, baud = parse_url(self.url)
@@ -264,13 +271,19 @@ class MavlinkLink:
             if msgs:
                 gate.heard(now_s)
             return msgs
-        if not gate.may_take_over(now_s):
+        takeover = gate.may_take_over(now_s)
+        if not (takeover or self.sensor_sources):
             gate.strangers += 1
             return []
         msgs = self._parse(data)
-        if any(self._is_autopilot_heartbeat(m) for m in msgs):
+        if takeover and any(self._is_autopilot_heartbeat(m) for m in msgs):
             gate.adopt(addr, now_s)
             return msgs
+        sensed = [m for m in msgs if m.get_type() in RANGE_TYPES
+                  and (m.get_srcSystem(), m.get_srcComponent()) in self.sensor_sources]
+        if sensed:                               # a companion-side sensor: its range messages only
+            self.sensor_frames += len(sensed)
+            return sensed
         gate.strangers += 1
         return []
 
