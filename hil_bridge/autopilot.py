@@ -4,8 +4,9 @@ Cascade: position -> velocity -> attitude (companion.eval.dynamics.PositionContr
 outer loops the fast harness flies) -> the firmware layer here: tilt, vertical-speed and yaw-rate
 limits, attitude -> body-rate -> torque, collective from the vertical-speed loop -> mixer.
 Modes are a table (hil_bridge.modes): what each mode flies is `_FLY[mode]`, what entering it needs
-is `ENTRY_GUARDS[mode]`. Offboard entry needs a stream for COM_OF_ENTRY_T at COM_OF_MIN_HZ; losing
-it for COM_OF_LOSS_T holds position. A collision disarms and says so.
+is `ENTRY_GUARDS[mode]`. OFFBOARD is taken, as PX4's commander does, as soon as an offboard setpoint
+younger than COM_OF_LOSS_T has arrived; none for COM_OF_LOSS_T in OFFBOARD is the offboard-loss failsafe
+(COM_OBL_ACT). A collision disarms and says so.
 """
 
 from __future__ import annotations
@@ -47,12 +48,6 @@ class OffboardSetpoint:
 
 
 @dataclass(slots=True)
-class _Stream:
-    first_t: float = -math.inf
-    last_t: float = -math.inf
-
-
-@dataclass(slots=True)
 class Autopilot:
     af: Airframe
     params: ParamStore
@@ -70,7 +65,7 @@ class Autopilot:
     armed_at: float = 0.0
     landed_since: float = 0.0
     failsafe_at: float | None = None          # simulated time of the last offboard-loss failsafe
-    _stream: _Stream = field(default_factory=_Stream)
+    last_setpoint_t: float = -math.inf        # when the newest offboard setpoint took effect
     _pc: PositionController | None = None
 
     def __post_init__(self) -> None:
@@ -136,21 +131,12 @@ class Autopilot:
         return None
 
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
-        gap = sp.t_s - self._stream.last_t
-        if gap > 1.0 / self.params["COM_OF_MIN_HZ"]:
-            self._stream.first_t = sp.t_s           # the stream (re)starts
-        self._stream.last_t = sp.t_s
+        self.last_setpoint_t = sp.t_s
         self.setpoint = sp
 
-    @property
-    def last_setpoint_t(self) -> float:
-        return self._stream.last_t
-
-    def offboard_stream_ready(self) -> bool:
-        t = self.physics.t_s
-        s = self._stream
-        fresh = t - s.last_t <= 1.0 / self.params["COM_OF_MIN_HZ"]
-        return fresh and s.last_t - s.first_t >= self.params["COM_OF_ENTRY_T"] - 1e-9
+    def offboard_available(self) -> bool:
+        """PX4's offboard check: a setpoint has arrived and is younger than COM_OF_LOSS_T (one is enough)."""
+        return self.setpoint is not None and self.physics.t_s < self.last_setpoint_t + self.params["COM_OF_LOSS_T"]
 
     # ---- the loop ------------------------------------------------------------------------------
     def update(self, st: RigidState, contacts: list[Contact]) -> list[float]:
@@ -159,7 +145,7 @@ class Autopilot:
         self._watch(st, contacts)
         if not self.armed:
             return [0.0, 0.0, 0.0, 0.0]
-        if self.mode is Mode.OFFBOARD and t - self._stream.last_t > self.params["COM_OF_LOSS_T"]:
+        if self.mode is Mode.OFFBOARD and t - self.last_setpoint_t > self.params["COM_OF_LOSS_T"]:
             self.failsafe_at = t
             hold = self.params["COM_OBL_ACT"] == 1
             self.say(4, "Failsafe: offboard lost, " + ("holding position" if hold else "landing"))

@@ -48,8 +48,8 @@ class Refusal:
 
 
 def _offboard_ready(ap: Autopilot) -> Refusal | None:
-    if not ap.offboard_stream_ready():
-        return Refusal("offboard setpoints must stream for COM_OF_ENTRY_T at COM_OF_MIN_HZ first")
+    if not ap.offboard_available():
+        return Refusal("no setpoint in COM_OF_LOSS_T")
     return None
 
 

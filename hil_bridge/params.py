@@ -21,10 +21,8 @@ def param_specs(af: Airframe) -> dict[str, ParamSpec]:
     """Every parameter with its default (the airframe's firmware limits) and allowed range."""
     return {
         "MIS_TAKEOFF_ALT": ParamSpec(2.5, 0.5, 20.0, "takeoff altitude above home (m)"),
-        "COM_OF_LOSS_T": ParamSpec(1.0, 0.2, 60.0, "offboard setpoint loss timeout (s)"),
+        "COM_OF_LOSS_T": ParamSpec(1.0, 0.2, 60.0, "offboard setpoint loss timeout: OFFBOARD needs a younger one (s)"),
         "COM_OBL_ACT": ParamSpec(1, 0, 2, "offboard loss action: 0 land, 1 hold, 2 land", is_int=True),
-        "COM_OF_ENTRY_T": ParamSpec(1.0, 0.0, 10.0, "setpoints must stream this long before OFFBOARD (s)"),
-        "COM_OF_MIN_HZ": ParamSpec(2.0, 0.5, 100.0, "minimum setpoint rate to enter and stay in OFFBOARD (Hz)"),
         "COM_DISARM_PRFLT": ParamSpec(10.0, -1.0, 60.0, "disarm after arming if not taken off (s, <0 off)"),
         "COM_DISARM_LAND": ParamSpec(2.0, -1.0, 20.0, "disarm after landing (s, <0 off)"),
         "MPC_LAND_SPEED": ParamSpec(0.5, 0.1, 2.0, "landing descent speed (m/s)"),

@@ -64,5 +64,22 @@ class Client:
         self.mav.command_long_send(target, 1, cmd, 0, *p)
         return self.wait("COMMAND_ACK", timeout, lambda m: m.command == cmd)
 
+    def command_texts(self, cmd: int, *params: float, timeout: float = 2.0) -> tuple[Any, list[str]]:
+        """COMMAND_LONG; its COMMAND_ACK (None if none came) and the STATUSTEXTs that arrived before it."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(1, 1, cmd, 0, *p)
+        texts: list[str] = []
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.conn.recv_match(type=["STATUSTEXT", "COMMAND_ACK"], blocking=True,
+                                     timeout=max(0.01, end - time.monotonic()))
+            if m is None:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+            elif m.command == cmd:
+                return m, texts
+        return None, texts
+
     def close(self) -> None:
         self.conn.close()

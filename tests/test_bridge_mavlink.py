@@ -84,13 +84,18 @@ def test_unsupported_and_bad_commands(flying) -> None:
     assert cl.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, target=42, timeout=0.7) is None
 
 
-def test_offboard_needs_a_stream_and_falls_back_to_hold(flying) -> None:
+def _setpoint(cl: Client, x: float = 0.0, y: float = 0.0, z: float = -1.0) -> None:
+    cl.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, x, y, z,
+                                              0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def test_offboard_is_taken_on_one_fresh_setpoint_and_falls_back_to_hold(flying) -> None:
     bridge, cl = flying
-    assert cl.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == DEN       # no setpoints yet
-    _stream_setpoints(cl, 0.2)
-    assert cl.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == DEN       # streamed too briefly
-    _stream_setpoints(cl, 0.7, x=1.0)
+    ack, texts = cl.command_texts(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0)       # no setpoint yet
+    assert ack.result == DEN and any("COM_OF_LOSS_T" in t for t in texts), texts
+    _setpoint(cl, x=1.0)                                                      # one is enough, as on PX4
     assert cl.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == ACC
+    assert bridge.autopilot.mode is Mode.OFFBOARD
     _stream_setpoints(cl, 2.0, x=1.0)
     assert _mode(cl, Mode.OFFBOARD) is not None
     assert cl.wait("LOCAL_POSITION_NED").x == pytest.approx(1.0, abs=0.25)
@@ -102,6 +107,10 @@ def test_offboard_needs_a_stream_and_falls_back_to_hold(flying) -> None:
     ap = bridge.autopilot
     assert ap.mode is Mode.AUTO_LOITER and ap.failsafe_at is not None
     assert 1.0 <= ap.failsafe_at - ap.last_setpoint_t <= 1.0 + 2 / 240      # COM_OF_LOSS_T, to the step
+    # the last setpoint is now older than COM_OF_LOSS_T: OFFBOARD is refused until a fresh one comes
+    assert cl.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == DEN
+    _setpoint(cl, x=1.0)
+    assert cl.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == ACC
 
 
 def test_mode_transitions_table(flying) -> None:
