@@ -21,12 +21,17 @@ def _mode(cl: Client, mode: Mode, timeout: float = 3.0) -> object:
 
 
 def _stream_setpoints(cl: Client, seconds: float, x: float = 0.0, y: float = 0.0, z: float = -1.0,
-                      hz: float = 20.0) -> None:
+                      hz: float = 20.0) -> set[int]:
+    """Send setpoints for `seconds`; returns the custom modes the heartbeats reported meanwhile."""
     end = time.monotonic() + seconds
+    modes: set[int] = set()
     while time.monotonic() < end:
         cl.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, x, y, z,
                                                   0, 0, 0, 0, 0, 0, 0, 0)
-        cl.conn.recv_match(blocking=True, timeout=1.0 / hz)
+        m = cl.conn.recv_match(blocking=True, timeout=1.0 / hz)
+        if m is not None and m.get_type() == "HEARTBEAT":
+            modes.add(m.custom_mode)
+    return modes
 
 
 @pytest.fixture
@@ -96,8 +101,8 @@ def test_offboard_is_taken_on_one_fresh_setpoint_and_falls_back_to_hold(flying) 
     _setpoint(cl, x=1.0)                                                      # one is enough, as on PX4
     assert cl.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == ACC
     assert bridge.autopilot.mode is Mode.OFFBOARD
-    _stream_setpoints(cl, 2.0, x=1.0)
-    assert _mode(cl, Mode.OFFBOARD) is not None
+    modes = _stream_setpoints(cl, 2.0, x=1.0)
+    assert modes == {px4_custom_mode(Mode.OFFBOARD)}, modes                  # held while they stream
     assert cl.wait("LOCAL_POSITION_NED").x == pytest.approx(1.0, abs=0.25)
     # stop streaming: after COM_OF_LOSS_T (1 s simulated) the vehicle holds, and says so
     text = cl.wait("STATUSTEXT", 4, lambda m: "offboard lost" in m.text)
