@@ -28,6 +28,7 @@ ATTITUDE_GAIN = 7.0       # 1/s: attitude error -> rate demand; higher overshoot
 RATE_GAIN = 40.0          # 1/s: rate error -> angular acceleration
 VZ_GAIN = 5.0             # 1/s: vertical-speed error -> acceleration
 CRASH_SPEED_MPS = 2.0     # touching the ground faster than this is a crash
+MAX_TAKEOFF_M = 100.0     # the bridge refuses a takeoff higher above home (PX4 leaves that to its geofence)
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,12 +122,25 @@ class Autopilot:
         self.say(6, "Disarmed by external command")
         return None
 
-    def takeoff(self, alt_above_home_m: float | None) -> str | None:
+    def takeoff(self, target_above_home_m: float | None) -> str | None:
+        """Take off as PX4's navigator does: to target_above_home_m (None: the default), raised to at least
+        MIS_TAKEOFF_ALT above where the vehicle is (above home while landed), saying so; None or why not."""
         if not self.armed:
             return "arm first"
-        self.takeoff_alt_m = alt_above_home_m if alt_above_home_m is not None else self.params["MIS_TAKEOFF_ALT"]
-        self._enter(Mode.AUTO_TAKEOFF)
         st = self.physics.state()
+        default_m = self.params["MIS_TAKEOFF_ALT"]
+        least_m = (0.0 if self.landed else st.pos_m[2] - self.home_m[2]) + default_m
+        if target_above_home_m is None:
+            self.say(6, f"Using minimum takeoff altitude: {default_m:.2f} m")
+            target_above_home_m = least_m
+        elif target_above_home_m > MAX_TAKEOFF_M:
+            return f"{target_above_home_m:.0f} m above home > {MAX_TAKEOFF_M:.0f} m"
+        elif target_above_home_m < least_m:
+            if target_above_home_m < least_m - 0.1:         # PX4 does not complain about less than 10 cm
+                self.say(2, f"Using minimum takeoff altitude: {default_m:.2f} m")
+            target_above_home_m = least_m
+        self.takeoff_alt_m = target_above_home_m
+        self._enter(Mode.AUTO_TAKEOFF)
         self.hold_m = np.array([st.pos_m[0], st.pos_m[1], self.home_m[2] + self.takeoff_alt_m])
         return None
 

@@ -20,8 +20,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion import frames
 from hil_bridge.autopilot import Autopilot, OffboardSetpoint
 from hil_bridge.clock import SimClock
+from hil_bridge.health import sys_status_bits
 from hil_bridge.mavlink_link import Link
-from hil_bridge.modes import Mode, px4_custom_mode
+from hil_bridge.modes import ARMABLE_MODES, Mode, px4_custom_mode
 from hil_bridge.params import ParamStore
 from hil_bridge.physics import RigidState
 from hil_bridge.sensors import Scan
@@ -29,12 +30,6 @@ from hil_bridge.sensors import Scan
 M = mavlink
 UINT16_MAX = 65535
 EARTH_R_M = 6378137.0
-SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
-           | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-           | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-           | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
@@ -301,8 +296,11 @@ def _heartbeat(f: MavlinkFace, link: Link, st: RigidState) -> None:
 
 
 def _sys_status(f: MavlinkFace, link: Link, st: RigidState) -> None:
-    health = SENSORS if not f.autopilot.crashed else SENSORS & ~M.MAV_SYS_STATUS_PREARM_CHECK
-    link.mav.sys_status_send(SENSORS, SENSORS, health, 100, 11100, 500, 90, 0, 0, 0, 0, 0, 0)
+    ap = f.autopilot
+    can_arm = ap.armed or (not ap.crashed and ap.mode in ARMABLE_MODES)
+    main, ext = sys_status_bits(can_arm, ap.crashed)
+    link.mav.sys_status_send(main.present, main.enabled, main.health, 100, 11100, 500, 90, 0, 0, 0, 0, 0, 0,
+                             ext.present, ext.enabled, ext.health)
 
 
 def _extended(f: MavlinkFace, link: Link, st: RigidState) -> None:

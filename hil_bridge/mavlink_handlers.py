@@ -69,12 +69,9 @@ def _set_mode(f: MavlinkFace, link: Link, msg: Any) -> int:
 
 
 def _takeoff(f: MavlinkFace, link: Link, msg: Any) -> int:
-    alt = None
-    if math.isfinite(msg.param7):           # PX4: param7 is the absolute (AMSL) altitude
-        alt = msg.param7 - f.home_alt_m
-        if not 0.3 <= alt <= 100.0:
-            return DENIED
-    return _refused(f, "Takeoff", f.autopilot.takeoff(alt))
+    """PX4's NAV_TAKEOFF: param7 is the altitude AMSL (NaN: MIS_TAKEOFF_ALT); position and yaw are kept."""
+    above_home = msg.param7 - f.home_alt_m if math.isfinite(msg.param7) else None
+    return _refused(f, "Takeoff", f.autopilot.takeoff(above_home))
 
 
 def _land(f: MavlinkFace, link: Link, msg: Any) -> int:
@@ -321,8 +318,30 @@ def _set_mode_msg(f: MavlinkFace, link: Link, msg: Any) -> None:
         f.autopilot.request_mode(mode)
 
 
+# ---- missions: none are stored or flown (plain waypoint missions are not supported) -------------------
+def _mission_ack(link: Link, msg: Any, result: int) -> None:
+    link.mav.mission_ack_send(msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0))
+
+
 def _mission_list(f: MavlinkFace, link: Link, msg: Any) -> None:
+    """A download: the (empty) list's count, as PX4 answers with no mission stored."""
     link.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0))
+
+
+def _mission_upload(f: MavlinkFace, link: Link, msg: Any) -> None:
+    """An upload (MISSION_COUNT) or a stray item: MISSION_ACK UNSUPPORTED at once, so the client stops."""
+    if msg.get_type() == "MISSION_COUNT":
+        f.statustext(M.MAV_SEVERITY_WARNING, "Missions not supported: fly OFFBOARD")
+    _mission_ack(link, msg, M.MAV_MISSION_UNSUPPORTED)
+
+
+def _mission_request(f: MavlinkFace, link: Link, msg: Any) -> None:
+    """An item of the empty list: there is none with that sequence number."""
+    _mission_ack(link, msg, M.MAV_MISSION_INVALID_SEQUENCE)
+
+
+def _mission_clear(f: MavlinkFace, link: Link, msg: Any) -> None:
+    _mission_ack(link, msg, M.MAV_MISSION_ACCEPTED)       # nothing was stored: cleared
 
 
 HANDLERS: dict[str, Callable[[MavlinkFace, Link, Any], None]] = {
@@ -337,4 +356,10 @@ HANDLERS: dict[str, Callable[[MavlinkFace, Link, Any], None]] = {
     "TIMESYNC": _timesync,
     "SET_MODE": _set_mode_msg,
     "MISSION_REQUEST_LIST": _mission_list,
+    "MISSION_COUNT": _mission_upload,
+    "MISSION_ITEM": _mission_upload,
+    "MISSION_ITEM_INT": _mission_upload,
+    "MISSION_REQUEST": _mission_request,
+    "MISSION_REQUEST_INT": _mission_request,
+    "MISSION_CLEAR_ALL": _mission_clear,
 }

@@ -162,13 +162,15 @@ def test_parameter_names_fit_the_16_character_mavlink_field() -> None:
         assert len(name) <= 16, name
 
 
-def test_auto_takeoff_by_mode_climbs_to_mis_takeoff_alt(bridge) -> None:  # type: ignore[no-untyped-def]
+def test_auto_takeoff_by_mode_climbs_mis_takeoff_alt_above_where_it_is(bridge) -> None:  # type: ignore[no-untyped-def]
     from hil_bridge.modes import Mode
 
-    ap = bridge.autopilot
+    ap = bridge.autopilot                     # hovering at the scenario start (1 m): PX4 climbs from there
     assert ap.params.set("MIS_TAKEOFF_ALT", 3.0) is None
     assert ap.request_mode(Mode.AUTO_TAKEOFF) is None
-    assert ap.mode is Mode.AUTO_TAKEOFF and ap.hold_m[2] == pytest.approx(ap.home_m[2] + 3.0)
+    z0 = bridge.physics.state().pos_m[2]
+    assert ap.mode is Mode.AUTO_TAKEOFF and ap.hold_m[2] == pytest.approx(z0 + 3.0)
+    assert ap.messages[-1] == (6, "Using minimum takeoff altitude: 3.00 m")
 
 
 def test_scan_messages_state_the_configured_ranges() -> None:
