@@ -18,8 +18,22 @@ from hil_bridge.mavlink_link import Link
 from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
 from hil_bridge.physics import Physics
+from hil_bridge.ports import bind_error
 from hil_bridge.sensors import Scan, Sensors
 from hil_bridge.zenoh_pub import ZenohPublisher
+
+
+def _bind(cfg: BridgeConfig) -> list[Link]:
+    """Every link bound, or none: a port in use is a ConfigError naming the link and the port."""
+    links: list[Link] = []
+    for lk in cfg.links:
+        try:
+            links.append(Link(lk))
+        except OSError as e:
+            for done in links:
+                done.close()
+            raise ConfigError(bind_error(lk, e)) from None
+    return links
 
 
 @dataclass
@@ -55,20 +69,18 @@ class Bridge:
         # lockstep needs the next state out before it waits: lead spans at least one state period in steps
         state_period = math.ceil(DEFAULT_INTERVALS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] / dt - 1e-9) * dt
         clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCK_LEAD"], state_period + 1e-9), cfg.speed)
-        links: list[Link] = []
         try:
-            links = [Link(lk) for lk in cfg.links]
-        except OSError as e:
-            for lk in links:
-                lk.close()
+            links = _bind(cfg)
+        except ConfigError:
             physics.close()
-            raise ConfigError(f"cannot bind a MAVLink port: {e}") from None
+            raise
         face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
                            sensor_period_s=1.0 / cfg.sensors.rate_hz,
                            scan_range_m=(cfg.sensors.scan_min_m, cfg.sensors.scan_range_m),
                            down_range_m=cfg.sensors.down_range_m, beam_range_m=cfg.sensors.beam_range_m)
         try:
-            log = GroundTruthLog(cfg.ground_truth, cfg.ground_truth_flush_rows) if cfg.ground_truth else None
+            log = GroundTruthLog(cfg.ground_truth, cfg.ground_truth_flush_rows,
+                                 round(cfg.ground_truth_max_mb * 1e6)) if cfg.ground_truth else None
         except OSError as e:
             for lk in links:
                 lk.close()

@@ -7,9 +7,11 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import replace
 
 from companion.eval.scenario import ScenarioError, scenario_names
-from hil_bridge.config import ConfigError, load_config
+from hil_bridge.config import BridgeConfig, ConfigError, load_config
+from hil_bridge.ports import PORT_OPTIONS, add_port_options, check_free, with_ports
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,14 +26,24 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--airframe", help="airframe preset (default ardrone2-indoor)")
     ap.add_argument("--ground-truth", help="per-step ground-truth CSV (default out/ground_truth.csv)")
     ap.add_argument("--duration", type=float, dest="duration_s", help="stop after this much simulated time (s)")
+    ap.add_argument("--ground-truth-max-mb", type=float, help="the ground-truth CSV's size cap (MB, default 50): "
+                    "at the cap it is renamed FILE.1 (replacing the previous one) and a new FILE begins")
+    add_port_options(ap)
     return ap
+
+
+def config_from_args(args: argparse.Namespace) -> BridgeConfig:
+    """The config file (or defaults), the flags over it, and the links moved to the ports asked for."""
+    overrides = {k: v for k, v in vars(args).items() if k != "config" and k not in PORT_OPTIONS}
+    cfg = load_config(args.config, **overrides)
+    return replace(cfg, links=with_ports(cfg.links, args.instance, args.offboard_port, args.gcs_port)).validate()
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    overrides = {k: v for k, v in vars(args).items() if k != "config"}
     try:
-        cfg = load_config(args.config, **overrides)
+        cfg = config_from_args(args)
+        check_free(cfg.links)
         from hil_bridge.bridge import Bridge
 
         bridge = Bridge.create(cfg)

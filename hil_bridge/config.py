@@ -35,6 +35,7 @@ class BridgeConfig:
     motion_start: str = "start"      # when scripted obstacles start moving: "start" or "offboard" (first entry)
     ground_truth: str | None = "out/ground_truth.csv"
     ground_truth_flush_rows: int = 12  # written out every N rows (12: 50 ms at 240 Hz) and at exit; 1: every row
+    ground_truth_max_mb: float = 50.0  # at this size the CSV becomes FILE.1 (the one before is dropped) and restarts
     duration_s: float | None = None
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
@@ -58,6 +59,8 @@ class BridgeConfig:
             raise bad("motion_start", "must be 'start' or 'offboard'")
         if not 1 <= self.ground_truth_flush_rows <= 100_000:
             raise bad("ground_truth_flush_rows", "must be in [1, 100000]")
+        if not (math.isfinite(self.ground_truth_max_mb) and 0.001 <= self.ground_truth_max_mb <= 1e6):
+            raise bad("ground_truth_max_mb", "must be in [0.001, 1000000] MB")
         if self.duration_s is not None and not self.duration_s > 0:
             raise bad("duration_s", "must be > 0")
         if not -90 <= self.home_lat_deg <= 90:

@@ -4,11 +4,16 @@ Rows are written out every `flush_rows` rows and at exit: a killed run keeps eve
 the last flush_rows - 1 (the bridge's default 12 is 50 ms at 240 Hz; 1 writes every row out, one
 write call a step, which costs lockstep about 5% of its speed). A row cut by a kill is skipped by the
 reader.
+
+The file is bounded: once it holds `max_bytes` it is renamed FILE.1 (replacing an older FILE.1) and a
+fresh FILE with the header begins, so the two hold the latest rows and at most twice the cap on disk
+(the bridge's default cap is 50 MB, about 25 minutes at 240 Hz).
 """
 
 from __future__ import annotations
 
 import csv
+import os
 from pathlib import Path
 from typing import TextIO
 
@@ -31,14 +36,13 @@ _NAN4 = [float("nan")] * 4
 
 
 class GroundTruthLog:
-    def __init__(self, path: str | Path, flush_rows: int = 1) -> None:
+    def __init__(self, path: str | Path, flush_rows: int = 1, max_bytes: int = 50_000_000) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_rows = max(1, int(flush_rows))
-        self._f: TextIO = self.path.open("w", newline="", buffering=1 << 20)   # flushed by hand below
-        self._w = csv.writer(self._f)
-        self._w.writerow(COLUMNS)
-        self._f.flush()
+        self.max_bytes = max(1, int(max_bytes))
+        self.rotations = 0
+        self._f: TextIO = self._start()
         self._rows = 0
         self._command: tuple[str, bool, OffboardSetpoint | None, str] | None = None   # (mode, armed, sp, text)
 
@@ -53,12 +57,31 @@ class GroundTruthLog:
                      if sp is not None and sp.rates_rad_s is not None else _NAN4)      # body FLU rates, thrust 0-1
             text = _COMMAND % (mode, int(armed), "" if sp is None else sp.kind, *pos, *vel, *rates)
             c = self._command = (mode, armed, sp, text)
-        self._f.write(_STATE % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f, *rotor_speed) + c[3] + contact
-                      + "\n")
+        row = _STATE % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f, *rotor_speed) + c[3] + contact + "\n"
+        self._f.write(row)
+        self._bytes += len(row)                      # ASCII: characters are bytes
         self._rows += 1
-        if self._rows >= self.flush_rows:
+        if self._bytes >= self.max_bytes:
+            self._rotate()
+        elif self._rows >= self.flush_rows:
             self._f.flush()
             self._rows = 0
+
+    def _start(self) -> TextIO:
+        """A new file holding the header (written out at once)."""
+        f = self.path.open("w", newline="", buffering=1 << 20)   # flushed by hand in write()
+        header = ",".join(COLUMNS) + "\n"
+        f.write(header)
+        f.flush()
+        self._bytes = len(header)
+        return f
+
+    def _rotate(self) -> None:
+        self._f.close()
+        os.replace(self.path, self.path.with_name(self.path.name + ".1"))
+        self._f = self._start()
+        self._rows = 0
+        self.rotations += 1
 
     def close(self) -> None:
         self._f.close()

@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from companion.frames import euler_to_quat, quat_to_matrix
 from companion.state import FloatArray
-from hil_bridge.physics import Physics, RigidState
+
+if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
+    from hil_bridge.physics import Physics, RigidState
 
 
 @dataclass(frozen=True, slots=True)

@@ -7,12 +7,14 @@ never scouts (companion.wire.zenoh_config).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from companion.wire import RangeImage, encode_json, ground_truth_key, range_image_key, zenoh_config
-from hil_bridge.physics import RigidState
+
+if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
+    from hil_bridge.physics import RigidState
 
 
 @dataclass(frozen=True, slots=True)
