@@ -7,7 +7,7 @@ reader.
 
 The file is bounded: once it holds `max_bytes` it is renamed FILE.1 (replacing an older FILE.1) and a
 fresh FILE with the header begins, so the two hold the latest rows and at most twice the cap on disk
-(the bridge's default cap is 50 MB, about 25 minutes at 240 Hz).
+(the bridge's default cap is 50 MB: about 18 simulated minutes at 240 Hz, 2.8 MB a minute).
 """
 
 from __future__ import annotations
