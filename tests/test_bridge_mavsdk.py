@@ -1,9 +1,9 @@
 """MAVSDK 4 (the real third-party client, native in-process binding) flies the bridge as a PX4 vehicle.
 
-Each flow is MAVSDK's own example flow, unchanged: arm, take off, ONE offboard setpoint, then
-offboard.start() at once (PX4 takes OFFBOARD on one fresh setpoint), a 2 m move, offboard.stop()
-(HOLD), land. The bridge runs at 4x real time so the three flows stay short; every wait is on a
-condition with a deadline.
+Each flow is the one MAVSDK's offboard examples use (position NED, velocity NED, velocity body),
+unchanged, after a takeoff: ONE offboard setpoint, then offboard.start() at once (PX4 takes OFFBOARD
+on one fresh setpoint), a 2 m move, offboard.stop() (HOLD), land. The bridge runs at 4x real time so
+the three flows stay short; every wait is on a condition with a deadline.
 """
 
 from __future__ import annotations

@@ -98,14 +98,21 @@ def test_offboard_port_sends_the_stream_where_asked(tmp_path: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "hil_bridge", "--config", str(_config(tmp_path, free_port(),
                              free_port())), "--offboard-port", str(client), "--ground-truth", str(tmp_path / "g.csv")],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
     try:
+        for started in proc.stdout:           # pybullet's banner first, then ours once the links are bound
+            if started.startswith("hil-bridge: single-static"):
+                break
+        else:
+            raise AssertionError("the bridge never said it had started")
+        assert f"->{client}" in started, started
         cl = Client(client)                   # waits for a HEARTBEAT on the port given on the command line
         assert cl.wait("LOCAL_POSITION_NED", 5) is not None
         cl.close()
     finally:
         proc.terminate()
-        out, _ = proc.communicate(timeout=20)
-    assert f"->{client}" in out and proc.returncode == 0
+        proc.communicate(timeout=20)
+    assert proc.returncode == 0
 
 
 def _rows(log: GroundTruthLog, n: int, t0: float = 0.0) -> None:
