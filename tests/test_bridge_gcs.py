@@ -5,15 +5,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import replace
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as hs
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from hil_bridge.autopilot import MAX_TAKEOFF_M
+from hil_bridge.bridge import Bridge
+from hil_bridge.config import BridgeConfig
 from hil_bridge.health import COMPONENTS, fill
+from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.modes import Mode
-from tests.bridge_helpers import Client, running_bridge
+from tests.bridge_helpers import Client, free_port, running_bridge
 
 ACC, DEN = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED
 NAN7 = [math.nan] * 7
@@ -118,3 +123,27 @@ def test_px4_rule_present_is_enabled_and_a_fault_is_enabled_and_unhealthy(faulty
         assert bool(bits.health & bit) == (not faulty & bit)
         assert bool(bits.enabled & bit) == (here or bool(faulty & bit))
     assert not (bits.present | bits.enabled | bits.health) & ~every        # nothing outside the table
+
+
+@pytest.fixture(scope="module")
+def grounded() -> Iterator[Bridge]:
+    """A bridge that is never stepped: the vehicle stands on the ground, armed."""
+    links = (LinkConfig("offboard", free_port(), free_port()),)
+    b = Bridge.create(replace(BridgeConfig(ground_truth=None), links=links).validate())
+    b.autopilot.armed = True
+    yield b
+    b.close()
+
+
+@given(hs.floats(min_value=-1e6, max_value=MAX_TAKEOFF_M), hs.floats(min_value=0.5, max_value=20.0))
+def test_a_takeoff_goes_to_the_altitude_asked_or_the_minimum_and_complains_only_below_it(
+        grounded: Bridge, above_home_m: float, default_m: float) -> None:
+    ap = grounded.autopilot
+    assert ap.params.set("MIS_TAKEOFF_ALT", default_m) is None
+    ap.messages.clear()
+    assert ap.landed and ap.takeoff(above_home_m) is None
+    assert ap.takeoff_alt_m == max(above_home_m, default_m)             # on the ground: above home
+    assert ap.hold_m[2] == pytest.approx(ap.home_m[2] + ap.takeoff_alt_m)
+    said = [text for _, text in ap.messages]
+    complaint = f"Using minimum takeoff altitude: {default_m:.2f} m"
+    assert said == ([complaint] if above_home_m < default_m - 0.1 else [])
