@@ -4,8 +4,9 @@ Cascade: position -> velocity -> attitude (companion.eval.dynamics.PositionContr
 outer loops the fast harness flies) -> the firmware layer here: tilt, vertical-speed and yaw-rate
 limits, attitude -> body-rate -> torque, collective from the vertical-speed loop -> mixer.
 Modes are a table (hil_bridge.modes): what each mode flies is `_FLY[mode]`, what entering it needs
-is `ENTRY_GUARDS[mode]`. Offboard entry needs a stream for COM_OF_ENTRY_T at COM_OF_MIN_HZ; losing
-it for COM_OF_LOSS_T holds position. A collision disarms and says so.
+is `ENTRY_GUARDS[mode]`. OFFBOARD is taken, as PX4's commander does, as soon as an offboard setpoint
+younger than COM_OF_LOSS_T has arrived; none for COM_OF_LOSS_T in OFFBOARD is the offboard-loss failsafe
+(COM_OBL_ACT). A collision disarms and says so.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ ATTITUDE_GAIN = 7.0       # 1/s: attitude error -> rate demand; higher overshoot
 RATE_GAIN = 40.0          # 1/s: rate error -> angular acceleration
 VZ_GAIN = 5.0             # 1/s: vertical-speed error -> acceleration
 CRASH_SPEED_MPS = 2.0     # touching the ground faster than this is a crash
+MAX_TAKEOFF_M = 100.0     # the bridge refuses a takeoff higher above home (PX4 leaves that to its geofence)
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,12 +49,6 @@ class OffboardSetpoint:
 
 
 @dataclass(slots=True)
-class _Stream:
-    first_t: float = -math.inf
-    last_t: float = -math.inf
-
-
-@dataclass(slots=True)
 class Autopilot:
     af: Airframe
     params: ParamStore
@@ -70,7 +66,7 @@ class Autopilot:
     armed_at: float = 0.0
     landed_since: float = 0.0
     failsafe_at: float | None = None          # simulated time of the last offboard-loss failsafe
-    _stream: _Stream = field(default_factory=_Stream)
+    last_setpoint_t: float = -math.inf        # when the newest offboard setpoint took effect
     _pc: PositionController | None = None
 
     def __post_init__(self) -> None:
@@ -126,31 +122,35 @@ class Autopilot:
         self.say(6, "Disarmed by external command")
         return None
 
-    def takeoff(self, alt_above_home_m: float | None) -> str | None:
+    def takeoff(self, target_above_home_m: float | None) -> str | None:
+        """Take off as PX4's navigator does: to target_above_home_m (None: the default), raised to at least
+        MIS_TAKEOFF_ALT above where the vehicle is (above home while landed), saying so; None or why not."""
         if not self.armed:
             return "arm first"
-        self.takeoff_alt_m = alt_above_home_m if alt_above_home_m is not None else self.params["MIS_TAKEOFF_ALT"]
-        self._enter(Mode.AUTO_TAKEOFF)
         st = self.physics.state()
+        default_m = self.params["MIS_TAKEOFF_ALT"]
+        least_m = (0.0 if self.landed else st.pos_m[2] - self.home_m[2]) + default_m
+        if target_above_home_m is None:
+            self.say(6, f"Using minimum takeoff altitude: {default_m:.2f} m")
+            target_above_home_m = least_m
+        elif target_above_home_m > MAX_TAKEOFF_M:
+            return f"{target_above_home_m:.0f} m above home > {MAX_TAKEOFF_M:.0f} m"
+        elif target_above_home_m < least_m:
+            if target_above_home_m < least_m - 0.1:         # PX4 does not complain about less than 10 cm
+                self.say(2, f"Using minimum takeoff altitude: {default_m:.2f} m")
+            target_above_home_m = least_m
+        self.takeoff_alt_m = target_above_home_m
+        self._enter(Mode.AUTO_TAKEOFF)
         self.hold_m = np.array([st.pos_m[0], st.pos_m[1], self.home_m[2] + self.takeoff_alt_m])
         return None
 
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
-        gap = sp.t_s - self._stream.last_t
-        if gap > 1.0 / self.params["COM_OF_MIN_HZ"]:
-            self._stream.first_t = sp.t_s           # the stream (re)starts
-        self._stream.last_t = sp.t_s
+        self.last_setpoint_t = sp.t_s
         self.setpoint = sp
 
-    @property
-    def last_setpoint_t(self) -> float:
-        return self._stream.last_t
-
-    def offboard_stream_ready(self) -> bool:
-        t = self.physics.t_s
-        s = self._stream
-        fresh = t - s.last_t <= 1.0 / self.params["COM_OF_MIN_HZ"]
-        return fresh and s.last_t - s.first_t >= self.params["COM_OF_ENTRY_T"] - 1e-9
+    def offboard_available(self) -> bool:
+        """PX4's offboard check: a setpoint has arrived and is younger than COM_OF_LOSS_T (one is enough)."""
+        return self.setpoint is not None and self.physics.t_s < self.last_setpoint_t + self.params["COM_OF_LOSS_T"]
 
     # ---- the loop ------------------------------------------------------------------------------
     def update(self, st: RigidState, contacts: list[Contact]) -> list[float]:
@@ -159,7 +159,7 @@ class Autopilot:
         self._watch(st, contacts)
         if not self.armed:
             return [0.0, 0.0, 0.0, 0.0]
-        if self.mode is Mode.OFFBOARD and t - self._stream.last_t > self.params["COM_OF_LOSS_T"]:
+        if self.mode is Mode.OFFBOARD and t - self.last_setpoint_t > self.params["COM_OF_LOSS_T"]:
             self.failsafe_at = t
             hold = self.params["COM_OBL_ACT"] == 1
             self.say(4, "Failsafe: offboard lost, " + ("holding position" if hold else "landing"))
