@@ -242,6 +242,7 @@ class Service:
             return
         if t - v.autopilot_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
             self._set_reason(Reason.LINK_LOST, t)   # the autopilot's own offboard-loss failsafe takes over
+            self._restart_path()
             return
         if self.cfg.engage.auto:
             self._engage(t)
@@ -360,7 +361,7 @@ class Service:
         self.hold_m = None
         pos, vel = sp.pos_m, sp.vel_mps
         if self.cruise is not None and not sp.arrived:
-            dt = 0.0 if self._cruise_t is None else t - self._cruise_t
+            dt = 1.0 / self.cfg.rate_hz if self._cruise_t is None else t - self._cruise_t   # a new path: one tick
             self._cruise_t = t
             c = self.cruise.command(state, sensed, self.goal, sp, dt)
             pos, vel = c.pos_m, c.vel_mps

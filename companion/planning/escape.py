@@ -20,6 +20,8 @@ import numpy as np
 
 from companion.state import FloatArray, Obstacles
 
+GAP_S = 0.5     # updates further apart than this: the time between is not counted as stalling
+
 
 @dataclass(frozen=True, slots=True)
 class EscapeConfig:
@@ -45,7 +47,7 @@ class EscapeConfig:
 class Escape:
     """Watches progress toward the goal and adds virtual obstacles where it stalls."""
 
-    __slots__ = ("best_m", "best_t", "centres", "cfg", "clear_m", "planar")
+    __slots__ = ("best_m", "best_t", "centres", "cfg", "clear_m", "last_t", "planar")
 
     def __init__(self, cfg: EscapeConfig, robot_radius_m: float, planar: bool) -> None:
         self.cfg = cfg.validate()
@@ -54,6 +56,7 @@ class Escape:
         self.centres = np.zeros((0, 3))
         self.best_m = math.inf
         self.best_t = 0.0
+        self.last_t = -math.inf
 
     @property
     def enabled(self) -> bool:
@@ -68,6 +71,9 @@ class Escape:
         """Note this tick's position; True when a virtual obstacle was just added."""
         if not self.enabled:
             return False
+        if t_s - self.last_t > GAP_S:               # time not spent flying (a hold, a link outage) is no stall
+            self.best_t += t_s - self.last_t if math.isfinite(self.last_t) else 0.0
+        self.last_t = t_s
         to_goal = np.asarray(goal_m, dtype=np.float64) - pos_m
         if self.planar:
             to_goal[2] = 0.0
