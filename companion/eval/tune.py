@@ -25,8 +25,8 @@ from typing import Any
 GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
     "apf-cc": {"A": (5.0, 10.0, 20.0, 50.0), "C": (10.0, 40.0), "robot_radius": (0.2, 0.3),
                "r": (0.2, 0.5), "cone_cut": (0.0, 1.0)},
-    "apf-cc-3d": {"A": (10.0, 20.0, 50.0, 100.0), "C": (10.0, 40.0), "robot_radius": (0.2, 0.3),
-                  "r": (0.2, 0.5), "cone_cut": (0.0, 1.0)},
+    "apf-cc-3d": {"A": (20.0, 50.0, 100.0), "C": (10.0, 40.0), "robot_radius": (0.2,), "r": (0.2, 0.5),
+                  "cone_cut": (0.0, 1.0)},
 }
 SCENARIOS: dict[str, tuple[str, ...]] = {
     "apf-cc": ("single-static", "head-on", "line-of-obstacles", "moving-head-on", "gap-1m", "behind-goal",
