@@ -26,7 +26,7 @@ from companion.state import FloatArray
 try:
     import pybullet as pb
 except ImportError as e:  # pragma: no cover - exercised only without the extra
-    raise ImportError("hil_bridge needs PyBullet: pip install 'companion[sim]'") from e
+    raise ImportError("hil_bridge needs PyBullet: pip install 'companion-avoid[sim]'") from e
 
 BODY_HEIGHT_M = 0.1
 MAX_RAY_BATCH = 16384   # PyBullet's limit on one rayTestBatch call

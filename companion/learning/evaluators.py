@@ -67,7 +67,7 @@ class RayEvaluator:
             import ray
         except ImportError as exc:
             raise RuntimeError(f"--ray-address {address!r} needs Ray, which is not installed: "
-                               f"pip install 'companion[ray]' (or run without --ray-address)") from exc
+                               f"pip install 'companion-avoid[ray]' (or run without --ray-address)") from exc
         self._ray: Any = ray
         if not ray.is_initialized():
             ray.init(address=address)

@@ -27,7 +27,7 @@ def make_planner(name: str, preset: str | None = None, overrides: dict[str, floa
         try:
             import torch  # noqa: F401
         except ImportError as exc:
-            raise ParamError("planner gnn needs PyTorch: pip install 'companion[gnn]' "
+            raise ParamError("planner gnn needs PyTorch: pip install 'companion-avoid[gnn]' "
                              "(CPU build: pip install torch==2.13.0)") from exc
         from companion.perception.dvz import DvzGrid
         from companion.planning.gnn_planner import GnnPlanner

@@ -25,7 +25,9 @@ from companion.planning.apf import PlannerInputError
 from companion.planning.gnn import GnnModel, extras, forward, load_model
 from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "gnn-72x36.pt"
+# the shipped model is package data (companion/data/models; a link to models/ in the source tree), so a
+# normal install finds it as well as a checkout does
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "data" / "models" / "gnn-72x36.pt"
 # within this of the goal the network hands over to the autopilot's position hold at the goal, as the
 # APF planners do one step (r) out: the network avoids and approaches, the flight controller settles
 CAPTURE_M = 0.5
