@@ -1,4 +1,8 @@
-"""The `companion` command line: evaluate, bench (and, as they land, run, replay, train)."""
+"""The `companion` command line: evaluate, reproduce, run, replay, train, bench.
+
+Errors are one line on stderr and exit status 2 (a missing extra names the one to install); Ctrl-C is
+one line and status 130. Long commands draw a progress bar on a terminal (not when piped, nor with --quiet).
+"""
 
 from __future__ import annotations
 
@@ -8,10 +12,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion import __version__
 from companion.eval.harness import SETPOINT_MODES, HarnessConfig
-from companion.eval.scenario import ScenarioError, scenario_names
+from companion.eval.scenario import ScenarioError, load_scenario, scenario_names
+from companion.extras import DIST, require
 from companion.planning import ParamError, all_planner_names
 from companion.planning.params import PARAM_NAMES, preset_names
+from companion.progress import bar, flight_bar
 
 
 def _param(spec: str) -> tuple[str, float]:
@@ -52,6 +59,12 @@ def _summary(d: dict[str, Any]) -> str:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from companion.eval.evaluate import evaluate, format_sweep, sweep
 
+    if args.plot:
+        require("evaluate --plot", "plot")
+    if args.planner == "gnn":
+        require("--planner gnn", "gnn")
+    if args.sim == "sitl":
+        require("evaluate --sim sitl (hil-bridge)", "sim")
     overrides = dict(p for group in (args.param or []) for p in group)
     harness = HarnessConfig(planner_hz=args.planner_hz, setpoint_mode=args.setpoint_mode,
                             airframe=args.airframe, max_time_s=args.max_time)
@@ -64,21 +77,25 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return 0 if data["equal_ratio_identical"] else 1
     if not args.scenario:
         raise ValueError("--scenario is required (known: " + ", ".join(scenario_names()) + ")")
-    ev = evaluate(args.planner, args.scenario, sim=args.sim, seed=args.seed, preset=args.preset,
-                  overrides=overrides, harness=harness, model=args.model, grid=args.grid)
+    limit_s = args.max_time or load_scenario(args.scenario, args.seed).max_time_s
+    with flight_bar(limit_s, f"{args.planner} on {args.scenario} ({args.sim})", args.quiet) as seen:
+        ev = evaluate(args.planner, args.scenario, sim=args.sim, seed=args.seed, preset=args.preset,
+                      overrides=overrides, harness=harness, model=args.model, grid=args.grid, progress=seen)
     out = ev.as_json()
     if args.plot:
         from companion.eval.plot import plot_flight
 
         plot_flight(ev.scenario, ev.result, ev.planner, args.plot)
-    if args.json and args.json != "-":
+    # `--json -`: stdout is exactly design.md's one JSON object (the summary goes to stderr); otherwise
+    # stdout is the short human summary
+    said = sys.stderr if args.json == "-" else sys.stdout
+    if args.json:
         _write_json(out, args.json)
-        print(_summary(out))
-        if args.plot:
-            print(f"plot written to {args.plot}")
-    else:
-        _write_json(out, "-")
-        print(_summary(out), file=sys.stderr)
+    print(_summary(out), file=said)
+    if args.json and args.json != "-":
+        print(f"JSON written to {args.json}", file=said)
+    if args.plot:
+        print(f"plot written to {args.plot}", file=said)
     return 0
 
 
@@ -88,6 +105,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import signal
 
     from companion.config import load_service_config
+    from companion.journal import setup_logging
     from companion.service import Service
 
     overrides: dict[str, Any] = {"goal_m": tuple(args.goal) if args.goal else None, "lockstep": args.lockstep}
@@ -98,7 +116,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.auto_engage:
         overrides["engage.auto"] = True
     cfg = load_service_config(args.config, **overrides)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(logging.INFO)          # journald's format under systemd, timestamps on a terminal
 
     async def main() -> None:
         svc = await Service.create(cfg)
@@ -129,6 +147,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         data = bench_planner(ticks=args.ticks, seed=args.seed, flights=args.flights)
         text = format_planner_bench(data)
     else:
+        require("bench gnn", "gnn", "sim")     # the network, and PyBullet for the training-speed comparison
         from companion.learning.bench import bench_gnn, format_gnn_bench
 
         data = bench_gnn(seed=args.seed, device=args.device or "cpu")
@@ -143,6 +162,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    require("companion train", "gnn", "plot")   # the network and simulator; fitness.png each generation
+    if args.ray_address:
+        require("train --ray-address", "ray")
     from companion.learning.train import load_train_config, train
 
     cfg = load_train_config(args.config, generations=args.generations, seed=args.seed, ray_address=args.ray_address,
@@ -159,7 +181,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from companion.eval.reproduce import markdown_table, run_case, thesis_cases
 
     cases = thesis_cases()
-    rows = [run_case(c) for c in cases]
+    rows = []
+    with bar(len(cases), "reproduce", "case", args.quiet) as b:
+        for c in cases:
+            b.set_postfix_str(c.id)
+            rows.append(run_case(c))
+            b.update()
     table = markdown_table(cases, rows)
     print(table)
     if args.markdown:
@@ -170,11 +197,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="companion", description=__doc__)
+    ap = argparse.ArgumentParser(prog="companion", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"companion {__version__} ({DIST})")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    ev = sub.add_parser("evaluate", help="fly a scenario and report metrics as JSON",
-                        description="Fly one scenario (or a k x eta sweep) and print design.md's JSON.")
+    ev = sub.add_parser("evaluate", help="fly a scenario and report its metrics",
+                        description="Fly one scenario (or a k x eta sweep): a short summary, or design.md's "
+                                    "JSON with --json FILE|-.")
     ev.add_argument("--planner", default="apf", choices=all_planner_names())
     ev.add_argument("--model", metavar="FILE.pt", help="gnn: the trained model (default models/gnn-72x36.pt)")
     ev.add_argument("--grid", metavar="NxM", help="gnn: the DVZ grid the model must have (default 72x36)")
@@ -184,18 +214,20 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--preset", choices=preset_names(), help="a named parameter set from the thesis")
     ev.add_argument("--param", type=_param, nargs="+", action="append", metavar="NAME=VALUE",
                     help=f"planner parameter override; names: {', '.join(PARAM_NAMES)} (A sets k = A * eta)")
-    ev.add_argument("--json", metavar="FILE|-", help="write the JSON to FILE (default: stdout)")
+    ev.add_argument("--json", metavar="FILE|-", help="write the JSON to FILE, or to stdout with -")
     ev.add_argument("--plot", metavar="FILE.png", help="write a plot of the flight")
     ev.add_argument("--sweep", nargs="+", metavar="NAME=V1,V2", help="k=... eta=...: the thesis's tables")
     ev.add_argument("--planner-hz", type=float, default=240.0, help="planner tick rate (default 240)")
     ev.add_argument("--setpoint-mode", default="position", choices=SETPOINT_MODES)
     ev.add_argument("--airframe", default="ardrone2-indoor")
     ev.add_argument("--max-time", type=float, default=None, help="override the scenario's time limit (s)")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=_cmd_evaluate)
 
     rp = sub.add_parser("reproduce", help="fly the thesis's reported cases; table ours beside theirs")
     rp.add_argument("--markdown", metavar="FILE", help="also write the table to FILE")
     rp.add_argument("--json", metavar="FILE|-")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.set_defaults(func=_cmd_reproduce)
 
     ru = sub.add_parser("run", help="the companion service (MAVLink, planner, failsafes)")
@@ -242,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code: int = args.func(args)
         return code
+    except KeyboardInterrupt:
+        print("companion: interrupted", file=sys.stderr)
+        return 130
     except (ValueError, ScenarioError, ParamError, RuntimeError, TimeoutError) as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return 2

@@ -7,7 +7,7 @@ extra to install (one line, exit status 2) instead of a ModuleNotFoundError trac
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 
 DIST = "companion-avoid"        # `pip install companion-avoid`: "companion" on the index is another project
 
@@ -29,12 +29,8 @@ def require(what: str, *extras: str) -> None:
     unknown = [e for e in extras if e not in EXTRA_MODULES]
     if unknown:
         raise ValueError(f"unknown extra(s) {unknown}; known: {sorted(EXTRA_MODULES)}")
-    missing = []
-    for extra in extras:
-        try:
-            importlib.import_module(EXTRA_MODULES[extra])
-        except ImportError:
-            missing.append(extra)
+    # found, not imported: importing pybullet prints to stdout, which must stay JSON for `--json -`
+    missing = [e for e in extras if importlib.util.find_spec(EXTRA_MODULES[e]) is None]
     if missing:
         mods = ", ".join(EXTRA_MODULES[e] for e in missing)
         raise MissingExtra(f"{what} needs {mods}, not installed here: {install_hint(*missing)}")

@@ -31,6 +31,10 @@ class Notifier:
     def ready(self) -> None:
         self.notify("READY=1")
 
+    def status(self, text: str) -> None:
+        """STATUS=: the one line `systemctl status` shows (what the service is doing, or waiting for)."""
+        self.notify("STATUS=" + " ".join(text.split()))
+
     def watchdog(self) -> None:
         """Ping at most twice per watchdog period; call it from the tick loop."""
         if self.watchdog_s <= 0:

@@ -8,12 +8,14 @@ import sys
 import threading
 import time
 
+from companion import __version__
 from companion.eval.scenario import ScenarioError, scenario_names
-from hil_bridge.config import ConfigError, load_config
+from companion.extras import DIST, MissingExtra, require
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil-bridge", description=__doc__)
+    ap.add_argument("--version", action="version", version=f"hil-bridge {__version__} ({DIST})")
     ap.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
     ap.add_argument("--seed", type=int, help="seed for generated scenarios")
     ap.add_argument("--lockstep", action="store_true", default=None,
@@ -29,6 +31,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:                                        # --help and --version work without the [sim] extra
+        require("hil-bridge", "sim")
+    except MissingExtra as e:
+        print(f"hil-bridge: error: {e}", file=sys.stderr)
+        return 2
+    from hil_bridge.config import ConfigError, load_config
+
     overrides = {k: v for k, v in vars(args).items() if k != "config"}
     try:
         cfg = load_config(args.config, **overrides)

@@ -30,19 +30,29 @@ def test_evaluate_writes_json_and_plot(tmp_path: Path, capsys: pytest.CaptureFix
     assert (t0, x0, y0, z0) == (0.0, 0.0, 0.0, 1.0)
     assert data["trajectory"][1][0] == pytest.approx(1 / 240)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
-    assert "reached goal" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "reached goal" in said and f"JSON written to {out}" in said and f"plot written to {png}" in said
+
+
+def test_evaluate_without_json_prints_a_short_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["evaluate", "--planner", "apf", "--scenario", "single-static"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1 and len(out) < 400 and "trajectory" not in out
+    assert out.startswith("apf on single-static (kinematic): reached goal, time ")
 
 
 def test_evaluate_prints_json_to_stdout_and_takes_params(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["evaluate", "--planner", "apf", "--scenario", "single-static", "--param", "k=10",
-                 "eta=0.1", "--seed", "3"]) == 0
-    data = json.loads(capsys.readouterr().out)
+                 "eta=0.1", "--seed", "3", "--json", "-"]) == 0
+    out, err = capsys.readouterr()
+    data = json.loads(out)                                        # stdout is exactly the one JSON object
     assert data["params"]["A"] == 100.0 and data["params"]["k"] == pytest.approx(10.0)
+    assert "reached goal" in err and "reached goal" not in out
 
 
 def test_random_dense_seed_is_reported(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["evaluate", "--planner", "apf-cc-3d", "--scenario", "random-dense", "--seed", "5",
-                 "--max-time", "5"]) == 0
+                 "--max-time", "5", "--json", "-"]) == 0
     assert json.loads(capsys.readouterr().out)["seed"] == 5
 
 

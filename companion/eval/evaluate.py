@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,12 +49,14 @@ def trajectory_digest(result: FlightResult | SitlResult) -> str:
 def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int | None = None,
              preset: str | None = None, overrides: dict[str, float] | None = None,
              harness: HarnessConfig | None = None, model: str | None = None,
-             grid: str | None = None) -> Evaluation:
+             grid: str | None = None, progress: Callable[[float], None] | None = None) -> Evaluation:
+    """Fly one scenario; `progress` (a progress bar) is told the simulated seconds flown."""
     if sim == "sitl":
         from companion.eval.sitl import fly_sitl
 
         res = fly_sitl(scenario, planner, seed=seed, preset=preset, overrides=overrides,
-                       max_time_s=harness.max_time_s if harness else None, model=model, grid=grid)
+                       max_time_s=harness.max_time_s if harness else None, model=model, grid=grid,
+                       progress=progress)
         pl = make_planner(planner, preset, overrides, model, grid)
         return Evaluation(planner, res.scenario, sim, planner_params(pl), res)
     if sim != "kinematic":
@@ -61,7 +64,7 @@ def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int |
     sc = load_scenario(scenario, seed)
     pl = make_planner(planner, preset, overrides, model, grid)
     _check_rate_planner(pl, harness or HarnessConfig())
-    result = fly(sc, pl, harness)
+    result = fly(sc, pl, harness, progress=progress)
     return Evaluation(planner, sc, sim, planner_params(pl), result)
 
 

@@ -98,8 +98,10 @@ class FlightResult(FlightRecord):
 
 
 def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = None,
-        airframe: Airframe | None = None) -> FlightResult:
-    """Fly `scenario` with `planner` until the goal, a collision or the time limit."""
+        airframe: Airframe | None = None, progress: Callable[[float], None] | None = None) -> FlightResult:
+    """Fly `scenario` with `planner` until the goal, a collision or the time limit.
+
+    `progress`, when given, is told the simulated time at each planner tick (a progress bar)."""
     cfg = (config or HarnessConfig()).validate()
     af = airframe or load_airframe(cfg.airframe)
     world = scenario.world()
@@ -158,6 +160,8 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
             break
         if i >= next_tick:
             next_tick += 1.0 / ticks_per_step
+            if progress is not None:
+                progress(t)
             state = model.vehicle_state(t) if rate_vehicle is None else rate_vehicle.vehicle_state(t)
             if static_obstacles is not None:
                 obstacles = static_obstacles

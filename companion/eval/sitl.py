@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,7 @@ import numpy as np
 from companion.eval.harness import FlightRecord
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.eval.scenario import Scenario, load_scenario
+from companion.extras import require
 from companion.state import FloatArray
 
 GT_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s")
@@ -118,10 +121,35 @@ def _write_toml(path: Path, top: dict[str, Any], tables: dict[str, dict[str, Any
 def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, preset: str | None = None,
              overrides: dict[str, float] | None = None, max_time_s: float | None = None,
              workdir: str | Path | None = None, wall_timeout_s: float = 900.0, model: str | None = None,
-             grid: str | None = None) -> SitlResult:
-    """Fly one scenario in SITL and measure it from the bridge's ground truth."""
+             grid: str | None = None, progress: Callable[[float], None] | None = None) -> SitlResult:
+    """Fly one scenario in SITL and measure it from the bridge's ground truth.
+
+    Without `workdir` the configs, logs and ground truth go to a temporary folder that is removed once
+    the flight is measured (or interrupted with Ctrl-C) and kept, its path printed, when anything fails.
+    `progress` is told the simulated seconds flown since OFFBOARD took effect."""
+    require("evaluate --sim sitl (hil-bridge)", "sim")
     scenario = load_scenario(scenario_name, seed)
-    work = Path(workdir or tempfile.mkdtemp(prefix="companion-sitl-"))
+    if workdir is not None:
+        return _fly(scenario_name, scenario, planner, Path(workdir), seed, preset, overrides, max_time_s,
+                    wall_timeout_s, model, grid, progress)
+    work = Path(tempfile.mkdtemp(prefix="companion-sitl-"))
+    try:
+        res = _fly(scenario_name, scenario, planner, work, seed, preset, overrides, max_time_s, wall_timeout_s,
+                   model, grid, progress)
+    except KeyboardInterrupt:
+        shutil.rmtree(work, ignore_errors=True)        # the user stopped it: nothing to look into
+        raise
+    except BaseException as e:
+        if str(work) not in str(e):
+            print(f"companion: SITL files kept in {work}", file=sys.stderr)
+        raise
+    shutil.rmtree(work, ignore_errors=True)
+    return res
+
+
+def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed: int | None, preset: str | None,
+         overrides: dict[str, float] | None, max_time_s: float | None, wall_timeout_s: float, model: str | None,
+         grid: str | None, progress: Callable[[float], None] | None) -> SitlResult:
     work.mkdir(parents=True, exist_ok=True)
     bridge_port, client_port = _free_port(), _free_port()
     gt = work / "ground_truth.csv"
@@ -166,8 +194,10 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
     done = False
     try:
         while not done:
-            if any(p.poll() is not None for p in procs):
-                raise RuntimeError(f"a SITL process exited early; see {work}/bridge.log and {work}/service.log")
+            for p, log in zip(procs, ("bridge.log", "service.log"), strict=True):
+                if p.poll() is not None:
+                    raise RuntimeError(f"the SITL {log[:-4]} exited early (status {p.returncode}): "
+                                       f"{_last_line(work / log)}; see {work}/{log}")
             if time.monotonic() - wall0 > wall_timeout_s:
                 raise TimeoutError(f"SITL run took over {wall_timeout_s} s of wall time; see {work}")
             new = tail.read()
@@ -185,6 +215,8 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
                 if contact and contact != "ground" and engaged_at is not None:
                     done = True
                 if engaged_at is not None:
+                    if progress is not None:
+                        progress(t - engaged_at)
                     here = np.array([float(r[h["x_m"]]), float(r[h["y_m"]]), float(r[h["z_m"]])])
                     if float(((here - goal) ** 2).sum()) <= tol2 or t - engaged_at >= limit:
                         done = True
@@ -223,6 +255,15 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
     failsafes = _service_failsafes(work / "service.log")
     return SitlResult(scenario, t_abs - engaged_at, pos, centres, clear, int(np.argmin(clear)) if len(world) else -1,
                       metrics, wall, float(data[-1, 0]), engaged_at, failsafes)
+
+
+def _last_line(log: Path) -> str:
+    """The last non-empty line a process wrote (its error, usually), for a one-line message."""
+    with contextlib.suppress(OSError):
+        lines = [ln.strip() for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+        if lines:
+            return lines[-1][:300]
+    return "no output"
 
 
 def _service_compute_us(flight: Path) -> FloatArray:

@@ -69,15 +69,22 @@ class RayEvaluator:
             raise RuntimeError(f"--ray-address {address!r} needs Ray, which is not installed: "
                                f"pip install 'companion-avoid[ray]' (or run without --ray-address)") from exc
         self._ray: Any = ray
-        if not ray.is_initialized():
+        self._connected = not ray.is_initialized()      # ours to disconnect (a caller's ray.init stays theirs)
+        if self._connected:
             ray.init(address=address)
-        self._task = ray.remote(fly_chunk)
+        self._task: Any = ray.remote(fly_chunk)
 
     def evaluate(self, policy: Policy, genomes: torch.Tensor, worlds: Worlds, cfg: SimConfig, chunk: int,
                  compiled: bool) -> Rollout:
         refs = [self._task.remote(policy, genomes[i:i + chunk], worlds, cfg, compiled, self.device)
                 for i in range(0, genomes.shape[0], chunk)]
         return _merge(list(self._ray.get(refs)))
+
+    def close(self) -> None:
+        """Disconnect from the cluster if this evaluator connected (the cluster itself keeps running)."""
+        if self._connected and self._ray.is_initialized():
+            self._ray.shutdown()
+        self._connected = False
 
 
 def _worker_init() -> None:

@@ -20,7 +20,6 @@ import json
 import math
 import os
 import platform
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -36,6 +35,7 @@ from companion.learning.sim import Policy, SimConfig
 from companion.learning.worlds import WorldConfig, sample_worlds
 from companion.perception.dvz import DvzParams
 from companion.planning.gnn import GnnArch, GnnModel, init_genomes
+from companion.progress import bar
 from companion.tomlio import dataclass_from_table, read_toml
 
 N_VALIDATE_MEMBERS = 10
@@ -123,18 +123,9 @@ def _gen(seed: int, *salt: int) -> torch.Generator:
     return torch.Generator().manual_seed(h)
 
 
-@dataclass(slots=True)
-class Progress:
-    total: int
-    tty: bool = field(default_factory=lambda: sys.stderr.isatty())
-
-    def show(self, g: int, rec: dict[str, Any]) -> None:
-        done = int(30 * (g + 1) / self.total)
-        line = (f"gen {g + 1}/{self.total} [{'#' * done}{'.' * (30 - done)}] best {rec['best']:.4g} "
-                f"mean {rec['mean']:.4g} arrived {100 * rec['arrived']:.0f}% val {rec['val_fitness']:.4g} "
-                f"({100 * rec['val_arrived']:.0f}% home) {rec['wall_s']:.1f} s")
-        sys.stderr.write(("\r" + line) if self.tty else (line + "\n"))
-        sys.stderr.flush()
+def _progress_text(rec: dict[str, Any]) -> str:
+    return (f"best {rec['best']:.4g} mean {rec['mean']:.4g} arrived {100 * rec['arrived']:.0f}% "
+            f"val {rec['val_fitness']:.4g} ({100 * rec['val_arrived']:.0f}% home)")
 
 
 def _policy(cfg: TrainConfig) -> Policy:
@@ -198,7 +189,19 @@ def _run(cfg: TrainConfig, out: Path, ckpt_path: Path, resume: bool, ev: Evaluat
     else:
         genomes = init_genomes(cfg.gnn, cfg.ga.population, _gen(cfg.seed, 0))
     val_worlds = sample_worlds(N_VALIDATE_WORLDS, cfg.worlds, _gen(cfg.seed, 7, 7))
-    bar = Progress(cfg.generations)
+    gens = bar(cfg.generations, "train", "gen", quiet)
+    gens.update(start)
+    try:
+        _generations(cfg, out, ckpt_path, ev, policy, genomes, history, start, best_val, val_worlds, cfg_json, gens)
+    finally:
+        gens.close()
+    return history
+
+
+def _generations(cfg: TrainConfig, out: Path, ckpt_path: Path, ev: Evaluator, policy: Policy, genomes: torch.Tensor,
+                 history: list[dict[str, Any]], start: int, best_val: float, val_worlds: Any, cfg_json: str,
+                 gens: Any) -> None:
+    """Generations start.. of the run, appending to `history`; `gens` is the progress bar."""
     for g in range(start, cfg.generations):
         t0 = time.perf_counter()
         worlds = sample_worlds(cfg.worlds_per_generation, cfg.worlds, _gen(cfg.seed, 1, g))
@@ -229,11 +232,8 @@ def _run(cfg: TrainConfig, out: Path, ckpt_path: Path, resume: bool, ev: Evaluat
         _atomic(ckpt_path, functools.partial(torch.save, state))
         _atomic(out / "history.json", functools.partial(_write_text, text))
         plot_history(history, out / "fitness.png")
-        if not quiet:
-            bar.show(g, rec)
-    if not quiet and bar.tty:
-        sys.stderr.write("\n")
-    return history
+        gens.set_postfix_str(_progress_text(rec), refresh=False)
+        gens.update()
 
 
 def _device_name(cfg: TrainConfig) -> str:
