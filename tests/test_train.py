@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -97,47 +98,57 @@ def _bad(tmp_path: Path) -> None:
     load_train_config(p)
 
 
-def test_ray_address_without_ray_is_a_clear_error(tmp_path: Path) -> None:
-    try:
-        import ray  # noqa: F401
-        pytest.skip("ray is installed here")
-    except ImportError:
-        pass
-    with pytest.raises(RuntimeError, match="needs Ray"):
-        train(load_train_config(_cfg(tmp_path), ray_address="127.0.0.1:6379"), tmp_path / "r", quiet=True)
-
-
-def test_ray_evaluator_spreads_chunks_and_merges_like_local(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The Ray path's own logic (chunking, remote calls, merge) against a stand-in module with Ray's
-    API shape, run in-process: the result equals the local evaluator's. (Ray itself is not installed here.)"""
+def test_ray_address_without_ray_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
-    import types
 
-    calls: list[int] = []
+    from companion.learning.evaluators import RayEvaluator
 
-    class _Remote:
-        def __init__(self, fn):  # type: ignore[no-untyped-def]
-            self.fn = fn
+    monkeypatch.setitem(sys.modules, "ray", None)               # as on an install without the [ray] extra
+    with pytest.raises(RuntimeError, match=r"needs Ray.*companion-avoid\[ray\]"):
+        RayEvaluator("127.0.0.1:6379")
 
-        def remote(self, *args):  # type: ignore[no-untyped-def]
-            calls.append(int(args[1].shape[0]))
-            return self.fn(*args)
 
-    fake = types.SimpleNamespace(is_initialized=lambda: False, init=lambda address: None,
-                                 remote=_Remote, get=lambda refs: refs)
-    monkeypatch.setitem(sys.modules, "ray", fake)
-    from companion.learning.evaluators import LocalEvaluator, RayEvaluator
-    from companion.learning.train import _gen, _policy
-    from companion.learning.worlds import sample_worlds
-    from companion.planning.gnn import init_genomes
+def _strip(history: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [{k: v for k, v in h.items() if k != "wall_s"} for h in history]
 
-    cfg = load_train_config(_cfg(tmp_path))
-    worlds = sample_worlds(1, cfg.worlds, _gen(0, 1))
-    genomes = init_genomes(cfg.gnn, 20, _gen(0, 2))
-    a = RayEvaluator("127.0.0.1:6379").evaluate(_policy(cfg), genomes, worlds, cfg.sim, 8, False)
-    b = LocalEvaluator().evaluate(_policy(cfg), genomes, worlds, cfg.sim, 20, False)
-    assert calls == [8, 8, 4]
-    assert torch.equal(a.fitness, b.fitness) and torch.equal(a.arrived, b.arrived)
+
+def test_train_on_a_real_local_ray_cluster_matches_local(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A one-node Ray cluster on loopback, started and stopped here; `companion train --ray-address` in
+    another process connects to it, its chunks run as Ray tasks, and the history equals a local run's."""
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    ray_exe = Path(sys.executable).with_name("ray")
+    monkeypatch.setenv("HOME", str(tmp_path))                    # the auth token goes to ~/.ray/auth_token
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")   # one node: every address is 127.0.0.1
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    gen = subprocess.run([str(ray_exe), "get-auth-token", "--generate"], capture_output=True, text=True,
+                         timeout=120)                            # the README's step before `ray start`
+    assert gen.returncode == 0, gen.stderr[-2000:]
+    assert (tmp_path / ".ray" / "auth_token").stat().st_size > 0
+    import ray                                                   # after the settings above: Ray reads them once
+
+    cfg = _cfg(tmp_path)
+    session = tempfile.mkdtemp(prefix="ray-", dir="/tmp")       # short: Ray's unix sockets live under it
+    ctx = ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=200 * 1024 ** 2,
+                   _temp_dir=session, configure_logging=False, log_to_driver=False)
+    try:
+        addr = ctx.address_info["gcs_address"]
+        assert addr.startswith("127.0.0.1:")
+        r = subprocess.run([sys.executable, "-m", "companion", "train", "--config", str(cfg), "--out",
+                            str(tmp_path / "ray"), "--ray-address", addr, "--quiet"],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert "2 generations" in r.stdout
+    finally:
+        ray.shutdown()
+        shutil.rmtree(session, ignore_errors=True)
+    assert load_model(tmp_path / "ray" / "best.pt", (72, 36)).meta["device"] == "ray:auto"
+    remote = json.loads((tmp_path / "ray" / "history.json").read_text())
+    local = train(load_train_config(cfg), tmp_path / "local", quiet=True)
+    assert len(remote) == 2 and _strip(remote) == _strip(local)
 
 
 def test_worker_processes_give_the_same_result_as_in_process(tmp_path: Path) -> None:
