@@ -116,6 +116,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.auto_engage:
         overrides["engage.auto"] = True
     cfg = load_service_config(args.config, **overrides)
+    if args.check:                       # the config and its planner (a gnn model file too), without a link
+        from companion.planning import make_planner
+
+        p = cfg.planner
+        make_planner(p.name, p.preset or None, dict(p.params) or None, p.model or None, p.grid or None)
+        print(f"config OK: {cfg.vehicle} on {cfg.mavlink.url}, planner {p.name}, log {cfg.log.path}")
+        return 0
     setup_logging(logging.INFO)          # journald's format under systemd, timestamps on a terminal
 
     async def main() -> None:
@@ -237,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     ru.add_argument("--planner", choices=all_planner_names())
     ru.add_argument("--lockstep", action="store_true", default=None, help="SITL: tick on each state message")
     ru.add_argument("--auto-engage", action="store_true", help="SITL: arm, take off and switch mode ourselves")
+    ru.add_argument("--check", action="store_true", help="validate the config and load its planner, then exit")
     ru.set_defaults(func=_cmd_run)
 
     rl = sub.add_parser("replay", help="rerun the planner over a flight log and compare setpoints to the bit")

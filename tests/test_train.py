@@ -128,7 +128,8 @@ def test_train_on_a_real_local_ray_cluster_matches_local(tmp_path: Path, monkeyp
                          timeout=120)                            # the README's step before `ray start`
     assert gen.returncode == 0, gen.stderr[-2000:]
     assert (tmp_path / ".ray" / "auth_token").stat().st_size > 0
-    import ray                                                   # after the settings above: Ray reads them once
+    # imported after the settings above: Ray reads them once
+    import ray
 
     cfg = _cfg(tmp_path)
     session = tempfile.mkdtemp(prefix="ray-", dir="/tmp")       # short: Ray's unix sockets live under it
