@@ -169,9 +169,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    require("companion train", "gnn", "plot")   # the network and simulator; fitness.png each generation
-    if args.ray_address:
-        require("train --ray-address", "ray")
+    # the network and simulator, fitness.png each generation, and Ray for --ray-address: all named at once
+    require("companion train", "gnn", "plot", *(["ray"] if args.ray_address else []))
     from companion.learning.train import load_train_config, train
 
     cfg = load_train_config(args.config, generations=args.generations, seed=args.seed, ray_address=args.ray_address,
