@@ -71,7 +71,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.sweep:
         data = sweep(args.planner, args.scenario or "single-static", args.sweep, preset=args.preset,
                      overrides=overrides, harness=harness)
-        print(format_sweep(data))
+        print(format_sweep(data), file=sys.stderr if args.json == "-" else sys.stdout)   # `--json -`: JSON only
         if args.json:
             _write_json(data, args.json)
         return 0 if data["equal_ratio_identical"] else 1
@@ -194,7 +194,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             rows.append(run_case(c))
             b.update()
     table = markdown_table(cases, rows)
-    print(table)
+    print(table, file=sys.stderr if args.json == "-" else sys.stdout)     # `--json -`: stdout is the JSON alone
     if args.markdown:
         Path(args.markdown).write_text(table + "\n")
     if args.json:

@@ -113,3 +113,10 @@ def test_gnn_example_trains_and_flies_headless(tmp_path: Path) -> None:
                        cwd=root, timeout=300)
     assert "2 generations" in r.stdout and "flew single-static" in r.stdout
     assert (tmp_path / "g" / "best.pt").is_file() and (tmp_path / "g" / "fitness.png").is_file()
+
+
+def test_sweep_json_to_stdout_is_the_json_alone(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["evaluate", "--sweep", "k=1", "eta=0.1,1", "--max-time", "20", "--json", "-"]) == 0
+    out, err = capsys.readouterr()
+    data = json.loads(out)
+    assert len(data["cells"]) == 2 and "Time to completion (s)" in err
