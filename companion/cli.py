@@ -131,8 +131,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-        logging.getLogger("companion").info("companion: %s on %s, planner %s%s", cfg.vehicle, cfg.mavlink.url,
-                                            cfg.planner.name, ", lockstep" if cfg.lockstep else "")
+        logging.getLogger("companion").info("%s on %s, planner %s%s (version %s)", cfg.vehicle, cfg.mavlink.url,
+                                            cfg.planner.name, ", lockstep" if cfg.lockstep else "", __version__)
         await svc.run(stop)
 
     asyncio.run(main())
