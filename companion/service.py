@@ -28,6 +28,7 @@ from companion import frames
 from companion.airframe import load_airframe
 from companion.config import ServiceConfig
 from companion.flightlog import FlightLog, hold_record, tick_record
+from companion.journal import AutopilotWait
 from companion.mavlink.dialect import ATT_IGNORE
 from companion.mavlink.link import Link, MavlinkLink
 from companion.mavlink.streams import StreamRequests
@@ -110,6 +111,8 @@ class Service:
         self.stats = Stats()
         self.flightlog = FlightLog(cfg.log.path, cfg.log.max_bytes, cfg.log.backups)
         self.notifier = Notifier()
+        m = cfg.mavlink
+        self.autopilot_wait = AutopilotWait(m.autopilot_system, m.autopilot_component, m.url, self.notifier)
         self.telemetry: Any = None
         self._last_cmd_t = -math.inf
         self._last_tick_wall = -math.inf
@@ -394,6 +397,7 @@ class Service:
                 self.telemetry.status(f"failsafe: {reason.value}")
         elif self.reason is not Reason.NOT_ENGAGED or reason is not Reason.NOT_ENGAGED:
             log.info("state %s -> %s at t=%.3f", self.reason.value, reason.value, t)
+        self.notifier.status(reason.value)
         self.reason = reason
 
     # ---- engagement --------------------------------------------------------------------------------
@@ -421,6 +425,7 @@ class Service:
                 tg.create_task(self._heartbeats(stop))
                 tg.create_task(self._ticks(stop))
                 tg.create_task(self._request_streams(stop))
+                tg.create_task(self._watch_autopilot(stop))
                 await stop.wait()
                 raise _Stop
         except* _Stop:
@@ -459,6 +464,15 @@ class Service:
             self.link.send(self.link.mav.heartbeat_encode(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0,
                                                           0, M.MAV_STATE_ACTIVE))
             await asyncio.sleep(period)
+
+    async def _watch_autopilot(self, stop: asyncio.Event) -> None:
+        """Say (log and systemd STATUS) every few seconds while the autopilot is not heard, once when it is."""
+        while not stop.is_set():
+            v, d = self.view, self.view.dialect
+            quiet_s = self.now() - v.autopilot_t
+            fresh = d is not None and (self.cfg.lockstep or quiet_s <= self.cfg.failsafe.link_timeout_s)
+            self.autopilot_wait.poll(fresh, d.name if d is not None else "")
+            await asyncio.sleep(1.0)
 
     async def _request_streams(self, stop: asyncio.Event) -> None:
         """Ask for the dialect's streams and parameters, never again for one refused, and report the input

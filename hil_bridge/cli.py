@@ -9,13 +9,16 @@ import threading
 import time
 from dataclasses import replace
 
+from companion import __version__
 from companion.eval.scenario import ScenarioError, scenario_names
+from companion.extras import DIST, MissingExtra, require
 from hil_bridge.config import BridgeConfig, ConfigError, load_config
 from hil_bridge.ports import PORT_OPTIONS, add_port_options, check_free, with_ports
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil-bridge", description=__doc__)
+    ap.add_argument("--version", action="version", version=f"hil-bridge {__version__} ({DIST})")
     ap.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
     ap.add_argument("--seed", type=int, help="seed for generated scenarios")
     ap.add_argument("--lockstep", action="store_true", default=None,
@@ -41,6 +44,11 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:                                        # --help and --version work without the [sim] extra
+        require("hil-bridge", "sim")
+    except MissingExtra as e:
+        print(f"hil-bridge: error: {e}", file=sys.stderr)
+        return 2
     try:
         cfg = config_from_args(args)
         check_free(cfg.links)
