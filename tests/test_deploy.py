@@ -63,6 +63,9 @@ def test_example_config_lists_every_field_with_its_default() -> None:
                     continue
                 assert g.name in data[f.name], f"deploy/companion.toml lacks {key}"
                 got, want = data[f.name][g.name], getattr(value, g.name)
+                if key == "mavlink.sensor_sources":   # None in code: the companion's system with 158 and 196
+                    assert {tuple(p) for p in got} == set(base.mavlink.range_sources())
+                    continue
                 if isinstance(want, tuple):
                     got = tuple(tuple(x) if isinstance(x, list) else x for x in got) if isinstance(got, list) \
                         else tuple(got.items())
