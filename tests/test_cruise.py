@@ -140,3 +140,16 @@ def test_long_boxes_are_seen_in_pieces() -> None:
     for y in (3.8, 4.2):
         d = np.hypot(xs[:, None] - offset[None, :5, 0], y - 4.0)
         assert np.all(d.min(axis=1) <= radius[0] + 1e-9)
+
+
+def test_tracks_stay_bounded_whatever_arrives() -> None:
+    from companion.perception.tracker import Tracker, TrackerConfig
+
+    tr = Tracker(TrackerConfig(max_tracks=50))
+    rng = np.random.default_rng(3)
+    for k in range(20):                      # 20 scans of 30 far-apart clusters each, never the same twice
+        centres = np.column_stack([rng.uniform(-500, 500, (30, 2)), np.ones(30)])
+        tr.update(centres, np.full(30, 0.1), 0.01 * k)
+        assert len(tr.seen_s) <= 50
+    assert tr.seen_s.min() >= 0.01 * 18     # the newest scans kept: the last one whole, the one before in part
+    assert len(tr.obstacles(0.2, 1.0)) == 50

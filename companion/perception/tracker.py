@@ -30,6 +30,7 @@ class TrackerConfig:
     ground_clear_m: float = 0.15      # points this close to the ground are the ground
     improved_cone: bool = False       # build each obstacle's cone from its points (Alsaab and Bicker)
     vehicle_radius_m: float = 0.2     # points are grown by this for the improved cone
+    max_tracks: int = 256             # bounded whatever arrives: the least recently seen go first
 
     def validate(self) -> TrackerConfig:
         for name in ("gap_m", "max_width_m", "min_radius_m", "gate_m", "memory_s", "half_height_m"):
@@ -38,6 +39,8 @@ class TrackerConfig:
                 raise ValueError(f"perception.{name}={v!r} must be > 0")
         if not 0 < self.velocity_alpha <= 1:
             raise ValueError(f"perception.velocity_alpha={self.velocity_alpha!r} must be in (0, 1]")
+        if not 1 <= self.max_tracks <= 100_000:
+            raise ValueError(f"perception.max_tracks={self.max_tracks!r} must be in [1, 100000]")
         for name in ("still_mps", "ground_clear_m", "vehicle_radius_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and 0 <= v <= 10):
@@ -174,6 +177,10 @@ class Tracker:
         refreshed[j] = True
         self.cone_axis = np.concatenate([np.where(refreshed, self.cone_axis, np.nan)[keep], ax_new[new]])
         self.cone_half = np.concatenate([np.where(refreshed, self.cone_half, np.nan)[keep], half_new[new]])
+        if len(self.seen_s) > cfg.max_tracks:      # a flood of clusters: keep the most recently seen
+            last = np.argsort(self.seen_s, kind="stable")[-cfg.max_tracks:]
+            for name in ("pos", "vel", "radius", "seen_s", "half_height", "cone_axis", "cone_half"):
+                setattr(self, name, getattr(self, name)[last])
 
     def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
