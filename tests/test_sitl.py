@@ -15,9 +15,10 @@ from companion.flightlog import replay
 
 @pytest.mark.parametrize("scenario", ["single-static", "line-of-obstacles", "moving-head-on"])
 def test_service_flies_apf_cc_in_sitl(scenario: str, tmp_path: Path) -> None:
-    r = fly_sitl(scenario, "apf-cc", preset="sensed-apf-cc", workdir=tmp_path)
+    r = fly_sitl(scenario, "apf-cc", workdir=tmp_path)        # the default: no preset, no parameters
     m = r.metrics
     assert m.reached_goal and not m.collided, (m, r.failsafes)
+    assert m.path_time_s is not None and m.path_length_m / m.path_time_s > 0.7     # cruise, not the 0.2 m carrot
     assert m.closest_approach_m is not None and m.closest_approach_m > 0.2     # the vehicle's radius
     assert m.rotor_curvature is not None and len(m.rotor_curvature) == 4
     assert r.engaged_at_s is not None and r.failsafes == {}
@@ -48,8 +49,8 @@ def test_service_flies_apf_cc_3d_over_the_line_from_the_3d_scanner(tmp_path: Pat
 
 def test_evaluate_sitl_cli_writes_json_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out, png = tmp_path / "r.json", tmp_path / "r.png"
-    assert main(["evaluate", "--sim", "sitl", "--planner", "apf-cc", "--scenario", "single-static", "--preset",
-                 "sensed-apf-cc", "--json", str(out), "--plot", str(png)]) == 0
+    assert main(["evaluate", "--sim", "sitl", "--planner", "apf-cc", "--scenario", "single-static",
+                 "--json", str(out), "--plot", str(png)]) == 0
     data = json.loads(out.read_text())
     assert data["sim"] == "sitl" and data["reached_goal"] and not data["collided"]
     assert len(data["rotor_curvature"]) == 4 and data["trajectory"][0][0] == 0.0
