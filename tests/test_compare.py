@@ -38,6 +38,7 @@ def test_compare_writes_markdown_json_and_figures(tmp_path: Path) -> None:
     assert data["params"]["bendyruler:indoor"]["OA_MARGIN_MAX"] == 0.4
     text = out.read_text()
     assert "| head-on |" in text and "bendyruler:indoor" in text and "## Where the thesis's claims hold" in text
+    assert "- apf-cc: 0 of 3 flights collided" in text
     for name in ("comparison-head-on.png", "comparison-random-dense.png", "comparison-density.png"):
         assert (out.parent / name).stat().st_size > 1000
         assert name in text
@@ -99,7 +100,7 @@ def _cell(planner: str, scenario: str, success: float, t: float | None = None, c
 def test_claims_are_judged_from_the_numbers(cc_time: float | None, cc_success: float, want: str) -> None:
     cells = [_cell("apf", "line-of-obstacles", 1.0, 20.0, 2e-6), _cell("apf-cc", "line-of-obstacles", cc_success,
                                                                       cc_time, 1e-6)]
-    result = {"cells": cells, "density": [], "params": {}, "flights_flown": 2, "wall_s": 1.0,
+    result = {"cells": cells, "density": [], "params": {}, "flights_flown": 2, "wall_s": 1.0, "flights": [],
               "config": {"planners": ["apf", "apf-cc"], "scenarios": ["line-of-obstacles"], "sim": "kinematic",
                          "seeds": 1, "jobs": 1}}
     text = markdown(result, "companion compare", [])

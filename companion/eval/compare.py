@@ -174,6 +174,9 @@ def fly_job(job: Job) -> dict[str, Any]:
         "planner_errors": res.planner_errors, "n_obstacles": len(ev.scenario.obstacles),
         "wall_s": time.perf_counter() - t0,
     }
+    if m.collided and len(ev.scenario.obstacles):      # what it hit: a mover, or a standing obstacle
+        hit = int(ev.scenario.world().surface_distance(res.pos_m[-1:], res.obstacle_pos_m[-1:])[0].argmin())
+        out["hit_moving"] = ev.scenario.obstacles[hit].moving
     if job.keep_trajectory:
         out["trajectory"] = np.round(res.pos_m[::TRAJECTORY_EVERY], 4).tolist()
         k = res.closest_index if res.closest_index >= 0 else len(res.t_s) - 1

@@ -185,15 +185,21 @@ def markdown(result: dict[str, Any], command: str, figures: list[str]) -> str:
     for key, title, fmt in METRICS:
         lines += [f"## {title}", "", *_table(cells, planners, scenarios, key, fmt), ""]
     if result["density"]:
+        heads = sorted({(d["density"], d["obstacles_per_m2"]) for d in result["density"]})
         lines += ["## Success rate against obstacle density (random-dense, counts scaled)", "",
-                  "| planner | " + " | ".join(f"{d['obstacles_per_m2']:.2f}/m2" for d in result["density"]
-                                              if d["planner"] == planners[0]) + " |",
-                  "|---" * (1 + sum(d["planner"] == planners[0] for d in result["density"])) + "|"]
+                  "| planner | " + " | ".join(f"x{k:g} ({v:.2f}/m2)" for k, v in heads) + " |",
+                  "|---" * (1 + len(heads)) + "|"]
         for p in planners:
             row = sorted((d for d in result["density"] if d["planner"] == p), key=lambda d: d["density"])
             lines.append(f"| {p} | " + " | ".join(f"{d['success_rate']:.0%}" for d in row) + " |")
         lines.append("")
-    lines += ["## Where the thesis's claims hold", "",
+    lines += ["## Collisions", "", "Over every flight above, the density sweep included:", ""]
+    for p in planners:
+        hits = [f for f in result["flights"] if f["planner"] == p and f["collided"]]
+        movers = sum(bool(f.get("hit_moving")) for f in hits)
+        lines.append(f"- {p}: {len(hits)} of {sum(f['planner'] == p for f in result['flights'])} flights collided, "
+                     f"{movers} of them with a moving obstacle.")
+    lines += ["", "## Where the thesis's claims hold", "",
               "Each verdict is computed from the tables above by companion/eval/compare_report.py.", ""]
     for text, ref, judge in CLAIMS:
         verdict, ev = judge(cells, planners, result["params"])

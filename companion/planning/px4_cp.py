@@ -1,9 +1,10 @@
 """`px4-cp`: PX4's Collision Prevention in front of a fly-to-the-goal setpoint, from its published description.
 
 PX4 keeps a map of 36 bins of 10 degrees around the vehicle (body frame), each holding the distance
-to the nearest obstacle seen in it. Here the map is built from the obstacles' bounding cylinders at
-the vehicle's altitude: an obstacle fills every bin its angular width reaches, at the distance to its
-edge; a bin with nothing in it reads the scanner's range (`scan_range`). Then, as PX4 does each tick:
+to the nearest obstacle seen in it. Here the map is built from the obstacles' bounding cylinders that
+reach within CP_DIST of the vehicle's altitude: an obstacle fills every bin its angular width reaches,
+at the distance to its edge; a bin with nothing in it reads the scanner's range (`scan_range`). Then,
+as PX4 does each tick:
 
 1. Guidance (CP_GUIDE_ANG): the wanted direction (straight to the goal) may move to another bin within
    CP_GUIDE_ANG either side; each bin costs 0.5 CP_DIST per bin of deviation, less its distance and the
@@ -165,7 +166,7 @@ class CollisionPrevention:
         speed = p.speed_mps
         index = -1
         if p.cp_dist_m > 0:
-            centres, radii = in_band(obstacles, float(pos[2]), 0.0)
+            centres, radii = in_band(obstacles, float(pos[2]), p.cp_dist_m)   # nearer than CP_DIST above or below
             angles = self.bin_angles(state.yaw_rad)
             dist = self.distances(pos[:2].copy(), state.yaw_rad, centres, radii)
             wanted = round(float(wrap_pi(direction - state.yaw_rad)) / math.radians(BIN_DEG)) % N_BINS
