@@ -155,8 +155,10 @@ def test_bendyruler_hysteresis_keeps_the_previous_bearing_unless_much_better() -
     assert math.isclose(_bearing(kept), right, abs_tol=1e-9)
     assert math.isclose(_bearing(BendyRuler.build("indoor", {"OA_BR_CONT_RATIO": 0.0}).plan(HERE, obs, GOAL, prev)),
                         _bearing(fresh))
-    reset = Setpoint(np.zeros(3), np.zeros(3), prev.dir, index=-1)      # last tick was straight: memory reset
-    assert math.isclose(_bearing(pl.plan(HERE, obs, GOAL, reset)), _bearing(fresh))
+    straight = Setpoint(np.zeros(3), np.zeros(3), prev.dir, index=-1)   # a clear tick's bearing is memory too
+    assert math.isclose(_bearing(pl.plan(HERE, obs, GOAL, straight)), right, abs_tol=1e-9)
+    done = Setpoint(np.zeros(3), np.zeros(3), prev.dir, index=-1, arrived=True)   # none after arriving
+    assert math.isclose(_bearing(pl.plan(HERE, obs, GOAL, done)), _bearing(fresh))
 
 
 def test_bendyruler_ignores_obstacles_outside_its_altitude_band() -> None:

@@ -14,7 +14,9 @@ first, the one nearest the current ground course; if none does, the one with the
 Differences from the autopilot, because a planner here is a pure function of its inputs: ArduPilot
 shrinks its lookahead to half after failed searches and regrows it, and keeps its bearing memory across
 ticks that did not search successfully; here the lookahead is fixed and the memory is the previous
-setpoint's direction (`prev.dir`, reset when `prev.index` is -1: the straight path was clear).
+setpoint's direction (`prev.dir`; none after arriving). As in ArduPilot, a tick whose straight path
+was clear still leaves its bearing (the goal's) as the memory; only the hysteresis test itself is
+skipped on such a tick.
 Obstacles are the bounding cylinders whose height, grown by OA_MARGIN_MAX, spans the vehicle's altitude.
 """
 
@@ -146,7 +148,7 @@ class BendyRuler:
             k = int(passed.argmax())
             active = k != 0 or int(ok2[k].argmax()) != 0
             bearing = float(bearings[k])
-            if active and prev is not None and prev.index >= 0 and not prev.arrived and p.cont_ratio > 0:
+            if active and prev is not None and not prev.arrived and p.cont_ratio > 0:
                 bearing = self._resist(here, bearing, float(m1[k]), prev, step1, centres, radii)
             return planar_setpoint(pos, goal, bearing, speed, p.r_m, k if active else -1)
         if ok1.any():                 # no two-step path: the first-step pass nearest the ground course
