@@ -23,7 +23,7 @@ Obstacles are the bounding cylinders whose height, grown by OA_MARGIN_MAX, spans
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -161,7 +161,7 @@ class BendyRuler:
             if step1 + min(float(m1[k]), 0.0) <= 0.0:
                 speed = 0.0
         sp = planar_setpoint(pos, goal, float(bearings[k]), speed, p.r_m if speed > 0 else 0.0, k)
-        return sp
+        return sp if speed > 0 else replace(sp, speed_cap_mps=0.0)      # cruise stops too
 
     def _resist(self, here: FloatArray, bearing: float, margin: float, prev: Setpoint, step1: float,
                 centres: FloatArray, radii: FloatArray) -> float:

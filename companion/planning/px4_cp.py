@@ -164,6 +164,7 @@ class CollisionPrevention:
             return arrived(pos, goal)
         direction = math.atan2(dy, dx)
         speed = p.speed_mps
+        limit = math.inf                    # what collision prevention allows along the direction
         index = -1
         if p.cp_dist_m > 0:
             centres, radii = in_band(obstacles, float(pos[2]), p.cp_dist_m)   # nearer than CP_DIST above or below
@@ -173,8 +174,12 @@ class CollisionPrevention:
             index = self.guide(wanted, dist)
             if index != wanted:
                 direction = float(angles[index])
-            speed = self.allowed_speed(direction, state.vel_mps[:2].copy(), angles, dist, p.speed_mps)
+            limit = self.allowed_speed(direction, state.vel_mps[:2].copy(), angles, dist, math.inf)
+            speed = min(p.speed_mps, limit)
         c, s = math.cos(direction), math.sin(direction)
         ahead = p.r_m * speed / p.speed_mps
         out = np.array([pos[0] + ahead * c, pos[1] + ahead * s, goal[2], speed * c, speed * s, 0.0, c, s, 0.0])
+        # in cruise mode the speed is the cruise governor's (the same stopping rule for every planner, a
+        # constraint on the velocity toward each obstacle as CP's own); the limit above paces the thesis's
+        # position and velocity setpoints
         return Setpoint(out[:3], out[3:6], out[6:], index, False)
