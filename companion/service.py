@@ -439,8 +439,8 @@ class Service:
         most STOP_HOLD_WAIT_S; then go quiet. Without this PX4 takes the silence for offboard loss (RTL by
         default). On a crash the autopilot's own failsafe remains the net."""
         v, d = self.view, self.view.dialect
-        if d is None or not v.offboard or self.phase is Phase.RELEASED:
-            return
+        if d is None or not v.offboard or self.phase is Phase.RELEASED or self.cfg.lockstep:
+            return                                    # (lockstep SITL stops with its bridge)
         name = d.custom_mode_name(d.hold_mode)
         log.info("stopping: asking the autopilot to hold (%s)", name)
         hold = self.hold_m if self.hold_m is not None else v.pos_m.copy()
@@ -455,7 +455,7 @@ class Service:
                 log.info("the autopilot holds in %s", name)
                 self.statustext(f"companion: stopped, vehicle in {name}")
                 return
-        log.warning("the autopilot did not take %s within %.1f s; its offboard-loss failsafe takes over",
+        log.warning("the autopilot did not take %s within %.1f s; its own offboard-loss action follows",
                     name, STOP_HOLD_WAIT_S)
 
     async def _heartbeats(self, stop: asyncio.Event) -> None:

@@ -338,3 +338,5 @@ _HANDLERS: dict[str, Callable[[VehicleView, Any], bool]] = {
     "DISTANCE_SENSOR": _distance_sensor, "OBSTACLE_DISTANCE_3D": _obstacle_3d, "STATUSTEXT": _statustext,
     "COMMAND_ACK": _ack, "SYS_STATUS": _sys_status, "HOME_POSITION": _home_position, "PARAM_VALUE": _param_value,
 }
+# what `received` can count: the handled message types and the Zenoh range image (bounded whatever arrives)
+COUNTED_TYPES = frozenset(_HANDLERS) | {"range_image"}

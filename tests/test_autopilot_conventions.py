@@ -191,6 +191,7 @@ def _rounds(tmp_path: Path, autopilot: int, mode: int, refuse: set[int], n: int)
         stop = asyncio.Event()
         for _ in range(n):
             await req.round(stop)
+            await asyncio.sleep(0)       # the autopilot's answers arrive between rounds (ROUND_S apart in service)
         return svc.view
 
     return link, asyncio.run(go())
@@ -205,8 +206,9 @@ def test_streams_are_asked_per_dialect_and_a_refusal_is_never_repeated(tmp_path:
     asked = _asked(link)
     assert M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE not in asked                       # ArduPilot cannot stream 330
     assert asked.count(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) == 1                # refused once, never again
-    assert asked.count(M.MAVLINK_MSG_ID_DISTANCE_SENSOR) == 3 and M.MAVLINK_MSG_ID_SYS_STATUS in asked   # data
-    # fresh: three eager rounds, then only when state or range data goes missing
+    assert asked.count(M.MAVLINK_MSG_ID_DISTANCE_SENSOR) == 1 and M.MAVLINK_MSG_ID_SYS_STATUS in asked   # data
+    # fresh: accepted once, so the three eager rounds do not ask again (nor later, while data flows; an ask
+    # during a flight would restart a stream that was cut on purpose)
     assert view.params == {"GUID_OPTIONS": 0.0, "WPNAV_SPEED_UP": 300.0, "WPNAV_SPEED_DN": 100.0}
     assert len(link.sent_of("PARAM_REQUEST_READ")) == 3                          # once each: all answered
     link, view = _rounds(tmp_path, M.MAV_AUTOPILOT_PX4, PX4_OFFBOARD, set(), 1)

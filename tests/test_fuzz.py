@@ -9,6 +9,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from companion.vehicle_view import COUNTED_TYPES
 from hil_bridge.mavlink_face import STREAMABLE
 from tests.fuzz_helpers import SERVICE_TYPES, datagrams, fuzz_bridge, fuzz_service, random_message, recrc
 
@@ -37,7 +38,7 @@ def test_fuzzing_the_service(tmp_path: Path) -> None:
     assert out.nonfinite_setpoints == 0 and out.setpoints > 100, out
     s = out.sizes
     assert s["nonfinite_state"] == 0 and s["parser_buffer"] == 0 and s["texts"] <= 50, s
-    assert s["received_types"] <= len(SERVICE_TYPES) and s["compute_samples"] <= 100_000 and s["tracks"] < 5000, s
+    assert s["received_types"] <= len(COUNTED_TYPES) and s["compute_samples"] <= 100_000 and s["tracks"] < 5000, s
 
 
 def test_fuzzing_the_bridge() -> None:

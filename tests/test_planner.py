@@ -117,8 +117,8 @@ def test_collision_cone_penalises_heading_into_a_moving_obstacle() -> None:
     state = VehicleState.at([0, 0, 1], [0, 0.5, 0])
     obstacles = Obstacles.build([[0, 3, 1]], 0.2, [[0, -0.5, 0]])
     goal = np.array([0.0, 10.0, 1.0])
-    cone = make_planner("apf-cc", overrides={"A": 50, "C": 40})
-    plain = make_planner("apf-cc", overrides={"A": 50, "C": 0})
+    cone = make_planner("apf-cc", "thesis-apf-cc", overrides={"A": 50, "C": 40})       # the thesis's r = 0.2 m
+    plain = make_planner("apf-cc", "thesis-apf-cc", overrides={"A": 50, "C": 0})
     dirs = cone.directions(None)
     north = int(np.argmax(dirs[:, 1]))
     diff = cone.scores(state, obstacles, goal, dirs) - plain.scores(state, obstacles, goal, dirs)
@@ -170,7 +170,7 @@ def test_parameters_are_validated_and_named() -> None:
 
 def test_a_candidate_on_the_goal_scores_finitely() -> None:
     """|g - r d|^2 is computed expanded; rounding must not take it below zero (NaN after the root)."""
-    planner = make_planner("apf-cc")
+    planner = make_planner("apf-cc", "thesis-apf-cc")      # r = 0.2 m: the goal lies just beyond one step
     state = VehicleState.at([15.261457633663838, -22.61509014004428, 1.0], [0.1, 0.0, 0.0])
     goal = np.array([15.120036277408595, -22.756511496299524, 1.0])
     sp = planner.plan(state, Obstacles.build([[14.0, -21.0, 1.0]], 0.3), goal)

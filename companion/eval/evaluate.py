@@ -13,6 +13,7 @@ from companion.eval.harness import THESIS_HARNESS, FlightResult, HarnessConfig, 
 from companion.eval.scenario import Scenario, load_scenario
 from companion.eval.sitl import SitlResult
 from companion.planning import MultipointAPF, Planner, make_planner
+from companion.planning.cruise import CRUISE
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,7 +77,7 @@ def _check_rate_planner(pl: Planner, harness: HarnessConfig) -> None:
     if harness.planner_hz < model.control_hz:
         raise ValueError(f"--planner-hz {harness.planner_hz:g} is below the gnn model's control rate "
                          f"{model.control_hz:g} Hz: the network would run slower than it was trained")
-    if harness.setpoint_mode != "position":
+    if harness.setpoint_mode not in ("position", CRUISE):     # the defaults: a rate planner ignores them
         raise ValueError(f"--setpoint-mode {harness.setpoint_mode} is for the APF planners; gnn sends body rates")
     if harness.airframe != model.airframe:
         warnings.warn(f"flying a gnn model trained for {model.airframe} on {harness.airframe}", stacklevel=2)

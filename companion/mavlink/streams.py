@@ -4,8 +4,8 @@ What to ask for is the dialect's table (`Dialect.streams`: ArduPilot gets no OBS
 which it cannot stream). SET_MESSAGE_INTERVAL requests go out one at a time, each waiting for its
 COMMAND_ACK (an ACK names the command, not the message), so a refusal (DENIED, UNSUPPORTED, FAILED) is
 pinned on its message, which is never asked for again. Requests go out in the first three rounds after
-the autopilot is heard and again whenever state or range data has been missing for 2 s (an autopilot
-reboot forgets them). The dialect's parameters (ArduCopter's GUID_OPTIONS and climb limits) are read
+the autopilot is heard, for the streams not yet accepted (a request or its ACK can be lost), and all
+again whenever state or range data has been missing for 2 s (an autopilot reboot forgets them). The dialect's parameters (ArduCopter's GUID_OPTIONS and climb limits) are read
 with PARAM_REQUEST_READ until answered, at most three times each.
 
 Each round also reports the input dropped since the last one: malformed or non-finite messages as a
@@ -56,6 +56,7 @@ class StreamRequests:
     cfg: MavlinkConfig
     clock: Callable[[], float]
     refused: set[int] = field(default_factory=set)
+    accepted: set[int] = field(default_factory=set)     # intervals in force: the eager rounds skip them
     param_tries: Counter[str] = field(default_factory=Counter)
     rounds: int = 0
     reported: Counter[str] = field(default_factory=Counter)
@@ -78,14 +79,19 @@ class StreamRequests:
         if d is None:
             return
         t = self.clock()
-        if self.rounds < EAGER_ROUNDS or t - v.state_t > DATA_GONE_S or t - v.range_t > DATA_GONE_S:
+        gone = t - v.state_t > DATA_GONE_S or t - v.range_t > DATA_GONE_S
+        if gone:                              # an autopilot reboot forgets every interval asked for
+            self.accepted.clear()
+        if self.rounds < EAGER_ROUNDS or gone:
             rates = {RATE_STATE: m.state_hz, RATE_SCAN: m.scan_hz}
             for mid, rate in d.streams:
-                if mid in self.refused or stop.is_set():
+                if mid in self.refused or mid in self.accepted or stop.is_set():
                     continue
                 hz = rates[rate] if isinstance(rate, str) else rate
                 result = await self._ask(stop, M.MAV_CMD_SET_MESSAGE_INTERVAL, float(mid), 1e6 / hz)
-                if result in REFUSED:
+                if result == M.MAV_RESULT_ACCEPTED:
+                    self.accepted.add(mid)
+                elif result in REFUSED:
                     self.refused.add(mid)
                     log.info("the autopilot refused to stream %s (MAV_RESULT %d): not asked again",
                              _msg_name(mid), result)
