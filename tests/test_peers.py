@@ -250,14 +250,17 @@ def test_cp_guidance_turns_towards_the_freer_side_within_its_angle() -> None:
 
 # --- flights ----------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("name", "preset", "reach"), [
-    ("bendyruler", "indoor", {"single-static": True, "line-of-obstacles": True}),
-    ("bendyruler", None, {"single-static": False, "line-of-obstacles": False}),   # a 5 m margin: never reaches
-    ("px4-cp", None, {"single-static": True, "line-of-obstacles": False}),        # CP stops at a wall
+@pytest.mark.parametrize(("name", "preset", "mode", "reach"), [
+    ("bendyruler", "indoor", "cruise", {"single-static": True, "line-of-obstacles": True}),
+    ("bendyruler", None, "position", {"single-static": False, "line-of-obstacles": False}),   # a 5 m margin
+    ("px4-cp", None, "position", {"single-static": True, "line-of-obstacles": False}),  # its own limit: stops at a wall
+    ("px4-cp", None, "cruise", {"single-static": True, "line-of-obstacles": True}),     # cruise slides along it
 ])
-def test_peers_fly_the_harness_without_collision(name: str, preset: str | None, reach: dict[str, bool]) -> None:
+def test_peers_fly_the_harness_without_collision(name: str, preset: str | None, mode: str,
+                                                 reach: dict[str, bool]) -> None:
     for scenario, want in reach.items():
-        res = fly(load_scenario(scenario), make_planner(name, preset), HarnessConfig(max_time_s=40.0))
+        res = fly(load_scenario(scenario), make_planner(name, preset), HarnessConfig(setpoint_mode=mode,
+                                                                                     max_time_s=40.0))
         m = res.metrics
         assert not m.collided, (name, scenario)
         assert m.reached_goal is want, (name, scenario)
