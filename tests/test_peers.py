@@ -278,3 +278,20 @@ def test_evaluate_cli_flies_a_peer_with_its_own_parameter_names(tmp_path: object
     assert code == 0 and d["planner"] == "bendyruler" and d["reached_goal"] and not d["collided"]
     assert main(["evaluate", "--planner", "px4-cp", "--scenario", "head-on", "--param", "OA_MARGIN_MAX=1",
                  "--json", str(out)]) == 2            # another planner's parameter: refused, naming it
+
+
+@pytest.mark.parametrize(("name", "preset"), [("bendyruler", "indoor"), ("px4-cp", None)])
+def test_peers_fly_sitl_through_the_service_and_replay(name: str, preset: str | None, tmp_path: object) -> None:
+    """The service loads a peer through make_planner and flies it from the bridge's own scanner."""
+    from pathlib import Path
+
+    from companion.eval.sitl import fly_sitl
+    from companion.flightlog import replay
+
+    work = Path(str(tmp_path))
+    r = fly_sitl("single-static", name, preset=preset, workdir=work, max_time_s=60.0)
+    m = r.metrics
+    assert m.reached_goal and not m.collided, (m, r.failsafes)
+    assert m.closest_approach_m is not None and m.closest_approach_m > 0.2
+    n, bad = replay(work / "flight.jsonl")                  # the log replays to the same setpoints
+    assert n > 100 and bad == 0
