@@ -5,7 +5,8 @@ which it cannot stream). SET_MESSAGE_INTERVAL requests go out one at a time, eac
 COMMAND_ACK (an ACK names the command, not the message), so a refusal (DENIED, UNSUPPORTED, FAILED) is
 pinned on its message, which is never asked for again. Requests go out in the first three rounds after
 the autopilot is heard, for the streams not yet accepted (a request or its ACK can be lost), and all
-again whenever state or range data has been missing for 2 s (an autopilot reboot forgets them). The dialect's parameters (ArduCopter's GUID_OPTIONS and climb limits) are read
+again whenever state or range data has been missing for 2 s (an autopilot reboot forgets them). The
+dialect's parameters (ArduCopter's GUID_OPTIONS and climb limits) are read
 with PARAM_REQUEST_READ until answered, at most three times each.
 
 Each round also reports the input dropped since the last one: malformed or non-finite messages as a
