@@ -51,7 +51,7 @@ class CruiseConfig:
     decel_mps2: float = 0.0
     latency_s: float = 0.2
     stop_margin_m: float = 0.1
-    max_offset_m: float = 0.3
+    max_offset_m: float = 1.0
 
     def validate(self, where: str = "cruise") -> CruiseConfig:
         checks = {"decel_mps2": 0 <= self.decel_mps2 <= 50, "latency_s": 0 <= self.latency_s <= 5,
