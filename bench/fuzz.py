@@ -29,7 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import load_service_config
 from companion.service import Service
-from tests.fuzz_helpers import FuzzResult, fuzz_bridge, fuzz_service
+from tests.fuzz_helpers import FuzzResult, drain, fuzz_bridge, fuzz_service, loopback_udp
 
 
 async def _strangers(n: int, seconds: float, tmp: Path) -> dict[str, int]:
@@ -41,7 +41,7 @@ async def _strangers(n: int, seconds: float, tmp: Path) -> dict[str, int]:
     svc = await Service.create(cfg)
     stop = asyncio.Event()
     task = asyncio.create_task(svc.run(stop))
-    ap, strangers = _udp(), [_udp() for _ in range(n)]
+    ap, strangers = loopback_udp(), [loopback_udp() for _ in range(n)]
     enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
     dest = ("127.0.0.1", port)
     got = {"autopilot": 0, "strangers": 0}
@@ -57,11 +57,11 @@ async def _strangers(n: int, seconds: float, tmp: Path) -> dict[str, int]:
                     s.sendto(b"\x00", dest)
             k += 1
             await asyncio.sleep(0.02)
-            got["autopilot"] += _drain(ap)
-            got["strangers"] += sum(_drain(s) for s in strangers)
+            got["autopilot"] += drain(ap)
+            got["strangers"] += sum(drain(s) for s in strangers)
         await asyncio.sleep(0.1)
-        got["autopilot"] += _drain(ap)
-        got["strangers"] += sum(_drain(s) for s in strangers)
+        got["autopilot"] += drain(ap)
+        got["strangers"] += sum(drain(s) for s in strangers)
         c = svc.link.counters()  # type: ignore[attr-defined]
         return {**got, "strangers_counted": c.strangers, "setpoints_sent": svc.stats.sent}
     finally:
@@ -77,21 +77,6 @@ def _port() -> int:
         return int(s.getsockname()[1])
 
 
-def _udp() -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    s.setblocking(False)
-    return s
-
-
-def _drain(s: socket.socket) -> int:
-    n = 0
-    while True:
-        try:
-            s.recv(65535)
-        except BlockingIOError:
-            return n
-        n += 1
 
 
 def run(frames: int, seed: int) -> dict[str, Any]:

@@ -263,3 +263,22 @@ def fuzz_bridge(n: int, seed: int, burst: int = 50, profile: str = "onboard") ->
         sock.close()
         bridge.close()
     return out
+
+
+def loopback_udp() -> socket.socket:
+    """A non-blocking UDP socket on a free loopback port (a stranger, or a counting client)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def drain(s: socket.socket) -> int:
+    """Datagrams waiting on s, read and counted."""
+    n = 0
+    while True:
+        try:
+            s.recv(65535)
+        except BlockingIOError:
+            return n
+        n += 1

@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion import cli
 from companion.mavlink.link import MavlinkLink, PortInUseError, bind_udp, parse_url
 from tests.bridge_helpers import free_port
+from tests.fuzz_helpers import drain, loopback_udp
 
 AP = M.MAVLink(None, srcSystem=1, srcComponent=1)
 
@@ -25,21 +26,6 @@ def _hb(mav: M.MAVLink = AP) -> bytes:
     return bytes(M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_PX4, 129, 6 << 16, 4, 3).pack(mav))
 
 
-def _udp() -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    s.setblocking(False)
-    return s
-
-
-def _drain(s: socket.socket) -> int:
-    n = 0
-    while True:
-        try:
-            s.recv(65535)
-        except BlockingIOError:
-            return n
-        n += 1
 
 
 async def _until(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
@@ -73,7 +59,7 @@ async def _strangers(n: int) -> dict[str, int]:
     link = MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 196)
     got: list[object] = []
     link.start(got.append)
-    ap, strangers = _udp(), [_udp() for _ in range(n)]
+    ap, strangers = loopback_udp(), [loopback_udp() for _ in range(n)]
     dest = ("127.0.0.1", port)
     try:
         ap.sendto(_hb(), dest)
@@ -88,9 +74,9 @@ async def _strangers(n: int) -> dict[str, int]:
         received = 0
         end = time.monotonic() + 5
         while received < sent and time.monotonic() < end:
-            received += _drain(ap)
+            received += drain(ap)
             await asyncio.sleep(0.005)
-        return {"autopilot": received, "strangers": sum(_drain(s) for s in strangers),
+        return {"autopilot": received, "strangers": sum(drain(s) for s in strangers),
                 "counted": link.counters().strangers, "takeovers": link.counters().takeovers,
                 "delivered": len(got)}
     finally:
@@ -203,7 +189,7 @@ async def _round_trip(url: str, serve: Callable[[bytes], bytes]) -> list[str]:
 
 
 def test_udpout_hears_only_its_peer() -> None:
-    peer, other = _udp(), _udp()
+    peer, other = loopback_udp(), loopback_udp()
     peer.settimeout(5)
 
     def serve(_: bytes) -> bytes:
