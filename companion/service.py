@@ -307,6 +307,8 @@ class Service:
         pos, vel, reason = self._decide_planned(t, commanding)
         if reason not in (Reason.OK, Reason.RANGE_STALE):     # stale range with a speed cap still flies
             self._restart_path()
+            if self.escape is not None:
+                self.escape.hold()
         return pos, vel, reason
 
     def _decide_planned(self, t: float, commanding: bool) -> tuple[np.ndarray, np.ndarray, Reason]:

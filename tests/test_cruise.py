@@ -114,6 +114,13 @@ def test_escape_places_virtual_obstacles_only_where_progress_stalls() -> None:
     assert len(seen) == 3 and seen.radius_m[-1] == pytest.approx(0.4)
     e.reset()
     assert len(e.centres) == 0
+    held = Escape(EscapeConfig(stall_s=2.0), 0.2, planar=True)      # time held (failsafes) is no stall
+    fired = []
+    for k, t in enumerate(np.arange(0.0, 10.0, 0.1)):
+        if k % 10:
+            held.hold()                      # 9 ticks of 10 held: 1 s of flying in 10
+        fired.append(held.update(t, np.array([0.0, 1.0, 1.0]), goal))
+    assert not any(fired)
     near = Escape(EscapeConfig(stall_s=1.0), 0.2, planar=True)     # stalled next to the goal: never covers it
     assert not any(near.update(t, np.array([0.0, 4.0, 1.0]), goal) for t in np.arange(0.0, 5.0, 0.1))
 

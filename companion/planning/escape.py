@@ -47,7 +47,7 @@ class EscapeConfig:
 class Escape:
     """Watches progress toward the goal and adds virtual obstacles where it stalls."""
 
-    __slots__ = ("best_m", "best_t", "centres", "cfg", "clear_m", "last_t", "planar")
+    __slots__ = ("best_m", "best_t", "centres", "cfg", "clear_m", "held", "last_t", "planar")
 
     def __init__(self, cfg: EscapeConfig, robot_radius_m: float, planar: bool) -> None:
         self.cfg = cfg.validate()
@@ -57,6 +57,7 @@ class Escape:
         self.best_m = math.inf
         self.best_t = 0.0
         self.last_t = -math.inf
+        self.held = False
 
     @property
     def enabled(self) -> bool:
@@ -67,12 +68,17 @@ class Escape:
         self.centres = np.zeros((0, 3))
         self.best_m = math.inf
 
+    def hold(self) -> None:
+        """The vehicle is held (a failsafe, no goal, standing by): the time until the next update is no stall."""
+        self.held = True
+
     def update(self, t_s: float, pos_m: FloatArray, goal_m: FloatArray) -> bool:
         """Note this tick's position; True when a virtual obstacle was just added."""
         if not self.enabled:
             return False
-        if t_s - self.last_t > GAP_S:               # time not spent flying (a hold, a link outage) is no stall
-            self.best_t += t_s - self.last_t if math.isfinite(self.last_t) else 0.0
+        if (self.held or t_s - self.last_t > GAP_S) and math.isfinite(self.last_t):
+            self.best_t += t_s - self.last_t         # time not spent flying (a hold, a link outage) is no stall
+        self.held = False
         self.last_t = t_s
         to_goal = np.asarray(goal_m, dtype=np.float64) - pos_m
         if self.planar:
