@@ -43,6 +43,10 @@ def reference_scores(spec: PlannerSpec, state: VehicleState, obstacles: Obstacle
     if planar:
         vel[2] = 0.0
     speed = float(np.linalg.norm(vel))
+    g0 = goal - state.pos_m
+    if planar:
+        g0[2] = 0.0
+    reach = min(p.d_rep_m, p.cone_cut * float(np.linalg.norm(g0))) if p.cone_cut > 0 else p.d_rep_m
     for i, d in enumerate(dirs):
         x = state.pos_m + p.r_m * d
         g = goal - x
@@ -61,7 +65,8 @@ def reference_scores(spec: PlannerSpec, state: VehicleState, obstacles: Obstacle
                 u += 0.5 * p.eta * (1 / do - 1 / p.d_rep_m) ** 2 * dg
             if spec.cone and p.C > 0:
                 rel = c - state.pos_m
-                seen = np.linalg.norm(rel) - obstacles.radius_m[o] - p.robot_radius_m <= p.d_rep_m
+                # within range; with a cone cut, nearer than cone_cut x the goal's distance
+                seen = np.linalg.norm(rel) - obstacles.radius_m[o] - p.robot_radius_m <= reach
                 if not seen:
                     continue
                 v_ro = speed * d - obstacles.vel_mps[o]

@@ -144,8 +144,8 @@ def test_ground_discount_lowers_ground_repulsion() -> None:
     state = VehicleState.at([0, 0, 0.5])
     dirs = np.array([[0.0, 0.0, -1.0]])
     goal = np.array([0.0, 5.0, 0.5])
-    plain = make_planner("apf-cc-3d", overrides={"G_discount": 1.0})
-    discounted = make_planner("apf-cc-3d", overrides={"G_discount": 1.5})
+    plain = make_planner("apf-cc-3d", "thesis-apf-cc-3d", overrides={"G_discount": 1.0})   # r = 0.2 m
+    discounted = make_planner("apf-cc-3d", "thesis-apf-cc-3d", overrides={"G_discount": 1.5})
     assert discounted.scores(state, Obstacles(), goal, dirs)[0] < plain.scores(state, Obstacles(), goal, dirs)[0]
     planar = make_planner("apf")  # no ground term in the plane
     assert planar.scores(state, Obstacles(), goal, np.array([[0.0, 1.0, 0.0]]))[0] == pytest.approx(

@@ -139,7 +139,8 @@ def test_scratch_in_use_survives_many_other_obstacle_counts(sets: int, budget: i
 def test_a_speed_that_overflows_the_cone_rows_is_refused_not_scored_nan(name: str) -> None:
     state = VehicleState.at([0, 0, 1], [1e36, 0, 0])
     with pytest.raises(PlannerInputError, match="overflows its float32"):
-        make_planner(name).plan(state, Obstacles.build([[30.0, 0.5, 1.0]], 0.2), np.array([5.0, 3.0, 1.0]))
+        # the goal beyond the obstacle, so its cone counts under apf-cc-3d's cone cut too
+        make_planner(name).plan(state, Obstacles.build([[30.0, 0.5, 1.0]], 0.2), np.array([35.0, 3.0, 1.0]))
 
 
 def test_misshapen_vehicle_or_goal_is_a_planner_input_error() -> None:
