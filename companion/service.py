@@ -558,7 +558,8 @@ def _phase_arm(s: Service, t: float, due: bool) -> Phase:
                                                     s.cfg.mavlink.autopilot_component, b"MIS_TAKEOFF_ALT",
                                                     s.cfg.engage.takeoff_alt_m, M.MAV_PARAM_TYPE_REAL32))
         elif not v.offboard:                 # ArduCopter arms for a guided takeoff only in GUIDED
-            s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, v.dialect.offboard_mode)
+            s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                        *mode_params(v.dialect.name, v.dialect.offboard_mode))
             return Phase.ARM
         s._cmd_once(t, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     return Phase.ARM
@@ -600,10 +601,8 @@ def _phase_switch(s: Service, t: float, due: bool) -> Phase:
     if v.offboard:
         return Phase.ENGAGED
     if due and v.dialect is not None:
-        if v.dialect.name == "px4":
-            s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
-        else:
-            s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, v.dialect.offboard_mode)
+        s._cmd_once(t, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    *mode_params(v.dialect.name, v.dialect.offboard_mode))
     return Phase.SWITCH
 
 
