@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from companion.wire import zenoh_config  # noqa: E402
+from companion.core.wire import zenoh_config  # noqa: E402
 
 
 def _port(kind: int = socket.SOCK_DGRAM) -> int:

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.eval.harness import fly
-from companion.eval.scenario import load_scenario
 from companion.planning import make_planner
-from companion.state import Obstacles, Setpoint, VehicleState
+from companion.world.scenario import load_scenario
 
 PLANNERS = ("apf", "apf-arc", "apf-cc", "apf-cc-3d")
 OBSTACLE_COUNTS = (10, 100, 1000)

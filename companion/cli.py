@@ -13,12 +13,12 @@ from pathlib import Path
 from typing import Any
 
 from companion import __version__
+from companion.core.extras import DIST, require
+from companion.core.progress import bar, flight_bar
 from companion.eval.harness import HarnessConfig
-from companion.eval.scenario import ScenarioError, load_scenario, scenario_names
-from companion.extras import DIST, require
 from companion.planning import ParamError, all_param_names, all_planner_names, all_preset_names
 from companion.planning.cruise import SETPOINT_MODES
-from companion.progress import bar, flight_bar
+from companion.world.scenario import ScenarioError, load_scenario, scenario_names
 
 
 def _param(spec: str) -> tuple[str, float]:

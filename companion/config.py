@@ -11,16 +11,16 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from companion.airframe import AirframeError, load_airframe
+from companion.core.signing import load_key
+from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.mavlink.link import parse_address, parse_url
-from companion.mavlink.signing import load_key
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_param_names, all_planner_names
 from companion.planning.cruise import SETPOINT_MODES, CruiseConfig
 from companion.planning.escape import EscapeConfig
 from companion.planning.params import parse_grid
 from companion.telemetry.zenoh_link import TelemetryConfig
-from companion.tomlio import dataclass_from_table, read_toml
+from companion.vehicle.airframe import AirframeError, load_airframe
 
 
 class ConfigError(ValueError):
@@ -91,7 +91,7 @@ class ServiceConfig:
     goal_m: tuple[float, float, float] | None = None
     goal_tolerance_m: float = 0.1
     goal_release_m: float = 1.0          # once arrived, the goal is held until the vehicle is pushed this far
-    airframe: str = "ardrone2-indoor"    # braking deceleration and default cruise speed (companion/data/airframes)
+    airframe: str = "ardrone2-indoor"    # braking deceleration and default cruise speed (companion/vehicle/airframes)
     cruise_speed_mps: float = 0.0        # 0: the airframe's cruise_speed_mps
     cruise: CruiseConfig = field(default_factory=CruiseConfig)
     escape: EscapeConfig = field(default_factory=EscapeConfig)

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.planning import make_planner
-from companion.state import Obstacles, Setpoint, VehicleState
 
 
 class FlightLog:

@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion import frames
-from companion.airframe import load_airframe
 from companion.config import ServiceConfig
+from companion.core import frames
+from companion.core.state import Setpoint
 from companion.flightlog import FlightLog, hold_record, tick_record
 from companion.journal import AutopilotWait
 from companion.mavlink.dialect import ATT_IGNORE
@@ -36,7 +36,7 @@ from companion.perception.tracker import Tracker
 from companion.planning import PlannerInputError, make_planner
 from companion.planning.cruise import cruise_for, escape_for
 from companion.sdnotify import Notifier
-from companion.state import Setpoint
+from companion.vehicle.airframe import load_airframe
 from companion.vehicle_view import VehicleView
 
 log = logging.getLogger("companion")

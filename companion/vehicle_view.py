@@ -28,7 +28,9 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion import frames
+from companion.core import frames
+from companion.core.state import FloatArray, VehicleState
+from companion.core.wire import RangeImage
 from companion.mavlink.dialect import PROXIMITY, Dialect, dialect_for
 from companion.perception.points import (
     DOWN,
@@ -42,8 +44,6 @@ from companion.perception.points import (
     scan_usable,
 )
 from companion.perception.tracker import Tracker, cluster, cluster_runs, improved_cones, voxel_cluster
-from companion.state import FloatArray, VehicleState
-from companion.wire import RangeImage
 
 RANGE_IMAGE_SUPERSEDES_S = 0.5     # a range image this fresh replaces the planar scan in the tracker
 MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage

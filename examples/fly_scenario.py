@@ -9,8 +9,8 @@ import argparse
 
 from companion.eval.harness import fly
 from companion.eval.plot import plot_flight
-from companion.eval.scenario import load_scenario
 from companion.planning import make_planner
+from companion.world.scenario import load_scenario
 
 
 def main() -> None:

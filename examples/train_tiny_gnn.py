@@ -13,11 +13,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from companion.eval.harness import HarnessConfig, fly
-from companion.eval.scenario import load_scenario
 from companion.learning.ga import GaConfig
 from companion.learning.sim import SimConfig
 from companion.learning.train import load_train_config, train
 from companion.planning.gnn_planner import GnnPlanner
+from companion.world.scenario import load_scenario
 
 
 def main() -> None:

@@ -1,6 +1,6 @@
 """Emulated PX4-style autopilot over the AR.Drone 2.0 firmware interface.
 
-Cascade: position -> velocity -> attitude (companion.eval.dynamics.PositionController, the same
+Cascade: position -> velocity -> attitude (companion.vehicle.model.PositionController, the same
 outer loops the fast harness flies) -> the firmware layer here: tilt, vertical-speed and yaw-rate
 limits, attitude -> body-rate -> torque, collective from the vertical-speed loop -> mixer.
 Modes are a table (hil_bridge.modes): what each mode flies is `_FLY[mode]`, what entering it needs
@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.airframe import GRAVITY_MPS2, Airframe
-from companion.eval.dynamics import AttitudeCommand, PositionController
-from companion.state import FloatArray
+from companion.core.state import FloatArray
+from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
+from companion.vehicle.model import AttitudeCommand, PositionController
 from hil_bridge.modes import ARMABLE_MODES, ENTRY_GUARDS, Mode
 from hil_bridge.params import ParamStore
 from hil_bridge.physics import BODY_HEIGHT_M, Contact, Physics, RigidState

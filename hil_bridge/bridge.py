@@ -7,8 +7,8 @@ import select
 import threading
 from dataclasses import dataclass
 
-from companion.airframe import load_airframe
-from companion.eval.scenario import load_scenario
+from companion.vehicle.airframe import load_airframe
+from companion.world.scenario import load_scenario
 from hil_bridge.autopilot import Autopilot
 from hil_bridge.clock import SimClock
 from hil_bridge.config import BridgeConfig, ConfigError

@@ -10,8 +10,8 @@ import time
 from dataclasses import replace
 
 from companion import __version__
-from companion.eval.scenario import ScenarioError, scenario_names
-from companion.extras import DIST, MissingExtra, require
+from companion.core.extras import DIST, MissingExtra, require
+from companion.world.scenario import ScenarioError, scenario_names
 from hil_bridge.config import BridgeConfig, ConfigError, load_config
 from hil_bridge.ports import PORT_OPTIONS, add_port_options, check_free, with_ports
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from companion.mavlink.signing import load_key
-from companion.tomlio import dataclass_from_table, read_toml
+from companion.core.signing import load_key
+from companion.core.tomlio import dataclass_from_table, read_toml
 from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.sensors import SensorConfig
 from hil_bridge.zenoh_pub import ZenohConfig

@@ -19,7 +19,7 @@ from typing import TextIO
 
 import numpy as np
 
-from companion.state import FloatArray
+from companion.core.state import FloatArray
 from hil_bridge.autopilot import OffboardSetpoint
 from hil_bridge.physics import RigidState
 

@@ -3,7 +3,7 @@
 Incoming messages are dispatched through tables (`_HANDLERS` by message type, `_COMMANDS` by
 MAV_CMD); every COMMAND_LONG/INT gets a COMMAND_ACK, UNSUPPORTED for commands not in the table.
 Messages for another system or component are ignored; malformed ones are counted and dropped, so no
-input can stop the simulation. Frames are converted at this boundary only (companion.frames).
+input can stop the simulation. Frames are converted at this boundary only (companion.core.frames).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion import frames
+from companion.core import frames
 from hil_bridge.autopilot import Autopilot, OffboardSetpoint
 from hil_bridge.clock import SimClock
 from hil_bridge.health import sys_status_bits
@@ -221,7 +221,7 @@ class MavlinkFace:
     def ned(self, st: RigidState) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """(position, velocity, quaternion, body rates) in NED / FRD as floats, computed once per step.
 
-        The scalar forms of companion.frames' conversions (tests hold them equal to the array ones).
+        The scalar forms of companion.core.frames' conversions (tests hold them equal to the array ones).
         """
         if self._ned is None or self._ned_t != st.t_s:
             x, y, z = st.pos_f

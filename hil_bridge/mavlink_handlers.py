@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion import frames
+from companion.core import frames
 from hil_bridge.autopilot import OffboardSetpoint
 from hil_bridge.modes import mode_from_custom, mode_from_px4
 

@@ -11,7 +11,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.mavlink import signing
+from companion.core import signing
 
 MAX_DATAGRAM = 65535
 MAX_PAYLOAD = 1400    # frames sent together stay within one Ethernet MTU, as PX4 packs its UDP datagrams

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.airframe import Airframe
+from companion.vehicle.airframe import Airframe
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from companion.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
-from companion.eval.scenario import Scenario
-from companion.eval.world import Shape, World
-from companion.frames import quat_to_rows
-from companion.state import FloatArray
+from companion.core.frames import quat_to_rows
+from companion.core.state import FloatArray
+from companion.vehicle.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
+from companion.world.scenario import Scenario
+from companion.world.shapes import Shape, World
 
 try:
     import pybullet as pb

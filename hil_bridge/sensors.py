@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from companion.frames import euler_to_quat, quat_to_matrix
-from companion.state import FloatArray
+from companion.core.frames import euler_to_quat, quat_to_matrix
+from companion.core.state import FloatArray
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
     from hil_bridge.physics import Physics, RigidState

@@ -1,7 +1,7 @@
 """The bridge's Zenoh side: ground truth every step and the 3-D scanner's full range image.
 
 Off unless configured ([zenoh] enabled = true); the session listens on a loopback TCP endpoint and
-never scouts (companion.wire.zenoh_config).
+never scouts (companion.core.wire.zenoh_config).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from companion.wire import RangeImage, encode_json, ground_truth_key, range_image_key, zenoh_config
+from companion.core.wire import RangeImage, encode_json, ground_truth_key, range_image_key, zenoh_config
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
     from hil_bridge.physics import RigidState

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.state import Obstacles, VehicleState
+from companion.core.state import Obstacles, VehicleState
 
 
 @pytest.fixture

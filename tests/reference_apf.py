@@ -10,9 +10,9 @@ import math
 
 import numpy as np
 
+from companion.core.state import Obstacles, VehicleState
 from companion.planning.apf import MIN_CLEARANCE_M
 from companion.planning.params import PlannerSpec
-from companion.state import Obstacles, VehicleState
 
 
 def _clearance(point: np.ndarray, centre: np.ndarray, radius: float, half_h: float, robot_r: float) -> float:

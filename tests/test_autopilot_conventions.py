@@ -16,11 +16,11 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ConfigError, load_service_config
+from companion.core.state import Setpoint
 from companion.mavlink.dialect import ARDUPILOT, PX4, YAW_IGNORE
 from companion.mavlink.link import FakeLink
 from companion.mavlink.streams import StreamRequests
 from companion.service import Reason
-from companion.state import Setpoint
 from tests.autopilot_helpers import ARDU, GUIDED, PROXIMITY, PX4_OFFBOARD, Autopilot, config
 
 EMPTY_SECTORS = [(o, 2000) for o in range(8)]      # ArduPilot: a sector without a return reads max_distance

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion.airframe import load_airframe
+from companion.vehicle.airframe import load_airframe
 from hil_bridge.bridge import Bridge
 from hil_bridge.config import BridgeConfig
 from hil_bridge.mavlink_handlers import _message_interval, _position_target
@@ -281,8 +281,8 @@ def test_offboard_loss_lands_when_so_configured_and_a_crash_refuses_arming(bridg
 
 
 def test_state_messages_carry_the_frame_conversions_and_share_datagrams(bridge) -> None:  # type: ignore[no-untyped-def]
-    """The face's scalar NED forms equal companion.frames'; frames due together leave in one datagram."""
-    from companion import frames
+    """The face's scalar NED forms equal companion.core.frames'; frames due together leave in one datagram."""
+    from companion.core import frames
     from hil_bridge.mavlink_link import MAX_PAYLOAD
 
     for _ in range(30):

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion.airframe import GRAVITY_MPS2, load_airframe
-from companion.eval.scenario import parse_scenario
+from companion.vehicle.airframe import GRAVITY_MPS2, load_airframe
+from companion.world.scenario import parse_scenario
 from hil_bridge.autopilot import Autopilot, OffboardSetpoint
 from hil_bridge.config import BridgeConfig, ConfigError, load_config
 from hil_bridge.groundtruth import read_ground_truth
@@ -167,7 +167,7 @@ def test_levelled_3d_scan_reports_the_frame_it_was_cast_in() -> None:
     ground at z = 0 (with the body attitude it would tilt), and OBSTACLE_DISTANCE_3D points are body FRD."""
     import pybullet as pb
 
-    from companion.frames import euler_to_quat, quat_to_matrix
+    from companion.core.frames import euler_to_quat, quat_to_matrix
     from hil_bridge.sensors import SensorConfig, Sensors
 
     ph, _ = _sim(start=(0.0, 0.0, 2.0))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from companion.wire import RangeImage, ground_truth_key, range_image_key, zenoh_config
+from companion.core.wire import RangeImage, ground_truth_key, range_image_key, zenoh_config
 from hil_bridge.sensors import SensorConfig
 from hil_bridge.zenoh_pub import ZenohConfig
 from tests.bridge_helpers import Client, free_port, running_bridge

@@ -11,7 +11,7 @@ import pytest
 from companion.cli import main
 from companion.eval.compare import CompareConfig, CompareError, aggregate, density_file, plan_jobs
 from companion.eval.compare_report import CLAIMS, markdown
-from companion.eval.scenario import load_scenario
+from companion.world.scenario import load_scenario
 
 CELL_KEYS = {"planner", "scenario", "n", "success_rate", "collision_rate", "mean_time_s", "mean_speed_mps",
              "closest_approach_m", "path_ratio", "mean_curvature", "compute_us_p99"}

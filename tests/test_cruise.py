@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.airframe import load_airframe
+from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.eval.harness import HarnessConfig, fly
-from companion.eval.scenario import load_scenario
-from companion.eval.world import Shape, World, WorldObstacle
 from companion.planning import make_planner
 from companion.planning.cruise import Cruise, CruiseConfig, limit_velocity, nearest_offsets, stop_speed
 from companion.planning.escape import Escape, EscapeConfig
-from companion.state import Obstacles, Setpoint, VehicleState
+from companion.vehicle.airframe import load_airframe
+from companion.world.scenario import load_scenario
+from companion.world.shapes import Shape, World, WorldObstacle
 
 AF = load_airframe("ardrone2-indoor")
 DECEL = 0.5 * 9.80665 * math.tan(AF.max_tilt_rad)

@@ -10,7 +10,6 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.learning.raycast import BOX, CYLINDER, NONE, SPHERE, Shapes, _box, _cylinder, _sphere, cast
 from companion.perception.dvz import (
     DvzGrid,
     DvzParams,
@@ -22,6 +21,7 @@ from companion.perception.dvz import (
     world_to_heading,
     zone,
 )
+from companion.world.raycast_torch import BOX, CYLINDER, NONE, SPHERE, Shapes, _box, _cylinder, _sphere, cast
 
 GRID = DvzGrid()
 DIRS = GRID.directions(torch.float64)

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.airframe import AirframeError, load_airframe, parse_airframe
-from companion.eval.dynamics import AttitudeCommand, PositionController, QuadModel
+from companion.vehicle.airframe import AirframeError, load_airframe, parse_airframe
+from companion.vehicle.model import AttitudeCommand, PositionController, QuadModel
 
 DT = 1 / 240
 

@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion import frames
+from companion.core import frames
 
 finite = st.floats(-1e4, 1e4)
 angle = st.floats(-math.pi, math.pi)

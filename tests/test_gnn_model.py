@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 
 from companion.eval.harness import fly
-from companion.eval.scenario import load_scenario
 from companion.eval.sitl import fly_sitl
 from companion.planning.gnn import load_model
 from companion.planning.gnn_planner import DEFAULT_MODEL, GnnPlanner
+from companion.world.scenario import load_scenario
 
 RANDOM_SEEDS = 20      # the model card reports all 50 of issue 5's seeds; CI flies the first 20
 

@@ -9,8 +9,8 @@ import pytest
 from companion.eval.evaluate import evaluate, sweep, trajectory_digest
 from companion.eval.harness import HarnessConfig, fly
 from companion.eval.reproduce import run_case, thesis_cases
-from companion.eval.scenario import load_scenario
 from companion.planning import make_planner
+from companion.world.scenario import load_scenario
 
 # the cases the thesis reports as reached: every one must reach without collision
 REACHED = [c for c in thesis_cases() if c.thesis == "reached"]

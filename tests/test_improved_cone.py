@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from companion.core.state import Obstacles, VehicleState
 from companion.perception.tracker import TrackerConfig, cluster_runs, improved_cones
 from companion.planning import make_planner
-from companion.state import Obstacles, VehicleState
 
 
 def test_cone_is_the_outermost_tangents_of_the_grown_points() -> None:

@@ -11,13 +11,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from companion.airframe import load_airframe
-from companion.learning import dynamics
 from companion.learning.evaluators import LocalEvaluator, fly_chunk, resolve_device
 from companion.learning.sim import Policy, SimConfig, rollout
-from companion.learning.worlds import WorldConfig, Worlds, sample_worlds
 from companion.perception.dvz import DvzParams
 from companion.planning.gnn import GnnArch, init_genomes
+from companion.vehicle import batched as dynamics
+from companion.vehicle.airframe import load_airframe
+from companion.world.batch import WorldConfig, Worlds, sample_worlds
 
 ARCH = GnnArch()
 POLICY = Policy(ARCH, DvzParams(), load_airframe())

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import torch
 
-from companion.airframe import load_airframe
-from companion.eval.scenario import parse_scenario
-from companion.learning import dynamics
-from companion.learning.dynamics import RateState, step, thrust_for
+from companion.vehicle import batched as dynamics
+from companion.vehicle.airframe import load_airframe
+from companion.vehicle.batched import RateState, step, thrust_for
+from companion.world.scenario import parse_scenario
 from hil_bridge import autopilot
 from hil_bridge.autopilot import Autopilot, OffboardSetpoint
 from hil_bridge.modes import Mode

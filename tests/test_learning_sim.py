@@ -7,12 +7,12 @@ import math
 import pytest
 import torch
 
-from companion.airframe import load_airframe
-from companion.learning.raycast import NONE, SPHERE, Shapes
 from companion.learning.sim import Policy, SimConfig, rollout
-from companion.learning.worlds import WorldConfig, Worlds, sample_worlds
 from companion.perception.dvz import DvzParams
 from companion.planning.gnn import GnnArch
+from companion.vehicle.airframe import load_airframe
+from companion.world.batch import WorldConfig, Worlds, sample_worlds
+from companion.world.raycast_torch import NONE, SPHERE, Shapes
 
 ARCH = GnnArch()
 POLICY = Policy(ARCH, DvzParams(), load_airframe())
@@ -47,7 +47,7 @@ def test_worlds_are_seeded_and_keep_start_and_goal_clear() -> None:
     a = sample_worlds(16, cfg, torch.Generator().manual_seed(4))
     b = sample_worlds(16, cfg, torch.Generator().manual_seed(4))
     assert torch.equal(a.shapes.centre, b.shapes.centre) and torch.equal(a.goal, b.goal)
-    from companion.learning.raycast import surface_distance
+    from companion.world.raycast_torch import surface_distance
     env = torch.arange(16)
     assert float(surface_distance(a.start, env, a.shapes).min()) >= cfg.clear_m
     assert float(surface_distance(a.goal, env, a.shapes).min()) >= cfg.clear_m

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from companion.eval.metrics import compute_metrics, curvature_series, mean_curvature, path_length, rotor_curvature
-from companion.eval.world import Shape, World, WorldObstacle
+from companion.world.shapes import Shape, World, WorldObstacle
 
 
 def test_straight_line_has_zero_curvature() -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.eval.scenario import load_scenario, scenario_names
-from companion.eval.world import Shape
+from companion.world.scenario import load_scenario, scenario_names
+from companion.world.shapes import Shape
 
 
 def _bounds(sc_name: str) -> np.ndarray:

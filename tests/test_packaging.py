@@ -24,9 +24,9 @@ from bridge_helpers import free_port
 from pkg_helpers import build_wheel
 
 from companion.cli import main
-from companion.extras import DIST, EXTRA_MODULES, MissingExtra, install_hint, require
+from companion.core.extras import DIST, EXTRA_MODULES, MissingExtra, install_hint, require
+from companion.core.progress import flight_bar
 from companion.planning.gnn_planner import DEFAULT_MODEL
-from companion.progress import flight_bar
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
@@ -208,7 +208,8 @@ def test_wheel_ships_the_model_data_and_a_slim_base(tmp_path: Path) -> None:
         assert z.read("companion/data/models/gnn-72x36.md") == (ROOT / "models" / "gnn-72x36.md").read_bytes()
         for need in ("companion/eval/thesis_cases.toml", "companion/planning/presets.toml",
                      "companion/data/deploy/companion.service", "companion/data/deploy/README.md",
-                     "companion/data/airframes/ardrone2-indoor.toml", "companion/eval/scenarios/single-static.toml"):
+                     "companion/vehicle/airframes/ardrone2-indoor.toml",
+                     "companion/world/scenarios/single-static.toml"):
             assert need in names, need
         meta = next(z.read(n).decode() for n in names if n.endswith(".dist-info/METADATA"))
         entry = next(z.read(n).decode() for n in names if n.endswith(".dist-info/entry_points.txt"))

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.planning import ParamError, PlannerInputError, make_planner, planner_spec
 from companion.planning.candidates import circle_directions, extra_directions, sphere_directions
-from companion.state import Obstacles, Setpoint, VehicleState
 from tests.conftest import random_case
 from tests.reference_apf import reference_scores
 

@@ -10,8 +10,8 @@ import threading
 import numpy as np
 import pytest
 
+from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.planning import MultipointAPF, Planner, PlannerInputError, apf, make_planner
-from companion.state import Obstacles, Setpoint, VehicleState
 from tests.conftest import random_case
 from tests.reference_apf import reference_scores
 

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion import frames
-from companion.airframe import load_airframe
 from companion.config import ConfigError, ServiceConfig, load_service_config
+from companion.core import frames
 from companion.flightlog import replay
 from companion.mavlink.dialect import ARDUPILOT, PX4
 from companion.mavlink.link import FakeLink, parse_url
 from companion.service import Phase, Reason, Service
+from companion.vehicle.airframe import load_airframe
 
 ENC = M.MAVLink(None, srcSystem=1, srcComponent=1)
 PX4_OFFBOARD = 6 << 16

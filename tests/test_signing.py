@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ConfigError, load_service_config
-from companion.mavlink import signing
+from companion.core import signing
 from companion.mavlink.link import MavlinkLink
 from companion.service import Phase, Reason, Service
 from hil_bridge.config import BridgeConfig

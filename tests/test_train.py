@@ -155,8 +155,8 @@ def test_train_on_a_real_local_ray_cluster_matches_local(tmp_path: Path, monkeyp
 def test_worker_processes_give_the_same_result_as_in_process(tmp_path: Path) -> None:
     from companion.learning.evaluators import LocalEvaluator, PoolEvaluator
     from companion.learning.train import _gen, _policy
-    from companion.learning.worlds import sample_worlds
     from companion.planning.gnn import init_genomes
+    from companion.world.batch import sample_worlds
 
     cfg = load_train_config(_cfg(tmp_path))
     worlds = sample_worlds(1, cfg.worlds, _gen(0, 1))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.eval.scenario import ScenarioError, load_scenario, parse_scenario, scenario_names
-from companion.eval.world import Motion
+from companion.world.scenario import ScenarioError, load_scenario, parse_scenario, scenario_names
+from companion.world.shapes import Motion
 
 NINE = ["single-static", "head-on", "line-of-obstacles", "moving-head-on", "gap-1m", "behind-goal",
         "over-line-3d", "under-tall-3d", "random-dense"]

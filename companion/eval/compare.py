@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.eval.scenario import load_scenario, scenario_names
 from companion.planning import PEERS, all_planner_names
+from companion.world.scenario import load_scenario, scenario_names
 
 SEEDED = ("random-dense", "forest-fast")           # generated scenarios: flown once per seed
 DEFAULT_PLANNERS = ("apf", "apf-arc", "apf-cc", "apf-cc-3d", "bendyruler:indoor", "px4-cp")
@@ -102,7 +102,7 @@ def split_spec(spec: str) -> tuple[str, str | None]:
 
 def density_file(scale: float, workdir: Path) -> Path:
     """random-dense with its static and moving counts scaled by `scale`, written as a scenario file."""
-    text = resources.files("companion.eval").joinpath("scenarios", "random-dense.toml").read_text()
+    text = resources.files("companion.world").joinpath("scenarios", "random-dense.toml").read_text()
     data = tomllib.loads(text)
     rnd = dict(data["random"])
     rnd["n_static"] = max(1, round(rnd["n_static"] * scale))

@@ -19,8 +19,8 @@ import matplotlib.pyplot as plt
 from matplotlib.patches import Circle, Rectangle
 
 from companion.eval.compare import SEEDED
-from companion.eval.scenario import load_scenario
-from companion.eval.world import Shape
+from companion.world.scenario import load_scenario
+from companion.world.shapes import Shape
 
 Cells = dict[tuple[str, str], dict[str, Any]]
 METRICS = (  # key, title, format

@@ -10,10 +10,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.eval.harness import THESIS_HARNESS, FlightResult, HarnessConfig, fly
-from companion.eval.scenario import Scenario, load_scenario
 from companion.eval.sitl import SitlResult
 from companion.planning import MultipointAPF, Planner, make_planner
 from companion.planning.cruise import CRUISE
+from companion.world.scenario import Scenario, load_scenario
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,17 +15,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.airframe import Airframe, load_airframe
-from companion.eval.dynamics import PositionController, QuadModel
+from companion.core.state import FloatArray, Obstacles, Setpoint
 from companion.eval.metrics import Metrics, compute_metrics
-from companion.eval.scenario import Scenario
-from companion.eval.world import World
 from companion.perception.tracker import TrackerConfig
 from companion.planning.apf import PlannerInputError
 from companion.planning.base import Planner
 from companion.planning.cruise import CRUISE, SETPOINT_MODES, cruise_for, escape_for
 from companion.planning.escape import EscapeConfig
-from companion.state import FloatArray, Obstacles, Setpoint
+from companion.vehicle.airframe import Airframe, load_airframe
+from companion.vehicle.model import PositionController, QuadModel
+from companion.world.scenario import Scenario
+from companion.world.shapes import World
 
 # what the emulated autopilot follows for each setpoint mode: (position setpoint, velocity feed-forward)
 _TRACK: dict[str, Callable[[Setpoint], tuple[FloatArray | None, FloatArray | None]]] = {
@@ -130,7 +130,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     ctrl = PositionController(af)
     rate_vehicle = None
     if getattr(planner, "command", "setpoint") == "rates":   # attitude-rate planners fly the rate model
-        from companion.eval.rate_vehicle import RateVehicle
+        from companion.vehicle.rate_vehicle import RateVehicle
 
         rate_vehicle = RateVehicle(af, scenario.start)
     radius = af.collision_radius_m

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.state import FloatArray
+from companion.core.state import FloatArray
 
 
 def curvature_series(x: FloatArray) -> FloatArray:

@@ -16,11 +16,11 @@ import matplotlib.pyplot as plt
 from matplotlib.axes import Axes
 from matplotlib.patches import Circle, Patch, Rectangle
 
+from companion.core.state import FloatArray
 from companion.eval.harness import FlightResult
-from companion.eval.scenario import Scenario
 from companion.eval.sitl import SitlResult
-from companion.eval.world import Shape, WorldObstacle
-from companion.state import FloatArray
+from companion.world.scenario import Scenario
+from companion.world.shapes import Shape, WorldObstacle
 
 
 def _patch(ob: WorldObstacle, centre: FloatArray, axes: tuple[int, int], **style: object) -> Patch:

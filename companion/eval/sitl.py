@@ -25,11 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.extras import require
+from companion.core.state import FloatArray
 from companion.eval.harness import FlightRecord
 from companion.eval.metrics import Metrics, compute_metrics
-from companion.eval.scenario import Scenario, load_scenario
-from companion.extras import require
-from companion.state import FloatArray
+from companion.world.scenario import Scenario, load_scenario
 
 GT_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s")
 

@@ -17,11 +17,11 @@ from typing import Any
 
 import torch
 
-from companion.airframe import load_airframe
 from companion.eval.evaluate import evaluate
-from companion.eval.scenario import scenario_names
 from companion.learning.train import N_VALIDATE_WORLDS, TrainConfig, load_train_config
 from companion.planning.gnn import GnnModel, load_model
+from companion.vehicle.airframe import load_airframe
+from companion.world.scenario import scenario_names
 
 
 def _row(ev: Any) -> dict[str, Any]:

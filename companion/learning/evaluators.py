@@ -13,7 +13,7 @@ from typing import Any, Protocol
 import torch
 
 from companion.learning.sim import Policy, Rollout, SimConfig, rollout
-from companion.learning.worlds import Worlds
+from companion.world.batch import Worlds
 
 
 class Evaluator(Protocol):

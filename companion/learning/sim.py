@@ -3,7 +3,7 @@
 B = M members x E worlds vehicles advance together (row b = m E + e). Each control tick: analytic
 ray casts (broad phase by the DVZ's extent), the DVZ and its intrusion, the members' networks on
 their last `history` images, then `substeps` physics steps of the bridge's reduced closed loop
-(`companion.learning.dynamics`), moving obstacles moved, collisions against the true shapes and the
+(`companion.vehicle.batched`), moving obstacles moved, collisions against the true shapes and the
 ground. A member's episode in a world ends at the goal, at a collision, or at episode_s (<= 120 s).
 
 Fitness (thesis "GA Composition"): f = -(integral of t e(t)^2 dt + w_I sum_t I_t), summed over the
@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.airframe import Airframe
-from companion.learning.dynamics import RateState, step, thrust_for
-from companion.learning.raycast import cast, surface_distance
-from companion.learning.worlds import Worlds
 from companion.perception.dvz import DvzGrid, DvzParams, world_to_heading, zone
 from companion.planning.gnn import GnnArch, extras, forward
+from companion.vehicle.airframe import Airframe
+from companion.vehicle.batched import RateState, step, thrust_for
+from companion.world.batch import Worlds
+from companion.world.raycast_torch import cast, surface_distance
 
 Tensor = torch.Tensor
 

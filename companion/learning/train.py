@@ -28,15 +28,15 @@ from typing import Any
 
 import torch
 
-from companion.airframe import load_airframe
+from companion.core.progress import bar
+from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.learning.evaluators import Evaluator, make_evaluator, resolve_device
 from companion.learning.ga import GaConfig, next_generation
 from companion.learning.sim import Policy, SimConfig
-from companion.learning.worlds import WorldConfig, sample_worlds
 from companion.perception.dvz import DvzParams
 from companion.planning.gnn import GnnArch, GnnModel, init_genomes
-from companion.progress import bar
-from companion.tomlio import dataclass_from_table, read_toml
+from companion.vehicle.airframe import load_airframe
+from companion.world.batch import WorldConfig, sample_worlds
 
 N_VALIDATE_MEMBERS = 10
 N_VALIDATE_WORLDS = 8

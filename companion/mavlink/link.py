@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion.mavlink import signing
+from companion.core import signing
 
 if TYPE_CHECKING:
     from companion.config import MavlinkConfig

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion import frames
-from companion.state import FloatArray
+from companion.core import frames
+from companion.core.state import FloatArray
 
 UINT16_MAX = 65535
 # bins measured clockwise from the vehicle's heading, or from north

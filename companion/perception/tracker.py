@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.state import FloatArray, Obstacles
+from companion.core.state import FloatArray, Obstacles
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,10 +33,10 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning.apf_core import DT, MIN_CLEARANCE_M, CoreParams, F32Array, Work
 from companion.planning.candidates import circle_directions, extra_direction_block, sphere_directions
 from companion.planning.params import APFParams, PlannerSpec
-from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 __all__ = ["MIN_CLEARANCE_M", "MultipointAPF", "PlannerInputError"]
 

@@ -28,7 +28,7 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.state import FloatArray, Obstacles
+from companion.core.state import FloatArray, Obstacles
 
 MIN_CLEARANCE_M = 1e-3  # clearances are clipped here so 1/d stays finite inside an obstacle
 # float32: a numpy call on these arrays costs about half as much as in float64, and the product

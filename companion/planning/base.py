@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 
 class Planner(Protocol):

@@ -27,11 +27,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning import peer_params
 from companion.planning.params import APFParams
 from companion.planning.peer_geom import arrived, check_inputs, in_band, planar_setpoint, segment_margins, wrap_pi
 from companion.planning.peer_params import ParamSpec
-from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 NAME = "bendyruler"
 BEARING_STEP_DEG = 5.0          # ArduPilot probes every 5 degrees

@@ -12,7 +12,7 @@ from functools import cache, lru_cache
 
 import numpy as np
 
-from companion.state import FloatArray
+from companion.core.state import FloatArray
 
 EXTRA_ANGLE_RAD = math.pi / 8
 

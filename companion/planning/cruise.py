@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.airframe import GRAVITY_MPS2, Airframe
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning.base import Planner
 from companion.planning.escape import Escape, EscapeConfig
-from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
+from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
 
 CRUISE = "cruise"
 # how a planner's setpoint reaches the autopilot: cruise (this module), or the thesis's own setpoints: the

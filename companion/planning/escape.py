@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.state import FloatArray, Obstacles
+from companion.core.state import FloatArray, Obstacles
 
 GAP_S = 0.5     # updates further apart than this: the time between is not counted as stalling
 

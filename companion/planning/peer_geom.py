@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning.apf import PlannerInputError
-from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 
 def check_inputs(state: VehicleState, obstacles: Obstacles, goal_m: FloatArray) -> FloatArray:

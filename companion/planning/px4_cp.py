@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning import peer_params
 from companion.planning.params import APFParams
 from companion.planning.peer_geom import arrived, check_inputs, in_band, wrap_pi
 from companion.planning.peer_params import ParamSpec
-from companion.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 NAME = "px4-cp"
 BIN_DEG = 10.0                   # PX4's internal map resolution

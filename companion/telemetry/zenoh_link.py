@@ -3,9 +3,9 @@
 Publishes `companion/<vehicle>/{state,obstacles,setpoint,scores}` at most `rate_hz` (JSON) and
 `companion/<vehicle>/status` on events (arrival); subscribes to `companion/<vehicle>/goal` (JSON
 `{"goal_m": [x, y, z]}`, ENU, refused beyond `goal_max_dist_m` from home or outside the optional
-`goal_box_m`) and `companion/<vehicle>/range_image` (companion.wire.RangeImage).
+`goal_box_m`) and `companion/<vehicle>/range_image` (companion.core.wire.RangeImage).
 Zenoh's callbacks run on its own threads; they only hand data to the event loop. Sessions get an
-explicit loopback config with scouting off (companion.wire.zenoh_config).
+explicit loopback config with scouting off (companion.core.wire.zenoh_config).
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.state import Obstacles, Setpoint, VehicleState
-from companion.wire import RangeImage, encode_json, range_image_key, zenoh_config
+from companion.core.state import Obstacles, Setpoint, VehicleState
+from companion.core.wire import RangeImage, encode_json, range_image_key, zenoh_config
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +61,7 @@ SECURITY_KEYS = ("access_control", "transport/auth/usrpwd")
 
 
 def session_config(cfg: TelemetryConfig) -> Any:
-    """The service's Zenoh config: loopback endpoints with scouting off (companion.wire.zenoh_config), plus
+    """The service's Zenoh config: loopback endpoints with scouting off (companion.core.wire.zenoh_config), plus
     the access control and user/password sections of `cfg.zenoh_config_file` when one is given (nothing
     else of that file: endpoints and scouting stay as configured here)."""
     conf = zenoh_config(list(cfg.listen), list(cfg.connect))

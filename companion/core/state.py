@@ -1,7 +1,7 @@
 """Small frozen value types shared by the planners, the harness and (later) the service.
 
 All vectors are in the project's world frame, ENU (x east, y north, z up, ground at z = 0),
-in SI units; conversions from MAVLink's NED/FRD live in `companion.frames` only.
+in SI units; conversions from MAVLink's NED/FRD live in `companion.core.frames` only.
 """
 
 from __future__ import annotations

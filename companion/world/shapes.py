@@ -14,7 +14,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.state import FloatArray, Obstacles
+from companion.core.state import FloatArray, Obstacles
 
 
 class Shape(Enum):

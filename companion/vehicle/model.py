@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.airframe import GRAVITY_MPS2, Airframe
-from companion.state import FloatArray, VehicleState
+from companion.core.state import FloatArray, VehicleState
+from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
 
 
 def _or0(v: float) -> float:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.learning.raycast import BOX, NONE, SPHERE, Shapes, surface_distance
+from companion.world.raycast_torch import BOX, NONE, SPHERE, Shapes, surface_distance
 
 Tensor = torch.Tensor
 

@@ -109,7 +109,7 @@ class SignedMAVLink(M.MAVLink):  # type: ignore[misc]
 def enable(mav: Any, key: bytes, link_id: int = 0) -> None:
     """Sign what `mav` sends and refuse what it parses unless verified (a SignedMAVLink)."""
     if not isinstance(mav, SignedMAVLink):
-        raise TypeError("signing needs a companion.mavlink.signing.SignedMAVLink parser")
+        raise TypeError("signing needs a companion.core.signing.SignedMAVLink parser")
     if len(key) != KEY_BYTES:
         raise ValueError(f"a MAVLink signing key is {KEY_BYTES} bytes, not {len(key)}")
     s = mav.signing

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.eval.world import Motion, Shape, WorldObstacle
+from companion.world.shapes import Motion, Shape, WorldObstacle
 
 DEFAULTS: dict[str, float] = {
     "n_static": 8, "n_moving": 2, "half_width_m": 3.0, "clear_radius_m": 1.0,
@@ -23,7 +23,7 @@ DEFAULTS: dict[str, float] = {
 def generate(cfg: dict[str, Any], start: tuple[float, ...], goal: tuple[float, ...], seed: int,
              where: str) -> list[WorldObstacle]:
     """Obstacles for one seed; the same (cfg, seed) always gives the same world."""
-    from companion.eval.scenario import ScenarioError
+    from companion.world.scenario import ScenarioError
 
     unknown = sorted(set(cfg) - set(DEFAULTS))
     if unknown:
@@ -80,7 +80,7 @@ def generate(cfg: dict[str, Any], start: tuple[float, ...], goal: tuple[float, .
 
 
 def _clear(ob: WorldObstacle, start: np.ndarray, goal: np.ndarray, radius: float) -> bool:
-    from companion.eval.world import World
+    from companion.world.shapes import World
 
     w = World([ob])
     c = w.centres(0.0)

@@ -1,4 +1,4 @@
-"""Airframe presets (data files in companion/data/airframes/): mass, geometry, firmware limits, gains."""
+"""Airframe presets (data files in companion/vehicle/airframes/): mass, geometry, firmware limits, gains."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from companion.tomlio import read_toml
+from companion.core.tomlio import read_toml
 
 GRAVITY_MPS2 = 9.80665
 
@@ -65,7 +65,7 @@ def mixer_matrix(af: Airframe) -> list[list[float]]:
 
 
 def _airframe_dir() -> Path:
-    return Path(str(resources.files("companion.data").joinpath("airframes")))
+    return Path(str(resources.files("companion.vehicle").joinpath("airframes")))
 
 
 def airframe_names() -> list[str]:

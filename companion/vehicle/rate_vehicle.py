@@ -1,6 +1,6 @@
 """The fast harness's vehicle for attitude-rate planners (GNN): the training simulator's dynamics, one vehicle.
 
-The same reduced model of hil_bridge's closed loop the GNN was trained in (companion.learning.dynamics)
+The same reduced model of hil_bridge's closed loop the GNN was trained in (companion.vehicle.batched)
 at the harness's physics rate; the vertical-speed loop runs each planner tick, as the service runs it.
 """
 
@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from companion.airframe import Airframe
-from companion.eval.dynamics import PositionController
-from companion.learning.dynamics import ATTITUDE_GAIN, RateState, step, thrust_for
-from companion.state import FloatArray, Setpoint, VehicleState
+from companion.core.state import FloatArray, Setpoint, VehicleState
+from companion.vehicle.airframe import Airframe
+from companion.vehicle.batched import ATTITUDE_GAIN, RateState, step, thrust_for
+from companion.vehicle.model import PositionController
 
 
 class RateVehicle:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.state import FloatArray
+from companion.core.state import FloatArray
 
 RANGE_IMAGE_MAGIC = b"RIMG"
 _HEADER = struct.Struct("<4sBHHd3d4d")

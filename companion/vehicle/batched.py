@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
+from companion.vehicle.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
 
 Tensor = torch.Tensor
 ATTITUDE_GAIN = 7.0     # 1/s, hil_bridge.autopilot.ATTITUDE_GAIN: the tilt-limit pull back

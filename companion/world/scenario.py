@@ -1,4 +1,4 @@
-"""Scenarios as data: TOML files in companion/eval/scenarios/, read by the fast harness and by hil_bridge.
+"""Scenarios as data: TOML files in companion/world/scenarios/, read by the fast harness and by hil_bridge.
 
 A file gives start, goal, limits and a list of [[obstacle]] tables, or names a generator
 (`generator = "random-dense"`) whose [random] table parameterises a seeded random world.
@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from companion.eval.world import Motion, Shape, World, WorldObstacle
-from companion.state import FloatArray
-from companion.tomlio import read_toml
+from companion.core.state import FloatArray
+from companion.core.tomlio import read_toml
+from companion.world.shapes import Motion, Shape, World, WorldObstacle
 
 
 class ScenarioError(ValueError):
@@ -51,7 +51,7 @@ class Scenario:
 
 
 def _scenario_dir() -> Path:
-    return Path(str(resources.files("companion.eval").joinpath("scenarios")))
+    return Path(str(resources.files("companion.world").joinpath("scenarios")))
 
 
 def scenario_names() -> list[str]:
@@ -129,7 +129,7 @@ def parse_scenario(data: dict[str, Any], where: str, seed: int | None = None) ->
     if gen is not None:
         if gen != "random-dense":
             raise ScenarioError(f"{where}.generator={gen!r}: the only generator is 'random-dense'")
-        from companion.eval.random_dense import generate
+        from companion.world.random_dense import generate
 
         rnd = data.get("random", {})
         if not isinstance(rnd, dict):

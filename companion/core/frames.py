@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from companion.state import FloatArray
+from companion.core.state import FloatArray
 
 _SWAP_IDX = np.array([1, 0, 2])                # ENU <-> NED: swap x and y, negate z
 _SWAP_SIGN = np.array([1.0, 1.0, -1.0])
