@@ -13,13 +13,14 @@ from hil_bridge.autopilot import Autopilot
 from hil_bridge.clock import SimClock
 from hil_bridge.config import BridgeConfig, ConfigError
 from hil_bridge.groundtruth import GroundTruthLog
-from hil_bridge.mavlink_face import DEFAULT_INTERVALS, M, MavlinkFace
+from hil_bridge.mavlink_face import M, MavlinkFace
 from hil_bridge.mavlink_link import Link
 from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
 from hil_bridge.physics import Physics
 from hil_bridge.ports import bind_error
 from hil_bridge.sensors import Scan, Sensors
+from hil_bridge.streaming import DEFAULT_INTERVALS
 from hil_bridge.zenoh_pub import ZenohPublisher
 
 

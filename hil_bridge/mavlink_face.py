@@ -1,7 +1,7 @@
 """The bridge's MAVLink face: what MAVSDK, QGroundControl and the companion need of a PX4 vehicle.
 
-Incoming messages are dispatched through tables (`_HANDLERS` by message type, `_COMMANDS` by
-MAV_CMD); every COMMAND_LONG/INT gets a COMMAND_ACK, UNSUPPORTED for commands not in the table.
+Incoming messages are dispatched through hil_bridge.mavlink_handlers' tables (`HANDLERS` by message type,
+`_COMMANDS` by MAV_CMD); every COMMAND_LONG/INT gets a COMMAND_ACK, UNSUPPORTED for commands not in the table.
 Messages for another system or component are ignored; malformed ones are counted and dropped, so no
 input can stop the simulation. Frames are converted at this boundary only (companion.core.frames).
 """
@@ -21,45 +21,20 @@ from companion.core import frames
 from hil_bridge.autopilot import Autopilot, OffboardSetpoint
 from hil_bridge.clock import SimClock
 from hil_bridge.health import sys_status_bits
+from hil_bridge.mavlink_handlers import HANDLERS
 from hil_bridge.mavlink_link import Link
 from hil_bridge.modes import ARMABLE_MODES, Mode, px4_custom_mode
 from hil_bridge.params import ParamStore
 from hil_bridge.physics import RigidState
 from hil_bridge.sensors import Scan
+from hil_bridge.streaming import DEFAULT_INTERVALS, link_defaults
 
 M = mavlink
 UINT16_MAX = 65535
 EARTH_R_M = 6378137.0
-CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
-# default stream intervals (s of simulated time) per message id
-DEFAULT_INTERVALS = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 0.5, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.02, M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.02, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
-}
-# a ground station link streams as PX4's "normal" MAVLink mode does by default (mavlink_main.cpp):
-# ATTITUDE 15 Hz, GLOBAL_POSITION_INT 5 Hz, LOCAL_POSITION_NED, SYS_STATUS, EXTENDED_SYS_STATE and
-# GPS_RAW_INT 1 Hz, HOME_POSITION and BATTERY_STATUS 0.5 Hz, no ATTITUDE_QUATERNION; a client asks for
-# more with SET_MESSAGE_INTERVAL
-GCS_INTERVALS = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0, M.MAVLINK_MSG_ID_ATTITUDE: 1.0 / 15.0,
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-}
 GCS_FLUSH_S = 0.1
 _STATE_MSG = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED      # the state a lockstep client answers
-GCS_SENSOR_INTERVALS = {M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 2.0, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 1.0,
-                        M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D: 1.0}
-SENSOR_MSGS = (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
-               M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D)
 _STAMPED = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
-REQUESTABLE = (*DEFAULT_INTERVALS, *SENSOR_MSGS, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-STREAMABLE = (*DEFAULT_INTERVALS, *SENSOR_MSGS)         # what SET_MESSAGE_INTERVAL can schedule
 
 
 @dataclass
@@ -94,7 +69,7 @@ class MavlinkFace:
 
     def __post_init__(self) -> None:
         for link in self.links:
-            link.intervals_s.update(link_defaults(link, self))
+            link.intervals_s.update(link_defaults(link, self.sensor_period_s))
 
     # ---- input ---------------------------------------------------------------------------------
     def poll(self, links: list[Link] | None = None) -> int:
@@ -159,7 +134,17 @@ class MavlinkFace:
         if link.pending:
             link.flush()
 
-    def _ack(self, link: Link, msg: Any, result: int) -> None:
+    @property
+    def state(self) -> RigidState | None:
+        """The newest simulated state published (None before the first step)."""
+        return self._state
+
+    def periodic_sender(self, msg_id: int) -> Callable[[MavlinkFace, Link, RigidState], None] | None:
+        """What sends message msg_id from a state (REQUEST_MESSAGE answers with it); None: not a stream."""
+        return _PERIODIC.get(msg_id)
+
+    def ack(self, link: Link, msg: Any, result: int) -> None:
+        """COMMAND_ACK for a COMMAND_LONG/INT, to its sender."""
         link.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
     # ---- output --------------------------------------------------------------------------------
@@ -279,14 +264,6 @@ class MavlinkFace:
         return int(lat * 1e7), int(lon * 1e7), int((self.home_alt_m + pos_enu[2]) * 1000)
 
 
-def link_defaults(link: Link, face: MavlinkFace) -> dict[int, float]:
-    """A link's default stream intervals: onboard, the state streams and the sensors at their own rate;
-    a ground station, PX4's normal-mode rates (never faster than the sensors run)."""
-    if link.cfg.profile == "onboard":
-        return {**DEFAULT_INTERVALS, **{mid: face.sensor_period_s for mid in SENSOR_MSGS}}
-    return {**GCS_INTERVALS, **{mid: max(i, face.sensor_period_s) for mid, i in GCS_SENSOR_INTERVALS.items()}}
-
-
 # ---- periodic senders ------------------------------------------------------------------------------
 def _heartbeat(f: MavlinkFace, link: Link, st: RigidState) -> None:
     ap = f.autopilot
@@ -360,4 +337,3 @@ _PERIODIC: dict[int, Callable[[MavlinkFace, Link, RigidState], None]] = {
 }
 
 
-from hil_bridge.mavlink_handlers import HANDLERS  # noqa: E402  (the handlers need the classes above)

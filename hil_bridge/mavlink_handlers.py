@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core import frames
 from hil_bridge.autopilot import OffboardSetpoint
-from hil_bridge.modes import mode_from_custom, mode_from_px4
+from hil_bridge.modes import Mode, mode_from_custom, mode_from_px4
+from hil_bridge.streaming import CAPABILITIES, STREAMABLE, link_defaults
 
 if TYPE_CHECKING:
     from hil_bridge.mavlink_face import MavlinkFace
@@ -75,14 +76,10 @@ def _takeoff(f: MavlinkFace, link: Link, msg: Any) -> int:
 
 
 def _land(f: MavlinkFace, link: Link, msg: Any) -> int:
-    from hil_bridge.modes import Mode
-
     return ACCEPTED if f.autopilot.request_mode(Mode.AUTO_LAND) is None else DENIED
 
 
 def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
-    from hil_bridge.mavlink_face import STREAMABLE, link_defaults
-
     if not _finite(msg.param1, msg.param2):
         return DENIED
     mid, us = int(msg.param1), float(msg.param2)
@@ -91,7 +88,7 @@ def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
     if us == -1:
         link.set_interval(mid, 0.0, f.clock.t_s)
     elif us == 0:                             # "the default": this link's own (a GCS link streams less)
-        link.set_interval(mid, link_defaults(link, f).get(mid, 0.05), f.clock.t_s)
+        link.set_interval(mid, link_defaults(link, f.sensor_period_s).get(mid, 0.05), f.clock.t_s)
     elif us > 0:
         link.set_interval(mid, max(us * 1e-6, 1.0 / 1000.0), f.clock.t_s)
     else:
@@ -101,8 +98,6 @@ def _message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
 
 def _get_message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
     """MESSAGE_INTERVAL after the ACK: the interval in force on this link (-1: off, 0: not a stream)."""
-    from hil_bridge.mavlink_face import STREAMABLE
-
     if not math.isfinite(msg.param1):
         return DENIED
     mid = int(msg.param1)
@@ -116,16 +111,14 @@ def _get_message_interval(f: MavlinkFace, link: Link, msg: Any) -> int:
 
 
 def _request_message(f: MavlinkFace, link: Link, msg: Any) -> int:
-    from hil_bridge.mavlink_face import _PERIODIC
-
     if not math.isfinite(msg.param1):
         return DENIED
     mid = int(msg.param1)
     if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
         f.after_ack.append(lambda: _autopilot_version(f, link))
         return ACCEPTED
-    sender = _PERIODIC.get(mid)
-    state = f._state
+    sender = f.periodic_sender(mid)
+    state = f.state
     if sender is None or state is None:
         return UNSUPPORTED
     f.after_ack.append(lambda: sender(f, link, state))
@@ -138,8 +131,6 @@ def _capabilities(f: MavlinkFace, link: Link, msg: Any) -> int:
 
 
 def _autopilot_version(f: MavlinkFace, link: Link) -> None:
-    from hil_bridge.mavlink_face import CAPABILITIES
-
     version = (1 << 24) | (15 << 16) | (0 << 8) | 255   # reported as PX4 v1.15.0 release
     link.mav.autopilot_version_send(CAPABILITIES, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
                                     0x00A2D0_0E02)
@@ -160,7 +151,7 @@ _COMMANDS: dict[int, Command] = {
 def _command(f: MavlinkFace, link: Link, msg: Any) -> None:
     cmd = _COMMANDS.get(msg.command)
     result = UNSUPPORTED if cmd is None else cmd(f, link, msg)
-    f._ack(link, msg, result)
+    f.ack(link, msg, result)
     for send in f.after_ack:            # requested messages follow their ACK
         send()
     f.after_ack.clear()
@@ -197,7 +188,7 @@ def _rotated(rot: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
-    st = f._state
+    st = f.state
     if st is None:
         return
     mask = msg.type_mask
