@@ -1,13 +1,28 @@
 """Benchmark hil_bridge: steps per second and real-time factor, headless, default sensors.
 
-    python bench/bridge_bench.py [--seconds 30] [--gpd PATH_TO_gym-pybullet-drones] [--gpd-python PY] [--json FILE]
+    python bench/bridge_bench.py [--seconds 30] [--runs 3] [--gpd PATH_TO_gym-pybullet-drones] [--gpd-python PY]
+                                 [--json FILE]
 
 Modes measured in one run on one machine:
 - free: the bridge stepping as fast as it can (no pacing), sensors at 20 Hz, MAVLink on both links
 - realtime: the default real-time clock (should hold 1.0x)
 - lockstep: `--lockstep` with a pymavlink client in another process answering every
   LOCAL_POSITION_NED with a position setpoint, as the companion service does in SITL
-- gym-pybullet-drones: its own `examples/pid.py`, one drone, headless, same duration, side by side
+- gym-pybullet-drones, two ways:
+  - "pid.py": its own `examples/pid.py`, one drone, headless, timed by what it prints (the first
+    comparison's method: its default obstacles are loaded and it prints two lines per control step);
+  - "fair": its CtrlAviary and DSLPIDControl stepped in-process with obstacles off and no output, one
+    drone flying to the same point as our lockstep client, timed with perf_counter around the loop only
+    (scene loading excluded, as for ours); at control 240 Hz (a controller update every physics step, as
+    our autopilot runs) and at its default 48 Hz.
+Each figure is the median of --runs runs in this invocation; every run is listed.
+What a step costs, per side: ours = one PyBullet stepSimulation with contacts, the emulated autopilot
+(position/velocity/attitude/rate loops, mixer, motor lag) on Python floats, the rangefinders' ray batch
+every 1/20 s (72 x 1 scan, 1 down + 1 forward beam, on PyBullet's rayTestBatch), MAVLink encoding and UDP
+sends of the streams due (LOCAL_POSITION_NED 50 Hz, ATTITUDE_QUATERNION 50 Hz, ...) on two links and
+the ground-truth CSV row; gym-pybullet-drones = one stepSimulation, its force/torque model (thrust and
+drag torque per motor from RPM) and, per control step, its kinematics readout and the DSL PID (numpy,
+scipy Rotation); no sensors, no I/O.
 """
 
 from __future__ import annotations
@@ -16,6 +31,7 @@ import argparse
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import time
@@ -128,21 +144,79 @@ def gym_pybullet_drones(root: str, python: str, seconds: float) -> dict[str, flo
             "process_wall_s": wall}
 
 
+GPD_FAIR = r'''
+import contextlib, io, json, sys, time
+import numpy as np
+from gym_pybullet_drones.control.DSLPIDControl import DSLPIDControl
+from gym_pybullet_drones.envs.CtrlAviary import CtrlAviary
+from gym_pybullet_drones.utils.enums import DroneModel, Physics
+seconds, ctrl_hz = float(sys.argv[1]), int(sys.argv[2])
+with contextlib.redirect_stdout(io.StringIO()):        # its constructor prints the drone's parameters
+    env = CtrlAviary(drone_model=DroneModel.CF2X, num_drones=1, initial_xyzs=np.array([[0.0, 0.0, 0.1]]),
+                     physics=Physics.PYB, pyb_freq=240, ctrl_freq=ctrl_hz, gui=False, obstacles=False,
+                     user_debug_gui=False)
+    ctrl = DSLPIDControl(drone_model=DroneModel.CF2X)
+    obs, _ = env.reset()
+action = np.zeros((1, 4))
+target, rpy = np.array([1.0, 2.0, 1.0]), np.zeros(3)
+n = int(seconds * ctrl_hz)
+t0 = time.perf_counter()
+for _ in range(n):
+    obs, _, _, _, _ = env.step(action)
+    action[0, :], _, _ = ctrl.computeControlFromState(control_timestep=env.CTRL_TIMESTEP, state=obs[0],
+                                                      target_pos=target, target_rpy=rpy)
+wall = time.perf_counter() - t0
+env.close()
+print(json.dumps({"steps_per_s": n * env.PYB_STEPS_PER_CTRL / wall, "real_time_factor": seconds / wall,
+                  "distance_to_target_m": float(np.linalg.norm(obs[0][:3] - target))}))
+'''
+
+
+def gym_pybullet_drones_fair(root: str, python: str, seconds: float, ctrl_hz: int) -> dict[str, float]:
+    env = {**os.environ, "PYTHONPATH": root}
+    r = subprocess.run([python, "-c", GPD_FAIR, str(seconds), str(ctrl_hz)], env=env, capture_output=True,
+                       text=True, check=True, cwd="/tmp")
+    out: dict[str, float] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
+
+
+def _median(runs: list[dict[str, float]]) -> dict[str, float]:
+    """Each figure's median over runs, and the real-time factor of every run."""
+    out = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    out["runs"] = len(runs)
+    for i, r in enumerate(runs):
+        out[f"run{i + 1}_x"] = r["real_time_factor"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--gpd", help="a checkout of gym-pybullet-drones (not part of this project)")
     ap.add_argument("--gpd-python", default=sys.executable, help="python with its dependencies")
+    ap.add_argument("--runs", type=int, default=3, help="runs per mode; each figure is their median")
     ap.add_argument("--json")
     args = ap.parse_args()
-    res: dict[str, dict[str, float]] = {"free": free(args.seconds), "lockstep": lockstep(args.seconds),
-                                        "realtime": realtime(min(args.seconds, 10.0))}
+    modes = {"free": lambda: free(args.seconds), "lockstep": lambda: lockstep(args.seconds)}
     if args.gpd:
-        res["gym_pybullet_drones_pid"] = gym_pybullet_drones(args.gpd, args.gpd_python, args.seconds)
-        res["ratio_free_vs_gpd"] = {"x": res["free"]["real_time_factor"] /
-                                    res["gym_pybullet_drones_pid"]["real_time_factor"]}
+        gpd, py, sec = args.gpd, args.gpd_python, args.seconds
+        modes["gym_pybullet_drones_pid"] = lambda: gym_pybullet_drones(gpd, py, sec)
+        modes["gym_pybullet_drones_fair_ctrl240"] = lambda: gym_pybullet_drones_fair(gpd, py, sec, 240)
+        modes["gym_pybullet_drones_fair_ctrl48"] = lambda: gym_pybullet_drones_fair(gpd, py, sec, 48)
+    runs: dict[str, list[dict[str, float]]] = {k: [] for k in modes}
+    for _ in range(args.runs):            # interleaved, so each side sees the same machine load
+        for k, fn in modes.items():
+            runs[k].append(fn())
+    res: dict[str, dict[str, float]] = {k: _median(v) for k, v in runs.items()}
+    res["realtime"] = realtime(min(args.seconds, 10.0))
+    if args.gpd:
+        x = {k: v["real_time_factor"] for k, v in res.items()}
+        res["ratios"] = {"free_vs_gpd_pid_py (the first method)": x["free"] / x["gym_pybullet_drones_pid"],
+                         "free_vs_gpd_fair_ctrl240": x["free"] / x["gym_pybullet_drones_fair_ctrl240"],
+                         "free_vs_gpd_fair_ctrl48": x["free"] / x["gym_pybullet_drones_fair_ctrl48"],
+                         "lockstep_vs_gpd_fair_ctrl240": x["lockstep"] / x["gym_pybullet_drones_fair_ctrl240"]}
     for k, v in res.items():
-        print(f"{k:>26}: " + ", ".join(f"{a} {b:.2f}" for a, b in v.items()))
+        print(f"{k:>34}: " + ", ".join(f"{a} {b:.2f}" for a, b in v.items()))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
 
