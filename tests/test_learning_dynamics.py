@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from companion.vehicle import batched as dynamics
 from companion.vehicle.airframe import load_airframe
 from companion.vehicle.batched import RateState, step, thrust_for
 from companion.world.scenario import parse_scenario
-from hil_bridge import autopilot
 from hil_bridge.autopilot import Autopilot, OffboardSetpoint
 from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
@@ -69,9 +69,31 @@ def _sim(cmds: list[tuple[float, float, float]], substeps: int) -> np.ndarray:
     return np.array(pos) - np.array([0.0, 0.0, 3.0])
 
 
-def test_gains_mirror_the_bridge() -> None:
-    assert dynamics.ATTITUDE_GAIN == autopilot.ATTITUDE_GAIN
-    assert dynamics.RATE_GAIN == autopilot.RATE_GAIN
+def test_the_bridge_and_the_simulator_command_the_same_motors() -> None:
+    """From one PyBullet state, tilted past the limit and turning, the bridge's rate mode (its parameters on
+    the shared loops) and the training dynamics' firmware (the batched mirror) ask the motors for the same."""
+    import pybullet as pb
+
+    from companion.core.frames import euler_to_quat
+
+    sc = parse_scenario({"name": "t", "start_m": [0, 0, 3], "goal_m": [0, 5, 3], "obstacle": []}, "t")
+    ph = Physics(sc, AF, spawn_on_ground=False)
+    ap = Autopilot(AF, ParamStore(param_specs(AF)), ph)
+    q = euler_to_quat(AF.max_tilt_rad + 0.05, -0.1, 0.4)                      # w, x, y, z: roll past the limit
+    pb.resetBasePositionAndOrientation(ph.vehicle, [0, 0, 3], [q[1], q[2], q[3], q[0]], physicsClientId=ph.cid)
+    pb.resetBaseVelocity(ph.vehicle, [0.5, 0.0, -0.2], [0.3, -0.4, 0.0], physicsClientId=ph.cid)
+    st = ph.state()
+    for rates in ([1.2, -0.8, 0.0], [-1.2, 0.8, 0.0]):                        # outward (pulled back), inward
+        thrust = 0.6
+        bridge = ap.fly_rates(st, OffboardSetpoint("rates", st.t_s, rates_rad_s=np.array(rates), thrust=thrust))
+        att = torch.tensor([st.euler_rad[:2]], dtype=torch.float64)
+        inertia = dynamics._constants(AF, torch.float64, torch.device("cpu"))[2]
+        sp = torch.cat([dynamics.pull_back(torch.tensor([rates[:2]], dtype=torch.float64), att, AF.max_tilt_rad),
+                        torch.zeros(1, 1, dtype=torch.float64)], dim=1)
+        torque = dynamics.rate_torque_nm(inertia, sp, torch.tensor([st.rates_f], dtype=torch.float64))
+        sim = dynamics.allocate(torch.tensor([thrust * AF.max_thrust_n], dtype=torch.float64), torque, AF)
+        assert bridge == pytest.approx(sim[0].tolist(), abs=1e-12)
+        assert max(bridge) - min(bridge) > 0.05                                   # torques, not a bare collective
 
 
 def test_same_commands_same_flight_as_the_bridge() -> None:

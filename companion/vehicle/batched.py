@@ -3,12 +3,14 @@
 What the GNN's command goes through on the bridge: the service's vertical-speed loop turns the
 climb command into a collective thrust once per tick (`climb_thrust_n`, shared with the service); the emulated
 firmware keeps the tilt limit (a rate that would push past it becomes a pull back), its rate loop
-turns rate error into torque (RATE_GAIN, yaw rate held at zero), the same mixer allocates motor
+turns rate error into torque (yaw rate held at zero), the same mixer allocates motor
 thrusts (attitude first when they saturate); the motors lag their commands (first order, the bridge's
 discrete form); thrust along body z, linear drag on the centre of mass, gravity; rigid-body rates
 with the gyroscopic term, attitude from ZYX Euler kinematics.
 Frames: world ENU, body FLU; positive pitch tilts the thrust forward (as the fast harness).
-The bridge's gains are mirrored here; tests check they agree and bound the trajectories' difference.
+The firmware's loops are companion.vehicle.loops' (gains, cos floor, mixer), mirrored here on (B, ...)
+tensors function by function; tests/test_vehicle.py holds each equal to its scalar form, and
+tests/test_learning_dynamics.py bounds the trajectories' difference from the bridge's PyBullet flight.
 """
 
 from __future__ import annotations
@@ -18,22 +20,37 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.vehicle.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
+from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
+from companion.vehicle.loops import ATTITUDE_GAIN_PER_S, MIN_COS_TILT, RATE_GAIN_PER_S, Mixer
 
 Tensor = torch.Tensor
-ATTITUDE_GAIN = 7.0     # 1/s, hil_bridge.autopilot.ATTITUDE_GAIN: the tilt-limit pull back
-RATE_GAIN = 40.0        # 1/s, hil_bridge.autopilot.RATE_GAIN: rate error -> angular acceleration
-MIN_COS_TILT = 0.3      # the collective's tilt compensation stops here (as the bridge's firmware)
 
 
 def climb_thrust_n(climb_cmd_mps: Tensor, vz_mps: Tensor, cos_tilt: Tensor, af: Airframe) -> Tensor:
-    """Collective thrust (N) from the vertical-speed loop: m (g + k (vz_c - vz)) / cos(tilt), clipped.
+    """Collective thrust (N) from the vertical-speed loop: m (g + k (vz_c - vz)) / cos(tilt), clipped
+    (loops.collective_n at the airframe's vz limit).
 
     The service runs it every tick on the GNN's climb command; the simulator once per control tick.
     """
     vz_c = climb_cmd_mps.clamp(-af.max_vz_mps, af.max_vz_mps)
     t: Tensor = af.mass_kg * (GRAVITY_MPS2 + af.vz_gain_per_s * (vz_c - vz_mps)) / cos_tilt.clamp_min(MIN_COS_TILT)
     return t.clamp(0.0, af.max_thrust_n)
+
+
+def attitude_rates(att_cmd_rad: Tensor, att_rad: Tensor, tilt_max_rad: float) -> Tensor:
+    """Roll/pitch rate setpoints (B, 2) from tilt commands (B, 2) limited to tilt_max_rad (loops.attitude_rates)."""
+    return ATTITUDE_GAIN_PER_S * (att_cmd_rad.clamp(-tilt_max_rad, tilt_max_rad) - att_rad)
+
+
+def pull_back(rate_cmd_rad_s: Tensor, att_rad: Tensor, tilt_max_rad: float) -> Tensor:
+    """Roll/pitch rate commands (B, 2) under the tilt limit (loops.pull_back) at roll/pitch att_rad (B, 2)."""
+    outward = (att_rad.abs() >= tilt_max_rad) & (rate_cmd_rad_s * att_rad > 0)
+    return torch.where(outward, ATTITUDE_GAIN_PER_S * (torch.sign(att_rad) * tilt_max_rad - att_rad), rate_cmd_rad_s)
+
+
+def rate_torque_nm(inertia_kgm2: Tensor, rates_sp_rad_s: Tensor, rates_rad_s: Tensor) -> Tensor:
+    """Body torques (B, 3) of the rate loop (loops.rate_torque_nm); inertia (3,)."""
+    return inertia_kgm2 * RATE_GAIN_PER_S * (rates_sp_rad_s - rates_rad_s)
 
 
 @dataclass(slots=True)
@@ -71,14 +88,20 @@ def thrust_for(s: RateState, climb_cmd: Tensor, af: Airframe) -> Tensor:
 
 @functools.cache
 def _constants(af: Airframe, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
-    """Mixer, its inverse (both transposed for row vectors) and the inertia: built once per device, not every step."""
-    mix = torch.tensor(mixer_matrix(af), dtype=torch.float64, device="cpu")
-    return (mix.T.to(dtype).to(device), torch.linalg.inv(mix).T.to(dtype).to(device),
+    """loops.Mixer's matrix and inverse (both transposed for row vectors) and the inertia: built once per device,
+    not every step."""
+    mixer = Mixer.of(af)
+    mix = torch.tensor(mixer.mix_rows, dtype=torch.float64, device="cpu")
+    # the inverse transposed in row-major memory, the layout torch.linalg.inv's column-major result had when it
+    # was inverted here: matmul's summation order follows the strides, and the training's numbers stay bit-equal
+    unmix_t = torch.tensor(mixer.unmix_rows, dtype=torch.float64, device="cpu").T.contiguous()
+    return (mix.T.to(dtype).to(device), unmix_t.to(dtype).to(device),
             torch.tensor(af.inertia_kgm2, dtype=dtype, device=device))
 
 
-def _allocate(collective: Tensor, torque: Tensor, af: Airframe) -> Tensor:
-    """Motor commands (B, 4) as the bridge's mixer: attitude first, collective shifted to fit [0, max]."""
+def allocate(collective: Tensor, torque: Tensor, af: Airframe) -> Tensor:
+    """Motor commands (B, 4) for collectives (B,) and torques (B, 3) as loops.Mixer.allocate: attitude first,
+    torques scaled only if they alone exceed the range, collective shifted to fit [0, max]."""
     unmix_t = _constants(af, torque.dtype, torque.device)[1]
     u: Tensor = torch.cat([collective.clamp(0.0, af.max_thrust_n)[:, None], torque], dim=1) @ unmix_t
     top = af.max_thrust_per_motor_n
@@ -95,15 +118,12 @@ def _allocate(collective: Tensor, torque: Tensor, af: Airframe) -> Tensor:
 def step(s: RateState, rate_cmd: Tensor, thrust_cmd_n: Tensor, af: Airframe, dt_s: float) -> RateState:
     """Advance dt_s under body roll/pitch rate commands (B, 2) rad/s and a collective command (B,) N."""
     roll, pitch, yaw = s.att[:, 0], s.att[:, 1], s.att[:, 2]
-    tilt = af.max_tilt_rad
-    ang = s.att[:, :2]
-    outward = (ang.abs() >= tilt) & (rate_cmd * ang > 0)
-    rate_sp = torch.where(outward, ATTITUDE_GAIN * (torch.sign(ang) * tilt - ang), rate_cmd)
+    rate_sp = pull_back(rate_cmd, s.att[:, :2], af.max_tilt_rad)
     rate_sp = torch.cat([rate_sp, torch.zeros_like(rate_sp[:, :1])], dim=1)     # yaw rate held at zero
     mix_t, _, inertia = _constants(af, s.omega.dtype, s.omega.device)
-    torque_cmd = inertia * RATE_GAIN * (rate_sp - s.omega)
+    torque_cmd = rate_torque_nm(inertia, rate_sp, s.omega)
     alpha = dt_s / (af.motor_time_constant_s + dt_s)
-    motors = s.motors + (_allocate(thrust_cmd_n, torque_cmd, af) - s.motors) * alpha
+    motors = s.motors + (allocate(thrust_cmd_n, torque_cmd, af) - s.motors) * alpha
     wrench = motors @ mix_t                                                     # (B, 4) total, tx, ty, tz
     w = s.omega
     gyro = torch.linalg.cross(w, w * inertia)

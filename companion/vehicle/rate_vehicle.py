@@ -11,7 +11,8 @@ import torch
 
 from companion.core.state import FloatArray, Setpoint, VehicleState
 from companion.vehicle.airframe import Airframe
-from companion.vehicle.batched import ATTITUDE_GAIN, RateState, step, thrust_for
+from companion.vehicle.batched import RateState, attitude_rates, step, thrust_for
+from companion.vehicle.loops import attitude_rates as scalar_attitude_rates
 from companion.vehicle.model import PositionController
 
 
@@ -35,7 +36,8 @@ class RateVehicle:
     def command(self, sp: Setpoint | None) -> None:
         """Take a rate setpoint; None (planner error) levels the vehicle and holds altitude."""
         if sp is None or sp.rates_rad_s is None:
-            self._rates = -ATTITUDE_GAIN * self.s.att[:, :2]
+            att = self.s.att[:, :2]
+            self._rates = attitude_rates(torch.zeros_like(att), att, self.af.max_tilt_rad)
             climb = 0.0
         else:
             self._rates = torch.tensor([[float(sp.rates_rad_s[0]), float(sp.rates_rad_s[1])]], dtype=torch.float64)
@@ -49,10 +51,8 @@ class RateVehicle:
             self._pc = PositionController(self.af)
         roll, pitch, yaw = self.s.att[0].tolist()
         cmd = self._pc.command_from(self.s.pos[0].tolist(), self.s.vel[0].tolist(), yaw, pos_m, None, dt_s)
-        tilt = self.af.max_tilt_rad
-        roll_c, pitch_c = max(-tilt, min(tilt, cmd.roll_rad)), max(-tilt, min(tilt, cmd.pitch_rad))
-        self._rates = torch.tensor([[ATTITUDE_GAIN * (roll_c - roll), ATTITUDE_GAIN * (pitch_c - pitch)]],
-                                   dtype=torch.float64)
+        rates = scalar_attitude_rates(cmd.roll_rad, cmd.pitch_rad, roll, pitch, self.af.max_tilt_rad)
+        self._rates = torch.tensor([rates], dtype=torch.float64)
         self._thrust = thrust_for(self.s, torch.tensor([cmd.vz_mps], dtype=torch.float64), self.af)
 
     def step(self, dt_s: float) -> None:
