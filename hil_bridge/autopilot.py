@@ -1,8 +1,9 @@
 """Emulated PX4-style autopilot over the AR.Drone 2.0 firmware interface.
 
 Cascade: position -> velocity -> attitude (companion.vehicle.model.PositionController, the same
-outer loops the fast harness flies) -> the firmware layer here: tilt, vertical-speed and yaw-rate
-limits, attitude -> body-rate -> torque, collective from the vertical-speed loop -> mixer.
+outer loops the fast harness flies) -> the firmware (companion.vehicle.loops, shared with the harness and
+the training dynamics) under this bridge's parameters: tilt, vertical-speed and yaw-rate limits,
+attitude -> body-rate -> torque, collective from the vertical-speed loop -> mixer. Here: modes, parameters.
 Modes are a table (hil_bridge.modes): what each mode flies is `_FLY[mode]`, what entering it needs
 is `ENTRY_GUARDS[mode]`. OFFBOARD is taken, as PX4's commander does, as soon as an offboard setpoint
 younger than COM_OF_LOSS_T has arrived; none for COM_OF_LOSS_T in OFFBOARD is the offboard-loss failsafe
@@ -18,15 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.core.state import FloatArray
-from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
+from companion.vehicle.airframe import Airframe
+from companion.vehicle.loops import attitude_rates, clip, collective_n, pull_back, rate_torque_nm
 from companion.vehicle.model import AttitudeCommand, PositionController
 from hil_bridge.modes import ARMABLE_MODES, ENTRY_GUARDS, Mode
 from hil_bridge.params import ParamStore
 from hil_bridge.physics import BODY_HEIGHT_M, Contact, Physics, RigidState
 
-ATTITUDE_GAIN = 7.0       # 1/s: attitude error -> rate demand; higher overshoots the tilt limit through the motor lag
-RATE_GAIN = 40.0          # 1/s: rate error -> angular acceleration
-VZ_GAIN = 5.0             # 1/s: vertical-speed error -> acceleration
 CRASH_SPEED_MPS = 2.0     # touching the ground faster than this is a crash
 MAX_TAKEOFF_M = 100.0     # the bridge refuses a takeoff higher above home (PX4 leaves that to its geofence)
 
@@ -199,47 +198,33 @@ class Autopilot:
         self._pc.yaw_sp_rad = yaw_sp
         cmd = self._pc.command_from(st.pos_f, st.vel_f, st.euler_rad[2], pos_sp, vel_ff, self.physics.dt)
         if vz_limit is not None or yaw_rate is not None:
-            vz = cmd.vz_mps if vz_limit is None else max(-vz_limit, min(vz_limit, cmd.vz_mps))
+            vz = cmd.vz_mps if vz_limit is None else clip(cmd.vz_mps, vz_limit)
             cmd = AttitudeCommand(cmd.roll_rad, cmd.pitch_rad, vz, cmd.yaw_rate_rad_s if yaw_rate is None
                                   else yaw_rate)
         return self.firmware(st, cmd)
 
     def firmware(self, st: RigidState, cmd: AttitudeCommand) -> list[float]:
-        """The AR.Drone control interface: limits, attitude and vertical-speed loops, mixer."""
-        tilt = math.radians(self.params["ARD_TILT_MAX"])
-        vz_max = self.params["ARD_VZ_MAX"]
-        yr_max = math.radians(self.params["ARD_YAWRATE_MAX"])
+        """The AR.Drone control interface: the parameters' limits on companion.vehicle.loops, then the mixer."""
+        params = self.params
+        tilt = math.radians(params["ARD_TILT_MAX"])
         roll, pitch, _ = st.euler_rad
-        roll_c = max(-tilt, min(tilt, cmd.roll_rad))
-        pitch_c = max(-tilt, min(tilt, cmd.pitch_rad))
-        rates_sp = (ATTITUDE_GAIN * (roll_c - roll), ATTITUDE_GAIN * (pitch_c - pitch),
-                    max(-yr_max, min(yr_max, cmd.yaw_rate_rad_s)))
-        vz_c = max(-vz_max, min(vz_max, cmd.vz_mps))
-        m = self.af.mass_kg
-        collective = m * (GRAVITY_MPS2 + VZ_GAIN * (vz_c - st.vel_f[2])) / max(
-            math.cos(roll) * math.cos(pitch), 0.3)
-        return self._rates(st, rates_sp, collective)
-
-    def _rates(self, st: RigidState, rates_sp: tuple[float, float, float] | FloatArray,
-               collective_n: float) -> list[float]:
-        ix, iy, iz = self.af.inertia_kgm2
-        p, q, r = st.rates_f
-        torque = (ix * RATE_GAIN * (rates_sp[0] - p), iy * RATE_GAIN * (rates_sp[1] - q),
-                  iz * RATE_GAIN * (rates_sp[2] - r))
-        return self.physics.allocate(min(max(collective_n, 0.0), self.af.max_thrust_n), torque)
+        p_sp, q_sp = attitude_rates(cmd.roll_rad, cmd.pitch_rad, roll, pitch, tilt)
+        rates_sp = (p_sp, q_sp, clip(cmd.yaw_rate_rad_s, math.radians(params["ARD_YAWRATE_MAX"])))
+        collective = collective_n(cmd.vz_mps, st.vel_f[2], math.cos(roll) * math.cos(pitch), self.af,
+                                  params["ARD_VZ_MAX"])
+        torque = rate_torque_nm(self.af.inertia_kgm2, rates_sp, st.rates_f)
+        return self.physics.mixer.allocate(collective, torque)
 
     def fly_rates(self, st: RigidState, sp: OffboardSetpoint) -> list[float]:
-        """Body rates + normalised thrust; the firmware's tilt limit still holds."""
+        """Body rates + normalised thrust; the firmware's tilt limit still holds (its pull back)."""
         tilt = math.radians(self.params["ARD_TILT_MAX"])
-        rates = np.array(sp.rates_rad_s if sp.rates_rad_s is not None else np.zeros(3), dtype=np.float64)
+        p, q, r = (0.0, 0.0, 0.0) if sp.rates_rad_s is None else sp.rates_rad_s.tolist()
         roll, pitch, _ = st.euler_rad
-        for axis, angle in ((0, roll), (1, pitch)):
-            if abs(angle) >= tilt and rates[axis] * angle > 0:
-                rates[axis] = ATTITUDE_GAIN * (math.copysign(tilt, angle) - angle)
-        yr_max = math.radians(self.params["ARD_YAWRATE_MAX"])
-        rates[2] = max(-yr_max, min(yr_max, rates[2]))
+        rates_sp = (pull_back(p, roll, tilt), pull_back(q, pitch, tilt),
+                    clip(r, math.radians(self.params["ARD_YAWRATE_MAX"])))
         thrust = 0.0 if sp.thrust is None else max(0.0, min(1.0, sp.thrust))
-        return self._rates(st, rates, thrust * self.af.max_thrust_n)
+        torque = rate_torque_nm(self.af.inertia_kgm2, rates_sp, st.rates_f)
+        return self.physics.mixer.allocate(thrust * self.af.max_thrust_n, torque)
 
 
 def _hold(ap: Autopilot, st: RigidState) -> list[float]:

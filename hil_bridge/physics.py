@@ -19,7 +19,8 @@ import numpy as np
 
 from companion.core.frames import quat_to_rows
 from companion.core.state import FloatArray
-from companion.vehicle.airframe import GRAVITY_MPS2, Airframe, mixer_matrix
+from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
+from companion.vehicle.loops import Mixer
 from companion.world.scenario import Scenario
 from companion.world.shapes import Shape, World
 
@@ -121,10 +122,7 @@ class Physics:
         hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
         start_airborne = start[2] > BODY_HEIGHT_M
         self._thrust: list[float] = [hover if start_airborne else 0.0] * 4    # each motor's thrust (N)
-        self._mix = np.array(mixer_matrix(airframe))
-        self._unmix = np.linalg.inv(self._mix)
-        self._unmix_rows = self._unmix.tolist()
-        self._mix_rows = self._mix.tolist()
+        self.mixer = Mixer.of(airframe)
         self._alpha = self.dt / (airframe.motor_time_constant_s + self.dt)
         self._kf = airframe.max_thrust_per_motor_n / airframe.max_rotor_speed_rad_s ** 2
 
@@ -141,26 +139,6 @@ class Physics:
     def rotor_speed_rad_s(self) -> FloatArray:
         return np.array(self.rotor_speeds())
 
-    def allocate(self, collective_n: float, torque_nm: tuple[float, float, float] | FloatArray) -> list[float]:
-        """Motor thrust commands for a collective thrust and body torques, within [0, max].
-
-        Attitude keeps priority when motors saturate: the collective part is shifted down (or up)
-        so the torque differences survive, and only if they alone exceed the range are they scaled.
-        Scalar math: this runs every physics step.
-        """
-        tx, ty, tz = torque_nm
-        u = self._unmix_rows
-        cmd = [r[0] * collective_n + r[1] * tx + r[2] * ty + r[3] * tz for r in u]
-        top = self.af.max_thrust_per_motor_n
-        hi, lo = max(cmd), min(cmd)
-        if hi - lo > top:                       # the torques alone do not fit: scale them
-            mean = sum(cmd) / 4.0
-            scale = top / (hi - lo)
-            cmd = [mean + (c - mean) * scale for c in cmd]
-            hi, lo = max(cmd), min(cmd)
-        shift = hi - top if hi > top else lo if lo < 0.0 else 0.0
-        return [min(max(c - shift, 0.0), top) for c in cmd]
-
     def step(self, motor_cmd_n: Sequence[float] | FloatArray, st: RigidState | None = None) -> None:
         """Advance one physics step with the given motor thrust commands (N, each clipped).
 
@@ -175,8 +153,7 @@ class Physics:
         thrust = [t + (c - t) * alpha for t, c in zip(self._thrust, cmd, strict=True)]
         self._thrust = thrust
         st = st or self.state()
-        t1, t2, t3, t4 = thrust
-        total, tx, ty, tz = (a * t1 + b * t2 + c * t3 + d * t4 for a, b, c, d in self._mix_rows)
+        total, tx, ty, tz = self.mixer.wrench(thrust)
         r = st.rows
         k = -af.linear_drag_per_s * af.mass_kg
         vx, vy, vz = st.vel_f
