@@ -20,6 +20,7 @@ import numpy as np
 
 from companion.core.state import FloatArray, VehicleState
 from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
+from companion.vehicle.loops import collective_n
 
 
 def _or0(v: float) -> float:
@@ -68,11 +69,10 @@ class QuadModel:
         """Advance one physics step under a firmware-level command (limits applied here)."""
         af = self.af
         tilt, vz_max, yr_max = af.max_tilt_rad, af.max_vz_mps, af.max_yaw_rate_rad_s
-        # limits inline (this runs every physics step): clip to [-limit, limit]
-        roll_c, pitch_c, vz_c, yaw_rate = cmd.roll_rad, cmd.pitch_rad, cmd.vz_mps, cmd.yaw_rate_rad_s
+        # limits inline (this runs every physics step): clip to [-limit, limit]; vz in the vertical-speed loop
+        roll_c, pitch_c, yaw_rate = cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s
         roll_c = tilt if roll_c > tilt else -tilt if roll_c < -tilt else roll_c
         pitch_c = tilt if pitch_c > tilt else -tilt if pitch_c < -tilt else pitch_c
-        vz_c = vz_max if vz_c > vz_max else -vz_max if vz_c < -vz_max else vz_c
         yaw_rate = yr_max if yaw_rate > yr_max else -yr_max if yaw_rate < -yr_max else yaw_rate
         a_att = dt_s / (af.attitude_time_constant_s + dt_s)
         self.roll += (roll_c - self.roll) * a_att
@@ -83,9 +83,8 @@ class QuadModel:
         cy, sy = math.cos(self.yaw), math.sin(self.yaw)
         m = af.mass_kg
         vx, vy, vz = self.vel
-        # firmware vertical-speed loop -> collective thrust, through the motors' lag
-        t_cmd = m * (GRAVITY_MPS2 + af.vz_gain_per_s * (vz_c - vz)) / max(cr * cp, 0.2)
-        t_cmd = 0.0 if t_cmd < 0.0 else af.max_thrust_n if t_cmd > af.max_thrust_n else t_cmd
+        # the firmware's vertical-speed loop (companion.vehicle.loops) -> collective thrust, through the motors' lag
+        t_cmd = collective_n(cmd.vz_mps, vz, cr * cp, af, vz_max)
         self.thrust_n += (t_cmd - self.thrust_n) * (dt_s / (af.motor_time_constant_s + dt_s))
         a = self.thrust_n / m
         bx, by = cr * sp, -sr
