@@ -26,6 +26,7 @@ rate = st.floats(-4.0, 4.0)
 speed = st.floats(-3.0, 3.0)
 torque = st.floats(-0.2, 0.2)
 collective = st.floats(-2.0, 8.0)
+torch_property = settings(deadline=None)        # torch's first calls and a loaded machine outrun the 200 ms default
 
 
 def _t(*cols: list[float]) -> torch.Tensor:
@@ -33,6 +34,7 @@ def _t(*cols: list[float]) -> torch.Tensor:
 
 
 @given(st.lists(st.tuples(angle, angle, angle, angle), min_size=1, max_size=32))
+@torch_property
 def test_attitude_loop_scalar_equals_batched(rows: list[tuple[float, float, float, float]]) -> None:
     cmd = torch.tensor([r[:2] for r in rows], dtype=torch.float64)
     att = torch.tensor([r[2:] for r in rows], dtype=torch.float64)
@@ -42,6 +44,7 @@ def test_attitude_loop_scalar_equals_batched(rows: list[tuple[float, float, floa
 
 
 @given(st.lists(st.tuples(rate, rate, angle, angle), min_size=1, max_size=32))
+@torch_property
 def test_tilt_pull_back_scalar_equals_batched(rows: list[tuple[float, float, float, float]]) -> None:
     cmd = torch.tensor([r[:2] for r in rows], dtype=torch.float64)
     att = torch.tensor([r[2:] for r in rows], dtype=torch.float64)
@@ -61,6 +64,7 @@ def test_pull_back_never_tilts_further_past_the_limit(cmd: float, angle_rad: flo
 
 
 @given(st.lists(st.tuples(speed, speed, st.floats(0.0, 1.0)), min_size=1, max_size=32))
+@torch_property
 def test_vertical_speed_loop_scalar_equals_batched(rows: list[tuple[float, float, float]]) -> None:
     cmd, vz, cos_tilt = (torch.tensor(c, dtype=torch.float64) for c in zip(*rows, strict=True))
     got = batched.climb_thrust_n(cmd, vz, cos_tilt, AF).tolist()
@@ -102,6 +106,7 @@ def test_the_cos_floor_never_engages_within_the_tilt_limit(name: str) -> None:
 
 
 @given(st.lists(st.tuples(rate, rate, rate, rate, rate, rate), min_size=1, max_size=32))
+@torch_property
 def test_rate_loop_scalar_equals_batched(rows: list[tuple[float, ...]]) -> None:
     sp = torch.tensor([r[:3] for r in rows], dtype=torch.float64)
     w = torch.tensor([r[3:] for r in rows], dtype=torch.float64)
@@ -112,6 +117,7 @@ def test_rate_loop_scalar_equals_batched(rows: list[tuple[float, ...]]) -> None:
 
 
 @given(st.lists(st.tuples(collective, torque, torque, torque), min_size=1, max_size=32))
+@torch_property
 def test_mixer_scalar_equals_batched(rows: list[tuple[float, float, float, float]]) -> None:
     c = torch.tensor([r[0] for r in rows], dtype=torch.float64)
     tq = torch.tensor([r[1:] for r in rows], dtype=torch.float64)
@@ -121,6 +127,7 @@ def test_mixer_scalar_equals_batched(rows: list[tuple[float, float, float, float
 
 
 @given(st.lists(st.tuples(*[st.floats(0.0, AF.max_thrust_per_motor_n)] * 4), min_size=1, max_size=32))
+@torch_property
 def test_mixer_forward_map_scalar_equals_batched(rows: list[tuple[float, float, float, float]]) -> None:
     got = (torch.tensor(rows, dtype=torch.float64) @ batched._constants(AF, torch.float64, CPU)[0]).tolist()
     for r, b in zip(rows, got, strict=True):
@@ -143,7 +150,7 @@ def test_allocation_keeps_attitude_first(c: float, tx: float, ty: float, tz: flo
 
 
 @given(st.lists(st.tuples(rate, rate, angle, angle, rate, rate, rate, collective), min_size=1, max_size=16))
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 def test_batched_step_runs_the_scalar_firmware(rows: list[tuple[float, ...]]) -> None:
     """One step of the training dynamics drives its motors towards what the scalar loops command:
     pull back -> rate loop (yaw rate held at zero) -> mixer, through the motors' lag."""
