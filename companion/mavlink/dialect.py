@@ -2,6 +2,11 @@
 
 Each fact is a field of the dialect, so the service reads a table instead of branching on names:
 
+- Modes: PX4 packs its main and sub mode into custom_mode (main << 16 | sub << 24) and takes them
+  as DO_SET_MODE params 2 and 3; ArduCopter's custom_mode is its mode number (param 2). PX4 takes
+  OFFBOARD only while setpoints already stream (the service offers "hold here" before), climbs to
+  MIS_TAKEOFF_ALT on NAV_TAKEOFF; ArduCopter arms for a guided takeoff only in GUIDED and takes the
+  altitude in NAV_TAKEOFF's param 7.
 - Yaw: both autopilots follow SET_POSITION_TARGET_LOCAL_NED.yaw when the yaw-ignore bit (1024) is
   clear (PX4's offboard mode; ArduCopter's GUIDED passes it on as a heading target). The service
   holds the heading it engaged with, so on both the yaw bit stays clear and the yaw-rate bit set.
@@ -28,9 +33,15 @@ ACC_IGNORE = 64 | 128 | 256
 FORCE = 512
 YAW_IGNORE = 1024
 YAW_RATE_IGNORE = 2048
+# what each setpoint mode leaves out (cruise: position and velocity feed-forward, as position+velocity)
+SETPOINT_IGNORES = {"position": VEL_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE,
+                    "velocity": POS_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE,
+                    "position+velocity": ACC_IGNORE | YAW_RATE_IGNORE, "cruise": ACC_IGNORE | YAW_RATE_IGNORE}
 # SET_ATTITUDE_TARGET type_mask bits
 ATT_IGNORE = 128
 THROTTLE_IGNORE = 64
+# HEARTBEAT.base_mode
+ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED            # 128
 # SYS_STATUS: a proximity sensor counts as working only when present, enabled and healthy
 PROXIMITY = M.MAV_SYS_STATUS_SENSOR_PROXIMITY
 
@@ -83,18 +94,26 @@ class Dialect:
     streams: tuple[tuple[int, str | float], ...]    # SET_MESSAGE_INTERVAL requests: (message id, rate)
     proximity_in_sys_status: bool = False           # a healthy proximity bit with no range message = clear
     climb_thrust: ClimbRateThrust | None = None     # None: SET_ATTITUDE_TARGET thrust is thrust
+    packed_modes: bool = False          # custom_mode packs main and sub mode (PX4): DO_SET_MODE takes both
+    idle_hold_stream: bool = False      # offboard_mode is taken only while setpoints stream (PX4): offer "hold here"
+    takeoff_alt_param: str = ""         # set to the takeoff altitude before arming ("": NAV_TAKEOFF's param 7)
+    arms_in_offboard_mode: bool = False     # a guided takeoff arms only in offboard_mode (ArduCopter GUIDED)
+
+    def setpoint_mask(self, mode: str) -> int:
+        """SET_POSITION_TARGET_LOCAL_NED.type_mask for a setpoint mode (SETPOINT_IGNORES)."""
+        return self._yaw(SETPOINT_IGNORES[mode])
 
     @property
     def mask_pos(self) -> int:
-        return self._yaw(VEL_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE)
+        return self.setpoint_mask("position")
 
     @property
     def mask_vel(self) -> int:
-        return self._yaw(POS_IGNORE | ACC_IGNORE | YAW_RATE_IGNORE)
+        return self.setpoint_mask("velocity")
 
     @property
     def mask_posvel(self) -> int:
-        return self._yaw(ACC_IGNORE | YAW_RATE_IGNORE)
+        return self.setpoint_mask("position+velocity")
 
     @property
     def params(self) -> tuple[str, ...]:
@@ -104,31 +123,54 @@ class Dialect:
     def _yaw(self, mask: int) -> int:
         return mask if self.follows_yaw else mask | YAW_IGNORE
 
+    def mode_params(self, custom_mode: int) -> tuple[int, ...]:
+        """DO_SET_MODE params 2.. for a custom mode: PX4 takes its main and sub mode, ArduPilot the number."""
+        if self.packed_modes:
+            return ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+        return (custom_mode,)
+
     def custom_mode_name(self, custom_mode: int) -> str:
         return _MODE_NAMES.get((self.name, custom_mode), f"{self.name}:{custom_mode}")
 
 
-def _px4(main: int, sub: int) -> int:
+def px4_mode(main: int, sub: int) -> int:
+    """PX4's custom_mode for a main mode and sub mode (px4_custom_mode.h)."""
     return (main << 16) | (sub << 24)
+
+
+# custom modes the service asks for or names (PX4: main/sub mode; ArduCopter: mode number)
+PX4_POSCTL = px4_mode(3, 0)
+PX4_AUTO_TAKEOFF = px4_mode(4, 2)
+PX4_AUTO_LOITER = px4_mode(4, 3)
+PX4_AUTO_LAND = px4_mode(4, 6)
+PX4_OFFBOARD = px4_mode(6, 0)
+COPTER_STABILIZE = 0
+COPTER_GUIDED = 4
+COPTER_LOITER = 5
+COPTER_LAND = 9
+COPTER_BRAKE = 17
 
 
 _STATE = ((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, RATE_STATE), (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, RATE_STATE),
           (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, STATUS_HZ), (M.MAVLINK_MSG_ID_HOME_POSITION, HOME_HZ))
-PX4 = Dialect("px4", offboard_mode=_px4(6, 0), hold_mode=_px4(4, 3), min_stream_s=1.2, follows_yaw=True,
+PX4 = Dialect("px4", offboard_mode=PX4_OFFBOARD, hold_mode=PX4_AUTO_LOITER, min_stream_s=1.2, follows_yaw=True,
               streams=(*_STATE, (M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, RATE_SCAN),
-                       (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, RATE_SCAN)))
+                       (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, RATE_SCAN)),
+              packed_modes=True, idle_hold_stream=True, takeoff_alt_param="MIS_TAKEOFF_ALT")
 # ArduCopter GUIDED (mode 4): FORCE is rejected; the masks are PX4's (pos 2552, vel 2503, pos+vel 2496)
 # hold: BRAKE (17) stops and holds position and altitude whatever the sticks say (LOITER with no RC input
 # sinks, as in SITL); the clean stop asks for it
-ARDUPILOT = Dialect("ardupilot", offboard_mode=4, hold_mode=17, min_stream_s=0.0, follows_yaw=True,
+ARDUPILOT = Dialect("ardupilot", offboard_mode=COPTER_GUIDED, hold_mode=COPTER_BRAKE, min_stream_s=0.0,
+                    follows_yaw=True,
                     streams=(*_STATE, (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, RATE_SCAN),
                              (M.MAVLINK_MSG_ID_SYS_STATUS, STATUS_HZ)),
-                    proximity_in_sys_status=True, climb_thrust=ClimbRateThrust())
+                    proximity_in_sys_status=True, climb_thrust=ClimbRateThrust(), arms_in_offboard_mode=True)
 
-_MODE_NAMES = {("px4", _px4(3, 0)): "POSCTL", ("px4", _px4(6, 0)): "OFFBOARD", ("px4", _px4(4, 2)): "AUTO.TAKEOFF",
-               ("px4", _px4(4, 3)): "AUTO.LOITER", ("px4", _px4(4, 6)): "AUTO.LAND", ("ardupilot", 4): "GUIDED",
-               ("ardupilot", 5): "LOITER", ("ardupilot", 9): "LAND", ("ardupilot", 0): "STABILIZE",
-               ("ardupilot", 17): "BRAKE"}
+_MODE_NAMES = {("px4", PX4_POSCTL): "POSCTL", ("px4", PX4_OFFBOARD): "OFFBOARD",
+               ("px4", PX4_AUTO_TAKEOFF): "AUTO.TAKEOFF", ("px4", PX4_AUTO_LOITER): "AUTO.LOITER",
+               ("px4", PX4_AUTO_LAND): "AUTO.LAND", ("ardupilot", COPTER_GUIDED): "GUIDED",
+               ("ardupilot", COPTER_LOITER): "LOITER", ("ardupilot", COPTER_LAND): "LAND",
+               ("ardupilot", COPTER_STABILIZE): "STABILIZE", ("ardupilot", COPTER_BRAKE): "BRAKE"}
 
 BY_AUTOPILOT = {M.MAV_AUTOPILOT_PX4: PX4, M.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
 

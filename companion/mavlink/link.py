@@ -28,18 +28,36 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import signing
 
-if TYPE_CHECKING:
-    from companion.config import MavlinkConfig
-
 MAX_DATAGRAM = 65535
 Address = tuple[str, int]
+
+
+class LinkSettings(Protocol):
+    """What `MavlinkLink.from_config` reads of a [mavlink] config (companion.config.MavlinkConfig)."""
+
+    @property
+    def url(self) -> str: ...
+    @property
+    def system_id(self) -> int: ...
+    @property
+    def component_id(self) -> int: ...
+    @property
+    def autopilot_system(self) -> int: ...
+    @property
+    def autopilot_component(self) -> int: ...
+    @property
+    def signing_key_file(self) -> str: ...
+    @property
+    def autopilot_address(self) -> str: ...
+
+    def range_sources(self) -> frozenset[tuple[int, int]]: ...
 
 
 class Link(Protocol):
@@ -192,7 +210,7 @@ class MavlinkLink:
     _threads: list[threading.Thread] = field(default_factory=list)
 
     @classmethod
-    def from_config(cls, m: MavlinkConfig, link_timeout_s: float = 1.5) -> MavlinkLink:
+    def from_config(cls, m: LinkSettings, link_timeout_s: float = 1.5) -> MavlinkLink:
         """The link the service's [mavlink] config asks for (key loaded, peer pinned as configured)."""
         key = signing.load_key(m.signing_key_file, "mavlink.signing_key_file") if m.signing_key_file else None
         return cls(m.url, m.system_id, m.component_id, m.autopilot_system, m.autopilot_component, key,

@@ -22,16 +22,12 @@ import logging
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion.mavlink.dialect import RATE_SCAN, RATE_STATE
-
-if TYPE_CHECKING:
-    from companion.config import MavlinkConfig
-    from companion.mavlink.link import Link
-    from companion.vehicle_view import VehicleView
+from companion.mavlink.dialect import RATE_SCAN, RATE_STATE, Dialect
+from companion.mavlink.link import Link
 
 log = logging.getLogger("companion")
 ROUND_S = 5.0                # between rounds
@@ -47,14 +43,50 @@ async def _pause(stop: asyncio.Event, seconds: float) -> None:
         await asyncio.wait_for(stop.wait(), seconds)
 
 
+class StreamView(Protocol):
+    """What the request rounds read of the service's view of the vehicle (companion.service.fusion)."""
+
+    @property
+    def dialect(self) -> Dialect | None: ...
+    @property
+    def state_t(self) -> float: ...
+    @property
+    def range_t(self) -> float: ...
+    @property
+    def params(self) -> dict[str, float]: ...
+    @property
+    def acks(self) -> dict[int, int]: ...
+    @property
+    def ack_count(self) -> Counter[int]: ...
+    @property
+    def dropped(self) -> Counter[str]: ...
+    @property
+    def ignored_source(self) -> int: ...
+    @property
+    def foreign_sources(self) -> set[tuple[int, int]]: ...
+
+
+class StreamSettings(Protocol):
+    """What the request rounds read of the [mavlink] config: whom to ask, and the configured rates."""
+
+    @property
+    def autopilot_system(self) -> int: ...
+    @property
+    def autopilot_component(self) -> int: ...
+    @property
+    def state_hz(self) -> float: ...
+    @property
+    def scan_hz(self) -> float: ...
+
+
 @dataclass
 class StreamRequests:
     """The request rounds of one service run: what was refused, which parameters were asked for, and what
     was reported dropped so far."""
 
-    view: VehicleView
+    view: StreamView
     link: Link
-    cfg: MavlinkConfig
+    cfg: StreamSettings
     clock: Callable[[], float]
     refused: set[int] = field(default_factory=set)
     accepted: set[int] = field(default_factory=set)     # intervals in force: the eager rounds skip them

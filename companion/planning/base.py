@@ -1,12 +1,17 @@
-"""The planner contract: a plain object that turns (state, obstacles, goal, previous setpoint) into a setpoint."""
+"""The planner contract: a plain object that turns (state, obstacles, goal, previous setpoint) into a setpoint.
+
+What a planner can do beyond planning is a Protocol of its own, checked with isinstance (runtime_checkable)
+by whoever needs it: the service, the harness and replay read capabilities, never guess them with getattr.
+"""
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol, runtime_checkable
 
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 
 
+@runtime_checkable
 class Planner(Protocol):
     """Any planner the harness and the service can run. Pure: the same inputs give the same output."""
 
@@ -15,3 +20,27 @@ class Planner(Protocol):
 
     def plan(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray,
              prev: Setpoint | None = None) -> Setpoint: ...
+
+
+@runtime_checkable
+class CollectiveThrust(Protocol):
+    """Turns a climb-rate demand into normalised collective thrust (the vertical-speed loop a rate planner
+    was trained with): what SET_ATTITUDE_TARGET.thrust carries where the autopilot reads it as thrust."""
+
+    def thrust_fraction(self, climb_mps: float, vz_mps: float, roll_rad: float, pitch_rad: float) -> float: ...
+
+
+@runtime_checkable
+class RatePlanner(Planner, CollectiveThrust, Protocol):
+    """A planner that commands body rates and a climb rate (Setpoint.rates_rad_s, climb_mps; the GNN):
+    the service sends SET_ATTITUDE_TARGET, the harness flies the rate vehicle."""
+
+
+@runtime_checkable
+class StatefulPlanner(Planner, Protocol):
+    """A planner with memory (the GNN's range images): the service logs `snapshot()` now and then so that
+    replay can `restore` it and rerun the ticks after it to the bit."""
+
+    def snapshot(self) -> dict[str, Any]: ...
+
+    def restore(self, snap: dict[str, Any]) -> None: ...
