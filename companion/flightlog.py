@@ -20,6 +20,7 @@ import numpy as np
 
 from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.planning import make_planner
+from companion.planning.base import Planner, StatefulPlanner
 
 
 class FlightLog:
@@ -102,7 +103,7 @@ def replay(path: str | Path) -> tuple[int, int]:
     """
     n = bad = skipped = 0
     synced: set[str] = set()
-    planners: dict[str, Any] = {}
+    planners: dict[str, Planner] = {}
     lines = Path(path).read_text().splitlines()
     for i, line in enumerate(lines):
         try:
@@ -119,10 +120,10 @@ def replay(path: str | Path) -> tuple[int, int]:
         if key not in planners:
             planners[key] = make_planner(spec["name"], spec.get("preset") or None, spec.get("params") or None,
                                          spec.get("model") or None, spec.get("grid") or None)
-        restore = getattr(planners[key], "restore", None)
-        if restore is not None:
+        planner = planners[key]
+        if isinstance(planner, StatefulPlanner):      # restored from the states logged every second
             if "planner_state" in rec:
-                restore(rec["planner_state"])
+                planner.restore(rec["planner_state"])
                 synced.add(key)
             elif key not in synced:
                 skipped += 1
@@ -138,7 +139,7 @@ def replay(path: str | Path) -> tuple[int, int]:
                               points_m=None if pts is None else np.array(pts, dtype=np.float64).reshape(-1, 3))
         state = VehicleState(np.array(st["pos_m"]), np.array(st["vel_mps"]), st["yaw_rad"], st.get("t_s", 0.0),
                              st.get("roll_rad", 0.0), st.get("pitch_rad", 0.0))
-        sp = planners[key].plan(state, obstacles, np.array(rec["goal_m"]), prev)
+        sp = planner.plan(state, obstacles, np.array(rec["goal_m"]), prev)
         n += 1
         want = rec["setpoint"]
         same = (sp.pos_m.tolist() == want["pos_m"] and sp.vel_mps.tolist() == want["vel_mps"]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from companion.vehicle_view import COUNTED_TYPES
+from companion.service.fusion import COUNTED_TYPES
 from hil_bridge.mavlink_face import STREAMABLE
 from tests.fuzz_helpers import SERVICE_TYPES, datagrams, fuzz_bridge, fuzz_service, random_message, recrc
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from companion.planning.apf import MultipointAPF, PlannerInputError
-from companion.planning.base import Planner
+from companion.planning.base import CollectiveThrust, Planner, RatePlanner, StatefulPlanner
 from companion.planning.params import PARAM_NAMES, APFParams, ParamError, PlannerSpec, planner_names, planner_spec
 from companion.planning.params import preset_names as apf_preset_names
 
-__all__ = ["GNN", "PEERS", "APFParams", "MultipointAPF", "ParamError", "Planner", "PlannerInputError", "PlannerSpec",
-           "all_param_names", "all_planner_names", "all_preset_names", "make_planner", "planner_names", "planner_spec"]
+__all__ = ["GNN", "PEERS", "APFParams", "CollectiveThrust", "MultipointAPF", "ParamError", "Planner",
+           "PlannerInputError", "PlannerSpec", "RatePlanner", "StatefulPlanner", "all_param_names",
+           "all_planner_names", "all_preset_names", "make_planner", "planner_names", "planner_spec"]
 
 
 GNN = "gnn"

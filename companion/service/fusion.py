@@ -1,5 +1,6 @@
-"""What the service knows of the vehicle: the latest state messages, each with its receive time,
+"""Fusion: what the service knows of the vehicle: the latest state messages, each with its receive time,
 converted once to ENU at this boundary; rangefinder messages folded into the obstacle tracker.
+`snapshot(t)` is what one tick sees of it (the state with its attitude, and how old state and range are).
 
 Message handling is a table by type. Values that are non-finite or out of range are dropped and
 counted per message type (`dropped`), never passed on.
@@ -7,6 +8,8 @@ counted per message type (`dropped`), never passed on.
 Sources: everything is read from the autopilot's system/component; range messages (RANGE_TYPES) also
 from the configured sensor sources (a depth camera or lidar driver on the companion sends from its
 own component); every other frame is counted in `ignored_source` and otherwise ignored.
+
+Attitude: each attitude message is turned into roll, pitch and yaw once, on arrival; a tick reads them.
 
 Freshness: `autopilot_t` is when the autopilot was last heard (any CRC-valid frame of its own, not
 HEARTBEAT alone); `resumed_t` when it was heard again after a silence of `outage_s` or more.
@@ -31,7 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.core import frames
 from companion.core.state import FloatArray, VehicleState
 from companion.core.wire import RangeImage
-from companion.mavlink.dialect import PROXIMITY, Dialect, dialect_for
+from companion.mavlink.dialect import ARMED, PROXIMITY, Dialect, dialect_for
 from companion.perception.points import (
     DOWN,
     ORIENTATION_FRD,
@@ -50,6 +53,24 @@ MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting ga
 RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "OBSTACLE_DISTANCE_3D"})
 MAX_ACKS_KEPT = 64                 # commands whose last ACK is kept (the service sends a handful)
 MAX_FOREIGN_KEPT = 16              # foreign (system, component) pairs remembered for the log; the count is exact
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """What one tick sees: the service clock's time, the vehicle state (ENU, attitude included) and when
+    range data last said something (service clock)."""
+
+    t_s: float
+    state: VehicleState
+    range_t: float
+
+    @property
+    def state_age_s(self) -> float:
+        return self.t_s - self.state.t_s
+
+    @property
+    def range_age_s(self) -> float:
+        return self.t_s - self.range_t
 
 
 @dataclass
@@ -76,6 +97,8 @@ class VehicleView:
     pos_m: FloatArray = field(default_factory=lambda: np.zeros(3))
     vel_mps: FloatArray = field(default_factory=lambda: np.zeros(3))
     quat: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    roll_rad: float = 0.0             # ENU/FLU Euler angles of `quat`, set with it
+    pitch_rad: float = 0.0
     yaw_rad: float = 0.0
     state_t: float = -math.inf
     state_ms: int = 0
@@ -157,8 +180,12 @@ class VehicleView:
         return self.arm_z_m if self.arm_z_m is not None else 0.0
 
     def state(self) -> VehicleState:
-        roll, pitch, _ = frames.quat_to_euler(self.quat)
-        return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t, roll, pitch)
+        return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t, self.roll_rad,
+                            self.pitch_rad)
+
+    def snapshot(self, t_s: float) -> Snapshot:
+        """The view as the tick at t_s sees it (copies: later messages do not change it)."""
+        return Snapshot(t_s, self.state(), self.range_t)
 
     @property
     def offboard(self) -> bool:
@@ -175,7 +202,7 @@ def _heartbeat(v: VehicleView, m: Any) -> bool:
         return False
     v.dialect = d
     v.custom_mode = int(m.custom_mode)
-    armed = bool(m.base_mode & 128)
+    armed = bool(m.base_mode & ARMED)
     if armed and not v.armed:             # armed on the ground: that height is home's
         on_ground = v.landed_state == M.MAV_LANDED_STATE_ON_GROUND and math.isfinite(v.state_t)
         v.arm_z_m = float(v.pos_m[2]) if on_ground else None
@@ -230,7 +257,7 @@ def _attitude_q(v: VehicleView, m: Any) -> bool:
     if not np.all(np.isfinite(q)) or abs(n - 1.0) > 0.1:
         return False
     v.quat = frames.quat_ned_frd_to_enu_flu(q / n)
-    v.yaw_rad = frames.quat_to_euler(v.quat)[2]
+    v.roll_rad, v.pitch_rad, v.yaw_rad = frames.quat_to_euler(v.quat)
     return True
 
 
@@ -239,7 +266,8 @@ def _attitude(v: VehicleView, m: Any) -> bool:
         return False
     if v.received["ATTITUDE_QUATERNION"] == 0:       # the quaternion wins when both stream
         v.quat = frames.quat_ned_frd_to_enu_flu(frames.euler_to_quat(m.roll, m.pitch, m.yaw))
-        v.yaw_rad = frames.yaw_ned_to_enu(m.yaw)
+        v.roll_rad, v.pitch_rad, _ = frames.quat_to_euler(v.quat)
+        v.yaw_rad = frames.yaw_ned_to_enu(m.yaw)        # the message's own yaw, not the quaternion's
     return True
 
 

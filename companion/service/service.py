@@ -1,0 +1,357 @@
+"""The companion service: snapshot -> perceive -> plan -> send, every tick, with failsafes.
+
+`Service.create` opens the link (no I/O in __init__); `run` keeps heartbeat, tick, stream-request and
+autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. The tick runs on a timer
+at `rate_hz`, or in lockstep (SITL) on every state message, stamping setpoints with that state's
+time_boot_ms so the bridge stays deterministic. The Service only wires and keeps the clock: fusion
+(the vehicle view), decision (the failsafe policy), pilot (planner, cruise, escape), commander (MAVLink
+per dialect), engager (auto-engagement) and recorder (flight log, counters, telemetry) do the work.
+Each failsafe has a reason, a STATUSTEXT (on change) and a log line.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import sys
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from companion.config import ServiceConfig
+from companion.core.state import FloatArray, Setpoint
+from companion.flightlog import FlightLog
+from companion.journal import AutopilotWait
+from companion.mavlink.link import Link, MavlinkLink
+from companion.mavlink.streams import StreamRequests
+from companion.perception.tracker import Tracker
+from companion.planning.base import Planner
+from companion.sdnotify import Notifier
+from companion.service.commander import Commander, thrust_field
+from companion.service.decision import (
+    FAILSAFES,
+    FLYING,
+    POSITION,
+    RATES,
+    Decision,
+    Memory,
+    Policy,
+    Reason,
+    check,
+    decide,
+)
+from companion.service.engager import Engager, Phase
+from companion.service.fusion import Snapshot, VehicleView
+from companion.service.pilot import Pilot, PlanInputs
+from companion.service.recorder import Recorder, Stats
+
+log = logging.getLogger("companion")
+STOP_HOLD_WAIT_S = 1.0      # on a clean stop, how long to wait for the autopilot to take its hold mode
+
+
+class Service:
+    def __init__(self, cfg: ServiceConfig, link: Link) -> None:
+        self.cfg = cfg
+        self.link = link
+        self._t0 = time.monotonic()
+        m = cfg.mavlink
+        self.view = VehicleView(m.autopilot_system, m.autopilot_component, Tracker(cfg.perception), self.now,
+                                sensor_sources=m.range_sources(), outage_s=cfg.failsafe.link_timeout_s)
+        self.pilot = Pilot(cfg)
+        self.policy = Policy.from_config(cfg, self.pilot.rates)
+        self.commander = Commander(link, m.autopilot_system, m.autopilot_component)
+        self.engager = Engager(self.view, self.commander, cfg.engage)
+        self.recorder = Recorder(cfg, self.pilot.spec)
+        self.notifier = Notifier()
+        self.autopilot_wait = AutopilotWait(m.autopilot_system, m.autopilot_component, m.url, self.notifier)
+        self.goal: FloatArray | None = None if cfg.goal_m is None else np.array(cfg.goal_m)
+        self.memory = Memory()
+        self.reason = Reason.NOT_ENGAGED
+        self._last_tick_wall = -float("inf")
+        self._last_state_tick_ms = -(10 ** 9)
+
+    @classmethod
+    async def create(cls, cfg: ServiceConfig, link: Link | None = None) -> Service:
+        cfg.validate()
+        # the link's threads hand messages to the loop: with CPython's default 5 ms GIL switch interval
+        # a state message can wait that long for the tick; 0.5 ms keeps state-in -> setpoint-out short
+        sys.setswitchinterval(0.0005)
+        if link is None:
+            link = await asyncio.to_thread(MavlinkLink.from_config, cfg.mavlink, cfg.failsafe.link_timeout_s)
+        svc = cls(cfg, link)
+        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
+        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
+        svc.view.on_state = svc._on_state
+        link.start(svc.view.handle)
+        if cfg.telemetry.enabled:
+            from companion.telemetry.zenoh_link import ZenohTelemetry
+
+            loop = asyncio.get_running_loop()
+            svc.recorder.telemetry = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop,
+                                                             svc.set_goal, svc.view.range_image, svc._bad_input)
+        svc.notifier.ready()
+        return svc
+
+    # ---- what tests, tools and telemetry read --------------------------------------------------------
+    @property
+    def planner(self) -> Planner:
+        return self.pilot.planner
+
+    @planner.setter
+    def planner(self, planner: Planner) -> None:
+        self.pilot.planner = planner
+
+    @property
+    def prev(self) -> Setpoint | None:
+        """The last planned setpoint."""
+        return self.memory.prev
+
+    @property
+    def phase(self) -> Phase:
+        return self.engager.phase
+
+    @property
+    def stats(self) -> Stats:
+        return self.recorder.stats
+
+    @property
+    def flightlog(self) -> FlightLog:
+        return self.recorder.flightlog
+
+    @property
+    def telemetry(self) -> Any:
+        return self.recorder.telemetry
+
+    def set_goal(self, goal_m: FloatArray) -> None:
+        """A new goal (config, CLI or Zenoh): replan from here."""
+        self.goal = np.asarray(goal_m, dtype=np.float64)
+        self.memory = replace(self.memory, prev=None, arrived_said=False, arrived_hold=False)
+        self.pilot.new_goal()
+        log.info("goal set to %s", self.goal.tolist())
+
+    def _bad_input(self, why: str) -> None:
+        self.view.dropped["zenoh"] += 1
+        log.warning("dropped Zenoh input: %s", why)
+
+    def _on_state(self) -> None:
+        """A state message: tick now (lockstep: every one; otherwise at most at rate_hz by the autopilot's
+        own time_boot_ms, so a fast state stream never drives setpoints faster than configured)."""
+        ms = self.view.state_ms
+        if self.cfg.lockstep or not 0 <= ms - self._last_state_tick_ms < 900.0 / self.cfg.rate_hz:
+            self._last_state_tick_ms = ms
+            self.tick()
+
+    def now(self) -> float:
+        """Seconds on the service's clock: the vehicle's time_boot_ms in lockstep, else monotonic."""
+        if self.cfg.lockstep:
+            return self.view.sim_ms / 1000.0
+        return time.monotonic() - self._t0
+
+    # ---- sending --------------------------------------------------------------------------------
+    def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
+        self.commander.statustext(text, severity)
+
+    def send_setpoint(self, pos_m: FloatArray, vel_mps: FloatArray, mode: str) -> None:
+        v = self.view
+        if v.dialect is None:
+            return
+        yaw = self.memory.yaw_hold_rad     # the heading held since engagement (mavlink/dialect.py)
+        self.commander.setpoint(v.dialect, v.state_ms, pos_m, vel_mps, mode, yaw if yaw is not None else v.yaw_rad)
+        self.stats.sent += 1
+
+    def send_rates(self, sp: Setpoint) -> None:
+        """SET_ATTITUDE_TARGET for a rate planner's setpoint (commander.thrust_field: the thrust's meaning)."""
+        v = self.view
+        if v.dialect is None or sp.rates_rad_s is None:
+            return
+        thrust = thrust_field(v.dialect, v.params, sp.climb_mps, float(v.vel_mps[2]), v.roll_rad, v.pitch_rad,
+                              self.pilot.thrust)
+        self.commander.rates(v.state_ms, sp.rates_rad_s, thrust)
+        self.stats.sent += 1
+
+    # ---- the tick ---------------------------------------------------------------------------------
+    def tick(self) -> None:
+        """One tick; nothing raised in it ends the service: an unexpected error is a planner failsafe."""
+        try:
+            self._tick()
+        except Exception:
+            log.exception("tick failed; holding")
+            t = self.now()
+            self._set_reason(Reason.PLANNER_ERROR, t)
+            v = self.view
+            if v.dialect is not None and (v.offboard or self.cfg.lockstep):
+                with contextlib.suppress(Exception):
+                    hold = self.memory.hold_m if self.memory.hold_m is not None else v.pos_m.copy()
+                    self.memory = replace(self.memory, hold_m=hold)
+                    self.send_setpoint(hold, np.zeros(3), POSITION)
+
+    def _tick(self) -> None:
+        t = self.now()
+        v = self.view
+        self.stats.ticks += 1
+        self._last_tick_wall = time.monotonic()
+        self.notifier.watchdog()             # systemd restarts us if the tick loop ever stalls
+        if v.dialect is None:
+            return
+        if t - v.autopilot_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
+            self._set_reason(Reason.LINK_LOST, t)   # the autopilot's own offboard-loss failsafe takes over
+            self.pilot.restart_path()
+            return
+        auto = self.cfg.engage.auto
+        if auto:
+            self.engager.step(t)
+        # auto-engage commands only once its own sequence is through (ArduCopter is in GUIDED from before
+        # arming: setpoints during its takeoff would cut the climb short)
+        phase = self.engager.phase
+        commanding = v.offboard and phase is not Phase.RELEASED and (not auto or phase is Phase.ENGAGED)
+        streaming = auto and phase in (Phase.STREAM, Phase.SWITCH)
+        snap = v.snapshot(t)
+        if not (commanding or streaming or self.cfg.lockstep):
+            self._idle(snap)
+            return
+        d, inputs = self._decide(snap, commanding)
+        self.memory = d.memory
+        self.pilot.after(d.reason in FLYING)
+        self._set_reason(d.reason, t)
+        sp = d.memory.prev
+        if d.mode == RATES and sp is not None:
+            self.send_rates(sp)
+        else:
+            self.send_setpoint(d.pos_m, d.vel_mps, d.mode)
+        if d.planned and inputs is not None and sp is not None:   # logged once the setpoint is on its way
+            self.recorder.planned(t, inputs, sp)
+        else:
+            self.recorder.held(t, d.reason, snap.state, d.pos_m, d.vel_mps, d.mode)
+
+    def _idle(self, snap: Snapshot) -> None:
+        """Not engaged: nothing latched; PX4 takes OFFBOARD only while setpoints already stream, so offer
+        "hold here" until the pilot switches (it is ignored in every other mode)."""
+        v, t = self.view, snap.t_s
+        self.memory = replace(self.memory, hold_m=None, yaw_hold_rad=None)   # a later engagement starts afresh
+        self._set_reason(Reason.NOT_ENGAGED, t)
+        assert v.dialect is not None
+        sent = v.dialect.idle_hold_stream and snap.state_age_s <= self.cfg.failsafe.state_timeout_s   # fresh state only
+        if sent:
+            self.send_setpoint(snap.state.pos_m.copy(), np.zeros(3), POSITION)
+        self.recorder.idle(t, snap.state, sent)
+
+    def _decide(self, snap: Snapshot, commanding: bool) -> tuple[Decision, PlanInputs | None]:
+        """The failsafe policy around the planner (and what the planner was given); the arrival is said
+        once decided."""
+        goal = self.goal
+        clear = check(snap, goal, self.memory, self.policy, commanding)
+        if isinstance(clear, Decision):
+            return clear, None
+        assert goal is not None
+        self.memory = clear.memory            # kept should the planning below raise (tick's holding path)
+        if clear.released:
+            log.info("pushed %.2f m from the goal: flying back", float(np.linalg.norm(snap.state.pos_m - goal)))
+        planned, inputs = self.pilot.fly(snap, self.view, goal, clear.memory.prev,
+                                         quiet=self.reason is Reason.PLANNER_ERROR)
+        if inputs is not None:
+            self.stats.compute_us.append(inputs.compute_us)
+        d = decide(snap, goal, clear, planned, self.policy)
+        if d.announce_arrival:
+            self.statustext("companion: arrived at goal")
+            log.info("arrived at goal %s", goal.tolist())
+            self.recorder.status("arrived")
+        return d, inputs
+
+    def _set_reason(self, reason: Reason, t: float) -> None:
+        if reason is self.reason:
+            return
+        if reason in FAILSAFES:
+            self.statustext(f"companion failsafe: {reason.value}", M.MAV_SEVERITY_WARNING)
+            log.warning("failsafe %s at t=%.3f", reason.value, t)
+            self.recorder.failsafe(reason)
+        elif self.reason is not Reason.NOT_ENGAGED or reason is not Reason.NOT_ENGAGED:
+            log.info("state %s -> %s at t=%.3f", self.reason.value, reason.value, t)
+        self.notifier.status(reason.value)
+        self.reason = reason
+
+    # ---- tasks -------------------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event | None = None) -> None:
+        stop = stop or asyncio.Event()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._heartbeats(stop))
+                tg.create_task(self._ticks(stop))
+                tg.create_task(self._request_streams(stop))
+                tg.create_task(self._watch_autopilot(stop))
+                await stop.wait()
+                raise _Stop
+        except* _Stop:
+            await self._hand_back()
+        finally:
+            self.close()
+
+    async def _hand_back(self) -> None:
+        """A clean stop (SIGTERM, systemctl stop) while commanding: ask the autopilot for its hold mode (PX4
+        AUTO.LOITER, ArduCopter BRAKE) and keep a hold setpoint streaming until it reports that mode, for at
+        most STOP_HOLD_WAIT_S; then go quiet. Without this PX4 takes the silence for offboard loss (RTL by
+        default). On a crash the autopilot's own failsafe remains the net."""
+        v, d = self.view, self.view.dialect
+        if d is None or not v.offboard or self.phase is Phase.RELEASED or self.cfg.lockstep:
+            return                                    # (lockstep SITL stops with its bridge)
+        name = d.custom_mode_name(d.hold_mode)
+        log.info("stopping: asking the autopilot to hold (%s)", name)
+        hold = self.memory.hold_m if self.memory.hold_m is not None else v.pos_m.copy()
+        deadline = time.monotonic() + STOP_HOLD_WAIT_S
+        while time.monotonic() < deadline:
+            with contextlib.suppress(Exception):
+                self.commander.set_mode(d, d.hold_mode)
+                self.send_setpoint(hold, np.zeros(3), POSITION)
+            await asyncio.sleep(0.1)
+            if v.custom_mode == d.hold_mode:
+                log.info("the autopilot holds in %s", name)
+                self.statustext(f"companion: stopped, vehicle in {name}")
+                return
+        log.warning("the autopilot did not take %s within %.1f s; its own offboard-loss action follows",
+                    name, STOP_HOLD_WAIT_S)
+
+    async def _heartbeats(self, stop: asyncio.Event) -> None:
+        period = 1.0 / self.cfg.mavlink.heartbeat_hz
+        while not stop.is_set():
+            self.commander.heartbeat()
+            await asyncio.sleep(period)
+
+    async def _watch_autopilot(self, stop: asyncio.Event) -> None:
+        """Say (log and systemd STATUS) every few seconds while the autopilot is not heard, once when it is."""
+        while not stop.is_set():
+            v, d = self.view, self.view.dialect
+            quiet_s = self.now() - v.autopilot_t
+            fresh = d is not None and (self.cfg.lockstep or quiet_s <= self.cfg.failsafe.link_timeout_s)
+            self.autopilot_wait.poll(fresh, d.name if d is not None else "")
+            await asyncio.sleep(1.0)
+
+    async def _request_streams(self, stop: asyncio.Event) -> None:
+        """Ask for the dialect's streams and parameters, never again for one refused, and report the input
+        dropped (companion.mavlink.streams)."""
+        await StreamRequests(self.view, self.link, self.cfg.mavlink, self.now).run(stop)
+
+    async def _ticks(self, stop: asyncio.Event) -> None:
+        """Ticks run on each state message (see create); this timer ticks only when the state stream is
+        quiet for 1.5 periods, so the stale-state failsafe and the link check still run on time."""
+        period = 1.0 / self.cfg.rate_hz
+        if self.cfg.lockstep:       # the vehicle's clock stops with its messages: nothing to time out
+            await stop.wait()
+            return
+        while not stop.is_set():
+            await asyncio.sleep(period / 2)
+            if time.monotonic() - self._last_tick_wall >= 1.5 * period:
+                self.tick()
+
+    def close(self) -> None:
+        self.link.close()
+        self.recorder.flightlog.close()
+        self.notifier.close()
+        if self.recorder.telemetry is not None:
+            self.recorder.telemetry.close()
+
+
+class _Stop(Exception):
+    pass
