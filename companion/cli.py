@@ -107,8 +107,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import signal
 
     from companion.config import load_service_config
-    from companion.journal import setup_logging
     from companion.service import Service
+    from companion.service.journal import setup_logging
 
     overrides: dict[str, Any] = {"goal_m": tuple(args.goal) if args.goal else None, "lockstep": args.lockstep}
     if args.url:
@@ -142,7 +142,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from companion.flightlog import replay
+    from companion.service.flightlog import replay
 
     n, bad = replay(args.log)
     print(f"replayed {n} ticks: {n - bad} identical, {bad} different")

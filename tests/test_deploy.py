@@ -20,8 +20,8 @@ from pkg_helpers import build_wheel
 from companion import __version__
 from companion.config import ServiceConfig, load_service_config
 from companion.mavlink.link import FakeLink
-from companion.sdnotify import Notifier
 from companion.service import Service
+from companion.service.sdnotify import Notifier
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = "/usr/share/doc/companion-avoid/README.md"

@@ -12,9 +12,9 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core.state import Obstacles, VehicleState
 from companion.eval.harness import HarnessConfig, fly
-from companion.flightlog import replay
 from companion.planning.gnn import GnnArch, GnnModel, ModelError, forward, init_genomes, load_model
 from companion.planning.gnn_planner import GnnPlanner
+from companion.service.flightlog import replay
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import load_scenario
 from tests.test_service import EMPTY, PX4_OFFBOARD, Rig, _cfg

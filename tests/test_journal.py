@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.journal import AutopilotWait, JournalFormatter, priority, setup_logging, under_journal
-from companion.sdnotify import Notifier
+from companion.service.journal import AutopilotWait, JournalFormatter, priority, setup_logging, under_journal
+from companion.service.sdnotify import Notifier
 
 
 @given(st.integers(0, 100), st.integers(0, 100))

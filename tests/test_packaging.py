@@ -59,7 +59,7 @@ def test_base_dependencies_are_what_run_needs_and_extras_bring_the_rest() -> Non
 
 
 def test_run_imports_nothing_heavy() -> None:
-    code = ("import sys, companion.cli, companion.service, companion.config, companion.journal; "
+    code = ("import sys, companion.cli, companion.service, companion.config, companion.service.journal; "
             "companion.cli.build_parser(); "
             f"print([m for m in {HEAVY!r} if m in sys.modules])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=120,

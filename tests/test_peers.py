@@ -289,7 +289,7 @@ def test_peers_fly_sitl_through_the_service_and_replay(name: str, preset: str | 
     from pathlib import Path
 
     from companion.eval.sitl import fly_sitl
-    from companion.flightlog import replay
+    from companion.service.flightlog import replay
 
     work = Path(str(tmp_path))
     r = fly_sitl("single-static", name, preset=preset, workdir=work, max_time_s=60.0)

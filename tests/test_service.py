@@ -14,10 +14,10 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ConfigError, ServiceConfig, load_service_config
 from companion.core import frames
-from companion.flightlog import replay
 from companion.mavlink.dialect import ARDUPILOT, PX4
 from companion.mavlink.link import FakeLink, parse_url
 from companion.service import Phase, Reason, Service
+from companion.service.flightlog import replay
 from companion.vehicle.airframe import load_airframe
 
 ENC = M.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -271,7 +271,7 @@ def test_arrival_is_reported_once_and_replay_reproduces_setpoints(tmp_path: Path
     rig.step(state=False, scan=EMPTY)
     assert rig.svc.reason is Reason.ARRIVED
     assert [m.text for m in rig.link.sent_of("STATUSTEXT")].count("companion: arrived at goal") == 1
-    from companion.flightlog import replay
+    from companion.service.flightlog import replay
 
     rig.svc.close()
     n, bad = replay(tmp_path / "flight.jsonl")

@@ -10,7 +10,7 @@ import pytest
 
 from companion.cli import main
 from companion.eval.sitl import fly_sitl
-from companion.flightlog import replay
+from companion.service.flightlog import replay
 
 
 @pytest.mark.parametrize("scenario", ["single-static", "line-of-obstacles", "moving-head-on"])

@@ -1,4 +1,4 @@
-"""The recorder: the flight log (companion.flightlog: a tick record per planned tick, a hold record per tick
+"""The recorder: the flight log (companion.service.flightlog: a tick record per planned tick, a hold record per tick
 that did not plan), the service's counters, and the telemetry feed of planned ticks and status changes.
 
 Records are built on the flight log's thread (the tick only enqueues a closure), so logging never delays
@@ -16,8 +16,8 @@ import numpy as np
 
 from companion.config import ServiceConfig
 from companion.core.state import FloatArray, Setpoint, VehicleState
-from companion.flightlog import FlightLog, hold_record, tick_record
 from companion.service.decision import Reason
+from companion.service.flightlog import FlightLog, hold_record, tick_record
 from companion.service.pilot import PlanInputs
 
 COMPUTE_SAMPLES = 4096      # planner timings kept (the latest): bounded whatever the uptime

@@ -24,13 +24,10 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ServiceConfig
 from companion.core.state import FloatArray, Setpoint
-from companion.flightlog import FlightLog
-from companion.journal import AutopilotWait
 from companion.mavlink.link import Link, MavlinkLink
 from companion.mavlink.streams import StreamRequests
 from companion.perception.tracker import Tracker
 from companion.planning.base import Planner
-from companion.sdnotify import Notifier
 from companion.service.commander import Commander, thrust_field
 from companion.service.decision import (
     FAILSAFES,
@@ -45,9 +42,12 @@ from companion.service.decision import (
     decide,
 )
 from companion.service.engager import Engager, Phase
+from companion.service.flightlog import FlightLog
 from companion.service.fusion import Snapshot, VehicleView
+from companion.service.journal import AutopilotWait
 from companion.service.pilot import Pilot, PlanInputs
 from companion.service.recorder import Recorder, Stats
+from companion.service.sdnotify import Notifier
 
 log = logging.getLogger("companion")
 STOP_HOLD_WAIT_S = 1.0      # on a clean stop, how long to wait for the autopilot to take its hold mode

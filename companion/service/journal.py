@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TextIO
 
-from companion.sdnotify import Notifier
+from companion.service.sdnotify import Notifier
 
 log = logging.getLogger("companion")
 
