@@ -142,7 +142,7 @@ class VehicleView:
         pts_body = d[ok] * r[ok][:, None]
         pts = img.pos_m + pts_body @ frames.quat_to_matrix(img.quat).T
         pts = pts[pts[:, 2] > self.tracker.cfg.ground_clear_m]
-        centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m)
+        centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m, self.tracker.cfg.max_width_m)
         t = self.clock()
         self.points["range_image"] = (pts, t)
         self.tracker.update(centres, radii, t, half)

@@ -3,21 +3,50 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.perception.tracker import Tracker, TrackerConfig, voxel_cluster
 
 
-def test_touching_voxels_are_one_object_and_separate_ones_are_not() -> None:
+def test_touching_voxels_are_one_object_cut_into_compact_pieces_and_separate_ones_are_not() -> None:
     rng = np.random.default_rng(0)
     wall = np.column_stack([rng.uniform(-1, 1.5, 800), np.full(800, 2.3), rng.uniform(0.15, 0.7, 800)])
     pole = np.column_stack([rng.normal(3, 0.02, 200), rng.normal(3, 0.02, 200), rng.uniform(0.2, 2, 200)])
     ball = rng.normal([-2.0, 1.0, 1.0], 0.05, size=(100, 3))
-    c, r, h = voxel_cluster(np.vstack([wall, pole, ball]), 0.3)
-    assert len(c) == 3
-    w = int(np.argmax(r))
-    assert abs(c[w, 0] - 0.25) < 0.05 and abs(r[w] - 1.25) < 0.15 and abs(c[w, 2] + h[w] - 0.7) < 0.1
+    c, r, h = voxel_cluster(np.vstack([wall, pole, ball]), 0.3, 0.8)
+    on_wall = np.abs(c[:, 1] - 2.3) < 0.05
+    assert on_wall.sum() == 4                                # 2.5 m of wall in pieces of at most 0.8 m
+    assert np.all(r[on_wall] <= np.hypot(0.4 + 0.075, 0.075) + 1e-9)
+    assert c[on_wall, 0].min() - r[on_wall].max() < -0.9 and c[on_wall, 0].max() + 0.1 > 1.4
+    assert np.all(c[on_wall, 2] + h[on_wall] <= 0.7 + 0.075 + 1e-9) and (c[on_wall, 2] + h[on_wall]).max() > 0.76
+    assert len(c) == 6                                       # the pole and the ball stay one each
     tall = int(np.argmax(h))
     assert np.allclose(c[tall, :2], [3, 3], atol=0.05) and h[tall] > 0.8
+
+
+def test_a_wall_piece_leaves_the_space_behind_the_wall_free() -> None:
+    """u-trap's bottom seen from its far side: the goal 0.8 m behind the wall must lie outside every piece
+    (one cylinder round the whole 3.4 m wall covered it, and the vehicle circled the goal for two minutes)."""
+    x = np.linspace(-1.45, 1.95, 200)
+    z = np.linspace(0.2, 2.0, 20)
+    xx, zz = np.meshgrid(x, z)
+    face = np.column_stack([xx.ravel(), np.full(xx.size, 4.2), zz.ravel()])
+    c, r, _ = voxel_cluster(face, 0.3, 0.8)
+    goal = np.array([0.0, 5.0])
+    assert np.all(np.hypot(*(c[:, :2] - goal).T) - r > 0.2)     # room for the vehicle's radius
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 300), st.floats(0.1, 0.5), st.floats(0.3, 2.0))
+def test_every_point_lies_in_a_piece_no_wider_than_the_limit(seed: int, n: int, voxel_m: float,
+                                                            width_m: float) -> None:
+    pts = np.random.default_rng(seed).uniform([-4, -4, 0], [4, 4, 3], size=(n, 3))
+    c, r, h = voxel_cluster(pts, voxel_m, width_m)
+    inside = (np.hypot(pts[:, None, 0] - c[None, :, 0], pts[:, None, 1] - c[None, :, 1]) <= r[None] + 1e-9) \
+        & (np.abs(pts[:, None, 2] - c[None, :, 2]) <= h[None] + 1e-9)
+    assert inside.any(axis=1).all()
+    assert np.all(r <= np.hypot(width_m / 2 + voxel_m / 4, width_m / 2 + voxel_m / 4) + 1e-9)
 
 
 def test_structure_wider_than_a_mover_gets_no_velocity() -> None:

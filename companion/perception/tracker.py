@@ -227,11 +227,14 @@ def _components(keys: np.ndarray) -> np.ndarray:
         label = new
 
 
-def voxel_cluster(points: FloatArray, voxel_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """3-D points (K, 3) grouped into objects: voxels of voxel_m joined where they touch (26-adjacency).
+def voxel_cluster(points: FloatArray, voxel_m: float, max_width_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """3-D points (K, 3) grouped into obstacles: voxels of voxel_m joined where they touch (26-adjacency),
+    each object then cut into pieces no wider than max_width_m in x and y.
 
-    Returns bounding cylinders per object: centres (M, 3), radii (M,), half-heights (M,). One object per
-    connected surface keeps a wall one obstacle to the planner rather than hundreds of voxels.
+    Returns bounding cylinders per piece: centres (M, 3), radii (M,), half-heights (M,). Joining first keeps
+    one surface from being hundreds of voxels; cutting it (from the object's own corner, on a grid of
+    max_width_m) keeps each obstacle compact, as the planar scan's walls are (`cluster`): one cylinder
+    round a whole wall would cover what lies just behind it, a goal included.
     """
     if len(points) == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
@@ -239,12 +242,17 @@ def voxel_cluster(points: FloatArray, voxel_m: float) -> tuple[FloatArray, Float
     uniq, inv = np.unique(keys, axis=0, return_inverse=True)
     comp = _components(uniq)
     _, comp = np.unique(comp, return_inverse=True)
-    inv = comp[inv.reshape(-1)]
-    m = int(inv.max()) + 1
+    obj = comp[inv.reshape(-1)]
+    corner = np.full((int(obj.max()) + 1, 2), np.inf)
+    np.minimum.at(corner, obj, points[:, :2])
+    cell = np.floor((points[:, :2] - corner[obj]) / max_width_m).astype(np.int64)
+    _, piece = np.unique(np.column_stack([obj, cell]), axis=0, return_inverse=True)
+    piece = piece.reshape(-1)
+    m = int(piece.max()) + 1
     lo = np.full((m, 3), np.inf)
     hi = np.full((m, 3), -np.inf)
-    np.minimum.at(lo, inv, points)
-    np.maximum.at(hi, inv, points)
+    np.minimum.at(lo, piece, points)
+    np.maximum.at(hi, piece, points)
     centre = 0.5 * (lo + hi)
     half = 0.5 * (hi - lo) + voxel_m * 0.25
     return centre, np.hypot(half[:, 0], half[:, 1]), half[:, 2]
