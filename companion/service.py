@@ -337,7 +337,7 @@ class Service:
         state = v.state()
         sensed = obstacles = v.tracker.obstacles(t, float(v.pos_m[2]))
         if self.escape is not None:              # virtual obstacles where progress stalled (local minima)
-            if self.escape.update(t, v.pos_m, self.goal):
+            if self.escape.update(t, v.pos_m, self.goal, sensed):
                 log.info("no progress toward the goal for %.1f s: virtual obstacle %d placed",
                          self.escape.cfg.stall_s, len(self.escape.centres))
             obstacles = self.escape.augment(sensed, float(self.goal[2]))

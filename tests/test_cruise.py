@@ -13,7 +13,7 @@ from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.eval.harness import HarnessConfig, fly
 from companion.planning import make_planner
 from companion.planning.cruise import Cruise, CruiseConfig, limit_velocity, nearest_offsets, stop_speed
-from companion.planning.escape import Escape, EscapeConfig
+from companion.planning.escape import Escape, EscapeConfig, way_blocked
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import load_scenario
 from companion.world.shapes import Shape, World, WorldObstacle
@@ -106,8 +106,9 @@ def test_cruise_anchor_pulls_a_drifting_vehicle_back_to_its_line() -> None:
 def test_escape_places_virtual_obstacles_only_where_progress_stalls() -> None:
     e = Escape(EscapeConfig(stall_s=2.0), 0.2, planar=True)
     goal = np.array([0.0, 5.0, 1.0])
-    assert not any(e.update(t, np.array([0.0, t, 1.0]), goal) for t in np.arange(0.0, 3.0, 0.1))   # moving
-    stalled = [e.update(3.0 + t, np.array([0.0, 3.0, 1.0]), goal) for t in np.arange(0.0, 4.5, 0.1)]
+    wall = Obstacles.build([[-0.6, 4.0, 1.0], [0.0, 4.0, 1.0], [0.6, 4.0, 1.0]], 0.35, half_height_m=1.5)
+    assert not any(e.update(t, np.array([0.0, t, 1.0]), goal, wall) for t in np.arange(0.0, 3.0, 0.1))  # moving
+    stalled = [e.update(3.0 + t, np.array([0.0, 3.0, 1.0]), goal, wall) for t in np.arange(0.0, 4.5, 0.1)]
     assert sum(stalled) == 2 and len(e.centres) == 2          # one per 2 s of no progress
     np.testing.assert_allclose(e.centres[0], [0.0, 3.0 + 0.4 + 0.3, 1.0])
     seen = e.augment(Obstacles.build([[1.0, 1.0, 1.0]], [0.3]), 1.0)
@@ -119,10 +120,37 @@ def test_escape_places_virtual_obstacles_only_where_progress_stalls() -> None:
     for k, t in enumerate(np.arange(0.0, 10.0, 0.1)):
         if k % 10:
             held.hold()                      # 9 ticks of 10 held: 1 s of flying in 10
-        fired.append(held.update(t, np.array([0.0, 1.0, 1.0]), goal))
+        fired.append(held.update(t, np.array([0.0, 1.0, 1.0]), goal, wall))
     assert not any(fired)
     near = Escape(EscapeConfig(stall_s=1.0), 0.2, planar=True)     # stalled next to the goal: never covers it
-    assert not any(near.update(t, np.array([0.0, 4.0, 1.0]), goal) for t in np.arange(0.0, 5.0, 0.1))
+    assert not any(near.update(t, np.array([0.0, 4.0, 1.0]), goal, wall) for t in np.arange(0.0, 5.0, 0.1))
+
+
+def test_a_stall_on_a_free_way_to_the_goal_is_a_slow_approach_not_a_minimum() -> None:
+    """Past the goal and turning back (the wall behind): nothing lies between, so nothing is placed; the same
+    stall with the wall across the way places one."""
+    goal = np.array([0.0, 5.0, 1.0])
+    wall = Obstacles.build([[-0.6, 4.2, 1.0], [0.0, 4.2, 1.0], [0.6, 4.2, 1.0]], 0.35, half_height_m=1.0)
+    free = Escape(EscapeConfig(stall_s=1.0), 0.2, planar=False)
+    beyond = np.array([0.2, 6.4, 2.0])
+    assert not any(free.update(t, beyond, goal, wall) for t in np.arange(0.0, 6.0, 0.1))
+    assert len(free.centres) == 0
+    blocked = Escape(EscapeConfig(stall_s=1.0), 0.2, planar=False)
+    before = np.array([0.0, 2.5, 1.0])
+    assert any(blocked.update(t, before, goal, wall) for t in np.arange(0.0, 6.0, 0.1))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(-3, 3), st.floats(-3, 3), st.floats(0.1, 1.0), st.floats(0.0, 0.5))
+def test_way_blocked_agrees_with_the_distance_from_the_segment(cx: float, cy: float, r: float, clear: float) -> None:
+    """One upright cylinder and the segment (-4, 0, 1) -> (4, 0, 1): blocked exactly when the cylinder comes
+    within clear of the line (sampled every 1 cm here, so to within that)."""
+    ob = Obstacles.build([[cx, cy, 1.0]], r, half_height_m=1.0)
+    got = way_blocked(np.array([-4.0, 0.0, 1.0]), np.array([4.0, 0.0, 1.0]), ob, clear, step_m=0.01,
+                      max_samples=1000)
+    gap = abs(cy) - r
+    if abs(gap - clear) > 0.01:
+        assert got == (gap < clear)
 
 
 def test_escape_gets_the_apf_out_of_the_local_minimum() -> None:

@@ -198,7 +198,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
                 obstacles = Obstacles()
             seen = obstacles
             if escape is not None:
-                escape.update(t, state.pos_m, goal)
+                escape.update(t, state.pos_m, goal, obstacles)
                 seen = escape.augment(obstacles, gz)
             c0 = time.perf_counter_ns()
             try:

@@ -3,12 +3,15 @@
 The multipoint APF stalls where attraction and repulsion balance: in front of a wall wider than its
 candidate circle sees round (the thesis's A = 100 line-of-obstacles case), at the bottom of a U. The
 fix keeps the method's character, a potential: when the distance to the goal has not shrunk by
-`progress_m` for `stall_s`, a virtual obstacle (a cylinder of `radius_m`) is placed just ahead of the
-vehicle, toward the goal. It fills the minimum, so the field's lowest point moves off it; the vehicle
-slides along the obstacle, and where it stalls again another is added, until the field has no minimum
-left between it and the goal. Virtual obstacles live until the goal changes (at most `max_virtual`,
-the oldest dropped first). They are the planner's only: speed limits and collision tests see the real
-obstacles.
+`progress_m` for `stall_s` and a real obstacle lies on the straight way to the goal, a virtual
+obstacle (a cylinder of `radius_m`) is placed just ahead of the vehicle, toward the goal. It fills the
+minimum, so the field's lowest point moves off it; the vehicle slides along the obstacle, and where it
+stalls again another is added, until the field has no minimum left between it and the goal. With the
+way to the goal free there is no minimum to fill, only a slow approach (an overshoot and a return past
+the goal): a virtual obstacle there would stand between the vehicle and the goal, and a ring of them
+round the goal would keep it out. Virtual obstacles live until the goal changes (at most
+`max_virtual`, the oldest dropped first). They are the planner's only: speed limits and collision
+tests see the real obstacles.
 """
 
 from __future__ import annotations
@@ -72,8 +75,8 @@ class Escape:
         """The vehicle is held (a failsafe, no goal, standing by): the time until the next update is no stall."""
         self.held = True
 
-    def update(self, t_s: float, pos_m: FloatArray, goal_m: FloatArray) -> bool:
-        """Note this tick's position; True when a virtual obstacle was just added."""
+    def update(self, t_s: float, pos_m: FloatArray, goal_m: FloatArray, obstacles: Obstacles) -> bool:
+        """Note this tick's position among the real obstacles; True when a virtual obstacle was just added."""
         if not self.enabled:
             return False
         if (self.held or t_s - self.last_t > GAP_S) and math.isfinite(self.last_t):
@@ -89,6 +92,9 @@ class Escape:
             return False
         if t_s - self.best_t < self.cfg.stall_s or dist <= 2.0 * (self.cfg.radius_m + self.clear_m):
             return False                             # near the goal a virtual obstacle would cover it
+        if not way_blocked(pos_m, pos_m + to_goal, obstacles, self.clear_m):
+            self.best_m, self.best_t = dist, t_s    # a slow approach on a free way, not a minimum
+            return False
         centre = pos_m + to_goal / max(dist, 1e-9) * (self.cfg.radius_m + self.clear_m)
         self.centres = np.vstack([self.centres, centre])[-self.cfg.max_virtual:]
         self.best_m, self.best_t = dist, t_s        # a fresh chance from here
@@ -113,3 +119,22 @@ class Escape:
                          cat([obstacles.radius_m, np.full(k, r)]),
                          cat([obstacles.half_height_m, np.full(k, r if not self.planar else 1.5)]),
                          *cones, obstacles.points_m)
+
+
+def way_blocked(from_m: FloatArray, to_m: FloatArray, obstacles: Obstacles, clear_m: float,
+                step_m: float = 0.1, max_samples: int = 256) -> bool:
+    """Whether the straight way from_m -> to_m passes within clear_m of an obstacle's cylinder.
+
+    The way is sampled every step_m (at most max_samples points); samples (S,) x obstacles (M,) at once:
+    horizontal distance to each axis less the radius, and height off each centre less the half-height.
+    """
+    r = obstacles.radius_m
+    if len(r) == 0:
+        return False
+    seg = np.asarray(to_m, dtype=np.float64) - from_m
+    n = int(min(max_samples, max(2, math.ceil(float(np.linalg.norm(seg)) / step_m) + 1)))
+    s = from_m + np.linspace(0.0, 1.0, n)[:, None] * seg                               # (S, 3)
+    p = obstacles.pos_m
+    side = np.hypot(s[:, None, 0] - p[None, :, 0], s[:, None, 1] - p[None, :, 1]) - r[None, :]
+    up = np.abs(s[:, None, 2] - p[None, :, 2]) - obstacles.half_height_m[None, :]
+    return bool(np.any((side < clear_m) & (up < clear_m)))
