@@ -97,7 +97,7 @@ class Pilot:
         t, state = snap.t_s, snap.state
         sensed = obstacles = view.tracker.obstacles(t, float(state.pos_m[2]))
         if self.escape is not None:              # virtual obstacles where progress stalled (local minima)
-            if self.escape.update(t, view.pos_m, goal_m):
+            if self.escape.update(t, view.pos_m, goal_m, sensed):
                 log.info("no progress toward the goal for %.1f s: virtual obstacle %d placed",
                          self.escape.cfg.stall_s, len(self.escape.centres))
             obstacles = self.escape.augment(sensed, float(goal_m[2]))
