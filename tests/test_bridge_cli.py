@@ -13,6 +13,8 @@ import pytest
 from hil_bridge.groundtruth import read_ground_truth
 from tests.bridge_helpers import free_port
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 
 def _bridge(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
     cfg = tmp_path / "bridge.toml"

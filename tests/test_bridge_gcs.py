@@ -20,6 +20,8 @@ from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.modes import Mode
 from tests.bridge_helpers import Client, free_port, running_bridge
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 ACC, DEN = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED
 NAN7 = [math.nan] * 7
 

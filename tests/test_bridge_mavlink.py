@@ -12,6 +12,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from hil_bridge.modes import Mode, px4_custom_mode
 from tests.bridge_helpers import Client, running_bridge
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 ACC, DEN, UNS = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED
 CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 

@@ -24,6 +24,8 @@ from mavsdk.plugins.telemetry import FlightMode
 from hil_bridge.bridge import Bridge
 from tests.bridge_helpers import running_bridge
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 T = TypeVar("T")
 SPEED = 4.0          # simulated seconds per wall second
 MOVE_M = 2.0

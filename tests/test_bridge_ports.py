@@ -21,6 +21,8 @@ from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.ports import PortError, with_ports
 from tests.bridge_helpers import Client, free_port
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 
 def _ports(argv: list[str]) -> dict[str, tuple[int, int]]:
     cfg = config_from_args(build_parser().parse_args(argv))

@@ -16,6 +16,8 @@ from hil_bridge.sensors import SensorConfig
 from hil_bridge.zenoh_pub import ZenohConfig
 from tests.bridge_helpers import Client, free_port, running_bridge
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 
 def test_ground_truth_and_range_image_on_zenoh() -> None:
     port = free_port()

@@ -80,6 +80,7 @@ def test_bad_param_name_is_rejected_by_the_parser(capsys: pytest.CaptureFixture[
     assert "unknown parameter 'gain'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_bench_planner_json(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     assert main(["bench", "planner", "--ticks", "30", "--flights", "3", "--json", str(out)]) == 0
@@ -106,6 +107,7 @@ def test_console_script_and_example_run_headless(tmp_path: Path) -> None:
     assert "reached=True" in r.stdout and png.exists()
 
 
+@pytest.mark.slow
 def test_gnn_example_trains_and_flies_headless(tmp_path: Path) -> None:
     root = Path(__file__).resolve().parents[1]
     r = subprocess.run([sys.executable, str(root / "examples" / "train_tiny_gnn.py"), "--out", str(tmp_path / "g")],

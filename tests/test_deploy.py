@@ -91,6 +91,7 @@ def _guide_commands() -> list[str]:
     return [ln.strip() for b in blocks for ln in b.splitlines() if ln.strip() and not ln.strip().startswith("#")]
 
 
+@pytest.mark.slow
 def test_board_install_guide_works_in_a_temporary_root(tmp_path: Path) -> None:
     """deploy/README.md's install steps, run with their paths under a temporary root: the venv, a
     non-editable install of this checkout's wheel, the files from the installed package, the config check,

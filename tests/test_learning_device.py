@@ -19,6 +19,8 @@ from companion.vehicle import batched as dynamics
 from companion.vehicle.airframe import load_airframe
 from companion.world.batch import WorldConfig, Worlds, sample_worlds
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 ARCH = GnnArch()
 POLICY = Policy(ARCH, DvzParams(), load_airframe())
 CFG = SimConfig(episode_s=4.0)

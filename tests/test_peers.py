@@ -283,6 +283,7 @@ def test_evaluate_cli_flies_a_peer_with_its_own_parameter_names(tmp_path: object
                  "--json", str(out)]) == 2            # another planner's parameter: refused, naming it
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "preset"), [("bendyruler", "indoor"), ("px4-cp", None)])
 def test_peers_fly_sitl_through_the_service_and_replay(name: str, preset: str | None, tmp_path: object) -> None:
     """The service loads a peer through make_planner and flies it from the bridge's own scanner."""

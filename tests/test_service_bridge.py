@@ -7,11 +7,14 @@ import asyncio
 import time
 from pathlib import Path
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import load_service_config
 from companion.service import Phase, Reason, Service
 from tests.bridge_helpers import running_bridge
+
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
 
 
 async def _fly_and_cut(port: int, bridge, tmp_path: Path) -> dict[str, float]:  # type: ignore[no-untyped-def]

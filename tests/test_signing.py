@@ -222,6 +222,7 @@ async def _signed_flight(port: int, bridge, key_file: Path, tmp_path: Path) -> d
         await task
 
 
+@pytest.mark.slow
 def test_a_signed_service_flies_a_signed_bridge_and_an_unsigned_attacker_changes_nothing(tmp_path: Path) -> None:
     key_file = _key_file(tmp_path, os.urandom(32))
     with running_bridge(scenario="single-static", params=(("MIS_TAKEOFF_ALT", 1.0),),

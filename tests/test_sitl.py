@@ -12,6 +12,8 @@ from companion.cli import main
 from companion.eval.sitl import fly_sitl
 from companion.service.flightlog import replay
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 
 @pytest.mark.parametrize("scenario", ["single-static", "line-of-obstacles", "moving-head-on"])
 def test_service_flies_apf_cc_in_sitl(scenario: str, tmp_path: Path) -> None:

@@ -9,6 +9,8 @@ import pytest
 
 from companion.eval.sitl import fly_sitl
 
+pytestmark = pytest.mark.slow     # SITL and client tests: `pytest -m "not slow"` is the quick loop
+
 
 def test_temporary_folder_is_removed_after_a_flight(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))       # mkdtemp's folders land here
