@@ -12,7 +12,15 @@ from hypothesis import strategies as st
 from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.eval.harness import HarnessConfig, fly
 from companion.planning import make_planner
-from companion.planning.cruise import Cruise, CruiseConfig, limit_velocity, nearest_offsets, stop_speed
+from companion.planning.cruise import (
+    Cruise,
+    CruiseConfig,
+    cruise_for,
+    escape_for,
+    limit_velocity,
+    nearest_offsets,
+    stop_speed,
+)
 from companion.planning.escape import Escape, EscapeConfig, way_blocked
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import load_scenario
@@ -188,3 +196,22 @@ def test_tracks_stay_bounded_whatever_arrives() -> None:
         assert len(tr.seen_s) <= 50
     assert tr.seen_s.min() >= 0.01 * 18     # the newest scans kept: the last one whole, the one before in part
     assert len(tr.obstacles(0.2, 1.0)) == 50
+
+
+@pytest.mark.parametrize(("name", "planar", "radius"), [
+    ("apf-cc", True, None), ("apf-cc-3d", False, None), ("bendyruler", True, "airframe"), ("gnn", None, None),
+])
+def test_cruise_and_escape_follow_the_shape_the_planner_declares(name: str, planar: bool | None,
+                                                                radius: str | None) -> None:
+    """Shaped planners (APF) give their dims and hull radius, rate planners (GNN) get neither governor,
+    any other planner is planar with the airframe's collision radius."""
+    af = load_airframe("ardrone2-indoor")
+    planner = make_planner(name)
+    cruise, escape = cruise_for(planner, af), escape_for(planner, af)
+    if planar is None:
+        assert cruise is None and escape is None
+        return
+    assert cruise is not None and escape is not None
+    want = af.collision_radius_m if radius == "airframe" else planner.params.robot_radius_m  # type: ignore[attr-defined]
+    assert cruise.planar is planar and escape.planar is planar
+    assert cruise.radius == pytest.approx(want) and escape.clear_m == pytest.approx(want + 0.1)

@@ -122,6 +122,14 @@ class MultipointAPF:
     def params(self) -> APFParams:
         return self.spec.params
 
+    @property
+    def dims(self) -> int:
+        return self.spec.dims
+
+    @property
+    def robot_radius_m(self) -> float:
+        return self.spec.params.robot_radius_m
+
     def _candidates(self, prev: Setpoint | None) -> tuple[FloatArray, F32Array]:
         """F = [1; d^T] (4, C), float64 and float32: the fixed set, plus extras around prev.dir if enabled.
 

@@ -44,3 +44,16 @@ class StatefulPlanner(Planner, Protocol):
     def snapshot(self) -> dict[str, Any]: ...
 
     def restore(self, snap: dict[str, Any]) -> None: ...
+
+
+@runtime_checkable
+class Shaped(Protocol):
+    """A planner that says how it sees space: in the plane (dims 2) or in 3-D, and the vehicle radius it
+    keeps clear. Cruise's stopping limit and the escape's virtual obstacles follow it; a planner without it
+    is planar with the airframe's collision radius."""
+
+    @property
+    def dims(self) -> int: ...
+
+    @property
+    def robot_radius_m(self) -> float: ...

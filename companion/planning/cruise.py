@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
-from companion.planning.base import Planner
+from companion.planning.base import Planner, RatePlanner, Shaped
 from companion.planning.escape import Escape, EscapeConfig
 from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
 
@@ -209,13 +209,13 @@ class Cruise:
 def _shape(planner: Planner, af: Airframe) -> tuple[bool, float] | None:
     """(planar, hull radius) of a direction planner, None for attitude-rate planners (they fly themselves).
 
-    From the planner's spec and params where it has them (the APF family); otherwise planar with the
+    From the planner's own shape where it declares one (the APF family); otherwise planar with the
     airframe's collision radius."""
-    if getattr(planner, "command", "setpoint") == "rates":
+    if isinstance(planner, RatePlanner):
         return None
-    dims = int(getattr(getattr(planner, "spec", None), "dims", 2))
-    radius = float(getattr(getattr(planner, "params", None), "robot_radius_m", af.collision_radius_m))
-    return dims == 2, radius
+    if isinstance(planner, Shaped):
+        return planner.dims == 2, float(planner.robot_radius_m)
+    return True, af.collision_radius_m
 
 
 def cruise_for(planner: Planner, af: Airframe, speed_mps: float | None = None,
