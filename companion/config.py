@@ -14,11 +14,11 @@ from typing import Any
 from companion.core.signing import load_key
 from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.mavlink.link import parse_address, parse_url
+from companion.perception.dvz_grid import parse_grid
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_param_names, all_planner_names
 from companion.planning.cruise import SETPOINT_MODES, CruiseConfig
 from companion.planning.escape import EscapeConfig
-from companion.planning.params import parse_grid
 from companion.telemetry.zenoh_link import TelemetryConfig
 from companion.vehicle.airframe import AirframeError, load_airframe
 

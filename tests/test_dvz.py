@@ -18,10 +18,20 @@ from companion.perception.dvz import (
     occupancy,
     ranges_from_points,
     undeformed,
-    world_to_heading,
     zone,
 )
-from companion.world.raycast_torch import BOX, CYLINDER, NONE, SPHERE, Shapes, _box, _cylinder, _sphere, cast
+from companion.world.raycast_torch import (
+    BOX,
+    CYLINDER,
+    NONE,
+    SPHERE,
+    Shapes,
+    _box,
+    _cylinder,
+    _sphere,
+    cast,
+    world_to_heading,
+)
 
 GRID = DvzGrid()
 DIRS = GRID.directions(torch.float64)

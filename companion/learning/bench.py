@@ -21,13 +21,13 @@ import torch
 from companion.core.state import Obstacles, VehicleState
 from companion.learning.evaluators import fly_chunk, resolve_device
 from companion.learning.sim import Policy, SimConfig
-from companion.perception.dvz import DvzGrid, DvzParams, world_to_heading, zone
+from companion.perception.dvz import DvzGrid, DvzParams, zone
 from companion.planning.gnn import GnnArch, GnnModel, extras, forward, init_genomes
 from companion.planning.gnn_planner import GnnPlanner
 from companion.vehicle.airframe import load_airframe
 from companion.vehicle.batched import climb_thrust_n
 from companion.world.batch import WorldConfig, Worlds, sample_worlds
-from companion.world.raycast_torch import BOX, NONE, SPHERE
+from companion.world.raycast_torch import BOX, NONE, SPHERE, world_to_heading
 from companion.world.scenario import parse_scenario
 
 TARGETS = {"inference p99 ms at 72x36": 2.0, "training speed-up over PyBullet": 50.0}

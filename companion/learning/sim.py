@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.perception.dvz import DvzGrid, DvzParams, world_to_heading, zone
+from companion.perception.dvz import DvzGrid, DvzParams, zone
 from companion.planning.gnn import GnnArch, extras, forward
 from companion.vehicle.airframe import Airframe
 from companion.vehicle.batched import RateState, step, thrust_for
 from companion.world.batch import Worlds
-from companion.world.raycast_torch import cast, surface_distance
+from companion.world.raycast_torch import cast, surface_distance, world_to_heading
 
 Tensor = torch.Tensor
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.planning.params import parse_grid
+from companion.perception.dvz_grid import MIN_N_PHI, MIN_N_THETA, parse_grid
 
 Tensor = torch.Tensor
 MIN_RANGE_M = 1e-3            # ranges are clamped here, so I stays finite at contact
@@ -39,9 +39,9 @@ class DvzGrid:
         return cls(*parse_grid(text)).validate()
 
     def validate(self) -> DvzGrid:
-        if not (isinstance(self.n_theta, int) and isinstance(self.n_phi, int) and self.n_theta >= 4
-                and self.n_phi >= 2):
-            raise ValueError(f"DVZ grid must be integers n_theta >= 4, n_phi >= 2, got "
+        if not (isinstance(self.n_theta, int) and isinstance(self.n_phi, int) and self.n_theta >= MIN_N_THETA
+                and self.n_phi >= MIN_N_PHI):
+            raise ValueError(f"DVZ grid must be integers n_theta >= {MIN_N_THETA}, n_phi >= {MIN_N_PHI}, got "
                              f"{self.n_theta} x {self.n_phi}")
         return self
 
@@ -177,11 +177,3 @@ def ranges_from_points(points_h: Tensor, grid: DvzGrid) -> Tensor:
     out.scatter_reduce_(0, pi * grid.n_theta + ti, r, reduce="amin")
     return out.view(grid.n_phi, grid.n_theta)
 
-
-def world_to_heading(vec: Tensor, yaw_rad: Tensor) -> Tensor:
-    """Rotate world ENU vectors (B, ..., 3) into each vehicle's heading frame (yaw (B,))."""
-    c, s = torch.cos(yaw_rad), torch.sin(yaw_rad)
-    shape = (-1,) + (1,) * (vec.dim() - 2)
-    c, s = c.view(shape), s.view(shape)
-    x, y = vec[..., 0], vec[..., 1]
-    return torch.stack([c * x + s * y, -s * x + c * y, vec[..., 2]], dim=-1)

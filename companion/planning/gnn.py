@@ -28,7 +28,8 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from companion.perception.dvz import DvzGrid, world_to_heading
+from companion.perception.dvz import DvzGrid
+from companion.world.raycast_torch import world_to_heading
 
 Tensor = torch.Tensor
 N_EXTRA = 9

@@ -18,12 +18,12 @@ import numpy as np
 import torch
 
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
-from companion.perception.dvz import DvzGrid, DvzParams, ranges_from_points, world_to_heading, zone
+from companion.perception.dvz import DvzGrid, DvzParams, ranges_from_points, zone
 from companion.planning.apf import PlannerInputError
 from companion.planning.gnn import GnnModel, extras, forward, load_model
 from companion.vehicle.airframe import Airframe, load_airframe
 from companion.vehicle.batched import climb_thrust_n
-from companion.world.raycast_torch import CYLINDER, Shapes, cast
+from companion.world.raycast_torch import CYLINDER, Shapes, cast, world_to_heading
 
 # the shipped model is package data (companion/data/models; a link to models/ in the source tree), so a
 # normal install finds it as well as a checkout does

@@ -148,13 +148,3 @@ def preset_names() -> list[str]:
 def planner_names() -> list[str]:
     return sorted(_load_presets()["planner"])
 
-
-def parse_grid(text: str) -> tuple[int, int]:
-    """A DVZ grid "N_THETAxN_PHI" ("72x36", "360x180") -> (n_theta, n_phi); a clear ValueError otherwise."""
-    try:
-        a, b = (int(v) for v in str(text).lower().split("x"))
-    except ValueError:
-        raise ValueError(f"DVZ grid {text!r} must be N_THETAxN_PHI, e.g. 72x36 or 360x180") from None
-    if a < 4 or b < 2:
-        raise ValueError(f"DVZ grid {text!r} needs n_theta >= 4 and n_phi >= 2")
-    return a, b

@@ -15,8 +15,6 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.perception.dvz import world_to_heading
-
 Tensor = torch.Tensor
 SPHERE, BOX, CYLINDER = 0, 1, 2
 NONE = -1                          # padding slot in a world with fewer obstacles
@@ -47,6 +45,16 @@ class Shapes:
         r_box = torch.linalg.vector_norm(h, dim=-1)
         r_cyl = torch.hypot(h[..., 0], h[..., 2])
         return torch.where(self.kind == SPHERE, h[..., 0], torch.where(self.kind == BOX, r_box, r_cyl))
+
+
+def world_to_heading(vec: Tensor, yaw_rad: Tensor) -> Tensor:
+    """Rotate world ENU vectors (B, ..., 3) into each vehicle's heading frame (yaw (B,)): FLU levelled,
+    the frame of the DVZ's rays (`companion.perception.dvz`), so the casts and the zone share it."""
+    c, s = torch.cos(yaw_rad), torch.sin(yaw_rad)
+    shape = (-1,) + (1,) * (vec.dim() - 2)
+    c, s = c.view(shape), s.view(shape)
+    x, y = vec[..., 0], vec[..., 1]
+    return torch.stack([c * x + s * y, -s * x + c * y, vec[..., 2]], dim=-1)
 
 
 def surface_distance(pos: Tensor, env: Tensor, shapes: Shapes) -> Tensor:
