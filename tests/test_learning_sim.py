@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 
-from companion.learning.sim import Policy, SimConfig, rollout
+from companion.learning.sim import SimConfig, rollout
 from companion.perception.dvz import DvzParams
-from companion.planning.gnn import GnnArch
+from companion.planning.gnn import GnnArch, Policy
 from companion.vehicle.airframe import load_airframe
 from companion.world.batch import WorldConfig, Worlds, sample_worlds
 from companion.world.raycast_torch import NONE, SPHERE, Shapes

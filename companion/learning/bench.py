@@ -20,14 +20,14 @@ import torch
 
 from companion.core.state import Obstacles, VehicleState
 from companion.learning.evaluators import fly_chunk, resolve_device
-from companion.learning.sim import Policy, SimConfig
-from companion.perception.dvz import DvzGrid, DvzParams, zone
-from companion.planning.gnn import GnnArch, GnnModel, extras, forward, init_genomes
+from companion.learning.sim import SimConfig
+from companion.perception.dvz import DvzGrid, DvzParams
+from companion.planning.gnn import GnnArch, GnnModel, Policy, init_genomes, policy_step
 from companion.planning.gnn_planner import GnnPlanner
 from companion.vehicle.airframe import load_airframe
 from companion.vehicle.batched import climb_thrust_n
 from companion.world.batch import WorldConfig, Worlds, sample_worlds
-from companion.world.raycast_torch import BOX, NONE, SPHERE, world_to_heading
+from companion.world.raycast_torch import BOX, NONE, SPHERE
 from companion.world.scenario import parse_scenario
 
 TARGETS = {"inference p99 ms at 72x36": 2.0, "training speed-up over PyBullet": 50.0}
@@ -90,7 +90,6 @@ def pybullet_member_steps(policy: Policy, genome: torch.Tensor, worlds: Worlds, 
     from hil_bridge.physics import Physics
 
     af = policy.airframe
-    arch = policy.arch
     ph = Physics(_scenario_from(worlds, 0), af, spawn_on_ground=False)
     ap = Autopilot(af, ParamStore(param_specs(af)), ph)
     start = worlds.start[0].double().numpy()
@@ -102,7 +101,7 @@ def pybullet_member_steps(policy: Policy, genome: torch.Tensor, worlds: Worlds, 
     dirs = policy.grid.directions(torch.float32)
     flat = dirs.reshape(-1, 3).double().numpy()
     goal = worlds.goal[:1]
-    hist = None
+    hist: torch.Tensor | None = None
     per_tick = 240 // 20
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -117,14 +116,13 @@ def pybullet_member_steps(policy: Policy, genome: torch.Tensor, worlds: Worlds, 
         pos = torch.tensor(st.pos_m, dtype=torch.float32)[None]
         vel = torch.tensor(st.vel_mps, dtype=torch.float32)[None]
         att = torch.tensor([st.euler_rad], dtype=torch.float32)
-        occ, _ = zone(ranges.view(1, arch.n_phi, arch.n_theta), None, world_to_heading(vel, att[:, 2]), dirs,
-                      policy.dvz, (arch.pool_phi, arch.pool_theta))
-        hist = occ[:, None].expand(1, arch.history, -1, -1).clone() if hist is None else \
-            torch.cat([hist[:, 1:], occ[:, None]], dim=1)
-        out = forward(arch, genome[None], hist[None], extras(pos, vel, att, goal, af.max_tilt_rad)[None])[0, 0]
-        rates = np.array([float(out[0]), float(out[1]), 0.0]) * af.max_body_rate_rad_s
+        # the bridge's rays see the ground plane too: no closed-form ground (height None)
+        tick = policy_step(policy, genome[None], hist, ranges[None], dirs, None, pos, vel, att, goal)
+        hist = tick.hist
+        rate_t, climb_t = policy.command(tick.out.double())
+        rates = np.array([float(rate_t[0, 0]), float(rate_t[0, 1]), 0.0])
         cos_tilt = torch.tensor(float(np.cos(st.euler_rad[0]) * np.cos(st.euler_rad[1])))
-        thrust = climb_thrust_n(out[2].double() * af.max_vz_mps, torch.tensor(float(st.vel_mps[2])), cos_tilt, af)
+        thrust = climb_thrust_n(climb_t[0], torch.tensor(float(st.vel_mps[2])), cos_tilt, af)
         ap.offboard_setpoint(OffboardSetpoint("rates", ph.t_s, rates_rad_s=rates,
                                               thrust=float(thrust) / af.max_thrust_n))
         for _ in range(per_tick):

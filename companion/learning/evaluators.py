@@ -12,7 +12,8 @@ from typing import Any, Protocol
 
 import torch
 
-from companion.learning.sim import Policy, Rollout, SimConfig, rollout
+from companion.learning.sim import Rollout, SimConfig, rollout
+from companion.planning.gnn import Policy
 from companion.world.batch import Worlds
 
 

@@ -16,17 +16,14 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 
-from companion.perception.dvz import DvzGrid, DvzParams, zone
-from companion.planning.gnn import GnnArch, extras, forward
-from companion.vehicle.airframe import Airframe
+from companion.planning.gnn import Perceive, Policy, perceive, policy_step
 from companion.vehicle.batched import RateState, step, thrust_for
 from companion.world.batch import Worlds
-from companion.world.raycast_torch import cast, surface_distance, world_to_heading
+from companion.world.raycast_torch import cast, surface_distance
 
 Tensor = torch.Tensor
 
@@ -69,35 +66,9 @@ class Rollout:
     member_steps: int
 
 
-@dataclass(frozen=True, slots=True)
-class Policy:
-    """What the network needs besides its weights: architecture, DVZ, airframe limits."""
-
-    arch: GnnArch
-    dvz: DvzParams
-    airframe: Airframe
-
-    @property
-    def grid(self) -> DvzGrid:
-        return DvzGrid(self.arch.n_theta, self.arch.n_phi)
-
-    def command(self, out: Tensor) -> tuple[Tensor, Tensor]:
-        """Network outputs in [-1, 1] (B, 3) -> body roll/pitch rates (B, 2) and climb rate (B,)."""
-        af = self.airframe
-        return out[:, :2] * af.max_body_rate_rad_s, out[:, 2] * af.max_vz_mps
-
-
-def perceive(policy: Policy, dirs: Tensor, pos: Tensor, vel: Tensor, yaw: Tensor,
-             ranges: Tensor) -> tuple[Tensor, Tensor]:
-    """Pooled occupancy (B, pool_phi, pool_theta) and intrusion (B,) from obstacle ranges (B, n_phi * n_theta)."""
-    a = policy.arch
-    return zone(ranges.view(-1, a.n_phi, a.n_theta), pos[:, 2], world_to_heading(vel, yaw), dirs, policy.dvz,
-                (a.pool_phi, a.pool_theta))
-
-
 @functools.cache
-def _compiled_perceive() -> Callable[..., tuple[Tensor, Tensor]]:
-    fn: Callable[..., tuple[Tensor, Tensor]] = torch.compile(perceive, dynamic=True)
+def _compiled_perceive() -> Perceive:
+    fn: Perceive = torch.compile(perceive, dynamic=True)
     return fn
 
 
@@ -110,7 +81,7 @@ def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, com
     compile on first use; the training command turns it on).
     """
     see = _compiled_perceive() if compiled else perceive
-    arch, af = policy.arch, policy.airframe
+    af = policy.airframe
     m, e = genomes.shape[0], worlds.start.shape[0]
     b = m * e
     dtype, dev = genomes.dtype, genomes.device
@@ -142,19 +113,11 @@ def rollout(policy: Policy, genomes: Tensor, worlds: Worlds, cfg: SimConfig, com
         pos_a, vel_a, yaw_a = s.pos[idx], s.vel[idx], s.att[idx, 2]
         reach = policy.dvz.max_extent(torch.linalg.vector_norm(vel_a, dim=-1))
         ranges = cast(pos_a, yaw_a, env[idx], shapes, dirs, reach)
-        occ_a, intr_a = see(policy, dirs, pos_a, vel_a, yaw_a, ranges)
-        if hist is None:
-            hist = occ_a[:, None].expand(b, arch.history, -1, -1).clone()   # pooled (B, history, h, w)
-            occ = occ_a
-        else:
-            occ = hist[:, -1].clone()
-            occ[idx] = occ_a
-            hist = torch.cat([hist[:, 1:], occ[:, None]], dim=1)
+        tick = policy_step(policy, genomes, hist, ranges, dirs, pos_a[:, 2], s.pos, s.vel, s.att, goal, idx, see)
+        hist = tick.hist                                                # pooled (B, history, h, w)
         intr = intr.clone()
-        intr[idx] = intr_a
-        ex = extras(s.pos, s.vel, s.att, goal, af.max_tilt_rad)
-        out = forward(arch, genomes, hist.view(m, e, *hist.shape[1:]), ex.view(m, e, -1)).reshape(b, 3)
-        rate_cmd, climb = policy.command(out)
+        intr[idx] = tick.intrusion
+        rate_cmd, climb = policy.command(tick.out)
         thrust = thrust_for(s, climb, af)
         err2 = ((s.pos - goal) ** 2).sum(-1).double()
         running = ~arrived

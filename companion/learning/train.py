@@ -32,9 +32,9 @@ from companion.core.progress import bar
 from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.learning.evaluators import Evaluator, make_evaluator, resolve_device
 from companion.learning.ga import GaConfig, next_generation
-from companion.learning.sim import Policy, SimConfig
+from companion.learning.sim import SimConfig
 from companion.perception.dvz import DvzParams
-from companion.planning.gnn import GnnArch, GnnModel, init_genomes
+from companion.planning.gnn import GnnArch, GnnModel, Policy, init_genomes
 from companion.vehicle.airframe import load_airframe
 from companion.world.batch import WorldConfig, sample_worlds
 

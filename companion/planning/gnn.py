@@ -14,6 +14,9 @@ extras: goal direction (3) and distance (1, saturating at 5 m) in the heading fr
 heading frame (3, per 3 m/s), roll and pitch (2, per the tilt limit): the thesis's fitness needs the
 goal and its outputs are rates, so the network is told where the goal is and how the vehicle lies.
 Outputs: body roll rate, pitch rate (FLU, rad/s) and climb rate (m/s).
+
+`policy_step` is the one policy tick (range image -> DVZ -> network -> command) that the planner, the
+training simulator and the PyBullet bench all run; only where the range image comes from differs.
 """
 
 from __future__ import annotations
@@ -22,13 +25,15 @@ import json
 import math
 import pickle
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
-from companion.perception.dvz import DvzGrid
+from companion.perception.dvz import DvzGrid, DvzParams, zone
+from companion.vehicle.airframe import Airframe
 from companion.world.raycast_torch import world_to_heading
 
 Tensor = torch.Tensor
@@ -129,6 +134,78 @@ def extras(pos: Tensor, vel: Tensor, att: Tensor, goal: Tensor, max_tilt_rad: fl
     unit = g / dist.clamp_min(1e-6)
     v = world_to_heading(vel, yaw) / 3.0
     return torch.cat([unit, dist.clamp_max(5.0) / 5.0, v, att[:, :2] / max_tilt_rad], dim=-1)
+
+
+@dataclass(frozen=True, slots=True)
+class Policy:
+    """What the network needs besides its weights: architecture, DVZ, airframe limits."""
+
+    arch: GnnArch
+    dvz: DvzParams
+    airframe: Airframe
+
+    @property
+    def grid(self) -> DvzGrid:
+        return DvzGrid(self.arch.n_theta, self.arch.n_phi)
+
+    def command(self, out: Tensor) -> tuple[Tensor, Tensor]:
+        """Network outputs in [-1, 1] (B, 3) -> body roll/pitch rates (B, 2) and climb rate (B,), in out's dtype."""
+        af = self.airframe
+        return out[:, :2] * af.max_body_rate_rad_s, out[:, 2] * af.max_vz_mps
+
+
+def perceive(policy: Policy, dirs: Tensor, height_m: Tensor | None, vel: Tensor, yaw: Tensor,
+             ranges: Tensor) -> tuple[Tensor, Tensor]:
+    """Pooled occupancy (B, pool_phi, pool_theta) and intrusion (B,) from obstacle ranges (B, n_phi * n_theta)
+    along dirs; height_m (B,) above flat ground (None: the ranges already hold the ground)."""
+    a = policy.arch
+    return zone(ranges.view(-1, a.n_phi, a.n_theta), height_m, world_to_heading(vel, yaw), dirs, policy.dvz,
+                (a.pool_phi, a.pool_theta))
+
+
+Perceive = Callable[[Policy, Tensor, Tensor | None, Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
+
+
+def remember(hist: Tensor | None, occ: Tensor, history: int, rows: Tensor | None = None) -> Tensor:
+    """The image history (B, history, h, w) after this tick's images occ for `rows` (None: every vehicle).
+
+    The first tick fills the history with its image; vehicles not in rows repeat their last image."""
+    if hist is None:
+        return occ[:, None].expand(occ.shape[0], history, -1, -1).clone()
+    if rows is None:
+        newest = occ
+    else:
+        newest = hist[:, -1].clone()
+        newest[rows] = occ
+    return torch.cat([hist[:, 1:], newest[:, None]], dim=1)
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    """One policy tick: the new history (B, ...), the perceived rows' intrusion, the network outputs (B, 3)."""
+
+    hist: Tensor
+    intrusion: Tensor
+    out: Tensor
+
+
+def policy_step(policy: Policy, genomes: Tensor, hist: Tensor | None, ranges: Tensor, dirs: Tensor,
+                height_m: Tensor | None, pos: Tensor, vel: Tensor, att: Tensor, goal: Tensor,
+                rows: Tensor | None = None, see: Perceive = perceive) -> Step:
+    """Range image -> DVZ -> CNN for B = M E vehicles (row b = m E + e; genomes (M, L)).
+
+    ranges (R, n_phi * n_theta) for the R vehicles in `rows` (None: all B), their height_m (R,) or None;
+    pos, vel, att (roll, pitch, yaw), goal (B, 3) of every vehicle: a vehicle not perceived this tick
+    (finished, in training) acts on its last image. `see` is `perceive` or a compiled form of it.
+    `policy.command(step.out)` scales the outputs to rates."""
+    a = policy.arch
+    v, yaw = (vel, att[:, 2]) if rows is None else (vel[rows], att[rows, 2])
+    occ, intr = see(policy, dirs, height_m, v, yaw, ranges)
+    hist = remember(hist, occ, a.history, rows)
+    b, m = pos.shape[0], genomes.shape[0]
+    ex = extras(pos, vel, att, goal, policy.airframe.max_tilt_rad)
+    out = forward(a, genomes, hist.view(m, b // m, *hist.shape[1:]), ex.view(m, b // m, -1)).reshape(b, N_OUT)
+    return Step(hist, intr, out)
 
 
 @dataclass(frozen=True, slots=True)

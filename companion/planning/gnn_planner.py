@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
-from companion.perception.dvz import DvzGrid, DvzParams, ranges_from_points, zone
+from companion.perception.dvz import DvzGrid, DvzParams, ranges_from_points
 from companion.planning.apf import PlannerInputError
-from companion.planning.gnn import GnnModel, extras, forward, load_model
+from companion.planning.gnn import GnnModel, Policy, load_model, policy_step
 from companion.vehicle.airframe import Airframe, load_airframe
 from companion.vehicle.batched import climb_thrust_n
 from companion.world.raycast_torch import CYLINDER, Shapes, cast, world_to_heading
@@ -42,6 +42,7 @@ class GnnPlanner:
         self.arch = model.arch
         self.airframe = airframe or load_airframe(model.airframe)
         self.dvz = DvzParams(**model.dvz).validate()
+        self.policy = Policy(self.arch, self.dvz, self.airframe)
         self.grid = DvzGrid(self.arch.n_theta, self.arch.n_phi).validate()
         self.period_s = 1.0 / model.control_hz
         self._dirs = self.grid.directions(torch.float32)
@@ -120,21 +121,18 @@ class GnnPlanner:
         vals = vals.astype(np.float64)
         if not np.all(np.isfinite(vals)):
             raise PlannerInputError("non-finite vehicle state or goal")
-        a = self.arch
         with torch.inference_mode():
             x = torch.from_numpy(vals.astype(np.float32))[None]          # one conversion for every input
             pos, vel, goal, att = x[:, 0:3], x[:, 3:6], x[:, 6:9], x[:, 9:12]
             yaw = att[:, 2]
             ranges = self._ranges(pos, yaw, float(np.linalg.norm(state.vel_mps)), obstacles)
-            occ, intr = zone(ranges, pos[:, 2], world_to_heading(vel, yaw), self._dirs, self.dvz,
-                             (a.pool_phi, a.pool_theta))
-            self._hist = (occ[:, None].expand(1, a.history, -1, -1).clone() if self._hist is None
-                          else torch.cat([self._hist[:, 1:], occ[:, None]], dim=1))
-            ex = extras(pos, vel, att, goal, self.airframe.max_tilt_rad)
-            out = forward(a, self._genome, self._hist[None], ex[None])[0, 0].tolist()
-        af = self.airframe
-        rates = np.array([out[0] * af.max_body_rate_rad_s, out[1] * af.max_body_rate_rad_s, 0.0])
-        climb = out[2] * af.max_vz_mps
+            tick = policy_step(self.policy, self._genome, self._hist, ranges, self._dirs, pos[:, 2], pos, vel, att,
+                               goal)
+            self._hist = tick.hist
+            rate_t, climb_t = self.policy.command(tick.out.double())   # scaled in float64, as the setpoint is
+        rates = np.array([float(rate_t[0, 0]), float(rate_t[0, 1]), 0.0])
+        climb = float(climb_t[0])
+        intr = tick.intrusion
         heading = np.array([math.cos(state.yaw_rad), math.sin(state.yaw_rad), 0.0])
         # within capture_m the goal is reached: from then on (for this goal) the setpoint is the goal
         # itself, which the autopilot holds (a position setpoint, not rates)
