@@ -12,9 +12,9 @@ import pytest
 import torch
 
 from companion.learning.evaluators import LocalEvaluator, fly_chunk, resolve_device
-from companion.learning.sim import SimConfig, rollout
+from companion.learning.sim import Policy, SimConfig, rollout
 from companion.perception.dvz import DvzParams
-from companion.planning.gnn import GnnArch, Policy, init_genomes
+from companion.planning.gnn import GnnArch, init_genomes
 from companion.vehicle import batched as dynamics
 from companion.vehicle.airframe import load_airframe
 from companion.world.batch import WorldConfig, Worlds, sample_worlds

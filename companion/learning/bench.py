@@ -27,8 +27,7 @@ from companion.planning.gnn_planner import GnnPlanner
 from companion.vehicle.airframe import load_airframe
 from companion.vehicle.batched import climb_thrust_n
 from companion.world.batch import WorldConfig, Worlds, sample_worlds
-from companion.world.raycast_torch import BOX, NONE, SPHERE
-from companion.world.scenario import parse_scenario
+from companion.world.scenario import Scenario
 
 TARGETS = {"inference p99 ms at 72x36": 2.0, "training speed-up over PyBullet": 50.0}
 
@@ -59,27 +58,9 @@ def bench_inference(n_theta: int, n_phi: int, ticks: int = 400, seed: int = 0) -
         torch.set_num_threads(threads)
 
 
-def _scenario_from(worlds: Worlds, e: int) -> Any:
-    """World e of a training batch as a scenario file's table (boxes, spheres, cylinders, linear motion)."""
-    sh = worlds.shapes
-    obstacles = []
-    for n in range(sh.kind.shape[1]):
-        k = int(sh.kind[e, n])
-        if k == NONE:
-            continue
-        c, h, v = sh.centre[e, n].tolist(), sh.half[e, n].tolist(), sh.vel[e, n].tolist()
-        ob: dict[str, Any] = {"name": f"o{n}", "centre_m": c}
-        if k == SPHERE:
-            ob.update(shape="sphere", radius_m=h[0])
-        elif k == BOX:
-            ob.update(shape="box", size_m=[2 * h[0], 2 * h[1], 2 * h[2]])
-        else:
-            ob.update(shape="cylinder", radius_m=h[0], height_m=2 * h[2])
-        if any(v):
-            ob["motion"] = {"kind": "linear", "vel_mps": v}
-        obstacles.append(ob)
-    return parse_scenario({"name": "bench", "start_m": worlds.start[e].tolist(), "goal_m": worlds.goal[e].tolist(),
-                           "obstacle": obstacles}, "bench")
+def _xyz(v: torch.Tensor) -> tuple[float, float, float]:
+    x, y, z = (float(c) for c in v.tolist())
+    return x, y, z
 
 
 def pybullet_member_steps(policy: Policy, genome: torch.Tensor, worlds: Worlds, steps: int) -> dict[str, float]:
@@ -90,7 +71,9 @@ def pybullet_member_steps(policy: Policy, genome: torch.Tensor, worlds: Worlds, 
     from hil_bridge.physics import Physics
 
     af = policy.airframe
-    ph = Physics(_scenario_from(worlds, 0), af, spawn_on_ground=False)
+    scenario = Scenario(name="bench", description="training world 0", dims=3, start_m=_xyz(worlds.start[0]),
+                        goal_m=_xyz(worlds.goal[0]), obstacles=tuple(worlds.obstacles(0)))
+    ph = Physics(scenario, af, spawn_on_ground=False)
     ap = Autopilot(af, ParamStore(param_specs(af)), ph)
     start = worlds.start[0].double().numpy()
     for k in range(int(1.1 * 240)):

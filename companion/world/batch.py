@@ -1,10 +1,12 @@
-"""Randomised training worlds: start, goal, and static and moving spheres, boxes and poles between them.
+"""Training's random worlds: start, goal, and static and moving spheres, boxes and poles between them.
 
 Each world has a start and a goal at flying height some metres apart in a random direction, a share
 of its obstacles near the straight line between them (so a member that ignores them collides) and
 the rest scattered in a corridor around it; some move towards the line (head-on or crossing).
-Nothing starts within `clear_m` of the start or the goal. Drawn from a torch.Generator: the same seed
-gives the same worlds.
+Nothing starts within `clear_m` of the start or the goal. Drawn from a torch.Generator (vectorised
+over the batch): the same seed gives the same worlds. The draws are this sampler's own; the obstacles
+are built and cleared by the one generator's code (`companion.world.random_worlds`) and become tensors
+through `Shapes.of`, so every training world is also a numpy `World` (`Worlds.obstacles`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.world.raycast_torch import BOX, NONE, SPHERE, Shapes, surface_distance
+from companion.world.random_worlds import box, clearance_m, pole, sphere
+from companion.world.raycast_torch import BOX, SPHERE, Shapes
+from companion.world.shapes import Motion, WorldObstacle
 
 Tensor = torch.Tensor
 
@@ -68,6 +72,10 @@ class Worlds:
         """The same worlds on `device` (sampled on the CPU, so every device flies the same ones)."""
         return Worlds(self.shapes.to(device), self.start.to(device), self.goal.to(device))
 
+    def obstacles(self, e: int) -> list[WorldObstacle]:
+        """World e's obstacles as the numpy `World`'s description (for the harness or the bridge)."""
+        return self.shapes.obstacles(e)
+
 
 def _u(gen: torch.Generator, shape: tuple[int, ...], lo: float, hi: float) -> Tensor:
     return lo + (hi - lo) * torch.rand(shape, generator=gen, dtype=torch.float64)
@@ -95,23 +103,30 @@ def sample_worlds(n: int, cfg: WorldConfig, gen: torch.Generator, dtype: torch.d
     box_hz = _u(gen, (n, k), 0.6, 1.5)
     hx, hy = _u(gen, (n, k), 0.1, 0.4), _u(gen, (n, k), 0.1, 0.4)
     pole_r = _u(gen, (n, k), 0.02, 0.4)
-    z = torch.where(kind == SPHERE, sphere_z, torch.where(kind == BOX, box_hz, torch.full_like(r, 1.5)))
-    half = torch.where((kind == SPHERE)[..., None], r[..., None].expand(n, k, 3),
-                       torch.where((kind == BOX)[..., None], torch.stack([hx, hy, box_hz], dim=-1),
-                                   torch.stack([pole_r, pole_r, torch.full_like(r, 1.5)], dim=-1)))
-    centre = torch.cat([xy, z[..., None]], dim=-1)
     # movers: spheres heading down the line (head-on) when on it, else crossing towards it
     moving = torch.rand((n, k), generator=gen, dtype=torch.float64) < cfg.moving_fraction
-    kind = torch.where(moving, torch.full_like(kind, SPHERE), kind)
-    half = torch.where(moving[..., None], r[..., None].expand(n, k, 3), half)
-    centre = torch.where(moving[..., None], torch.cat([xy, sphere_z[..., None]], dim=-1), centre)
     speed = _u(gen, (n, k), cfg.min_speed_mps, cfg.max_speed_mps)
     toward = torch.where(on_line[..., None], -along[:, None, :].expand(n, k, 2),
                          -torch.sign(lat)[..., None] * across[:, None, :])
     vel = torch.cat([toward * speed[..., None], torch.zeros((n, k, 1), dtype=torch.float64)], dim=-1)
-    vel = torch.where(moving[..., None], vel, torch.zeros_like(vel))
-    shapes = Shapes(kind, centre, half, vel)
-    env = torch.arange(n)
-    near = (surface_distance(start, env, shapes) < cfg.clear_m) | (surface_distance(goal, env, shapes) < cfg.clear_m)
-    kind = torch.where(near, torch.full_like(kind, NONE), kind)
-    return Worlds(Shapes(kind, centre.to(dtype), half.to(dtype), vel.to(dtype)), start.to(dtype), goal.to(dtype))
+    draws = [d.tolist() for d in (kind, xy, r, sphere_z, box_hz, hx, hy, pole_r, moving, vel)]
+    start_np, goal_np = start.numpy(), goal.numpy()
+    worlds = []
+    for e in range(n):
+        slots = [_obstacle(*(d[e][j] for d in draws)) for j in range(k)]
+        near = clearance_m(slots, start_np[e], goal_np[e]) < cfg.clear_m
+        worlds.append([ob for ob, drop in zip(slots, near, strict=True) if not drop])
+    return Worlds(Shapes.of(worlds, k, dtype), start.to(dtype), goal.to(dtype))
+
+
+def _obstacle(kind: int, xy: list[float], r: float, sphere_z: float, box_hz: float, hx: float, hy: float,
+              pole_r: float, moving: bool, vel: list[float]) -> WorldObstacle:
+    """One slot's obstacle from its draws: a mover is a sphere on the line's height whatever its kind."""
+    x, y = xy
+    if moving:
+        return sphere((x, y, sphere_z), r, Motion(kind="linear", vel_mps=(vel[0], vel[1], vel[2])))
+    if kind == SPHERE:
+        return sphere((x, y, sphere_z), r)
+    if kind == BOX:
+        return box((x, y, box_hz), (hx, hy, box_hz))
+    return pole(x, y, pole_r)

@@ -11,13 +11,18 @@ into each vehicle's range image. Boxes are axis-aligned in the world, cylinders 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
+from companion.world.shapes import Motion, Shape, WorldObstacle
+
 Tensor = torch.Tensor
 SPHERE, BOX, CYLINDER = 0, 1, 2
 NONE = -1                          # padding slot in a world with fewer obstacles
+KIND_OF = {Shape.SPHERE: SPHERE, Shape.BOX: BOX, Shape.CYLINDER: CYLINDER}
+SHAPE_OF = {kind: shape for shape, kind in KIND_OF.items()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,6 +37,33 @@ class Shapes:
     half: Tensor
     vel: Tensor
 
+    @classmethod
+    def of(cls, worlds: Sequence[Sequence[WorldObstacle]], slots: int = 0,
+           dtype: torch.dtype = torch.float64) -> Shapes:
+        """E worlds' obstacles (the numpy `World`'s description) as tensors, padded with NONE to
+        max(slots, the most obstacles of a world). Built in float64, then cast to dtype."""
+        n = max([slots, *(len(w) for w in worlds)])
+        kind = torch.full((len(worlds), n), NONE, dtype=torch.long)
+        num = torch.zeros((3, len(worlds), n, 3), dtype=torch.float64)      # centre, half, vel
+        for e, world in enumerate(worlds):
+            for j, ob in enumerate(world):
+                kind[e, j] = KIND_OF[ob.shape]
+                num[:, e, j] = torch.tensor([ob.centre_m, ob.half_extents_m, _velocity(ob)], dtype=torch.float64)
+        centre, half, vel = num.to(dtype)
+        return cls(kind, centre, half, vel)
+
+    def obstacles(self, e: int) -> list[WorldObstacle]:
+        """World e as the numpy `World`'s description (slot j named oj; a moving slot moves linearly)."""
+        out = []
+        for j in range(self.kind.shape[1]):
+            k = int(self.kind[e, j])
+            if k == NONE:
+                continue
+            c, h, v = (tuple(float(x) for x in t[e, j].tolist()) for t in (self.centre, self.half, self.vel))
+            motion = Motion(kind="linear", vel_mps=(v[0], v[1], v[2])) if any(v) else Motion()
+            out.append(WorldObstacle(SHAPE_OF[k], (c[0], c[1], c[2]), (h[0], h[1], h[2]), motion, f"o{j}"))
+        return out
+
     def moved(self, dt_s: float) -> Shapes:
         return Shapes(self.kind, self.centre + self.vel * dt_s, self.half, self.vel)
 
@@ -45,6 +77,13 @@ class Shapes:
         r_box = torch.linalg.vector_norm(h, dim=-1)
         r_cyl = torch.hypot(h[..., 0], h[..., 2])
         return torch.where(self.kind == SPHERE, h[..., 0], torch.where(self.kind == BOX, r_box, r_cyl))
+
+
+def _velocity(ob: WorldObstacle) -> tuple[float, float, float]:
+    """The constant velocity the tensors can carry: static or linear motion only."""
+    if ob.motion.kind not in ("static", "linear"):
+        raise ValueError(f"obstacle {ob.name!r}: {ob.motion.kind} motion has no tensor form (static or linear only)")
+    return ob.motion.vel_mps if ob.motion.kind == "linear" else (0.0, 0.0, 0.0)
 
 
 def world_to_heading(vec: Tensor, yaw_rad: Tensor) -> Tensor:

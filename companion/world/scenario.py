@@ -129,13 +129,13 @@ def parse_scenario(data: dict[str, Any], where: str, seed: int | None = None) ->
     if gen is not None:
         if gen != "random-dense":
             raise ScenarioError(f"{where}.generator={gen!r}: the only generator is 'random-dense'")
-        from companion.world.random_dense import generate
+        from companion.world.random_worlds import dense_obstacles
 
         rnd = data.get("random", {})
         if not isinstance(rnd, dict):
             raise ScenarioError(f"{where}.random must be a table")
         use_seed = int(data.get("seed", 0)) if seed is None else int(seed)
-        generated = generate(rnd, start, goal, use_seed, f"{where}.random")
+        generated = dense_obstacles(rnd, start, goal, use_seed, f"{where}.random")
         return Scenario(start_m=start, goal_m=goal, obstacles=tuple(generated), seed=use_seed,
                         extra={"random": rnd}, **common)
     raw = data.get("obstacle", [])
