@@ -59,18 +59,18 @@ def clearance_m(obstacles: Sequence[WorldObstacle], start: FloatArray, goal: Flo
 
 def dense_obstacles(cfg: dict[str, Any], start: tuple[float, ...], goal: tuple[float, ...], seed: int,
                     where: str) -> list[WorldObstacle]:
-    """The random-dense scenario's obstacles for one seed; the same (cfg, seed) always gives the same world."""
-    from companion.world.scenario import ScenarioError
+    """The random-dense scenario's obstacles for one seed; the same (cfg, seed) always gives the same world.
 
+    A bad cfg raises ValueError naming `where` (the scenario loader reports it as a ScenarioError)."""
     unknown = sorted(set(cfg) - set(DEFAULTS))
     if unknown:
-        raise ScenarioError(f"{where}: unknown field(s) {unknown}; known: {sorted(DEFAULTS)}")
+        raise ValueError(f"{where}: unknown field(s) {unknown}; known: {sorted(DEFAULTS)}")
     c = {**DEFAULTS, **cfg}
     for key, val in c.items():
         if not isinstance(val, int | float) or val < 0:
-            raise ScenarioError(f"{where}.{key} must be a number >= 0, got {val!r}")
+            raise ValueError(f"{where}.{key} must be a number >= 0, got {val!r}")
     if c["min_size_m"] <= 0 or c["max_size_m"] < c["min_size_m"]:
-        raise ScenarioError(f"{where}: need 0 < min_size_m <= max_size_m")
+        raise ValueError(f"{where}: need 0 < min_size_m <= max_size_m")
     rng = np.random.default_rng(seed)
     s = np.asarray(start)
     g = np.asarray(goal)

@@ -17,6 +17,7 @@ import numpy as np
 
 from companion.core.state import FloatArray
 from companion.core.tomlio import read_toml
+from companion.world.random_worlds import dense_obstacles
 from companion.world.shapes import Motion, Shape, World, WorldObstacle
 
 
@@ -129,13 +130,14 @@ def parse_scenario(data: dict[str, Any], where: str, seed: int | None = None) ->
     if gen is not None:
         if gen != "random-dense":
             raise ScenarioError(f"{where}.generator={gen!r}: the only generator is 'random-dense'")
-        from companion.world.random_worlds import dense_obstacles
-
         rnd = data.get("random", {})
         if not isinstance(rnd, dict):
             raise ScenarioError(f"{where}.random must be a table")
         use_seed = int(data.get("seed", 0)) if seed is None else int(seed)
-        generated = dense_obstacles(rnd, start, goal, use_seed, f"{where}.random")
+        try:
+            generated = dense_obstacles(rnd, start, goal, use_seed, f"{where}.random")
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
         return Scenario(start_m=start, goal_m=goal, obstacles=tuple(generated), seed=use_seed,
                         extra={"random": rnd}, **common)
     raw = data.get("obstacle", [])
