@@ -196,3 +196,50 @@ def test_a_gnn_log_cut_mid_flight_replays_to_the_bit_from_its_first_logged_state
     n, bad = replay(cut)
     assert bad == 0 and 0 < n < len(lines) - 65                 # replayed from the next snapshot on, exactly
     assert "before the first logged planner state skipped" in capsys.readouterr().err
+
+
+def test_one_policy_step_for_a_batch_and_for_the_vehicles_still_flying() -> None:
+    """The planner, the simulator and the bench share policy_step: perceiving a subset of rows
+    gives those rows the batch's answer, and the rows left out act on their last image."""
+    from companion.perception.dvz import DvzParams
+    from companion.planning.gnn import Policy, policy_step
+
+    g = torch.Generator().manual_seed(3)
+    policy = Policy(ARCH, DvzParams(), load_airframe())
+    genomes = init_genomes(ARCH, 2, g)
+    b = 6                                                    # 2 members x 3 worlds
+    dirs = policy.grid.directions(torch.float32)
+    pos = torch.rand((b, 3), generator=g) * 2 + torch.tensor([0.0, 0.0, 0.5])
+    vel, goal = torch.randn((b, 3), generator=g), torch.rand((b, 3), generator=g) * 5
+    att = torch.randn((b, 3), generator=g) * 0.2
+    ranges = torch.rand((b, ARCH.n_phi * ARCH.n_theta), generator=g) * 3 + 0.2
+    first = policy_step(policy, genomes, None, ranges, dirs, pos[:, 2], pos, vel, att, goal)
+    assert first.hist.shape == (b, ARCH.history, ARCH.pool_phi, ARCH.pool_theta)
+    assert bool((first.out.abs() <= 1).all()) and first.intrusion.shape == (b,)
+    full = policy_step(policy, genomes, first.hist, ranges.flip(0), dirs, pos[:, 2], pos, vel, att, goal)
+    rows = torch.tensor([0, 2, 5])
+    part = policy_step(policy, genomes, first.hist, ranges.flip(0)[rows], dirs, pos[rows, 2], pos, vel, att, goal,
+                       rows)
+    assert torch.equal(part.hist[rows], full.hist[rows]) and torch.equal(part.intrusion, full.intrusion[rows])
+    rest = torch.tensor([1, 3, 4])
+    assert torch.equal(part.hist[rest, -1], first.hist[rest, -1])     # not perceived: the last image again
+    assert torch.equal(part.out[rows], full.out[rows])
+    assert not torch.equal(part.out[rest], full.out[rest])            # and the network acted on it
+    rates, climb = policy.command(full.out)
+    assert torch.equal(rates, full.out[:, :2] * policy.airframe.max_body_rate_rad_s)
+    assert torch.equal(climb, full.out[:, 2] * policy.airframe.max_vz_mps)
+
+
+def test_the_grid_text_is_parsed_without_torch() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; from companion.perception.dvz_grid import parse_grid; "
+            "assert parse_grid('360X180') == (360, 180); assert 'torch' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
+    from companion.perception.dvz import DvzGrid
+
+    assert DvzGrid.parse("72x36") == DvzGrid(72, 36)
+    for bad in ("72", "3x36", "72x1", "axb"):
+        with pytest.raises(ValueError, match="DVZ grid"):
+            DvzGrid.parse(bad)
