@@ -96,3 +96,27 @@ def test_a_ray_from_inside_has_range_zero_and_an_empty_world_none() -> None:
     dirs = _world_dirs(0.3)
     assert np.all(ray_ranges(inside, np.array([0.2, -0.1, 1.0]), dirs) == 0.0)
     assert np.all(np.isinf(ray_ranges(World([]), np.zeros(3), dirs)))
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 50), st.floats(0.0, 20.0), positions, headings)
+def test_a_random_dense_world_casts_alike_in_both_forms_at_any_time(seed: int, t_s: float,
+                                                                    pos: tuple[float, float, float],
+                                                                    yaw: float) -> None:
+    """The harness's generated world (pingpong movers included) as tensors at a time: same ranges."""
+    from companion.world.scenario import load_scenario
+
+    sc = load_scenario("random-dense", seed=seed)
+    world = sc.world()
+    p = np.array(pos)
+    assume(bool(np.all(np.abs(world.surface_distance(p, world.centres(t_s))) > 1e-3)))
+    shapes = Shapes.of([sc.obstacles], t_s=t_s)
+    assert torch.allclose(shapes.centre[0], torch.tensor(world.centres(t_s)))
+    assert torch.allclose(shapes.vel[0], torch.tensor(world.velocities(t_s)))
+    got = cast(torch.tensor([pos], dtype=torch.float64), torch.tensor([yaw], dtype=torch.float64),
+               torch.zeros(1, dtype=torch.long), shapes, DIRS, torch.tensor([1e6], dtype=torch.float64))[0].numpy()
+    expected = ray_ranges(world, p, _world_dirs(yaw), t_s)
+    assert np.isfinite(expected).any()
+    assert np.array_equal(np.isinf(got), np.isinf(expected))
+    finite = np.isfinite(expected)
+    np.testing.assert_allclose(got[finite], expected[finite], rtol=1e-9, atol=1e-9)

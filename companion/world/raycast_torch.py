@@ -38,17 +38,25 @@ class Shapes:
     vel: Tensor
 
     @classmethod
-    def of(cls, worlds: Sequence[Sequence[WorldObstacle]], slots: int = 0,
-           dtype: torch.dtype = torch.float64) -> Shapes:
+    def of(cls, worlds: Sequence[Sequence[WorldObstacle]], slots: int = 0, dtype: torch.dtype = torch.float64,
+           t_s: float | None = None) -> Shapes:
         """E worlds' obstacles (the numpy `World`'s description) as tensors, padded with NONE to
-        max(slots, the most obstacles of a world). Built in float64, then cast to dtype."""
+        max(slots, the most obstacles of a world). Built in float64, then cast to dtype.
+
+        t_s None: static and linear motion only, exact at every time through `moved`; a time: the
+        obstacles where they are at t_s, with their velocity then (any scripted motion)."""
         n = max([slots, *(len(w) for w in worlds)])
         kind = torch.full((len(worlds), n), NONE, dtype=torch.long)
         num = torch.zeros((3, len(worlds), n, 3), dtype=torch.float64)      # centre, half, vel
         for e, world in enumerate(worlds):
             for j, ob in enumerate(world):
                 kind[e, j] = KIND_OF[ob.shape]
-                num[:, e, j] = torch.tensor([ob.centre_m, ob.half_extents_m, _velocity(ob)], dtype=torch.float64)
+                if t_s is None:
+                    centre, vel = ob.centre_m, _velocity(ob)
+                else:
+                    centre = tuple((ob.motion.offset(t_s) + ob.centre_m).tolist())
+                    vel = tuple(ob.motion.velocity(t_s).tolist())
+                num[:, e, j] = torch.tensor([centre, ob.half_extents_m, vel], dtype=torch.float64)
         centre, half, vel = num.to(dtype)
         return cls(kind, centre, half, vel)
 
