@@ -11,15 +11,18 @@ into each vehicle's range image. Boxes are axis-aligned in the world, cylinders 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
-from companion.perception.dvz import world_to_heading
+from companion.world.shapes import Motion, Shape, WorldObstacle
 
 Tensor = torch.Tensor
 SPHERE, BOX, CYLINDER = 0, 1, 2
 NONE = -1                          # padding slot in a world with fewer obstacles
+KIND_OF = {Shape.SPHERE: SPHERE, Shape.BOX: BOX, Shape.CYLINDER: CYLINDER}
+SHAPE_OF = {kind: shape for shape, kind in KIND_OF.items()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,6 +37,41 @@ class Shapes:
     half: Tensor
     vel: Tensor
 
+    @classmethod
+    def of(cls, worlds: Sequence[Sequence[WorldObstacle]], slots: int = 0, dtype: torch.dtype = torch.float64,
+           t_s: float | None = None) -> Shapes:
+        """E worlds' obstacles (the numpy `World`'s description) as tensors, padded with NONE to
+        max(slots, the most obstacles of a world). Built in float64, then cast to dtype.
+
+        t_s None: static and linear motion only, exact at every time through `moved`; a time: the
+        obstacles where they are at t_s, with their velocity then (any scripted motion)."""
+        n = max([slots, *(len(w) for w in worlds)])
+        kind = torch.full((len(worlds), n), NONE, dtype=torch.long)
+        num = torch.zeros((3, len(worlds), n, 3), dtype=torch.float64)      # centre, half, vel
+        for e, world in enumerate(worlds):
+            for j, ob in enumerate(world):
+                kind[e, j] = KIND_OF[ob.shape]
+                if t_s is None:
+                    centre, vel = ob.centre_m, _velocity(ob)
+                else:
+                    centre = tuple((ob.motion.offset(t_s) + ob.centre_m).tolist())
+                    vel = tuple(ob.motion.velocity(t_s).tolist())
+                num[:, e, j] = torch.tensor([centre, ob.half_extents_m, vel], dtype=torch.float64)
+        centre, half, vel = num.to(dtype)
+        return cls(kind, centre, half, vel)
+
+    def obstacles(self, e: int) -> list[WorldObstacle]:
+        """World e as the numpy `World`'s description (slot j named oj; a moving slot moves linearly)."""
+        out = []
+        for j in range(self.kind.shape[1]):
+            k = int(self.kind[e, j])
+            if k == NONE:
+                continue
+            c, h, v = (tuple(float(x) for x in t[e, j].tolist()) for t in (self.centre, self.half, self.vel))
+            motion = Motion(kind="linear", vel_mps=(v[0], v[1], v[2])) if any(v) else Motion()
+            out.append(WorldObstacle(SHAPE_OF[k], (c[0], c[1], c[2]), (h[0], h[1], h[2]), motion, f"o{j}"))
+        return out
+
     def moved(self, dt_s: float) -> Shapes:
         return Shapes(self.kind, self.centre + self.vel * dt_s, self.half, self.vel)
 
@@ -47,6 +85,23 @@ class Shapes:
         r_box = torch.linalg.vector_norm(h, dim=-1)
         r_cyl = torch.hypot(h[..., 0], h[..., 2])
         return torch.where(self.kind == SPHERE, h[..., 0], torch.where(self.kind == BOX, r_box, r_cyl))
+
+
+def _velocity(ob: WorldObstacle) -> tuple[float, float, float]:
+    """The constant velocity the tensors can carry: static or linear motion only."""
+    if ob.motion.kind not in ("static", "linear"):
+        raise ValueError(f"obstacle {ob.name!r}: {ob.motion.kind} motion has no tensor form (static or linear only)")
+    return ob.motion.vel_mps if ob.motion.kind == "linear" else (0.0, 0.0, 0.0)
+
+
+def world_to_heading(vec: Tensor, yaw_rad: Tensor) -> Tensor:
+    """Rotate world ENU vectors (B, ..., 3) into each vehicle's heading frame (yaw (B,)): FLU levelled,
+    the frame of the DVZ's rays (`companion.perception.dvz`), so the casts and the zone share it."""
+    c, s = torch.cos(yaw_rad), torch.sin(yaw_rad)
+    shape = (-1,) + (1,) * (vec.dim() - 2)
+    c, s = c.view(shape), s.view(shape)
+    x, y = vec[..., 0], vec[..., 1]
+    return torch.stack([c * x + s * y, -s * x + c * y, vec[..., 2]], dim=-1)
 
 
 def surface_distance(pos: Tensor, env: Tensor, shapes: Shapes) -> Tensor:
