@@ -19,7 +19,7 @@ from companion.core.state import FloatArray, Obstacles, Setpoint
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.perception.tracker import TrackerConfig
 from companion.planning.apf import PlannerInputError
-from companion.planning.base import Planner
+from companion.planning.base import Planner, RatePlanner
 from companion.planning.cruise import CRUISE, SETPOINT_MODES, cruise_for, escape_for
 from companion.planning.escape import EscapeConfig
 from companion.vehicle.airframe import Airframe, load_airframe
@@ -129,7 +129,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     model = QuadModel(af, scenario.start)
     ctrl = PositionController(af)
     rate_vehicle = None
-    if getattr(planner, "command", "setpoint") == "rates":   # attitude-rate planners fly the rate model
+    if isinstance(planner, RatePlanner):      # attitude-rate planners fly the rate model
         from companion.vehicle.rate_vehicle import RateVehicle
 
         rate_vehicle = RateVehicle(af, scenario.start)

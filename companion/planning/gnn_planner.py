@@ -35,7 +35,6 @@ CAPTURE_M = 0.5
 
 class GnnPlanner:
     name = "gnn"
-    command = "rates"          # the harness and the service send attitude-rate setpoints
 
     def __init__(self, model: GnnModel, airframe: Airframe | None = None, capture_m: float = CAPTURE_M) -> None:
         self.model = model
