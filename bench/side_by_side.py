@@ -60,7 +60,8 @@ def measure(tree: Path, work: Path) -> dict[str, Any]:
     out["apf-cc-3d@100 p99 us"] = cc3["p99_us"]
     for name, h in planner["harness"].items():
         out[f"harness {name} x"] = h["real_time_factor"]
-    bridge = _json_file(tree, ["bench/bridge_bench.py", "--seconds", "10"])
+    once = ["--runs", "1"] if "--runs" in (tree / "bench" / "bridge_bench.py").read_text() else []   # rounds repeat
+    bridge = _json_file(tree, ["bench/bridge_bench.py", "--seconds", "10", *once])
     out["bridge free x"] = bridge["free"]["real_time_factor"]
     out["bridge lockstep x"] = bridge["lockstep"]["real_time_factor"]
     svc = _json_file(tree, ["bench/service_latency.py", "--seconds", "10"])

@@ -26,6 +26,7 @@ def test_shipped_model_flies_the_seed_scenarios(scenario: str) -> None:
     assert res.metrics.reached_goal and not res.metrics.collided, res.metrics
 
 
+@pytest.mark.slow
 def test_shipped_model_in_random_dense_worlds() -> None:
     ok = 0
     for seed in range(RANDOM_SEEDS):
@@ -34,6 +35,7 @@ def test_shipped_model_in_random_dense_worlds() -> None:
     assert ok >= 0.8 * RANDOM_SEEDS, f"{ok}/{RANDOM_SEEDS} random-dense seeds reached the goal"
 
 
+@pytest.mark.slow
 def test_shipped_model_flies_single_static_in_sitl(tmp_path: Path) -> None:
     r = fly_sitl("single-static", "gnn", workdir=tmp_path)
     assert r.metrics.reached_goal and not r.metrics.collided, (r.metrics, r.failsafes)

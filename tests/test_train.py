@@ -35,6 +35,7 @@ def _cfg(tmp_path: Path) -> Path:
     return p
 
 
+@pytest.mark.slow
 def test_same_seed_same_history_and_resume_matches(tmp_path: Path) -> None:
     cfg = load_train_config(_cfg(tmp_path))
     a = train(cfg, tmp_path / "a", quiet=True)
@@ -112,6 +113,7 @@ def _strip(history: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: v for k, v in h.items() if k != "wall_s"} for h in history]
 
 
+@pytest.mark.slow
 def test_train_on_a_real_local_ray_cluster_matches_local(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A one-node Ray cluster on loopback, started and stopped here; `companion train --ray-address` in
     another process connects to it, its chunks run as Ray tasks, and the history equals a local run's."""
@@ -152,6 +154,7 @@ def test_train_on_a_real_local_ray_cluster_matches_local(tmp_path: Path, monkeyp
     assert len(remote) == 2 and _strip(remote) == _strip(local)
 
 
+@pytest.mark.slow
 def test_worker_processes_give_the_same_result_as_in_process(tmp_path: Path) -> None:
     from companion.learning.evaluators import LocalEvaluator, PoolEvaluator
     from companion.learning.train import _gen, _policy
