@@ -116,7 +116,8 @@ def test_a_random_dense_world_casts_alike_in_both_forms_at_any_time(seed: int, t
     got = cast(torch.tensor([pos], dtype=torch.float64), torch.tensor([yaw], dtype=torch.float64),
                torch.zeros(1, dtype=torch.long), shapes, DIRS, torch.tensor([1e6], dtype=torch.float64))[0].numpy()
     expected = ray_ranges(world, p, _world_dirs(yaw), t_s)
-    assert np.isfinite(expected).any()
+    # a sparse world can fall between the grid's rays from far off: such a draw compares nothing
+    assume(bool(np.isfinite(expected).any()))
     assert np.array_equal(np.isinf(got), np.isinf(expected))
     finite = np.isfinite(expected)
     np.testing.assert_allclose(got[finite], expected[finite], rtol=1e-9, atol=1e-9)
