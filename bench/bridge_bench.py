@@ -8,6 +8,8 @@ Modes measured in one run on one machine:
 - realtime: the default real-time clock (should hold 1.0x)
 - lockstep: `--lockstep` with a pymavlink client in another process answering every
   LOCAL_POSITION_NED with a position setpoint, as the companion service does in SITL
+- lockstep_service: the same with the real service (`companion run`, apf-cc, its defaults) flying
+  line-of-obstacles: auto-engagement, the flight, then holding at the goal
 - gym-pybullet-drones, two ways:
   - "pid.py": its own `examples/pid.py`, one drone, headless, timed by what it prints (the first
     comparison's method: its default obstacles are loaded and it prints two lines per control step);
@@ -31,12 +33,16 @@ import argparse
 import json
 import os
 import re
+import signal
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -131,6 +137,52 @@ def lockstep(seconds: float) -> dict[str, float]:
             "setpoints": float(out or 0), "offboard": float(b.autopilot.mode.name == "OFFBOARD")}
 
 
+def lockstep_service(seconds: float, planner: str = "apf-cc", scenario: str = "line-of-obstacles") -> dict[str, float]:
+    """Lockstep with the real service (`companion run`, another process) flying the scenario's goal with the
+    default planner: auto-engagement (arm, takeoff, offboard), the cruise command, then holding at the goal.
+    Timed from the service's first message (and, beside it, from the bridge's start)."""
+    from companion.world.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    remote, local = 37540, 37580
+    takeoff = (("MIS_TAKEOFF_ALT", sc.start_m[2]),)
+    cfg = replace(BridgeConfig(scenario=scenario, ground_truth="/tmp/bench_gt.csv", lockstep=True,
+                               duration_s=seconds, motion_start="offboard", params=takeoff),
+                  links=_links(remote, local))
+    work = Path(tempfile.mkdtemp(prefix="bench-lockstep-"))
+    (work / "service.toml").write_text(
+        f'lockstep = true\ngoal_m = {list(sc.goal_m)}\ngoal_tolerance_m = {sc.goal_tolerance_m}\n'
+        f'[mavlink]\nurl = "udpin:127.0.0.1:{remote}"\n[planner]\nname = "{planner}"\n'
+        f'[engage]\nauto = true\ntakeoff_alt_m = {sc.start_m[2]}\n[log]\npath = "{work}/flight.jsonl"\n')
+    b = Bridge.create(cfg)
+    heard: list[tuple[float, float]] = []
+    poll = b.face.poll
+
+    def timed_poll(links: list[Link] | None = None) -> int:
+        n = poll(links)
+        if n and not heard:
+            heard.append((time.perf_counter(), b.clock.t_s))
+        return n
+
+    b.face.poll = timed_poll  # type: ignore[method-assign]
+    svc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(work / "service.toml")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.perf_counter()
+    try:
+        b.run()
+    finally:
+        t1 = time.perf_counter()
+        svc.send_signal(signal.SIGINT)
+        svc.wait(30)
+        b.close()
+    w0, s0 = heard[0] if heard else (t0, 0.0)
+    st = b.physics.state()
+    return {"real_time_factor": (b.clock.t_s - s0) / (t1 - w0),
+            "real_time_factor_incl_service_start": b.clock.t_s / (t1 - t0), "service_start_wall_s": w0 - t0,
+            "offboard": float(b.autopilot.mode.name == "OFFBOARD"),
+            "goal_distance_m": float(np.linalg.norm(st.pos_m - sc.goal))}
+
+
 def gym_pybullet_drones(root: str, python: str, seconds: float) -> dict[str, float]:
     env = {**os.environ, "PYTHONPATH": root}
     cmd = [python, "-m", "gym_pybullet_drones.examples.pid", "--num_drones", "1", "--gui", "False", "--plot", "False",
@@ -197,7 +249,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3, help="runs per mode; each figure is their median")
     ap.add_argument("--json")
     args = ap.parse_args()
-    modes = {"free": lambda: free(args.seconds), "lockstep": lambda: lockstep(args.seconds)}
+    modes = {"free": lambda: free(args.seconds), "lockstep": lambda: lockstep(args.seconds),
+             "lockstep_service": lambda: lockstep_service(args.seconds)}
     if args.gpd:
         gpd, py, sec = args.gpd, args.gpd_python, args.seconds
         modes["gym_pybullet_drones_pid"] = lambda: gym_pybullet_drones(gpd, py, sec)
@@ -214,7 +267,9 @@ def main() -> None:
         res["ratios"] = {"free_vs_gpd_pid_py (the first method)": x["free"] / x["gym_pybullet_drones_pid"],
                          "free_vs_gpd_fair_ctrl240": x["free"] / x["gym_pybullet_drones_fair_ctrl240"],
                          "free_vs_gpd_fair_ctrl48": x["free"] / x["gym_pybullet_drones_fair_ctrl48"],
-                         "lockstep_vs_gpd_fair_ctrl240": x["lockstep"] / x["gym_pybullet_drones_fair_ctrl240"]}
+                         "lockstep_vs_gpd_fair_ctrl240": x["lockstep"] / x["gym_pybullet_drones_fair_ctrl240"],
+                         "lockstep_service_vs_gpd_fair_ctrl240":
+                             x["lockstep_service"] / x["gym_pybullet_drones_fair_ctrl240"]}
     for k, v in res.items():
         print(f"{k:>34}: " + ", ".join(f"{a} {b:.2f}" for a, b in v.items()))
     if args.json:
