@@ -154,11 +154,15 @@ def test_way_blocked_agrees_with_the_distance_from_the_segment(cx: float, cy: fl
     """One upright cylinder and the segment (-4, 0, 1) -> (4, 0, 1): blocked exactly when the cylinder comes
     within clear of the line (sampled every 1 cm here, so to within that)."""
     ob = Obstacles.build([[cx, cy, 1.0]], r, half_height_m=1.0)
-    got = way_blocked(np.array([-4.0, 0.0, 1.0]), np.array([4.0, 0.0, 1.0]), ob, clear, step_m=0.01,
+    got = way_blocked(np.array([-4.0, 0.0, 1.0]), np.array([4.0, 0.0, 1.0]), ob, clear, False, step_m=0.01,
                       max_samples=1000)
     gap = abs(cy) - r
     if abs(gap - clear) > 0.01:
         assert got == (gap < clear)
+    high = Obstacles.build([[cx, cy, 4.0]], r, half_height_m=1.0)         # above the way: only planar sees it
+    assert not way_blocked(np.array([-4.0, 0.0, 1.0]), np.array([4.0, 0.0, 1.0]), high, clear, False)
+    if abs(gap - clear) > 0.05:
+        assert way_blocked(np.array([-4.0, 0.0, 1.0]), np.array([4.0, 0.0, 1.0]), high, clear, True) == (gap < clear)
 
 
 def test_escape_gets_the_apf_out_of_the_local_minimum() -> None:

@@ -92,7 +92,7 @@ class Escape:
             return False
         if t_s - self.best_t < self.cfg.stall_s or dist <= 2.0 * (self.cfg.radius_m + self.clear_m):
             return False                             # near the goal a virtual obstacle would cover it
-        if not way_blocked(pos_m, pos_m + to_goal, obstacles, self.clear_m):
+        if not way_blocked(pos_m, pos_m + to_goal, obstacles, self.clear_m, self.planar):
             self.best_m, self.best_t = dist, t_s    # a slow approach on a free way, not a minimum
             return False
         centre = pos_m + to_goal / max(dist, 1e-9) * (self.cfg.radius_m + self.clear_m)
@@ -121,12 +121,13 @@ class Escape:
                          *cones, obstacles.points_m)
 
 
-def way_blocked(from_m: FloatArray, to_m: FloatArray, obstacles: Obstacles, clear_m: float,
+def way_blocked(from_m: FloatArray, to_m: FloatArray, obstacles: Obstacles, clear_m: float, planar: bool,
                 step_m: float = 0.1, max_samples: int = 256) -> bool:
     """Whether the straight way from_m -> to_m passes within clear_m of an obstacle's cylinder.
 
     The way is sampled every step_m (at most max_samples points); samples (S,) x obstacles (M,) at once:
-    horizontal distance to each axis less the radius, and height off each centre less the half-height.
+    horizontal distance to each axis less the radius, and (3-D) height off each centre less the
+    half-height. Planar, every obstacle spans the flight level, as a planar planner sees it.
     """
     r = obstacles.radius_m
     if len(r) == 0:
@@ -136,5 +137,7 @@ def way_blocked(from_m: FloatArray, to_m: FloatArray, obstacles: Obstacles, clea
     s = from_m + np.linspace(0.0, 1.0, n)[:, None] * seg                               # (S, 3)
     p = obstacles.pos_m
     side = np.hypot(s[:, None, 0] - p[None, :, 0], s[:, None, 1] - p[None, :, 1]) - r[None, :]
+    if planar:
+        return bool(np.any(side < clear_m))
     up = np.abs(s[:, None, 2] - p[None, :, 2]) - obstacles.half_height_m[None, :]
     return bool(np.any((side < clear_m) & (up < clear_m)))
