@@ -170,13 +170,13 @@ def lockstep_service(seconds: float, planner: str = "apf-cc", scenario: str = "l
     t0 = time.perf_counter()
     try:
         b.run()
-    finally:
         t1 = time.perf_counter()
+        st = b.physics.state()
+    finally:
         svc.send_signal(signal.SIGINT)
         svc.wait(30)
         b.close()
     w0, s0 = heard[0] if heard else (t0, 0.0)
-    st = b.physics.state()
     return {"real_time_factor": (b.clock.t_s - s0) / (t1 - w0),
             "real_time_factor_incl_service_start": b.clock.t_s / (t1 - t0), "service_start_wall_s": w0 - t0,
             "offboard": float(b.autopilot.mode.name == "OFFBOARD"),
