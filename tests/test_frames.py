@@ -74,3 +74,13 @@ def test_scalar_vector_maps_equal_the_array_ones(x: float, y: float, z: float) -
     np.testing.assert_array_equal(frames.enu_to_ned_xyz(x, y, z), frames.enu_to_ned(v))
     np.testing.assert_array_equal(frames.flu_to_frd_xyz(x, y, z), frames.flu_to_frd(v))
     assert frames.ned_to_enu_xyz(*frames.enu_to_ned_xyz(x, y, z)) == (x, y, z)
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda c: sum(x * x for x in c) > 1e-3))
+def test_scalar_attitude_conversion_back_equals_the_array_one_and_round_trips(c: list[float]) -> None:
+    q = np.array(c) / math.sqrt(sum(x * x for x in c))
+    got = np.array(frames.quat_ned_frd_to_enu_flu_scalar(*q.tolist()))
+    assert _same_rotation(got, frames.quat_ned_frd_to_enu_flu(q))
+    assert got[0] >= 0.0
+    back = np.array(frames.quat_enu_flu_to_ned_frd_scalar(*got.tolist()))
+    assert _same_rotation(back, q)

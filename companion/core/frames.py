@@ -92,6 +92,16 @@ def quat_enu_flu_to_ned_frd_scalar(w: float, x: float, y: float, z: float) -> tu
     return s * (w + z), s * (x + y), s * (x - y), s * (w - z)
 
 
+def quat_ned_frd_to_enu_flu_scalar(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """quat_ned_frd_to_enu_flu written out for four floats (every ATTITUDE_QUATERNION the service reads).
+
+    q_ned_enu * q * conj(q_frd_flu) expands to the same sqrt(1/2) (w + z, x + y, x - y, w - z) as the
+    other direction: the change of both frames is its own inverse. The sign makes w >= 0.
+    """
+    s = math.sqrt(0.5) if w + z >= 0 else -math.sqrt(0.5)
+    return s * (w + z), s * (x + y), s * (x - y), s * (w - z)
+
+
 def quat_ned_frd_to_enu_flu(q: FloatArray) -> FloatArray:
     out = quat_mul(_Q_NED_TO_ENU, quat_mul(np.asarray(q, dtype=np.float64), quat_conj(_Q_FRD_TO_FLU)))
     return out if out[0] >= 0 else -out

@@ -252,12 +252,14 @@ def _local_position(v: VehicleView, m: Any) -> bool:
 
 
 def _attitude_q(v: VehicleView, m: Any) -> bool:
-    q = np.array([m.q1, m.q2, m.q3, m.q4])
-    n = float(np.linalg.norm(q))
-    if not np.all(np.isfinite(q)) or abs(n - 1.0) > 0.1:
+    """Scalar math (it runs for every state the autopilot streams, 50 Hz and up)."""
+    w, x, y, z = float(m.q1), float(m.q2), float(m.q3), float(m.q4)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or abs(n - 1.0) > 0.1:
         return False
-    v.quat = frames.quat_ned_frd_to_enu_flu(q / n)
-    v.roll_rad, v.pitch_rad, v.yaw_rad = frames.quat_to_euler(v.quat)
+    q = frames.quat_ned_frd_to_enu_flu_scalar(w / n, x / n, y / n, z / n)
+    v.quat = np.array(q)
+    v.roll_rad, v.pitch_rad, v.yaw_rad = frames.quat_to_euler(q)
     return True
 
 
