@@ -14,7 +14,8 @@ Modes measured in one run on one machine:
   - "pid.py": its own `examples/pid.py`, one drone, headless, timed by what it prints (the first
     comparison's method: its default obstacles are loaded and it prints two lines per control step);
   - "fair": its CtrlAviary and DSLPIDControl stepped in-process with obstacles off and no output, one
-    drone flying to the same point as our lockstep client, timed with perf_counter around the loop only
+    drone hovering at 1 m and flying to the same point as our lockstep client along a 3 s ramp (a
+    2 m step from the ground flips its PID), timed with perf_counter around the loop only
     (scene loading excluded, as for ours); at control 240 Hz (a controller update every physics step, as
     our autopilot runs) and at its default 48 Hz.
 Each figure is the median of --runs runs in this invocation; every run is listed.
@@ -204,23 +205,24 @@ from gym_pybullet_drones.envs.CtrlAviary import CtrlAviary
 from gym_pybullet_drones.utils.enums import DroneModel, Physics
 seconds, ctrl_hz = float(sys.argv[1]), int(sys.argv[2])
 with contextlib.redirect_stdout(io.StringIO()):        # its constructor prints the drone's parameters
-    env = CtrlAviary(drone_model=DroneModel.CF2X, num_drones=1, initial_xyzs=np.array([[0.0, 0.0, 0.1]]),
+    env = CtrlAviary(drone_model=DroneModel.CF2X, num_drones=1, initial_xyzs=np.array([[0.0, 0.0, 1.0]]),
                      physics=Physics.PYB, pyb_freq=240, ctrl_freq=ctrl_hz, gui=False, obstacles=False,
                      user_debug_gui=False)
     ctrl = DSLPIDControl(drone_model=DroneModel.CF2X)
     obs, _ = env.reset()
 action = np.zeros((1, 4))
-target, rpy = np.array([1.0, 2.0, 1.0]), np.zeros(3)
+start, goal, rpy = np.array([0.0, 0.0, 1.0]), np.array([1.0, 2.0, 1.0]), np.zeros(3)
 n = int(seconds * ctrl_hz)
 t0 = time.perf_counter()
-for _ in range(n):
+for i in range(n):      # hovering at 1 m, then to the lockstep client's point along a 3 s ramp (a step flips it)
     obs, _, _, _, _ = env.step(action)
+    target = start + min(i / ctrl_hz / 3.0, 1.0) * (goal - start)
     action[0, :], _, _ = ctrl.computeControlFromState(control_timestep=env.CTRL_TIMESTEP, state=obs[0],
                                                       target_pos=target, target_rpy=rpy)
 wall = time.perf_counter() - t0
 env.close()
 print(json.dumps({"steps_per_s": n * env.PYB_STEPS_PER_CTRL / wall, "real_time_factor": seconds / wall,
-                  "distance_to_target_m": float(np.linalg.norm(obs[0][:3] - target))}))
+                  "distance_to_target_m": float(np.linalg.norm(obs[0][:3] - goal))}))
 '''
 
 
