@@ -105,6 +105,21 @@ def realtime(seconds: float) -> dict[str, float]:
     return {"steps_per_s": b.steps / wall, "real_time_factor": b.clock.t_s / wall}
 
 
+def _note_first_message(b: Bridge) -> list[tuple[float, float]]:
+    """A list that gets the (wall, simulated) time the bridge first hears its client, by wrapping its poll."""
+    heard: list[tuple[float, float]] = []
+    poll = b.face.poll
+
+    def timed_poll(links: list[Link] | None = None) -> int:
+        n = poll(links)
+        if n and not heard:
+            heard.append((time.perf_counter(), b.clock.t_s))
+        return n
+
+    b.face.poll = timed_poll  # type: ignore[method-assign]
+    return heard
+
+
 def lockstep(seconds: float) -> dict[str, float]:
     """Lockstep with the client in another process; timed from the client's first message.
 
@@ -115,16 +130,7 @@ def lockstep(seconds: float) -> dict[str, float]:
     cfg = replace(BridgeConfig(spawn="start", ground_truth="/tmp/bench_gt.csv", lockstep=True, duration_s=seconds),
                   links=_links(36540, 36580))
     b = Bridge.create(cfg)
-    heard: list[tuple[float, float]] = []          # (wall, simulated) time the client was first heard
-    poll = b.face.poll
-
-    def timed_poll(links: list[Link] | None = None) -> int:
-        n = poll(links)
-        if n and not heard:
-            heard.append((time.perf_counter(), b.clock.t_s))
-        return n
-
-    b.face.poll = timed_poll  # type: ignore[method-assign]
+    heard = _note_first_message(b)
     client = subprocess.Popen([sys.executable, "-c", CLIENT, "36540", str(seconds)], stdout=subprocess.PIPE, text=True)
     t0 = time.perf_counter()
     b.run()
@@ -156,16 +162,7 @@ def lockstep_service(seconds: float, planner: str = "apf-cc", scenario: str = "l
         f'[mavlink]\nurl = "udpin:127.0.0.1:{remote}"\n[planner]\nname = "{planner}"\n'
         f'[engage]\nauto = true\ntakeoff_alt_m = {sc.start_m[2]}\n[log]\npath = "{work}/flight.jsonl"\n')
     b = Bridge.create(cfg)
-    heard: list[tuple[float, float]] = []
-    poll = b.face.poll
-
-    def timed_poll(links: list[Link] | None = None) -> int:
-        n = poll(links)
-        if n and not heard:
-            heard.append((time.perf_counter(), b.clock.t_s))
-        return n
-
-    b.face.poll = timed_poll  # type: ignore[method-assign]
+    heard = _note_first_message(b)
     svc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(work / "service.toml")],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.perf_counter()
