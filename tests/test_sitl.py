@@ -58,3 +58,18 @@ def test_evaluate_sitl_cli_writes_json_and_plot(tmp_path: Path, capsys: pytest.C
     assert len(data["rotor_curvature"]) == 4 and data["trajectory"][0][0] == 0.0
     assert png.stat().st_size > 20_000
     assert "(sitl): reached goal" in capsys.readouterr().out
+
+
+def test_sitl_pairs_flown_at_once_do_not_interfere(tmp_path: Path) -> None:
+    """Three bridge + service pairs at once (each on its own free ports, as `compare --sim sitl --jobs N`
+    flies them): lockstep makes a flight a function of its inputs, so each must equal the same flight
+    flown alone, to the ground-truth sample."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    alone = fly_sitl("line-of-obstacles", "apf-cc", workdir=tmp_path / "alone")
+    with ThreadPoolExecutor(3) as pool:
+        together = list(pool.map(lambda k: fly_sitl("line-of-obstacles", "apf-cc", workdir=tmp_path / f"pair{k}"),
+                                 range(3)))
+    for r in together:
+        assert r.metrics.reached_goal and not r.metrics.collided
+        assert r.pos_m.shape == alone.pos_m.shape and (r.pos_m == alone.pos_m).all()
