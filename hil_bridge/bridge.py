@@ -90,10 +90,6 @@ class Bridge:
         zen = ZenohPublisher(cfg.zenoh) if cfg.zenoh.enabled else None
         return cls(cfg, physics, autopilot, sensors, face, clock, log, zen)
 
-    @property
-    def sensor_every(self) -> int:
-        return self._sensor_every
-
     def step(self) -> None:
         """One physics step: publish what is due at t, then advance to t + dt."""
         st = self.physics.state()

@@ -312,8 +312,7 @@ def test_both_dialects_hold_the_engaged_heading_through_the_yaw_field(
     assert ap.svc.reason is Reason.OK and sp.yaw == pytest.approx(0.8)
     assert not sp.type_mask & YAW_IGNORE and sp.type_mask & 2048 and not sp.type_mask & 512
     dialect = ARDUPILOT if autopilot == ARDU else PX4
-    assert sp.type_mask == {"position": dialect.mask_pos, "velocity": dialect.mask_vel,
-                            "position+velocity": dialect.mask_posvel}[setpoint_mode]
+    assert sp.type_mask == dialect.setpoint_mask(setpoint_mode)
 
 
 def test_the_request_loop_waits_for_the_autopilot_and_stops_at_once(tmp_path: Path) -> None:

@@ -157,7 +157,7 @@ def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode)
     assert rig.svc.view.dialect is dialect
     # cruise (the default): position + velocity, the velocity north toward the goal (NED x), the position
     # the path's anchor where the vehicle is (it has not been pushed off its line)
-    assert sp.type_mask == dialect.mask_posvel and sp.coordinate_frame == M.MAV_FRAME_LOCAL_NED
+    assert sp.type_mask == dialect.setpoint_mask("position+velocity") and sp.coordinate_frame == M.MAV_FRAME_LOCAL_NED
     assert sp.time_boot_ms == rig.ms                                   # lockstep: stamped with the state's time
     assert (sp.x, sp.y, sp.z) == pytest.approx((0.0, 0.0, -1.0), abs=0.05)
     assert sp.vx > 0.0 and abs(sp.vy) < 1e-9 and sp.vz == 0.0
@@ -165,7 +165,8 @@ def test_setpoint_encoding_per_dialect(tmp_path: Path, dialect, autopilot, mode)
         rig.step(scan=EMPTY)
     assert rig.setpoints()[-1].vx == pytest.approx(load_airframe("ardrone2-indoor").cruise_speed_mps)
     if dialect is ARDUPILOT:
-        assert sp.type_mask == ARDUPILOT.mask_posvel == 2496 and not sp.type_mask & (512 | 1024)  # GUIDED pos+vel+yaw
+        # GUIDED pos+vel+yaw
+        assert sp.type_mask == ARDUPILOT.setpoint_mask("position+velocity") == 2496 and not sp.type_mask & (512 | 1024)
 
 
 def test_failsafes_and_their_reaction_times(tmp_path: Path) -> None:
@@ -326,7 +327,7 @@ def test_range_speed_cap_sends_the_capped_velocity(tmp_path: Path) -> None:
         rig.step()
     sp = rig.setpoints()[-1]
     assert rig.svc.reason is Reason.RANGE_STALE
-    assert sp.type_mask == PX4.mask_vel and math.hypot(sp.vx, sp.vy) == pytest.approx(0.1)
+    assert sp.type_mask == PX4.setpoint_mask("velocity") and math.hypot(sp.vx, sp.vy) == pytest.approx(0.1)
 
 
 def test_ticks_follow_rate_hz_not_a_faster_state_stream(tmp_path: Path) -> None:

@@ -168,7 +168,8 @@ def test_do_set_mode_params_unpack_what_the_dialect_packs(main: int, sub: int, m
 def test_setpoint_masks_are_the_table_with_the_yaw_field_followed() -> None:
     for d in (PX4, ARDUPILOT):
         assert {m: d.setpoint_mask(m) for m in SETPOINT_IGNORES} == SETPOINT_IGNORES
-        assert (d.mask_pos, d.mask_vel, d.mask_posvel) == (2552, 2503, 2496)
+        masks = (d.setpoint_mask("position"), d.setpoint_mask("velocity"), d.setpoint_mask("position+velocity"))
+        assert masks == (2552, 2503, 2496)
 
 
 def test_every_engagement_phase_has_a_step() -> None:

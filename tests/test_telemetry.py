@@ -114,7 +114,9 @@ def test_goals_beyond_the_configured_bounds_are_refused_in_one_line() -> None:
     for bad_cfg, field in ((TelemetryConfig(goal_max_dist_m=math.inf), "goal_max_dist_m"),
                            (TelemetryConfig(goal_box_m=(("w_min", 1.0),)), "w_min"),
                            (TelemetryConfig(goal_box_m=(("x_min", 2.0), ("x_max", 1.0))), "x_min"),
-                           (TelemetryConfig(zenoh_config_file="/nonexistent.json5"), "zenoh_config_file")):
+                           (TelemetryConfig(zenoh_config_file="/nonexistent.json5"), "zenoh_config_file"),
+                           (TelemetryConfig(connect=("127.0.0.1:7447",)), "endpoint"),
+                           (TelemetryConfig(listen=("http://127.0.0.1:80",), connect=()), "endpoint")):
         with pytest.raises(ValueError, match=field):
             bad_cfg.validate()
 

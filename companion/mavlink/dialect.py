@@ -104,18 +104,6 @@ class Dialect:
         return self._yaw(SETPOINT_IGNORES[mode])
 
     @property
-    def mask_pos(self) -> int:
-        return self.setpoint_mask("position")
-
-    @property
-    def mask_vel(self) -> int:
-        return self.setpoint_mask("velocity")
-
-    @property
-    def mask_posvel(self) -> int:
-        return self.setpoint_mask("position+velocity")
-
-    @property
     def params(self) -> tuple[str, ...]:
         """Parameters the service reads from this autopilot (PARAM_REQUEST_READ)."""
         return self.climb_thrust.params if self.climb_thrust is not None else ()

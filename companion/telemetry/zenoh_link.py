@@ -49,7 +49,6 @@ class TelemetryConfig:
             lo, hi = box.get(f"{axis}_min", -math.inf), box.get(f"{axis}_max", math.inf)
             if not lo < hi:
                 raise ValueError(f"telemetry.goal_box_m: {axis}_min={lo} must be below {axis}_max={hi}")
-        return self
         for ep in (*self.listen, *self.connect):
             if not ep.startswith(("tcp/", "udp/", "unixsock-stream/")):
                 raise ValueError(f"telemetry endpoint {ep!r} must look like tcp/127.0.0.1:PORT")

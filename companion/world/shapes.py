@@ -14,7 +14,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.state import FloatArray, Obstacles
+from companion.core.state import FloatArray
 
 
 class Shape(Enum):
@@ -193,8 +193,3 @@ class World:
                 hh.append(hz)
         return (np.array(owner, dtype=np.intp), np.array(offset, dtype=np.float64).reshape(-1, 3),
                 np.array(radius), np.array(hh))
-
-    def planner_view(self, t_s: float) -> Obstacles:
-        """Ground-truth obstacles as the planner's bounding cylinders (perfect knowledge, as the thesis)."""
-        return Obstacles(self.centres(t_s), self.velocities(t_s), self.bound_radius_m,
-                         self.bound_half_height_m)
