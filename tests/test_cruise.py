@@ -65,7 +65,7 @@ def test_limit_velocity_never_closes_faster_than_it_can_stop(obs, heading, speed
     u = off / dist[:, None]
     allowed = np.maximum(stop_speed(dist - 0.2, DECEL, cfg.latency_s, cfg.stop_margin_m)
                          + np.minimum((o.vel_mps * u).sum(axis=1), 0.0), 0.0)
-    assert np.all(u @ v <= allowed + 1e-9)
+    assert np.all(u @ v <= allowed + 1e-6)       # the slides are projections in turn: micrometres per second left
     assert np.linalg.norm(v) <= np.linalg.norm(want) + 1e-9
     if np.all(u @ want <= allowed):                           # nothing to cut: untouched
         np.testing.assert_allclose(v, want)
