@@ -137,7 +137,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                             cfg.planner.name, ", lockstep" if cfg.lockstep else "", __version__)
         await svc.run(stop)
 
-    asyncio.run(main())
+    with asyncio.Runner(loop_factory=Service.loop_factory(cfg)) as runner:
+        runner.run(main())
     return 0
 
 

@@ -88,6 +88,7 @@ class ServiceConfig:
     vehicle: str = "sim"
     rate_hz: float = 50.0
     lockstep: bool = False               # SITL: tick on each state message, stamp setpoints with its time
+    lockstep_spin_ms: float = 1.0        # lockstep only: poll this long before the event loop blocks (core/spin.py)
     goal_m: tuple[float, float, float] | None = None
     goal_tolerance_m: float = 0.1
     goal_release_m: float = 1.0          # once arrived, the goal is held until the vehicle is pushed this far
@@ -110,6 +111,8 @@ class ServiceConfig:
 
         need(math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 240.0, "rate_hz", self.rate_hz,
              "must be in [1, 240]")
+        need(math.isfinite(self.lockstep_spin_ms) and 0.0 <= self.lockstep_spin_ms <= 50.0, "lockstep_spin_ms",
+             self.lockstep_spin_ms, "must be in [0, 50] ms")
         need(bool(self.vehicle) and "/" not in self.vehicle, "vehicle", self.vehicle, "must be a name without '/'")
         if self.goal_m is not None:
             need(len(self.goal_m) == 3 and all(math.isfinite(v) for v in self.goal_m), "goal_m", self.goal_m,

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-import select
 import threading
 from dataclasses import dataclass
 
+from companion.core.spin import wait_readable
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import load_scenario
 from hil_bridge.autopilot import Autopilot
@@ -126,11 +126,12 @@ class Bridge:
         end = self.cfg.duration_s
         socks = self.face.links
         lockstep = self.clock.lockstep
+        spin_s = self.cfg.lockstep_spin_ms / 1000.0 if lockstep else 0.0
         read_every = max(1, round(0.05 * self.cfg.physics_hz))
         while not stop.is_set() and (end is None or self.clock.t_s < end - 1e-9):
             wait = self.clock.wait_s()
             if wait > 0:
-                ready, _, _ = select.select(socks, [], [], min(wait, 0.2))
+                ready = wait_readable(socks, min(wait, 0.2), spin_s)
                 if not ready and lockstep and self.steps:
                     self.face.repeat_state()    # a client that joins late still hears where we are
                 self.face.poll(ready)

@@ -30,6 +30,7 @@ class BridgeConfig:
     airframe: str = "ardrone2-indoor"
     physics_hz: float = 240.0
     lockstep: bool = False
+    lockstep_spin_ms: float = 2.0    # lockstep: poll the sockets this long before blocking (core/spin.py); 0 blocks
     speed: float = 1.0
     gui: bool = False
     spawn: str = "ground"            # ground: below the scenario start; start: hovering at it
@@ -61,6 +62,8 @@ class BridgeConfig:
             raise bad("physics_hz", "must be in [50, 2000]")
         if not (math.isfinite(self.speed) and self.speed > 0):
             raise bad("speed", "must be > 0")
+        if not (math.isfinite(self.lockstep_spin_ms) and 0 <= self.lockstep_spin_ms <= 50):
+            raise bad("lockstep_spin_ms", "must be in [0, 50] ms")
         if self.spawn not in ("ground", "start"):
             raise bad("spawn", "must be 'ground' or 'start'")
         if self.motion_start not in ("start", "offboard"):

@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.core import signing
 
 MAX_DATAGRAM = 65535
+DRAIN_DATAGRAMS = 64           # per readable event: a flood cannot starve the loop's other callbacks
 Address = tuple[str, int]
 
 
@@ -208,6 +209,7 @@ class MavlinkLink:
     _out: queue.Queue[Any] = field(default_factory=queue.Queue)
     _stop: threading.Event = field(default_factory=threading.Event)
     _threads: list[threading.Thread] = field(default_factory=list)
+    _loop: asyncio.AbstractEventLoop | None = field(init=False, default=None)
 
     @classmethod
     def from_config(cls, m: LinkSettings, link_timeout_s: float = 1.5) -> MavlinkLink:
@@ -247,7 +249,6 @@ class MavlinkLink:
             fixed = (host, port)
         else:
             sock = bind_udp(host, port, f"mavlink.url={self.url}")
-        sock.settimeout(0.2)
         self._sock = sock
         self.gate = PeerGate(self.takeover_after_s, fixed)
         self._sink = _UdpSink(sock, self.gate)
@@ -306,30 +307,38 @@ class MavlinkLink:
         return []
 
     def start(self, deliver: Callable[[Any], None]) -> None:
+        """Deliver every message on the running event loop. UDP is read on the loop itself (a non-blocking
+        socket and `add_reader`): no thread hand-off per datagram, which in lockstep SITL cost a wake-up and a
+        GIL switch for each of ~150 datagrams a simulated second. Serial and TCP, whose reads can block, keep
+        a reader and a writer thread."""
         loop = asyncio.get_running_loop()
+        if self._sock is not None:
+            self._sock.setblocking(False)
+            self._loop = loop
+            loop.add_reader(self._sock.fileno(), self._drain_udp, deliver)
+            return
 
         def hand(msg: Any) -> None:
             loop.call_soon_threadsafe(deliver, msg)
 
-        for fn in (self._read_udp,) if self._sock is not None else (self._read_conn, self._write_conn):
+        for fn in (self._read_conn, self._write_conn):
             t = threading.Thread(target=fn, args=(hand,), daemon=True, name=f"mavlink-{fn.__name__.strip('_')}")
             t.start()
             self._threads.append(t)
 
-    def _read_udp(self, hand: Callable[[Any], None]) -> None:
+    def _drain_udp(self, deliver: Callable[[Any], None]) -> None:
+        """What the socket holds, up to DRAIN_DATAGRAMS datagrams (then the loop runs its other callbacks)."""
         sock = self._sock
         assert sock is not None
-        while not self._stop.is_set():
+        for _ in range(DRAIN_DATAGRAMS):
             try:
                 data, addr = sock.recvfrom(MAX_DATAGRAM)
-            except TimeoutError:
-                continue
-            except OSError:                      # closed, or an ICMP error surfaced: keep reading until stopped
-                if self._stop.wait(0.05):
-                    return
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:                      # an ICMP error surfaced (peer gone): UDP, so keep reading
                 continue
             for msg in self.accept_datagram(data, (addr[0], addr[1]), time.monotonic()):
-                hand(msg)
+                deliver(msg)
 
     def _read_conn(self, hand: Callable[[Any], None]) -> None:
         while not self._stop.is_set():
@@ -367,6 +376,8 @@ class MavlinkLink:
         for t in self._threads:
             t.join(1.0)
         if self._sock is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(self._sock.fileno())
             self._sock.close()
         if self.conn is not None:
             self.conn.close()

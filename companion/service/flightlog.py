@@ -22,26 +22,40 @@ from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.planning import make_planner
 from companion.planning.base import Planner, StatefulPlanner
 
+BATCH_RECORDS = 64        # at most this many queued records are formatted and written per flush
+
 
 class FlightLog:
     """Writes on its own thread: the tick only enqueues, so disk I/O never delays a setpoint.
 
-    Each record is formatted, written and flushed in order; close() drains the queue first.
+    Records are formatted and written in order. The thread takes what has queued since its last write (at
+    most BATCH_RECORDS) and writes and flushes it at once: a record waits no longer than the write before
+    it, and a busy tick loop (lockstep SITL: 50 records a simulated second, a few thousand a wall second)
+    costs one write and one flush a batch, not a line. close() drains the queue first.
     """
 
     def __init__(self, path: str | Path, max_bytes: int, backups: int) -> None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self._h = logging.handlers.RotatingFileHandler(path, maxBytes=max_bytes, backupCount=backups, delay=False)
         self._h.setFormatter(logging.Formatter("%(message)s"))
-        self._q: queue.Queue[Callable[[], dict[str, Any]] | None] = queue.Queue()
+        self._q: queue.SimpleQueue[Callable[[], dict[str, Any]] | None] = queue.SimpleQueue()
         self._t = threading.Thread(target=self._run, daemon=True, name="flightlog")
         self._t.start()
 
     def _run(self) -> None:
-        while (make := self._q.get()) is not None:
-            rec = logging.LogRecord("flight", logging.INFO, "", 0, json.dumps(make(), allow_nan=True), None, None)
-            self._h.emit(rec)
-            self._h.flush()
+        q, done = self._q, False
+        while not done:
+            lines: list[str] = []
+            make = q.get()
+            while make is not None:
+                lines.append(json.dumps(make(), allow_nan=True))
+                if len(lines) >= BATCH_RECORDS or q.empty():
+                    break
+                make = q.get()
+            done = make is None
+            if lines:            # one record of several lines: the handler rotates between batches
+                self._h.emit(logging.LogRecord("flight", logging.INFO, "", 0, "\n".join(lines), None, None))
+                self._h.flush()
 
     def write(self, record: dict[str, Any] | Callable[[], dict[str, Any]]) -> None:
         """Queue a record (or a function that builds it, run on the log's thread)."""

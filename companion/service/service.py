@@ -16,6 +16,7 @@ import contextlib
 import logging
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -23,6 +24,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ServiceConfig
+from companion.core.spin import SpinSelector
 from companion.core.state import FloatArray, Setpoint
 from companion.mavlink.link import Link, MavlinkLink
 from companion.mavlink.streams import StreamRequests
@@ -74,11 +76,21 @@ class Service:
         self._last_tick_wall = -float("inf")
         self._last_state_tick_ms = -(10 ** 9)
 
+    @staticmethod
+    def loop_factory(cfg: ServiceConfig) -> Callable[[], asyncio.AbstractEventLoop]:
+        """The event loop to run the service on: in lockstep one whose selector spins briefly before it
+        blocks (companion/core/spin.py: lockstep SITL trades a message every few hundred microseconds, and
+        a blocked process wakes too slowly for that); otherwise asyncio's own."""
+        spin_s = cfg.lockstep_spin_ms / 1000.0 if cfg.lockstep else 0.0
+        if spin_s <= 0:
+            return asyncio.new_event_loop
+        return lambda: asyncio.SelectorEventLoop(SpinSelector(spin_s))
+
     @classmethod
     async def create(cls, cfg: ServiceConfig, link: Link | None = None) -> Service:
         cfg.validate()
-        # the link's threads hand messages to the loop: with CPython's default 5 ms GIL switch interval
-        # a state message can wait that long for the tick; 0.5 ms keeps state-in -> setpoint-out short
+        # serial/TCP reader threads and the flight-log writer share the GIL with the loop: with CPython's default
+        # 5 ms switch interval a state message can wait that long for the tick; 0.5 ms keeps it short
         sys.setswitchinterval(0.0005)
         if link is None:
             link = await asyncio.to_thread(MavlinkLink.from_config, cfg.mavlink, cfg.failsafe.link_timeout_s)
