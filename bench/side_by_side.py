@@ -7,7 +7,7 @@ figure runs the tree's own code (PYTHONPATH=PATH) under this interpreter, tree A
 after round, so both see the same machine load. Per tree and round:
 - planner: `companion bench planner` (apf-cc-3d at 100 obstacles p50/p99 in us; the fast harness's
   real-time factor per planner, median of its flights);
-- bridge: `bench/bridge_bench.py` (free and lockstep real-time factors);
+- bridge: `bench/bridge_bench.py` (free, lockstep and lockstep-with-the-service real-time factors);
 - service: `bench/service_latency.py` (state in -> setpoint out p50/p99 in us);
 - SITL: `companion.eval.sitl.fly_sitl` on line-of-obstacles with apf-cc (reached, time, path, closest);
   then `companion replay` of that flight's log by both trees: each must replay the other's log
@@ -64,6 +64,9 @@ def measure(tree: Path, work: Path) -> dict[str, Any]:
     bridge = _json_file(tree, ["bench/bridge_bench.py", "--seconds", "10", *once])
     out["bridge free x"] = bridge["free"]["real_time_factor"]
     out["bridge lockstep x"] = bridge["lockstep"]["real_time_factor"]
+    if "lockstep_service" in bridge:      # lockstep with the real service (bench/bridge_bench.py)
+        out["bridge lockstep service x"] = bridge["lockstep_service"]["real_time_factor"]
+        out["bridge lockstep service x (from start)"] = bridge["lockstep_service"]["real_time_factor_incl_service_start"]
     svc = _json_file(tree, ["bench/service_latency.py", "--seconds", "10"])
     out["service latency p50 us"] = svc["latency_us_p50"]
     out["service latency p99 us"] = svc["latency_us_p99"]

@@ -24,7 +24,7 @@ from companion.vehicle.loops import attitude_rates, clip, collective_n, pull_bac
 from companion.vehicle.model import AttitudeCommand, PositionController
 from hil_bridge.modes import ARMABLE_MODES, ENTRY_GUARDS, Mode
 from hil_bridge.params import ParamStore
-from hil_bridge.physics import BODY_HEIGHT_M, Contact, Physics, RigidState
+from hil_bridge.physics import BODY_HEIGHT_M, Body, Contact, Physics, RigidState
 
 CRASH_SPEED_MPS = 2.0     # touching the ground faster than this is a crash
 MAX_TAKEOFF_M = 100.0     # the bridge refuses a takeoff higher above home (PX4 leaves that to its geofence)
@@ -51,7 +51,7 @@ class OffboardSetpoint:
 class Autopilot:
     af: Airframe
     params: ParamStore
-    physics: Physics
+    physics: Physics | Body
     mode: Mode = Mode.POSCTL
     armed: bool = False
     crashed: bool = False

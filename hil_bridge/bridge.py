@@ -5,31 +5,33 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from companion.core.spin import wait_readable
-from companion.vehicle.airframe import load_airframe
+from companion.vehicle.airframe import Airframe, load_airframe
 from companion.world.scenario import load_scenario
 from hil_bridge.autopilot import Autopilot
 from hil_bridge.clock import SimClock
 from hil_bridge.config import BridgeConfig, ConfigError
 from hil_bridge.groundtruth import GroundTruthLog
 from hil_bridge.mavlink_face import M, MavlinkFace
-from hil_bridge.mavlink_link import Link
+from hil_bridge.mavlink_link import Link, LinkConfig
 from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
-from hil_bridge.physics import Physics
-from hil_bridge.ports import bind_error
+from hil_bridge.physics import Body, Physics, RigidState
+from hil_bridge.ports import bind_error, with_ports
 from hil_bridge.sensors import Scan, Sensors
 from hil_bridge.streaming import DEFAULT_INTERVALS
 from hil_bridge.zenoh_pub import ZenohPublisher
 
 
-def _bind(cfg: BridgeConfig) -> list[Link]:
+def _bind(configs: tuple[LinkConfig, ...], sysid: int = 1) -> list[Link]:
     """Every link bound, or none: a port in use is a ConfigError naming the link and the port."""
     links: list[Link] = []
-    for lk in cfg.links:
+    for lk in configs:
         try:
-            links.append(Link(lk))
+            links.append(Link(lk, sysid=sysid))
         except OSError as e:
             for done in links:
                 done.close()
@@ -37,114 +39,191 @@ def _bind(cfg: BridgeConfig) -> list[Link]:
     return links
 
 
+def _unit(cfg: BridgeConfig, af: Airframe, physics: Physics, index: int, name: str, n: int) -> Unit:
+    """Vehicle `index` of `n`: its own parameters, autopilot, sensors, clock, links and ground-truth log."""
+    params = ParamStore(param_specs(af))
+    for pname, value in cfg.params:
+        why = params.set(pname, value)
+        if why:
+            raise ConfigError(f"bridge config: params.{why}")
+    body = physics.bodies[index]
+    autopilot = Autopilot(af, params, body)
+    sensors = Sensors(cfg.sensors, body, af.collision_radius_m)
+    dt = 1.0 / cfg.physics_hz
+    # lockstep needs the next state out before it waits: lead spans at least one state period in steps
+    state_period = math.ceil(DEFAULT_INTERVALS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] / dt - 1e-9) * dt
+    clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCK_LEAD"], state_period + 1e-9), cfg.speed)
+    links = _bind(with_ports(cfg.links, index) if n > 1 else cfg.links, sysid=index + 1)
+    face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
+                       sensor_period_s=1.0 / cfg.sensors.rate_hz,
+                       scan_range_m=(cfg.sensors.scan_min_m, cfg.sensors.scan_range_m),
+                       down_range_m=cfg.sensors.down_range_m, beam_range_m=cfg.sensors.beam_range_m)
+    try:
+        log = GroundTruthLog(ground_truth_path(cfg.ground_truth, index), cfg.ground_truth_flush_rows,
+                             round(cfg.ground_truth_max_mb * 1e6)) if cfg.ground_truth else None
+    except OSError:
+        for lk in links:
+            lk.close()
+        raise
+    return Unit(name, body, autopilot, sensors, face, clock, log)
+
+
 @dataclass
-class Bridge:
-    cfg: BridgeConfig
-    physics: Physics
+class Unit:
+    """One vehicle of the bridge: its body in the world, its autopilot, sensors, MAVLink face (links on its
+    PX4 SITL instance's ports, system id instance + 1), lockstep clock and ground-truth log."""
+
+    name: str
+    body: Body
     autopilot: Autopilot
     sensors: Sensors
     face: MavlinkFace
     clock: SimClock
     log: GroundTruthLog | None
-    zenoh: ZenohPublisher | None = None
-    steps: int = 0
-
-    def __post_init__(self) -> None:
-        self._sensor_every = max(1, round(self.cfg.physics_hz / self.cfg.sensors.rate_hz))
-
-    @classmethod
-    def create(cls, cfg: BridgeConfig) -> Bridge:
-        cfg.validate()
-        scenario = load_scenario(cfg.scenario, cfg.seed)
-        af = load_airframe(cfg.airframe)
-        params = ParamStore(param_specs(af))
-        for name, value in cfg.params:
-            why = params.set(name, value)
-            if why:
-                raise ConfigError(f"bridge config: params.{why}")
-        physics = Physics(scenario, af, cfg.physics_hz, cfg.gui, spawn_on_ground=cfg.spawn == "ground",
-                          motion_from_start=cfg.motion_start == "start")
-        autopilot = Autopilot(af, params, physics)
-        sensors = Sensors(cfg.sensors, physics, af.collision_radius_m)
-        dt = 1.0 / cfg.physics_hz
-        # lockstep needs the next state out before it waits: lead spans at least one state period in steps
-        state_period = math.ceil(DEFAULT_INTERVALS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] / dt - 1e-9) * dt
-        clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCK_LEAD"], state_period + 1e-9), cfg.speed)
-        try:
-            links = _bind(cfg)
-        except ConfigError:
-            physics.close()
-            raise
-        face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
-                           sensor_period_s=1.0 / cfg.sensors.rate_hz,
-                           scan_range_m=(cfg.sensors.scan_min_m, cfg.sensors.scan_range_m),
-                           down_range_m=cfg.sensors.down_range_m, beam_range_m=cfg.sensors.beam_range_m)
-        try:
-            log = GroundTruthLog(cfg.ground_truth, cfg.ground_truth_flush_rows,
-                                 round(cfg.ground_truth_max_mb * 1e6)) if cfg.ground_truth else None
-        except OSError as e:
-            for lk in links:
-                lk.close()
-            physics.close()
-            raise ConfigError(f"bridge config: ground_truth={cfg.ground_truth!r}: {e.strerror or e}") from None
-        zen = ZenohPublisher(cfg.zenoh) if cfg.zenoh.enabled else None
-        return cls(cfg, physics, autopilot, sensors, face, clock, log, zen)
-
-    def step(self) -> None:
-        """One physics step: publish what is due at t, then advance to t + dt."""
-        st = self.physics.state()
-        scan: Scan | None = self.sensors.scan(st) if self.steps % self._sensor_every == 0 else None
-        self.face.publish(st, scan)
-        self.face.apply_due(st.t_s)
-        contacts = self.physics.contacts()
-        motors = self.autopilot.update(st, contacts)
-        offboard = self.autopilot.mode is Mode.OFFBOARD
-        if offboard:
-            self.physics.start_motion()
-        contact = ";".join(c.obstacle for c in contacts) if contacts else ""
-        if self.log is not None:
-            self.log.write(st, self.physics.rotor_speeds(), self.autopilot.mode.value, self.autopilot.armed,
-                           self.autopilot.setpoint if offboard else None, contact)
-        if self.zenoh is not None:
-            self.zenoh.ground_truth(st, self.physics.rotor_speed_rad_s, self.autopilot.mode.value,
-                                    self.autopilot.armed, contact)
-            if scan is not None and scan.image3d_m is not None and scan.image3d_quat is not None:
-                self.zenoh.range_image(st, scan.image3d_m, scan.image3d_quat)
-        self.physics.step(motors, st)
-        self.clock.advance()
-        self.steps += 1
-
-    def run(self, stop: threading.Event | None = None) -> None:
-        """Serve until `stop` is set, or for cfg.duration_s of simulated time.
-
-        Lockstep reads its sockets only when the grant runs out (and at least every 50 ms of
-        simulated time): a stamped setpoint always arrives before the time it applies at (its
-        stamp + lead is past the grant in force when it was sent), so reading later changes no
-        result, and the loop saves two empty socket reads a step.
-        """
-        stop = stop or threading.Event()
-        end = self.cfg.duration_s
-        socks = self.face.links
-        lockstep = self.clock.lockstep
-        spin_s = self.cfg.lockstep_spin_ms / 1000.0 if lockstep else 0.0
-        read_every = max(1, round(0.05 * self.cfg.physics_hz))
-        while not stop.is_set() and (end is None or self.clock.t_s < end - 1e-9):
-            wait = self.clock.wait_s()
-            if wait > 0:
-                ready = wait_readable(socks, min(wait, 0.2), spin_s)
-                if not ready and lockstep and self.steps:
-                    self.face.repeat_state()    # a client that joins late still hears where we are
-                self.face.poll(ready)
-            elif not lockstep or self.steps % read_every == 0:
-                self.face.poll()
-            if self.clock.may_step():
-                self.step()
 
     def close(self) -> None:
         for link in self.face.links:
             link.close()
         if self.log is not None:
             self.log.close()
+
+
+def _vehicles(cfg: BridgeConfig) -> tuple[Any, list[tuple[str, tuple[float, float, float]]]]:
+    """The world's scenario and its vehicles (name, start)."""
+    scenario = load_scenario(cfg.scenario, cfg.seed)
+    return scenario, [("vehicle1", scenario.start_m)]
+
+
+def ground_truth_path(path: str, index: int) -> str:
+    """Vehicle `index`'s ground-truth CSV: the configured path for the first, NAME_2.csv... for the rest."""
+    if index == 0:
+        return path
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}_{index + 1}{p.suffix}"))
+
+
+@dataclass
+class Bridge:
+    cfg: BridgeConfig
+    physics: Physics
+    units: list[Unit]
+    zenoh: ZenohPublisher | None = None
+    steps: int = 0
+
+    def __post_init__(self) -> None:
+        self._sensor_every = max(1, round(self.cfg.physics_hz / self.cfg.sensors.rate_hz))
+
+    # the first vehicle's parts (a single-vehicle bridge has only it)
+    @property
+    def autopilot(self) -> Autopilot:
+        return self.units[0].autopilot
+
+    @property
+    def sensors(self) -> Sensors:
+        return self.units[0].sensors
+
+    @property
+    def face(self) -> MavlinkFace:
+        return self.units[0].face
+
+    @property
+    def clock(self) -> SimClock:
+        return self.units[0].clock
+
+    @property
+    def log(self) -> GroundTruthLog | None:
+        return self.units[0].log
+
+    @classmethod
+    def create(cls, cfg: BridgeConfig) -> Bridge:
+        cfg.validate()
+        world, vehicles = _vehicles(cfg)
+        if len(vehicles) > 1 and cfg.zenoh.enabled:
+            raise ConfigError("bridge config: zenoh.enabled publishes one vehicle's ground truth; a fleet "
+                              f"scenario ({cfg.scenario!r}, {len(vehicles)} vehicles) needs it off")
+        af = load_airframe(cfg.airframe)
+        physics = Physics(world, af, cfg.physics_hz, cfg.gui, spawn_on_ground=cfg.spawn == "ground",
+                          motion_from_start=cfg.motion_start == "start", starts_m=[v[1] for v in vehicles],
+                          vehicle_names=[v[0] for v in vehicles])
+        units: list[Unit] = []
+        try:
+            for i, (name, _) in enumerate(vehicles):
+                units.append(_unit(cfg, af, physics, i, name, len(vehicles)))
+        except (ConfigError, OSError) as e:
+            for u in units:
+                u.close()
+            physics.close()
+            if isinstance(e, ConfigError):
+                raise
+            raise ConfigError(f"bridge config: ground_truth={cfg.ground_truth!r}: {e.strerror or e}") from None
+        zen = ZenohPublisher(cfg.zenoh) if cfg.zenoh.enabled else None
+        return cls(cfg, physics, units, zen)
+
+    def step(self) -> None:
+        """One physics step: every vehicle publishes what is due at t and runs its autopilot; the world then
+        advances to t + dt."""
+        sensing = self.steps % self._sensor_every == 0
+        states: list[RigidState] = []
+        motors: list[Any] = []
+        for u in self.units:
+            st = u.body.state()
+            scan: Scan | None = u.sensors.scan(st) if sensing else None
+            u.face.publish(st, scan)
+            u.face.apply_due(st.t_s)
+            contacts = u.body.contacts()
+            motors.append(u.autopilot.update(st, contacts))
+            states.append(st)
+            offboard = u.autopilot.mode is Mode.OFFBOARD
+            if offboard:
+                self.physics.start_motion()
+            contact = ";".join(c.obstacle for c in contacts) if contacts else ""
+            if u.log is not None:
+                u.log.write(st, u.body.rotor_speeds(), u.autopilot.mode.value, u.autopilot.armed,
+                            u.autopilot.setpoint if offboard else None, contact)
+            if self.zenoh is not None:
+                self.zenoh.ground_truth(st, u.body.rotor_speed_rad_s, u.autopilot.mode.value,
+                                        u.autopilot.armed, contact)
+                if scan is not None and scan.image3d_m is not None and scan.image3d_quat is not None:
+                    self.zenoh.range_image(st, scan.image3d_m, scan.image3d_quat)
+        self.physics.step_all(motors, states)
+        for u in self.units:
+            u.clock.advance()
+        self.steps += 1
+
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Serve until `stop` is set, or for cfg.duration_s of simulated time.
+
+        Lockstep reads its sockets only when a grant runs out (and at least every 50 ms of
+        simulated time): a stamped setpoint always arrives before the time it applies at (its
+        stamp + lead is past the grant in force when it was sent), so reading later changes no
+        result, and the loop saves two empty socket reads a step. With several vehicles the world
+        steps once every vehicle's client has granted the step.
+        """
+        stop = stop or threading.Event()
+        end = self.cfg.duration_s
+        units = self.units
+        socks = [lk for u in units for lk in u.face.links]
+        lead = self.clock
+        lockstep = lead.lockstep
+        spin_s = self.cfg.lockstep_spin_ms / 1000.0 if lockstep else 0.0
+        read_every = max(1, round(0.05 * self.cfg.physics_hz))
+        while not stop.is_set() and (end is None or lead.t_s < end - 1e-9):
+            wait = max(u.clock.wait_s() for u in units)
+            if wait > 0:
+                ready = wait_readable(socks, min(wait, 0.2), spin_s)
+                for u in units:
+                    if not ready and lockstep and self.steps and not u.clock.may_step():
+                        u.face.repeat_state()    # a client that joins late still hears where we are
+                    u.face.poll(ready if len(units) == 1 else [lk for lk in ready if lk in u.face.links])
+            elif not lockstep or self.steps % read_every == 0:
+                for u in units:
+                    u.face.poll()
+            if all(u.clock.may_step() for u in units):
+                self.step()
+
+    def close(self) -> None:
+        for u in self.units:
+            u.close()
         if self.zenoh is not None:
             self.zenoh.close()
         self.physics.close()

@@ -1,10 +1,14 @@
-"""PyBullet world of the bridge: ground, scenario obstacles, and the quadrotor as a rigid body.
+"""PyBullet world of the bridge: ground, scenario obstacles, and one or more quadrotors as rigid bodies.
 
 DIRECT mode (GUI optional) at the physics rate, 240 Hz by default. The vehicle is a flat cylinder of
 the airframe's collision radius carrying its mass and inertia; four motor thrusts (first-order lag,
 saturating at the airframe's maximum) act at the motor positions along body z, the propellers' drag
 torque about body z, and linear drag on the centre of mass. Obstacles come from the same scenario
 files as the fast harness; moving ones are kinematic bodies placed on their scripted paths each step.
+A fleet is several vehicle bodies in the one world (`Physics(..., starts_m=[...])`): each one's `Body`
+reads its own state and contacts and casts its rays, which hit the obstacles and the other vehicles;
+`step_all` applies every vehicle's motors and steps the world once. A single vehicle's calls
+(`Physics.state`, `step`, ...) act on body 0.
 """
 
 from __future__ import annotations
@@ -81,11 +85,116 @@ class _Client:
         return lambda *a, **k: fn(*a, physicsClientId=self.cid, **k)
 
 
+class Body:
+    """One vehicle in the world: its rigid body, its motors' lagged thrust, its state, contacts and rays."""
+
+    def __init__(self, physics: Physics, body_id: int, airborne: bool) -> None:
+        af = physics.af
+        self.physics, self.id, self.af = physics, body_id, af
+        hover = af.mass_kg * GRAVITY_MPS2 / 4.0
+        self._thrust: list[float] = [hover if airborne else 0.0] * 4    # each motor's thrust (N)
+        self.mixer = physics.mixer
+        self.dt = physics.dt
+        self._alpha = self.dt / (af.motor_time_constant_s + self.dt)
+        self._kf = af.max_thrust_per_motor_n / af.max_rotor_speed_rad_s ** 2
+
+    @property
+    def t_s(self) -> float:
+        return self.physics.t_s
+
+    @property
+    def thrust_n(self) -> FloatArray:
+        """Each motor's thrust (N), after the motors' lag."""
+        return np.array(self._thrust)
+
+    def rotor_speeds(self) -> list[float]:
+        kf = self._kf
+        return [math.sqrt(max(t, 0.0) / kf) for t in self._thrust]
+
+    @property
+    def rotor_speed_rad_s(self) -> FloatArray:
+        return np.array(self.rotor_speeds())
+
+    def apply(self, motor_cmd_n: Sequence[float] | FloatArray, st: RigidState | None = None) -> None:
+        """Set this step's force and torque from the motor thrust commands (N, each clipped).
+
+        The motors' thrust acts as one force along body z at the centre of mass plus the torques
+        their differences make (the mixer's forward map), with linear drag added to the force: two
+        PyBullet calls a step. `st`, when given, is the state read at the start of this step.
+        """
+        af = self.af
+        top, alpha = af.max_thrust_per_motor_n, self._alpha
+        motors = motor_cmd_n.tolist() if isinstance(motor_cmd_n, np.ndarray) else motor_cmd_n
+        cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motors]
+        thrust = [t + (c - t) * alpha for t, c in zip(self._thrust, cmd, strict=True)]
+        self._thrust = thrust
+        st = st or self.state()
+        total, tx, ty, tz = self.mixer.wrench(thrust)
+        r = st.rows
+        k = -af.linear_drag_per_s * af.mass_kg
+        vx, vy, vz = st.vel_f
+        force = [r[0][2] * total + k * vx, r[1][2] * total + k * vy, r[2][2] * total + k * vz]
+        torque = [r[0][0] * tx + r[0][1] * ty + r[0][2] * tz, r[1][0] * tx + r[1][1] * ty + r[1][2] * tz,
+                  r[2][0] * tx + r[2][1] * ty + r[2][2] * tz]
+        cid = self.physics.cid
+        pb.applyExternalForce(self.id, -1, force, st.pos_f, pb.WORLD_FRAME, physicsClientId=cid)
+        pb.applyExternalTorque(self.id, -1, torque, pb.WORLD_FRAME, physicsClientId=cid)
+
+    def state(self) -> RigidState:
+        cid = self.physics.cid
+        pos, orn = pb.getBasePositionAndOrientation(self.id, physicsClientId=cid)
+        vel, ang = pb.getBaseVelocity(self.id, physicsClientId=cid)
+        x, y, z, w = orn
+        r = quat_to_rows(w, x, y, z)
+        ax, ay, az = ang
+        rates = (r[0][0] * ax + r[1][0] * ay + r[2][0] * az, r[0][1] * ax + r[1][1] * ay + r[2][1] * az,
+                 r[0][2] * ax + r[1][2] * ay + r[2][2] * az)
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return RigidState(self.physics.t_s, pos, vel, (w, x, y, z), rates, (roll, pitch, yaw), r)
+
+    def contacts(self) -> list[Contact]:
+        ph = self.physics
+        pts = pb.getContactPoints(bodyA=self.id, physicsClientId=ph.cid)
+        if not pts:
+            return []
+        vel, _ = pb.getBaseVelocity(self.id, physicsClientId=ph.cid)
+        speed = math.sqrt(sum(v * v for v in vel))
+        seen: dict[int, Contact] = {}
+        for pt in pts:
+            other = pt[2]
+            if other not in seen:
+                name = "ground" if other == ph.ground else ph.obstacle_names.get(other, str(other))
+                seen[other] = Contact(name, speed)
+        return list(seen.values())
+
+    def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
+        """Hit fractions (K,) of rays from origins to ends (K, 3), 1.0 for no hit; this vehicle is ignored
+        (the obstacles and every other vehicle are seen)."""
+        own, cid = self.id, self.physics.cid
+        frac: list[float] = []
+        for s in range(0, len(origins), MAX_RAY_BATCH):
+            res = pb.rayTestBatch(origins[s:s + MAX_RAY_BATCH].tolist(), ends[s:s + MAX_RAY_BATCH].tolist(),
+                                  physicsClientId=cid)
+            frac += [r[2] if r[0] >= 0 and r[0] != own else 1.0 for r in res]   # (body, link, fraction, ...)
+        return np.array(frac, dtype=np.float64)
+
+    def start_motion(self) -> None:
+        self.physics.start_motion()
+
+
 class Physics:
-    """The PyBullet simulation; one instance per bridge. Not thread-safe (PyBullet is not)."""
+    """The PyBullet simulation; one instance per bridge. Not thread-safe (PyBullet is not).
+
+    starts_m: one start per vehicle (None: the scenario's one start); `vehicle_names` name them in the
+    others' contacts (default vehicle1..N).
+    """
 
     def __init__(self, scenario: Scenario, airframe: Airframe, physics_hz: float = 240.0,
-                 gui: bool = False, spawn_on_ground: bool = True, motion_from_start: bool = True) -> None:
+                 gui: bool = False, spawn_on_ground: bool = True, motion_from_start: bool = True,
+                 starts_m: Sequence[Sequence[float]] | None = None,
+                 vehicle_names: Sequence[str] | None = None) -> None:
         self.af = airframe
         self.dt = 1.0 / physics_hz
         self.t_s = 0.0
@@ -112,57 +221,61 @@ class Physics:
             self.obstacle_ids.append(body)
             self.obstacle_names[body] = ob.name or f"obstacle{i}"
         self.moving = [(self.obstacle_ids[i], i) for i, ob in enumerate(scenario.obstacles) if ob.moving]
-        col = c.createCollisionShape(pb.GEOM_CYLINDER, radius=airframe.collision_radius_m, height=BODY_HEIGHT_M)
-        # on the ground below the scenario's start (the pilot or the service takes off), or at the start itself
-        z0 = BODY_HEIGHT_M / 2 if spawn_on_ground else scenario.start_m[2]
-        start = [scenario.start_m[0], scenario.start_m[1], z0]
-        self.vehicle = c.createMultiBody(airframe.mass_kg, col, basePosition=start)
-        c.changeDynamics(self.vehicle, -1, localInertiaDiagonal=list(airframe.inertia_kgm2),
-                         linearDamping=0.0, angularDamping=0.0, lateralFriction=0.8)
-        hover = airframe.mass_kg * GRAVITY_MPS2 / 4.0
-        start_airborne = start[2] > BODY_HEIGHT_M
-        self._thrust: list[float] = [hover if start_airborne else 0.0] * 4    # each motor's thrust (N)
         self.mixer = Mixer.of(airframe)
-        self._alpha = self.dt / (airframe.motor_time_constant_s + self.dt)
-        self._kf = airframe.max_thrust_per_motor_n / airframe.max_rotor_speed_rad_s ** 2
+        starts = [tuple(scenario.start_m)] if starts_m is None else [tuple(p) for p in starts_m]
+        if not starts:
+            raise ValueError("a world needs at least one vehicle")
+        names = list(vehicle_names) if vehicle_names is not None else [f"vehicle{i + 1}" for i in range(len(starts))]
+        self.bodies: list[Body] = []
+        for start_m, name in zip(starts, names, strict=True):
+            col = c.createCollisionShape(pb.GEOM_CYLINDER, radius=airframe.collision_radius_m, height=BODY_HEIGHT_M)
+            # on the ground below the start (the pilot or the service takes off), or at the start itself
+            z0 = BODY_HEIGHT_M / 2 if spawn_on_ground else float(start_m[2])
+            start = [float(start_m[0]), float(start_m[1]), z0]
+            vid = c.createMultiBody(airframe.mass_kg, col, basePosition=start)
+            c.changeDynamics(vid, -1, localInertiaDiagonal=list(airframe.inertia_kgm2),
+                             linearDamping=0.0, angularDamping=0.0, lateralFriction=0.8)
+            self.obstacle_names[vid] = name        # what another vehicle's contact says it touched
+            self.bodies.append(Body(self, vid, start[2] > BODY_HEIGHT_M))
+        self.vehicle = self.bodies[0].id
 
+    # ---- the single vehicle's calls (body 0) ----------------------------------------------------------
     @property
     def thrust_n(self) -> FloatArray:
-        """Each motor's thrust (N), after the motors' lag."""
-        return np.array(self._thrust)
+        return self.bodies[0].thrust_n
 
     def rotor_speeds(self) -> list[float]:
-        kf = self._kf
-        return [math.sqrt(max(t, 0.0) / kf) for t in self._thrust]
+        return self.bodies[0].rotor_speeds()
 
     @property
     def rotor_speed_rad_s(self) -> FloatArray:
-        return np.array(self.rotor_speeds())
+        return self.bodies[0].rotor_speed_rad_s
 
     def step(self, motor_cmd_n: Sequence[float] | FloatArray, st: RigidState | None = None) -> None:
-        """Advance one physics step with the given motor thrust commands (N, each clipped).
+        """Advance one physics step with body 0's motor thrust commands (N, each clipped)."""
+        self.bodies[0].apply(motor_cmd_n, st)
+        self.advance()
 
-        The motors' thrust acts as one force along body z at the centre of mass plus the torques
-        their differences make (the mixer's forward map), with linear drag added to the force: two
-        PyBullet calls a step. `st`, when given, is the state read at the start of this step.
-        """
-        af = self.af
-        top, alpha = af.max_thrust_per_motor_n, self._alpha
-        motors = motor_cmd_n.tolist() if isinstance(motor_cmd_n, np.ndarray) else motor_cmd_n
-        cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motors]
-        thrust = [t + (c - t) * alpha for t, c in zip(self._thrust, cmd, strict=True)]
-        self._thrust = thrust
-        st = st or self.state()
-        total, tx, ty, tz = self.mixer.wrench(thrust)
-        r = st.rows
-        k = -af.linear_drag_per_s * af.mass_kg
-        vx, vy, vz = st.vel_f
-        force = [r[0][2] * total + k * vx, r[1][2] * total + k * vy, r[2][2] * total + k * vz]
-        torque = [r[0][0] * tx + r[0][1] * ty + r[0][2] * tz, r[1][0] * tx + r[1][1] * ty + r[1][2] * tz,
-                  r[2][0] * tx + r[2][1] * ty + r[2][2] * tz]
+    def state(self) -> RigidState:
+        return self.bodies[0].state()
+
+    def contacts(self) -> list[Contact]:
+        return self.bodies[0].contacts()
+
+    def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
+        return self.bodies[0].ray_test(origins, ends)
+
+    # ---- the world ------------------------------------------------------------------------------------
+    def step_all(self, motor_cmds_n: Sequence[Sequence[float] | FloatArray],
+                 states: Sequence[RigidState | None]) -> None:
+        """Advance one physics step with every vehicle's motor commands (one list per body, in order)."""
+        for body, cmd, st in zip(self.bodies, motor_cmds_n, states, strict=True):
+            body.apply(cmd, st)
+        self.advance()
+
+    def advance(self) -> None:
+        """The scripted obstacles to their places at the new time, then one PyBullet step."""
         cid = self.cid
-        pb.applyExternalForce(self.vehicle, -1, force, st.pos_f, pb.WORLD_FRAME, physicsClientId=cid)
-        pb.applyExternalTorque(self.vehicle, -1, torque, pb.WORLD_FRAME, physicsClientId=cid)
         self.t_s += self.dt
         if self.moving and self.motion_t0_s is not None:
             centres = self.world.centres(self.t_s - self.motion_t0_s)
@@ -170,44 +283,6 @@ class Physics:
                 pb.resetBasePositionAndOrientation(body, centres[i].tolist(), [0.0, 0.0, 0.0, 1.0],
                                                    physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
-
-    def state(self) -> RigidState:
-        cid = self.cid
-        pos, orn = pb.getBasePositionAndOrientation(self.vehicle, physicsClientId=cid)
-        vel, ang = pb.getBaseVelocity(self.vehicle, physicsClientId=cid)
-        x, y, z, w = orn
-        r = quat_to_rows(w, x, y, z)
-        ax, ay, az = ang
-        rates = (r[0][0] * ax + r[1][0] * ay + r[2][0] * az, r[0][1] * ax + r[1][1] * ay + r[2][1] * az,
-                 r[0][2] * ax + r[1][2] * ay + r[2][2] * az)
-        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        return RigidState(self.t_s, pos, vel, (w, x, y, z), rates, (roll, pitch, yaw), r)
-
-    def contacts(self) -> list[Contact]:
-        pts = pb.getContactPoints(bodyA=self.vehicle, physicsClientId=self.cid)
-        if not pts:
-            return []
-        vel, _ = pb.getBaseVelocity(self.vehicle, physicsClientId=self.cid)
-        speed = math.sqrt(sum(v * v for v in vel))
-        seen: dict[int, Contact] = {}
-        for pt in pts:
-            other = pt[2]
-            if other not in seen:
-                name = "ground" if other == self.ground else self.obstacle_names.get(other, str(other))
-                seen[other] = Contact(name, speed)
-        return list(seen.values())
-
-    def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
-        """Hit fractions (K,) of rays from origins to ends (K, 3), 1.0 for no hit; the vehicle is ignored."""
-        vehicle, cid = self.vehicle, self.cid
-        frac: list[float] = []
-        for s in range(0, len(origins), MAX_RAY_BATCH):
-            res = pb.rayTestBatch(origins[s:s + MAX_RAY_BATCH].tolist(), ends[s:s + MAX_RAY_BATCH].tolist(),
-                                  physicsClientId=cid)
-            frac += [r[2] if r[0] >= 0 and r[0] != vehicle else 1.0 for r in res]   # (body, link, fraction, ...)
-        return np.array(frac, dtype=np.float64)
 
     def start_motion(self) -> None:
         """Start the scenario's obstacle clock now (scripted paths run from here)."""

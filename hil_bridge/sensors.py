@@ -21,7 +21,7 @@ from companion.core.frames import euler_to_quat, quat_to_matrix
 from companion.core.state import FloatArray
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
-    from hil_bridge.physics import Physics, RigidState
+    from hil_bridge.physics import Body, Physics, RigidState
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,7 +77,7 @@ class Scan:
 @dataclass
 class Sensors:
     cfg: SensorConfig
-    physics: Physics
+    physics: Physics | Body
     radius_m: float
     rng: np.random.Generator = field(init=False)
 
