@@ -14,6 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.core.state import FloatArray, Obstacles, Setpoint
 from companion.eval.metrics import Metrics, compute_metrics
@@ -37,13 +38,38 @@ assert (CRUISE, *_TRACK) == SETPOINT_MODES
 _BATCH = 48  # physics steps per vectorised collision test
 
 
+def contacts(world: World, pos: FloatArray, centres: FloatArray, radius: float) -> NDArray[np.bool_]:
+    """Which of K positions (K, 3) put the vehicle's bounding sphere on an obstacle or the ground: (K,).
+
+    centres: the obstacle centres, (N, 3) for all K, or (K, N, 3) one set per position."""
+    touch: NDArray[np.bool_] = pos[:, 2] <= radius
+    if len(world):
+        touch |= world.surface_distance(pos, centres).min(axis=-1) <= radius
+    return touch
+
+
 def _first_contact(world: World, pos: FloatArray, centres: FloatArray, radius: float) -> int:
     """Index of the first sample where the vehicle's bounding sphere touches an obstacle or the ground."""
-    touch = pos[:, 2] <= radius
-    if len(world):
-        touch |= world.surface_distance(pos, centres).min(axis=1) <= radius
-    idx = np.flatnonzero(touch)
+    idx = np.flatnonzero(contacts(world, pos, centres, radius))
     return int(idx[0]) if idx.size else -1
+
+
+def obstacle_view(world: World, piece_m: float | None) -> Callable[[FloatArray, FloatArray], Obstacles]:
+    """How the planner sees the world's obstacles: (centres (N, 3), velocities (N, 3)) -> Obstacles.
+
+    A box longer than piece_m is its pieces (as the service's tracker cuts a sensed wall); None: one
+    bounding cylinder per obstacle (the thesis's perfect knowledge)."""
+    n_obs = len(world)
+    if piece_m is not None:
+        owner, offset, p_radius, p_hh = world.pieces(piece_m)
+    else:
+        owner, offset = np.arange(n_obs), np.zeros((n_obs, 3))
+        p_radius, p_hh = world.bound_radius_m, world.bound_half_height_m
+
+    def seen_as(centres_m: FloatArray, vel_mps: FloatArray) -> Obstacles:
+        return Obstacles(centres_m[owner] + offset, vel_mps[owner], p_radius, p_hh)
+
+    return seen_as
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,15 +177,7 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
     gx, gy, gz = scenario.goal_m
     tol2 = scenario.goal_tolerance_m ** 2
     moving = world.has_moving
-    if cfg.piece_m is not None:
-        owner, offset, p_radius, p_hh = world.pieces(cfg.piece_m)
-    else:
-        owner, offset = np.arange(n_obs), np.zeros((n_obs, 3))
-        p_radius, p_hh = world.bound_radius_m, world.bound_half_height_m
-
-    def seen_as(centres_m: FloatArray, vel_mps: FloatArray) -> Obstacles:
-        return Obstacles(centres_m[owner] + offset, vel_mps[owner], p_radius, p_hh)
-
+    seen_as = obstacle_view(world, cfg.piece_m)
     static_obstacles = seen_as(world.start_m, world.velocities(0.0)) if n_obs and not moving else None
     if not moving:                  # static centres are written once, not copied every step
         obs_hist[:] = world.start_m
