@@ -334,6 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
     from companion.eval.tune import add_subcommand as add_tune
 
     add_tune(sub)
+    from companion.config import PlannerConfig
+    from companion.eval.fleet_cli import add_subcommand as add_fleet
+
+    add_fleet(sub, [n for n in all_planner_names() if n != "gnn"], PlannerConfig().name)
     return ap
 
 
