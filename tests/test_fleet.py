@@ -17,10 +17,24 @@ from hypothesis import strategies as st
 from companion.cli import main
 from companion.eval.fleet import FLEET_HARNESS, FleetConfig, FleetResult, fly_fleet
 from companion.planning import make_planner
-from companion.planning.reciprocal import (PeerStates, ReciprocalConfig, fresh, in_cone, reciprocal_velocity,
-                                           required_change, shared_obstacles)
-from companion.world.scenario import (ScenarioError, circle_swap, fleet_names, jittered, load_fleet, load_scenario,
-                                      parse_fleet)
+from companion.planning.reciprocal import (
+    PeerStates,
+    ReciprocalConfig,
+    fresh,
+    in_cone,
+    reciprocal_velocity,
+    required_change,
+    shared_obstacles,
+)
+from companion.world.scenario import (
+    ScenarioError,
+    circle_swap,
+    fleet_names,
+    jittered,
+    load_fleet,
+    load_scenario,
+    parse_fleet,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CRUISE_MPS = FLEET_HARNESS.cruise_speed_mps       # the fleet's configured cruise speed (1.2 m/s)
