@@ -10,7 +10,7 @@ from typing import Any
 
 from companion.core.spin import wait_readable
 from companion.vehicle.airframe import Airframe, load_airframe
-from companion.world.scenario import load_scenario
+from companion.world.scenario import is_fleet, load_fleet, load_scenario
 from hil_bridge.autopilot import Autopilot
 from hil_bridge.clock import SimClock
 from hil_bridge.config import BridgeConfig, ConfigError
@@ -20,7 +20,7 @@ from hil_bridge.mavlink_link import Link, LinkConfig
 from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
 from hil_bridge.physics import Body, Physics, RigidState
-from hil_bridge.ports import bind_error, with_ports
+from hil_bridge.ports import MAX_REMOTE_SHIFT, bind_error, with_ports
 from hil_bridge.sensors import Scan, Sensors
 from hil_bridge.streaming import DEFAULT_INTERVALS
 from hil_bridge.zenoh_pub import ZenohPublisher
@@ -89,7 +89,13 @@ class Unit:
 
 
 def _vehicles(cfg: BridgeConfig) -> tuple[Any, list[tuple[str, tuple[float, float, float]]]]:
-    """The world's scenario and its vehicles (name, start)."""
+    """The world's scenario and its vehicles (name, start): a fleet scenario lists several, any other one."""
+    if is_fleet(cfg.scenario):
+        fleet = load_fleet(cfg.scenario)
+        if len(fleet.vehicles) > MAX_REMOTE_SHIFT + 1:
+            raise ConfigError(f"bridge config: scenario={cfg.scenario!r} has {len(fleet.vehicles)} vehicles; PX4 "
+                              f"SITL's port convention gives distinct offboard client ports to {MAX_REMOTE_SHIFT + 1}")
+        return fleet, [(v.name, v.start_m) for v in fleet.vehicles]
     scenario = load_scenario(cfg.scenario, cfg.seed)
     return scenario, [("vehicle1", scenario.start_m)]
 

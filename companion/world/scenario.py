@@ -316,3 +316,12 @@ def jittered(scenario: FleetScenario, seed: int, jitter_m: float = 0.05) -> Flee
                                  v.goal_m) for v, d in zip(scenario.vehicles, shift, strict=True))
     return FleetScenario(scenario.name, scenario.description, scenario.dims, vehicles, scenario.obstacles,
                          scenario.max_time_s, scenario.goal_tolerance_m)
+
+
+def is_fleet(name_or_path: str) -> bool:
+    """Whether a name or file is a fleet scenario (it lists [[vehicle]] tables) rather than a single-vehicle one."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" and path.exists():
+        return "vehicle" in read_toml(path, ScenarioError, "scenario file")
+    return name_or_path in fleet_names() or (_circle_n(name_or_path) is not None
+                                             and name_or_path not in scenario_names())
