@@ -209,7 +209,8 @@ def test_wheel_ships_the_model_data_and_a_slim_base(tmp_path: Path) -> None:
         for need in ("companion/eval/thesis_cases.toml", "companion/planning/presets.toml",
                      "companion/data/deploy/companion.service", "companion/data/deploy/README.md",
                      "companion/vehicle/airframes/ardrone2-indoor.toml",
-                     "companion/world/scenarios/single-static.toml"):
+                     "companion/world/scenarios/single-static.toml",
+                     "companion/world/scenarios/fleet/circle-swap-4.toml"):
             assert need in names, need
         meta = next(z.read(n).decode() for n in names if n.endswith(".dist-info/METADATA"))
         entry = next(z.read(n).decode() for n in names if n.endswith(".dist-info/entry_points.txt"))

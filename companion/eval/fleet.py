@@ -16,6 +16,8 @@ The other vehicles are moving obstacles, in one of two ways per peer:
   estimated from successive positions as the service's tracker does (the same low-pass, velocity_alpha,
   and the same still_mps below which it is zero). No intent, no reciprocity; the peer's identity is
   known (no association errors, which the real tracker can make).
+Either way a peer's radius as the planner sees it is its hull radius plus ReciprocalConfig.margin_m, and
+the escape from local minima watches the static world only (a stall behind a peer is a wait).
 
 Collisions: two vehicles whose centres come closer than the sum of their collision radii, and a vehicle
 touching a static obstacle or the ground (as the harness counts it). A vehicle that collides leaves the
