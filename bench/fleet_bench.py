@@ -69,7 +69,8 @@ def _f(x: float | None, fmt: str) -> str:
 
 def format_tables(data: dict[str, Any]) -> str:
     out = ["Fleet scenarios (apf-cc, fast harness, defaults): shared vs scan-only", "",
-           "| scenario | sharing | reached | collisions | min separation (m) | makespan (s) |", "|---|---|---|---|---|---|"]
+           "| scenario | sharing | reached | collisions | min separation (m) | makespan (s) |",
+           "|---|---|---|---|---|---|"]
     for r in data["scenarios"]:
         out.append(f"| {r['scenario']} | {'on' if r['share'] else 'off (scan-only)'} | {r['reached']} | "
                    f"{r['collisions']} | {_f(r['min_separation_m'], '.3f')} | {_f(r['makespan_s'], '.2f')} |")
