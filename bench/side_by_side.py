@@ -65,8 +65,9 @@ def measure(tree: Path, work: Path) -> dict[str, Any]:
     out["bridge free x"] = bridge["free"]["real_time_factor"]
     out["bridge lockstep x"] = bridge["lockstep"]["real_time_factor"]
     if "lockstep_service" in bridge:      # lockstep with the real service (bench/bridge_bench.py)
-        out["bridge lockstep service x"] = bridge["lockstep_service"]["real_time_factor"]
-        out["bridge lockstep service x (from start)"] = bridge["lockstep_service"]["real_time_factor_incl_service_start"]
+        ls = bridge["lockstep_service"]
+        out["bridge lockstep service x"] = ls["real_time_factor"]
+        out["bridge lockstep service x (from start)"] = ls["real_time_factor_incl_service_start"]
     svc = _json_file(tree, ["bench/service_latency.py", "--seconds", "10"])
     out["service latency p50 us"] = svc["latency_us_p50"]
     out["service latency p99 us"] = svc["latency_us_p99"]

@@ -19,6 +19,7 @@ from companion.perception.tracker import TrackerConfig
 from companion.planning import all_param_names, all_planner_names
 from companion.planning.cruise import SETPOINT_MODES, CruiseConfig
 from companion.planning.escape import EscapeConfig
+from companion.planning.reciprocal import ReciprocalConfig
 from companion.telemetry.zenoh_link import TelemetryConfig
 from companion.vehicle.airframe import AirframeError, load_airframe
 
@@ -84,6 +85,28 @@ class LogConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class FleetConfig:
+    """Sharing state and intent with the other vehicles of a fleet over Zenoh ([telemetry] carries it).
+
+    On, the service publishes its position, chosen velocity and hull every tick on companion/<vehicle>/state
+    and plans around every other vehicle's (companion.service.peers, companion.planning.reciprocal: each
+    takes its half of an avoidance). A peer silent for peer_timeout_s is left to the rangefinders."""
+
+    enabled: bool = False
+    peer_timeout_s: float = 0.5
+    margin_m: float = 0.1                # added to a peer's radius (the best of 0-0.3 m in the fleet harness)
+    peer_share: float = 0.5              # the part of an avoidance a yielding peer is expected to take
+    match_m: float = 0.3                 # a sensed obstacle this near a fresh peer's hull is that peer
+    # where this vehicle's local frame (its autopilot's origin, usually home) lies in the fleet's shared ENU
+    # frame: states are shared in that frame. 0 where every vehicle has one frame (motion capture); the SITL
+    # fleet sets each vehicle's spawn point (the bridge's local frames start at each vehicle's home)
+    origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def reciprocal(self) -> ReciprocalConfig:
+        return ReciprocalConfig(self.peer_timeout_s, margin_m=self.margin_m, peer_share=self.peer_share)
+
+
+@dataclass(frozen=True, slots=True)
 class ServiceConfig:
     vehicle: str = "sim"
     rate_hz: float = 50.0
@@ -103,6 +126,7 @@ class ServiceConfig:
     perception: TrackerConfig = field(default_factory=TrackerConfig)
     log: LogConfig = field(default_factory=LogConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
 
     def validate(self) -> ServiceConfig:
         def need(ok: bool, name: str, value: object, why: str) -> None:
@@ -187,8 +211,15 @@ class ServiceConfig:
             self.telemetry.validate()
             self.cruise.validate()
             self.escape.validate()
+            self.fleet.reciprocal().validate("fleet")
         except ValueError as e:
             raise ConfigError(f"service config: {e}") from None
+        fl = self.fleet
+        need(math.isfinite(fl.match_m) and 0 <= fl.match_m <= 5, "fleet.match_m", fl.match_m, "must be in [0, 5] m")
+        need(len(fl.origin_m) == 3 and all(math.isfinite(v) and abs(v) <= 1e5 for v in fl.origin_m), "fleet.origin_m",
+             fl.origin_m, "must be 3 finite numbers (ENU, m)")
+        need(not fl.enabled or self.telemetry.enabled, "fleet.enabled", fl.enabled,
+             "needs telemetry.enabled = true (the fleet's states travel on Zenoh)")
         return self
 
 
@@ -230,7 +261,7 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
         data = read_toml(path, ConfigError, "config file")
     sections = {"mavlink": MavlinkConfig, "planner": PlannerConfig, "engage": EngageConfig,
                 "failsafe": FailsafeConfig, "perception": TrackerConfig, "log": LogConfig,
-                "telemetry": TelemetryConfig, "cruise": CruiseConfig, "escape": EscapeConfig}
+                "telemetry": TelemetryConfig, "cruise": CruiseConfig, "escape": EscapeConfig, "fleet": FleetConfig}
     top = {f.name for f in fields(ServiceConfig)} - set(sections)
     unknown = sorted(set(data) - top - set(sections))
     if unknown:

@@ -252,7 +252,7 @@ def test_fleet_refuses_what_it_cannot_fly() -> None:
 # --- the command ---------------------------------------------------------------------------------------
 
 
-def test_fleet_command_json_keys_plot_and_sitl_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_fleet_command_json_keys_plot_and_a_sitl_misuse(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out, png = tmp_path / "f.json", tmp_path / "f.png"
     assert main(["fleet", "--scenario", "circle-swap-2", "--json", str(out), "--plot", str(png)]) == 0
     data = json.loads(out.read_text())
@@ -270,9 +270,9 @@ def test_fleet_command_json_keys_plot_and_sitl_error(tmp_path: Path, capsys: pyt
     assert "2/2 reached, 0 collisions" in said
     assert main(["fleet", "--scenario", "circle-swap-2", "--no-share", "--seed", "1", "--json", "-"]) == 0
     json.loads(capsys.readouterr().out)                    # `--json -`: stdout is the JSON alone
-    assert main(["fleet", "--scenario", "circle-swap-4", "--sim", "sitl"]) == 2
+    assert main(["fleet", "--scenario", "circle-swap-4", "--sim", "sitl", "--seed", "1"]) == 2
     err = capsys.readouterr().err
-    assert "SITL fleets" in err and "not built yet" in err
+    assert "--seed is for --sim kinematic" in err
 
 
 def test_fly_fleet_example_runs(tmp_path: Path) -> None:

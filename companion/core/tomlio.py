@@ -22,7 +22,8 @@ def dataclass_from_table(raw: Any, cls: type, where: str, name: str, error: type
     """An instance of the (frozen, all-defaults) dataclass `cls` from one TOML table, each value
     type-checked against its default: unknown keys and wrong types raise `error` naming `name.key`.
 
-    Lists become tuples; a table under a tuple-valued field becomes (key, number) pairs.
+    Lists become tuples (of strings, or of numbers where the default holds numbers); a table under a
+    tuple-valued field becomes (key, number) pairs.
     """
     if not isinstance(raw, dict):
         raise error(f"{where}: [{name}] must be a table")
@@ -39,6 +40,11 @@ def dataclass_from_table(raw: Any, cls: type, where: str, name: str, error: type
                 if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v.values()):
                     raise error(f"{where}: {name}.{k} values must be numbers")
                 v = tuple((str(pk), float(pv)) for pk, pv in v.items())
+            elif d and all(isinstance(x, float) for x in d):      # a vector: as many numbers as the default
+                if not (isinstance(v, list) and len(v) == len(d)
+                        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
+                    raise error(f"{where}: {name}.{k}={v!r} must be a list of {len(d)} numbers")
+                v = tuple(float(x) for x in v)
             elif isinstance(v, list) and all(isinstance(x, str) for x in v):
                 v = tuple(v)
             else:

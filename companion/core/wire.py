@@ -3,6 +3,7 @@
 Zenoh: every session gets an explicit config: peer mode, multicast and gossip scouting off, and
 tcp/127.0.0.1 endpoints unless the user names others. Key expressions:
   companion/<vehicle>/range_image     dense range image (a 3-D scanner or depth camera driver)
+  companion/<vehicle>/state           the service's state; in a fleet also its intent (PeerState, JSON)
   hil_bridge/<vehicle>/ground_truth   the simulator's per-step truth (JSON)
 Range image payload: a little-endian header (magic b"RIMG", version, elevation bins, azimuth bins,
 time, vehicle position ENU, attitude quaternion ENU/FLU (w, x, y, z)) followed by el x az float32
@@ -57,6 +58,63 @@ class RangeImage:
             raise ValueError(f"range image body is {len(body)} bytes, header says {el} x {az} float32")
         ranges = np.frombuffer(body, dtype="<f4").reshape(el, az).astype(np.float64)
         return cls(float(t), np.array(rest[:3]), np.array(rest[3:7]), ranges)
+
+
+def state_key(vehicle: str) -> str:
+    return f"companion/{vehicle}/state"
+
+
+STATE_KEYS = "companion/*/state"
+MAX_PEER_SPEED_MPS = 50.0
+MAX_PEER_RADIUS_M = 10.0
+
+
+def vehicle_of_key(key: str) -> str | None:
+    """The <vehicle> of companion/<vehicle>/state (None for any other key)."""
+    parts = str(key).split("/")
+    return parts[1] if len(parts) == 3 and parts[0] == "companion" and parts[2] == "state" and parts[1] else None
+
+
+@dataclass(frozen=True, slots=True)
+class PeerState:
+    """What a fleet's vehicle shares each tick: where it is (ENU), the velocity it chose (its intent), its hull
+    radius, and whether it takes its half of an avoidance (False: holding at its goal or in a failsafe)."""
+
+    t_s: float
+    pos_m: tuple[float, float, float]
+    intent_mps: tuple[float, float, float]
+    radius_m: float
+    yields: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"t_s": self.t_s, "pos_m": list(self.pos_m), "intent_mps": list(self.intent_mps),
+                "radius_m": self.radius_m, "yields": self.yields}
+
+    @classmethod
+    def decode(cls, payload: bytes) -> PeerState:
+        """A state message's fleet fields, each checked (ValueError names the field)."""
+        try:
+            d = json.loads(payload)
+        except (UnicodeDecodeError, ValueError):
+            raise ValueError("peer state is not JSON") from None
+        if not isinstance(d, dict):
+            raise ValueError("peer state must be a JSON object")
+
+        def vec(name: str, limit: float) -> tuple[float, float, float]:
+            v = d.get(name)
+            if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) and not isinstance(x, bool)
+                                                                 and abs(x) <= limit for x in v)):
+                raise ValueError(f"peer state {name}={v!r} must be 3 finite numbers within {limit:g}")
+            return float(v[0]), float(v[1]), float(v[2])
+
+        t, r, y = d.get("t_s"), d.get("radius_m"), d.get("yields")
+        if not (isinstance(t, int | float) and not isinstance(t, bool) and abs(t) < 1e9):
+            raise ValueError(f"peer state t_s={t!r} must be a finite number")
+        if not (isinstance(r, int | float) and not isinstance(r, bool) and 0 < r <= MAX_PEER_RADIUS_M):
+            raise ValueError(f"peer state radius_m={r!r} must be in (0, {MAX_PEER_RADIUS_M:g}] m")
+        if not isinstance(y, bool):
+            raise ValueError(f"peer state yields={y!r} must be true or false")
+        return cls(float(t), vec("pos_m", 1e5), vec("intent_mps", MAX_PEER_SPEED_MPS), float(r), y)
 
 
 def encode_json(obj: dict[str, Any]) -> bytes:

@@ -1,4 +1,4 @@
-"""`companion fleet`: fly a fleet scenario in the fast harness and report (wired by companion.cli)."""
+"""`companion fleet`: fly a fleet scenario in the fast harness or in SITL and report (wired by companion.cli)."""
 
 from __future__ import annotations
 
@@ -56,18 +56,25 @@ def run(args: argparse.Namespace) -> int:
     from companion.core.extras import require
     from companion.world.scenario import jittered, load_fleet
 
-    if args.sim == "sitl":
-        raise ValueError("fleet --sim sitl: SITL fleets (hil-bridge flying N vehicles with N services) are not "
-                         "built yet; use --sim kinematic")
     if args.plot:
         require("fleet --plot", "plot")
     sc = load_fleet(args.scenario)
-    if args.seed is not None:
-        sc = jittered(sc, args.seed)
-    h = replace(FLEET_HARNESS, max_time_s=args.max_time,
-                cruise_speed_mps=args.cruise_speed if args.cruise_speed is not None else FLEET_HARNESS.cruise_speed_mps)
-    planners = [make_planner(args.planner) for _ in sc.vehicles]
-    res = fly_fleet(sc, planners, FleetConfig(harness=h, share=not args.no_share))
+    speed = float(args.cruise_speed if args.cruise_speed is not None else FLEET_HARNESS.cruise_speed_mps or 0.0)
+    if args.sim == "sitl":
+        if args.seed is not None:
+            raise ValueError("fleet --sim sitl flies the scenario's own starts: --seed is for --sim kinematic")
+        if args.planner == "gnn":
+            raise ValueError("fleet: attitude-rate planners (gnn) are not flown in fleets; use a direction planner")
+        from companion.eval.fleet_sitl import fly_fleet_sitl
+
+        res = fly_fleet_sitl(args.scenario, args.planner, share=not args.no_share, cruise_speed_mps=speed,
+                             max_time_s=args.max_time)
+    else:
+        if args.seed is not None:
+            sc = jittered(sc, args.seed)
+        h = replace(FLEET_HARNESS, max_time_s=args.max_time, cruise_speed_mps=speed)
+        planners = [make_planner(args.planner) for _ in sc.vehicles]
+        res = fly_fleet(sc, planners, FleetConfig(harness=h, share=not args.no_share))
     out = res.as_json(args.sim)
     said = sys.stderr if args.json == "-" else sys.stdout
     if args.json:

@@ -23,6 +23,7 @@ from companion.planning.base import CollectiveThrust, Planner, RatePlanner, Stat
 from companion.planning.cruise import cruise_for, escape_for
 from companion.service.decision import Planned, Reason
 from companion.service.fusion import Snapshot, VehicleView
+from companion.service.peers import PeerTable, concat
 from companion.vehicle.airframe import load_airframe
 
 log = logging.getLogger("companion")
@@ -61,6 +62,16 @@ class Pilot:
         self.range_timeout_s = cfg.failsafe.range_timeout_s
         self._cruise_t: float | None = None
         self._snap_t = -float("inf")
+        # a fleet: the other vehicles' shared states (companion.service.peers), heard on Zenoh
+        f = cfg.fleet
+        self.peers = (PeerTable(cfg.vehicle, f.reciprocal(), f.match_m, f.origin_m) if f.enabled and not self.rates
+                      else None)
+        self.radius_m = self.cruise.radius if self.cruise is not None else af.collision_radius_m
+
+    def intent_mps(self, state: VehicleState) -> FloatArray:
+        """The velocity this vehicle means to fly: its last command's (what a fleet's peers are told)."""
+        vel = self.cruise.vel if self.cruise is not None else None
+        return state.vel_mps.copy() if vel is None else vel.copy()
 
     @property
     def planner(self) -> Planner:
@@ -96,11 +107,19 @@ class Pilot:
         """Plan this tick: the command, or why there is none (quiet: a planner error already said)."""
         t, state = snap.t_s, snap.state
         sensed = obstacles = view.tracker.obstacles(t, float(state.pos_m[2]))
+        peers_plan = peers_limit = None
+        if self.peers is not None:               # a fleet's vehicles: from their messages, not the scan
+            sensed, peers_plan, peers_limit = self.peers.split(sensed, state.pos_m, self.intent_mps(state),
+                                                               self.radius_m, t)
+            obstacles = sensed
         if self.escape is not None:              # virtual obstacles where progress stalled (local minima)
+            # (waiting behind a peer is no local minimum: the escape watches the world without them)
             if self.escape.update(t, view.pos_m, goal_m, sensed):
                 log.info("no progress toward the goal for %.1f s: virtual obstacle %d placed",
                          self.escape.cfg.stall_s, len(self.escape.centres))
             obstacles = self.escape.augment(sensed, float(goal_m[2]))
+        if peers_plan is not None and peers_limit is not None and len(peers_plan):
+            obstacles, sensed = concat([obstacles, peers_plan]), concat([sensed, peers_limit])
         if self.rates:                        # the GNN's DVZ is cast on the sensed points themselves
             obstacles = dataclasses.replace(obstacles, points_m=view.sensed_points(t, self.range_timeout_s))
         snap_state = None

@@ -16,6 +16,7 @@ import numpy as np
 
 from companion.config import ServiceConfig
 from companion.core.state import FloatArray, Setpoint, VehicleState
+from companion.core.wire import PeerState
 from companion.service.decision import Reason
 from companion.service.flightlog import FlightLog, hold_record, tick_record
 from companion.service.pilot import PlanInputs
@@ -54,6 +55,13 @@ class Recorder:
              mode: str | None) -> None:
         """A tick that did not plan: why, and what was sent (mode None: nothing)."""
         self.flightlog.write(lambda: hold_record(t, reason.value, state, pos_m, vel_mps, mode))
+
+    def share(self, t: float, state: VehicleState, pos_fleet_m: tuple[float, float, float], intent_mps: FloatArray,
+              radius_m: float, yields: bool) -> None:
+        """A fleet's state message (every tick): position (in the fleet's frame), intent, hull, whether it yields."""
+        if self.telemetry is not None:
+            v = intent_mps.tolist()
+            self.telemetry.share(state, PeerState(t, pos_fleet_m, (v[0], v[1], v[2]), radius_m, yields))
 
     def idle(self, t: float, state: VehicleState, sent: bool) -> None:
         """Not engaged: a hold record at most every IDLE_LOG_EVERY_S."""

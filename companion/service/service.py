@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.config import ServiceConfig
 from companion.core.spin import SpinSelector
 from companion.core.state import FloatArray, Setpoint
+from companion.core.wire import PeerState
 from companion.mavlink.link import Link, MavlinkLink
 from companion.mavlink.streams import StreamRequests
 from companion.perception.tracker import Tracker
@@ -103,8 +104,10 @@ class Service:
             from companion.telemetry.zenoh_link import ZenohTelemetry
 
             loop = asyncio.get_running_loop()
+            on_peer = svc._peer if svc.pilot.peers is not None else None
             svc.recorder.telemetry = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop,
-                                                             svc.set_goal, svc.view.range_image, svc._bad_input)
+                                                             svc.set_goal, svc.view.range_image, svc._bad_input,
+                                                             on_peer)
         svc.notifier.ready()
         return svc
 
@@ -148,6 +151,11 @@ class Service:
     def _bad_input(self, why: str) -> None:
         self.view.dropped["zenoh"] += 1
         log.warning("dropped Zenoh input: %s", why)
+
+    def _peer(self, name: str, state: PeerState) -> None:
+        """Another vehicle of the fleet spoke (on the loop, from Zenoh's thread)."""
+        if self.pilot.peers is not None:
+            self.pilot.peers.hear(name, state, self.now())
 
     def _on_state(self) -> None:
         """A state message: tick now (lockstep: every one; otherwise at most at rate_hz by the autopilot's
@@ -238,6 +246,12 @@ class Service:
             self.recorder.planned(t, inputs, sp)
         else:
             self.recorder.held(t, d.reason, snap.state, d.pos_m, d.vel_mps, d.mode)
+        peers = self.pilot.peers
+        if peers is not None:                 # the fleet hears where this vehicle is and means to go
+            flying = d.planned and d.reason in FLYING and not (sp is not None and sp.arrived)
+            intent = self.pilot.intent_mps(snap.state) if flying else np.zeros(3)
+            self.recorder.share(t, snap.state, peers.to_fleet(snap.state.pos_m), intent, self.pilot.radius_m,
+                                flying)
 
     def _idle(self, snap: Snapshot) -> None:
         """Not engaged: nothing latched; PX4 takes OFFBOARD only while setpoints already stream, so offer

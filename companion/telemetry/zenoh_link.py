@@ -1,7 +1,9 @@
 """The service's Zenoh side, bounded and non-blocking.
 
 Publishes `companion/<vehicle>/{state,obstacles,setpoint,scores}` at most `rate_hz` (JSON) and
-`companion/<vehicle>/status` on events (arrival); subscribes to `companion/<vehicle>/goal` (JSON
+`companion/<vehicle>/status` on events (arrival). In a fleet (`on_peer` given) the state goes out every
+tick with the vehicle's intent (companion.core.wire.PeerState's fields added), and every other vehicle's
+`companion/*/state` is read and handed to `on_peer`. Subscribes to `companion/<vehicle>/goal` (JSON
 `{"goal_m": [x, y, z]}`, ENU, refused beyond `goal_max_dist_m` from home or outside the optional
 `goal_box_m`) and `companion/<vehicle>/range_image` (companion.core.wire.RangeImage).
 Zenoh's callbacks run on its own threads; they only hand data to the event loop. Sessions get an
@@ -21,7 +23,15 @@ from typing import Any
 import numpy as np
 
 from companion.core.state import Obstacles, Setpoint, VehicleState
-from companion.core.wire import RangeImage, encode_json, range_image_key, zenoh_config
+from companion.core.wire import (
+    STATE_KEYS,
+    PeerState,
+    RangeImage,
+    encode_json,
+    range_image_key,
+    vehicle_of_key,
+    zenoh_config,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,7 +119,7 @@ def _short(value: object, limit: int = 80) -> str:
 class ZenohTelemetry:
     def __init__(self, cfg: TelemetryConfig, vehicle: str, loop: asyncio.AbstractEventLoop,
                  on_goal: Callable[[np.ndarray], None], on_range_image: Callable[[RangeImage], None],
-                 on_bad: Callable[[str], None]) -> None:
+                 on_bad: Callable[[str], None], on_peer: Callable[[str, PeerState], None] | None = None) -> None:
         import zenoh
 
         self.cfg = cfg.validate()
@@ -137,16 +147,31 @@ class ZenohTelemetry:
                 return
             loop.call_soon_threadsafe(on_range_image, img)
 
+        def peer_cb(sample: Any) -> None:
+            name = vehicle_of_key(str(sample.key_expr))
+            if name is None or name == vehicle or on_peer is None:
+                return
+            try:
+                st = PeerState.decode(bytes(sample.payload.to_bytes()))
+            except ValueError as e:
+                loop.call_soon_threadsafe(on_bad, f"{name}: {e}")
+                return
+            loop.call_soon_threadsafe(on_peer, name, st)
+
+        self.sharing = on_peer is not None
         self._subs = [self.session.declare_subscriber(f"{base}/goal", goal_cb),
                       self.session.declare_subscriber(range_image_key(vehicle), image_cb)]
+        if self.sharing:
+            self._subs.append(self.session.declare_subscriber(STATE_KEYS, peer_cb))
 
     def tick(self, t_s: float, state: VehicleState, obstacles: Obstacles, sp: Setpoint | None, reason: str) -> None:
         """Publish at most rate_hz; put() hands off to Zenoh's own threads and returns at once."""
         if t_s - self._last < 1.0 / self.cfg.rate_hz:
             return
         self._last = t_s
-        self._put("state", {"t_s": t_s, "pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(),
-                            "yaw_rad": state.yaw_rad})
+        if not self.sharing:              # a fleet's state goes out every tick, from share()
+            self._put("state", {"t_s": t_s, "pos_m": state.pos_m.tolist(), "vel_mps": state.vel_mps.tolist(),
+                                "yaw_rad": state.yaw_rad})
         self._put("obstacles", {"t_s": t_s, "pos_m": obstacles.pos_m.tolist(), "vel_mps": obstacles.vel_mps.tolist(),
                                 "radius_m": obstacles.radius_m.tolist()})
         if sp is not None:
@@ -154,6 +179,10 @@ class ZenohTelemetry:
                                    "reason": reason})
             if sp.scores is not None:
                 self._put("scores", {"t_s": t_s, "scores": sp.scores.tolist(), "chosen": sp.index})
+
+    def share(self, state: VehicleState, peer: PeerState) -> None:
+        """A fleet's state message, every tick: the usual state fields and the intent others plan around."""
+        self._put("state", {**peer.as_dict(), "vel_mps": state.vel_mps.tolist(), "yaw_rad": state.yaw_rad})
 
     def status(self, text: str) -> None:
         self._put("status", {"status": text})

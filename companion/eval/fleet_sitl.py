@@ -1,0 +1,266 @@
+"""`companion fleet --sim sitl`: one hil_bridge flying every vehicle of a fleet scenario (lockstep), and one
+`companion run` per vehicle, each on its PX4 SITL instance's ports, sharing state and intent over Zenoh.
+
+Vehicle i's offboard link is the bridge's instance i (local port base + i, client port base + i, system
+id i + 1, its own ground-truth CSV; hil_bridge.bridge). With sharing on, service i has `[fleet] enabled`
+and a Zenoh session on loopback (tcp/127.0.0.1, scouting off) that listens on its own port and connects
+to every earlier service's: a full mesh, no router. Scan-only (`share=False`) runs no Zenoh at all: the
+vehicles see each other through the bridge's rangefinders only.
+
+Each vehicle is timed from the moment OFFBOARD takes effect for it; the fleet from the first vehicle's.
+The metrics are the fast fleet harness's (companion.eval.fleet): arrivals, collisions (a contact with an
+obstacle, or two centres closer than two collision radii), the smallest centre-to-centre separation while
+at least two fly, and the makespan (the last arrival).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.core.extras import require
+from companion.core.state import FloatArray
+from companion.eval.fleet import FleetResult
+from companion.eval.metrics import compute_metrics
+from companion.eval.sitl import GT_COLUMNS, _last_line, _service_compute_us, _Tail, _write_toml
+from companion.vehicle.airframe import load_airframe
+from companion.world.scenario import FleetScenario, load_fleet
+
+PORT_SEARCH = range(20000, 60000, 101)
+
+
+def _free_runs(n: int, count: int, kind: socket.SocketKind) -> list[int]:
+    """`count` base ports, each with n consecutive free loopback ports of `kind`, the runs disjoint (every
+    port is held until all are found, then released for the processes that bind them)."""
+    held: list[socket.socket] = []
+    bases: list[int] = []
+    try:
+        for base in PORT_SEARCH:
+            got: list[socket.socket] = []
+            try:
+                for i in range(n):
+                    s = socket.socket(socket.AF_INET, kind)
+                    got.append(s)
+                    s.bind(("127.0.0.1", base + i))
+            except OSError:
+                for s in got:
+                    s.close()
+                continue
+            held += got
+            bases.append(base)
+            if len(bases) == count:
+                return bases
+    finally:
+        for s in held:
+            s.close()
+    raise RuntimeError(f"no {count} runs of {n} consecutive free loopback ports")
+
+
+def fly_fleet_sitl(scenario_name: str, planner: str, *, share: bool = True, cruise_speed_mps: float = 1.2,
+                   max_time_s: float | None = None, workdir: str | Path | None = None,
+                   wall_timeout_s: float = 900.0) -> FleetResult:
+    """Fly a fleet scenario in SITL and measure it from the bridge's ground truth (files kept on failure)."""
+    require("fleet --sim sitl (hil-bridge)", "sim")
+    scenario = load_fleet(scenario_name)
+    if workdir is not None:
+        return _fly(scenario_name, scenario, planner, share, cruise_speed_mps, max_time_s, Path(workdir),
+                    wall_timeout_s)
+    work = Path(tempfile.mkdtemp(prefix="companion-fleet-"))
+    try:
+        res = _fly(scenario_name, scenario, planner, share, cruise_speed_mps, max_time_s, work, wall_timeout_s)
+    except BaseException as e:
+        if not isinstance(e, KeyboardInterrupt) and str(work) not in str(e):
+            print(f"companion: SITL fleet files kept in {work}", file=sys.stderr)
+        raise
+    shutil.rmtree(work, ignore_errors=True)
+    return res
+
+
+def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruise_speed_mps: float,
+             work: Path) -> tuple[list[list[str]], list[Path]]:
+    """Write the bridge's and every service's config; the commands to start them and the ground-truth paths."""
+    n = len(sc.vehicles)
+    bridge_base, client_base = _free_runs(n, 2, socket.SOCK_DGRAM)
+    zen_base = _free_runs(n, 1, socket.SOCK_STREAM)[0] if share else 0
+    gt = work / "ground_truth.csv"
+    gts = [gt if i == 0 else work / f"ground_truth_{i + 1}.csv" for i in range(n)]
+    for stale in gts:
+        stale.unlink(missing_ok=True)
+    scen_ref = str(Path(scenario_name).resolve()) if Path(scenario_name).exists() else scenario_name
+    alt = sc.vehicles[0].start_m[2]
+    _write_toml(work / "bridge.toml", {"scenario": scen_ref, "lockstep": True, "ground_truth": str(gt),
+                                       "motion_start": "offboard"},
+                {"params": {"MIS_TAKEOFF_ALT": alt}},
+                {"link": [{"name": "offboard", "local_port": bridge_base, "remote_port": client_base,
+                           "lockstep_client": True}]})
+    cmds = [[sys.executable, "-m", "hil_bridge", "--config", str(work / "bridge.toml")]]
+    for i, v in enumerate(sc.vehicles):
+        tables: dict[str, dict[str, Any]] = {
+            "mavlink": {"url": f"udpin:127.0.0.1:{client_base + i}", "autopilot_system": i + 1},
+            "planner": {"name": planner},
+            "engage": {"auto": True, "takeoff_alt_m": v.start_m[2]},
+            "log": {"path": str(work / f"flight_{v.name}.jsonl")}}
+        # the bridge's local frames start at each vehicle's home (its spawn point on the ground)
+        origin = [v.start_m[0], v.start_m[1], 0.0]
+        goal = [v.goal_m[0] - origin[0], v.goal_m[1] - origin[1], v.goal_m[2]]
+        if share:
+            tables["telemetry"] = {"enabled": True, "rate_hz": 10.0, "listen": [f"tcp/127.0.0.1:{zen_base + i}"],
+                                   "connect": [f"tcp/127.0.0.1:{zen_base + j}" for j in range(i)]}
+            tables["fleet"] = {"enabled": True, "origin_m": origin}
+        _write_toml(work / f"service_{v.name}.toml",
+                    {"vehicle": v.name, "lockstep": True, "goal_m": goal,
+                     "goal_tolerance_m": sc.goal_tolerance_m, "cruise_speed_mps": cruise_speed_mps}, tables, {})
+        cmds.append([sys.executable, "-m", "companion", "run", "--config", str(work / f"service_{v.name}.toml")])
+    return cmds, gts
+
+
+def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruise_speed_mps: float,
+         max_time_s: float | None, work: Path, wall_timeout_s: float) -> FleetResult:
+    work.mkdir(parents=True, exist_ok=True)
+    n = len(sc.vehicles)
+    cmds, gts = _configs(scenario_name, sc, planner, share, cruise_speed_mps, work)
+    names = ["bridge"] + [f"service_{v.name}" for v in sc.vehicles]
+    logs = [(work / f"{name}.log").open("w") for name in names]
+    procs = [subprocess.Popen(c, stdout=f, stderr=subprocess.STDOUT) for c, f in zip(cmds, logs, strict=True)]
+    tails = [_Tail(p) for p in gts]
+    rows: list[list[list[str]]] = [[] for _ in range(n)]
+    limit = max_time_s or sc.max_time_s
+    goals = sc.goals_m
+    tol2 = sc.goal_tolerance_m ** 2
+    engaged: list[float | None] = [None] * n
+    done = [False] * n
+    wall0 = time.monotonic()
+    try:
+        while not all(done):
+            for p, name in zip(procs, names, strict=True):
+                if p.poll() is not None:
+                    raise RuntimeError(f"the SITL {name} exited early (status {p.returncode}): "
+                                       f"{_last_line(work / f'{name}.log')}; see {work}/{name}.log")
+            if time.monotonic() - wall0 > wall_timeout_s:
+                raise TimeoutError(f"SITL fleet took over {wall_timeout_s} s of wall time; see {work}")
+            fresh = False
+            for k, tail in enumerate(tails):
+                new = tail.read()
+                if not new:
+                    continue
+                fresh = True
+                assert tail.header is not None
+                h = {c: i for i, c in enumerate(tail.header)}
+                for r in new:
+                    rows[k].append(r)
+                    t = float(r[h["t_s"]])
+                    if engaged[k] is None and r[h["mode"]] == "OFFBOARD":
+                        engaged[k] = t
+                    e = engaged[k]
+                    if e is None or done[k]:
+                        continue
+                    here = np.array([float(r[h["x_m"]]), float(r[h["y_m"]]), float(r[h["z_m"]])])
+                    contact = r[h["contact"]].strip()
+                    if (contact and contact != "ground") or float(((here - goals[k]) ** 2).sum()) <= tol2 \
+                            or t - e >= limit:
+                        done[k] = True
+            if not fresh:
+                time.sleep(0.05)
+    finally:
+        for p in procs:
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for f in logs:
+            f.close()
+    wall = time.monotonic() - wall0
+    compute = [_service_compute_us(work / f"flight_{v.name}.jsonl") for v in sc.vehicles]
+    return measure(sc, rows, [tail.header or [] for tail in tails], compute, wall, share)
+
+
+def measure(sc: FleetScenario, rows: list[list[list[str]]], headers: list[list[str]],
+            compute_us: list[FloatArray], wall_s: float, share: bool) -> FleetResult:
+    """The fleet's result from every vehicle's ground-truth rows (one per physics step, the same steps for all)."""
+    n = len(sc.vehicles)
+    af = load_airframe("ardrone2-indoor")
+    col_r = af.collision_radius_m
+    steps = min(len(r) for r in rows)
+    hs = [{c: i for i, c in enumerate(h)} for h in headers]
+    data = np.stack([np.array([[float(r[hs[k][c]]) for c in GT_COLUMNS] for r in rows[k][:steps]])
+                     for k in range(n)], axis=1)                      # (T, N, 8)
+    modes = np.array([[r[hs[k]["mode"]] for r in rows[k][:steps]] for k in range(n)]).T        # (T, N)
+    touch = np.array([[r[hs[k]["contact"]].strip() for r in rows[k][:steps]] for k in range(n)]).T
+    engaged = [int(np.argmax(modes[:, k] == "OFFBOARD")) if (modes[:, k] == "OFFBOARD").any() else -1
+               for k in range(n)]
+    if min(engaged) < 0:
+        raise RuntimeError("a vehicle never reached OFFBOARD: see the services' logs")
+    start = min(engaged)
+    t_all, pos = data[:, 0, 0], data[:, :, 1:4]
+    index = {v.name: k for k, v in enumerate(sc.vehicles)}
+    world = sc.world()
+    goals = sc.goals_m
+    reached_at = np.full(n, -1)
+    end_at = np.full(n, steps - 1)
+    alive = np.ones(n, dtype=bool)
+    collisions = 0
+    min_sep = math.inf
+    clear_hist = np.full((steps, n), np.inf)
+    eye = np.eye(n, dtype=bool)
+    for i in range(start, steps):
+        p = pos[i]
+        live = alive & (reached_at < 0)
+        sep = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+        sep[eye | ~alive[:, None] | ~alive[None, :]] = np.inf
+        if n > 1:
+            min_sep = min(min_sep, float(sep.min()))
+        clear = sep - col_r
+        if len(world):
+            centres = world.centres(float(t_all[i] - t_all[start]))
+            clear = np.concatenate([clear, world.surface_distance(p, centres)], axis=1)
+        clear_hist[i] = clear.min(axis=1)
+        new = live & (np.linalg.norm(p - goals, axis=1) <= sc.goal_tolerance_m)
+        reached_at[new] = i
+        end_at[new] = i
+        hit_world = alive & np.array([any(o and o != "ground" and o not in index for o in c.split(";"))
+                                      for c in touch[i]])
+        hit_pair = sep < 2.0 * col_r                  # centres too close, or the bridge's bodies touching
+        for k, c in enumerate(touch[i]):
+            for other in c.split(";") if c else ():
+                if other in index and alive[k] and alive[index[other]]:
+                    hit_pair[k, index[other]] = hit_pair[index[other], k] = True
+        hit_pair = np.triu(hit_pair, 1)
+        if hit_world.any() or hit_pair.any():
+            a, b = np.nonzero(hit_pair)
+            collisions += len(a) + int(hit_world.sum())
+            out = hit_world.copy()
+            out[a] = out[b] = True
+            alive[out] = False
+            reached_at[out] = -1
+            end_at[out] = i
+        if bool(np.all(~alive | (reached_at >= 0))):
+            break
+    ts = t_all - t_all[start]
+    reached = [bool(r >= 0) for r in reached_at]
+    collided = [bool(not alive[k]) for k in range(n)]
+    metrics = []
+    for k in range(n):
+        e0, e1 = engaged[k], int(end_at[k]) + 1
+        metrics.append(compute_metrics(t_all[e0:e1] - t_all[e0], pos[e0:e1, k], clear_hist[e0:e1, k],
+                                       reached=reached[k], collided=collided[k], compute_us=compute_us[k],
+                                       rotor_speed=data[e0:e1, k, 4:8]))
+    last = int(max(end_at.max(), start))
+    makespan = float(ts[int(reached_at.max())]) if all(reached) else None
+    ticks = round(float(ts[last]) * 50.0)           # the services tick at 50 Hz (rate_hz)
+    return FleetResult(sc, ts[start:last + 1], pos[start:last + 1], [int(e) - start for e in end_at], reached,
+                       collided, collisions, min_sep if math.isfinite(min_sep) else None, makespan, metrics, ticks,
+                       wall_s, float(ts[last]), share)

@@ -1,0 +1,102 @@
+"""The other vehicles of a fleet as the service hears them: each one's last shared state, and the obstacles it
+makes for this tick (companion.planning.reciprocal: broadcast intent, each taking its half).
+
+A peer's message (`companion/<vehicle>/state` on Zenoh, companion.core.wire.PeerState) is stamped with this
+service's own clock when it arrives: two vehicles' clocks need not agree. Positions travel in the fleet's
+shared frame: each vehicle's local frame lies at its `origin_m` in it ([fleet] origin_m). A peer silent for longer than
+`peer_timeout_s` drops out of sharing; the scan still sees it, as any obstacle. While a peer is fresh, a
+sensed obstacle within its hull (+ margin + match_m) is that peer seen by the rangefinder: it is left out,
+so the peer counts once, at its broadcast velocity rather than one estimated from scans.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.core.state import FloatArray, Obstacles
+from companion.core.wire import PeerState
+from companion.planning.reciprocal import PeerStates, ReciprocalConfig, shared_obstacles
+
+MAX_PEERS = 64          # bounded whatever arrives: the longest silent goes first
+
+
+@dataclass(frozen=True, slots=True)
+class Heard:
+    """A peer's last message and when it arrived (this service's clock, s)."""
+
+    t_s: float
+    state: PeerState
+
+
+def concat(parts: list[Obstacles]) -> Obstacles:
+    """Several obstacle sets as one (positions, velocities, radii and half-heights; the pieces' own cones and
+    points are dropped when there is more than one non-empty set)."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return Obstacles()
+    if len(parts) == 1:
+        return parts[0]
+    c = np.concatenate
+    return Obstacles(c([p.pos_m for p in parts]), c([p.vel_mps for p in parts]), c([p.radius_m for p in parts]),
+                     c([p.half_height_m for p in parts]))
+
+
+class PeerTable:
+    """name -> the last message heard, for every vehicle but this one."""
+
+    def __init__(self, own_name: str, cfg: ReciprocalConfig, match_m: float,
+                 origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        self.own = own_name
+        self.origin = np.array(origin_m, dtype=np.float64)
+        self.cfg = cfg.validate("fleet")
+        self.match_m = float(match_m)
+        self.heard: dict[str, Heard] = {}
+        self.messages = 0
+
+    def hear(self, name: str, state: PeerState, now_s: float) -> None:
+        if name == self.own:
+            return
+        self.messages += 1
+        x, y, z = (np.array(state.pos_m) - self.origin).tolist()      # the fleet's frame -> this vehicle's
+        self.heard[name] = Heard(now_s, PeerState(state.t_s, (x, y, z), state.intent_mps, state.radius_m,
+                                                  state.yields))
+        if len(self.heard) > MAX_PEERS:
+            oldest = min(self.heard, key=lambda k: self.heard[k].t_s)
+            del self.heard[oldest]
+
+    def to_fleet(self, pos_m: FloatArray) -> tuple[float, float, float]:
+        """A position of this vehicle's local frame in the fleet's shared frame."""
+        x, y, z = (np.asarray(pos_m, dtype=np.float64) + self.origin).tolist()
+        return x, y, z
+
+    def states(self) -> PeerStates:
+        """Every peer heard, in name order (fresh or not: shared_obstacles drops the stale)."""
+        hs = [self.heard[k] for k in sorted(self.heard)]
+        if not hs:
+            return PeerStates()
+        return PeerStates(np.array([h.t_s for h in hs]), np.array([h.state.pos_m for h in hs]),
+                          np.array([h.state.intent_mps for h in hs]), np.array([h.state.radius_m for h in hs]),
+                          np.array([h.state.yields for h in hs], dtype=bool))
+
+    def fresh_count(self, now_s: float) -> int:
+        return sum(now_s - h.t_s <= self.cfg.peer_timeout_s for h in self.heard.values())
+
+    def split(self, sensed: Obstacles, pos_m: FloatArray, intent_mps: FloatArray, radius_m: float,
+              now_s: float) -> tuple[Obstacles, Obstacles, Obstacles]:
+        """(the sensed obstacles that are not a fresh peer, the fresh peers for the planner at their reciprocal
+        velocity, the same at their broadcast intent for the cruise speed limit)."""
+        peers = self.states()
+        if not len(peers):
+            return sensed, Obstacles(), Obstacles()
+        plan, limit, _ = shared_obstacles(pos_m, intent_mps, radius_m, now_s, peers, self.cfg)
+        if len(plan) and len(sensed):
+            # (K, P) horizontal distance from each sensed centre to each fresh peer
+            gap = sensed.pos_m[:, None, :2] - plan.pos_m[None, :, :2]
+            own = (np.hypot(gap[..., 0], gap[..., 1]) <= (plan.radius_m + self.match_m)[None, :]).any(axis=1)
+            if own.any():
+                keep = ~own
+                sensed = Obstacles(sensed.pos_m[keep], sensed.vel_mps[keep], sensed.radius_m[keep],
+                                   sensed.half_height_m[keep])
+        return sensed, plan, limit
