@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import shutil
 import signal
 import socket
@@ -38,6 +39,7 @@ from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import FleetScenario, load_fleet
 
 PORT_SEARCH = range(20000, 60000, 101)
+SPIN_MS = 1.0    # lockstep's spin before blocking (companion/core/spin.py), while each process has a core
 
 
 def _free_runs(n: int, count: int, kind: socket.SocketKind) -> list[int]:
@@ -99,8 +101,11 @@ def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, c
         stale.unlink(missing_ok=True)
     scen_ref = str(Path(scenario_name).resolve()) if Path(scenario_name).exists() else scenario_name
     alt = sc.vehicles[0].start_m[2]
+    # spinning pays while every process has a core of its own; with more processes than cores a spinning one
+    # only takes the core from the one it waits for (circle-swap-8 on 2 cores: 13.1 s wall without, 19.0 s with)
+    spin = SPIN_MS if n + 1 <= (os.cpu_count() or 1) else 0.0
     _write_toml(work / "bridge.toml", {"scenario": scen_ref, "lockstep": True, "ground_truth": str(gt),
-                                       "motion_start": "offboard"},
+                                       "motion_start": "offboard", "lockstep_spin_ms": spin},
                 {"params": {"MIS_TAKEOFF_ALT": alt}},
                 {"link": [{"name": "offboard", "local_port": bridge_base, "remote_port": client_base,
                            "lockstep_client": True}]})
@@ -119,7 +124,7 @@ def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, c
                                    "connect": [f"tcp/127.0.0.1:{zen_base + j}" for j in range(i)]}
             tables["fleet"] = {"enabled": True, "origin_m": origin}
         _write_toml(work / f"service_{v.name}.toml",
-                    {"vehicle": v.name, "lockstep": True, "goal_m": goal,
+                    {"vehicle": v.name, "lockstep": True, "lockstep_spin_ms": spin, "goal_m": goal,
                      "goal_tolerance_m": sc.goal_tolerance_m, "cruise_speed_mps": cruise_speed_mps}, tables, {})
         cmds.append([sys.executable, "-m", "companion", "run", "--config", str(work / f"service_{v.name}.toml")])
     return cmds, gts
@@ -260,7 +265,10 @@ def measure(sc: FleetScenario, rows: list[list[list[str]]], headers: list[list[s
                                        rotor_speed=data[e0:e1, k, 4:8]))
     last = int(max(end_at.max(), start))
     makespan = float(ts[int(reached_at.max())]) if all(reached) else None
-    ticks = round(float(ts[last]) * 50.0)           # the services tick at 50 Hz (rate_hz)
+    # the whole run, start-up included, as the wall time is: the bridge's simulated time from 0, and every
+    # service's ticks at its 50 Hz over it
+    sim_s = float(t_all[-1])
+    ticks = round(sim_s * 50.0)
     return FleetResult(sc, ts[start:last + 1], pos[start:last + 1], [int(e) - start for e in end_at], reached,
                        collided, collisions, min_sep if math.isfinite(min_sep) else None, makespan, metrics, ticks,
-                       wall_s, float(ts[last]), share)
+                       wall_s, sim_s, share)
