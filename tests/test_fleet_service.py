@@ -152,3 +152,34 @@ def test_a_sitl_fleet_shares_and_swaps_without_collision(tmp_path: Path) -> None
     assert out["min_separation_m"] >= 0.6
     assert out["makespan_s"] <= 1.5 * 6.0 / 1.2                     # the straight line at cruise speed, x 1.5
     assert sorted(p.name for p in tmp_path.glob("ground_truth*.csv")) == ["ground_truth.csv", "ground_truth_2.csv"]
+
+
+def test_range_returns_off_a_fresh_peer_never_reach_the_tracker() -> None:
+    """The scan sees a peer 3 m ahead and a wall to the left: with the peer's message fresh only the wall is
+    tracked (no ghost of the peer to linger behind it); once the peer is stale it is tracked like any return."""
+    from companion.perception.tracker import Tracker, TrackerConfig
+    from companion.service.fusion import VehicleView
+
+    now = [0.0]
+    table = PeerTable("me", ReciprocalConfig(peer_timeout_s=0.5), 0.3)
+    table.hear("peer", _peer((3.0, 0.0, 1.0)), 0.0)
+    enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def tracked(view_now: float) -> list[list[float]]:
+        now[0] = view_now
+        v = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: now[0], not_peers=table.not_peers)
+        state = M.MAVLink_local_position_ned_message(20, 0.0, 0.0, -1.0, 0, 0, 0)
+        state.pack(enc)                   # (packing sets the message's source: the autopilot's)
+        v.handle(state)
+        dist = [4001] * 72
+        dist[0] = 280                     # dead ahead (yaw 0: east, +x): the peer's near side, 2.8 m off
+        for k in range(17, 20):           # about 90 deg clockwise: a wall to the right (south)
+            dist[k] = 200
+        msg = M.MAVLink_obstacle_distance_message(20_000, 0, dist, 5, 10, 4000, 5.0, 0.0, M.MAV_FRAME_BODY_FRD)
+        msg.pack(enc)
+        v.handle(msg)
+        return v.tracker.obstacles(now[0], 1.0).pos_m.tolist()
+
+    fresh, stale = tracked(0.1), tracked(2.0)
+    assert len(stale) == len(fresh) + 1
+    assert all(np.hypot(p[0] - 3.0, p[1]) > 0.6 for p in fresh)

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import frames
@@ -113,6 +114,15 @@ class VehicleView:
     acks: dict[int, int] = field(default_factory=dict)
     on_state: Callable[[], None] | None = None
     points: dict[str, tuple[FloatArray, float]] = field(default_factory=dict)   # raw returns per source
+    # a fleet: which returns are not on another vehicle of it (companion.service.peers: those are planned
+    # around from their own messages); None keeps every return
+    not_peers: Callable[[FloatArray, float], NDArray[np.bool_]] | None = None
+
+    def _off_peers(self, pts: FloatArray, t_s: float) -> NDArray[np.bool_] | None:
+        """The keep mask (K,) for returns `pts` (K, 3), None when nothing is to be dropped."""
+        if self.not_peers is None or not len(pts):
+            return None
+        return self.not_peers(pts, t_s)
 
     def sensed_points(self, t_s: float, max_age_s: float) -> FloatArray:
         """World points (K, 3) of every source's latest scan no older than max_age_s (the GNN's input)."""
@@ -165,8 +175,11 @@ class VehicleView:
         pts_body = d[ok] * r[ok][:, None]
         pts = img.pos_m + pts_body @ frames.quat_to_matrix(img.quat).T
         pts = pts[pts[:, 2] > self.tracker.cfg.ground_clear_m]
-        centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m, self.tracker.cfg.max_width_m)
         t = self.clock()
+        keep = self._off_peers(pts, t)
+        if keep is not None:
+            pts = pts[keep]
+        centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m, self.tracker.cfg.max_width_m)
         self.points["range_image"] = (pts, t)
         self.tracker.update(centres, radii, t, half)
         self.range_t = t
@@ -286,6 +299,9 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
     pts, foot = pts[above], foot[above]
     cfg = v.tracker.cfg
     t = v.clock()
+    keep = v._off_peers(pts, t)
+    if keep is not None:
+        pts, foot = pts[keep], foot[keep]
     v.points["scan"] = (pts, t)
     v.range_t = t
     if _image_fresh(v):
@@ -316,7 +332,8 @@ def _distance_sensor(v: VehicleView, m: Any) -> bool:
         v.range_t = t                     # a sideways sensor that measured (an obstacle, or nothing in range)
     if p is None:                         # at or beyond max_distance: nothing seen (ArduPilot's empty sector)
         return no_reading or m.current_distance >= m.max_distance
-    if p[2] > v.tracker.cfg.ground_clear_m:
+    keep = v._off_peers(p[None, :], t)
+    if p[2] > v.tracker.cfg.ground_clear_m and (keep is None or bool(keep[0])):
         c, r = cluster(p[None, :], v.tracker.cfg)
         v.tracker.update(c, r, t)
     return True
@@ -331,7 +348,8 @@ def _obstacle_3d(v: VehicleView, m: Any) -> bool:
     if beyond_range(m, p, v.pos_m):       # nothing seen within the sensor's range
         v.range_t = v.clock()
         return True
-    if p[2] > v.tracker.cfg.ground_clear_m and not _image_fresh(v):
+    keep = v._off_peers(p[None, :], v.clock())
+    if p[2] > v.tracker.cfg.ground_clear_m and not _image_fresh(v) and (keep is None or bool(keep[0])):
         c, r = cluster(p[None, :], v.tracker.cfg)
         v.tracker.update(c, r, v.clock(), r.copy())       # a 3-D point: as tall as it is wide, not a pole
     v.range_t = v.clock()

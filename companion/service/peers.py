@@ -6,7 +6,9 @@ service's own clock when it arrives: two vehicles' clocks need not agree. Positi
 shared frame: each vehicle's local frame lies at its `origin_m` in it ([fleet] origin_m). A peer silent for longer than
 `peer_timeout_s` drops out of sharing; the scan still sees it, as any obstacle. While a peer is fresh, a
 sensed obstacle within its hull (+ margin + match_m) is that peer seen by the rangefinder: it is left out,
-so the peer counts once, at its broadcast velocity rather than one estimated from scans.
+so the peer counts once, at its broadcast velocity rather than one estimated from scans; the rangefinders'
+returns off a fresh peer are dropped before tracking too (`not_peers`), or the tracker's memory of them
+would linger behind the peer as a ghost that moves on the scans' estimate.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.core.state import FloatArray, Obstacles
 from companion.core.wire import PeerState
@@ -82,6 +85,28 @@ class PeerTable:
 
     def fresh_count(self, now_s: float) -> int:
         return sum(now_s - h.t_s <= self.cfg.peer_timeout_s for h in self.heard.values())
+
+    def _fresh_now(self, now_s: float) -> tuple[FloatArray, FloatArray]:
+        """Fresh peers' positions carried along their intent to now_s (P, 3), and their radii (P,)."""
+        hs = [h for h in self.heard.values() if now_s - h.t_s <= self.cfg.peer_timeout_s]
+        if not hs:
+            return np.zeros((0, 3)), np.zeros(0)
+        age = np.array([max(now_s - h.t_s, 0.0) for h in hs])
+        pos = np.array([h.state.pos_m for h in hs]) + np.array([h.state.intent_mps for h in hs]) * age[:, None]
+        return pos, np.array([h.state.radius_m for h in hs]) + self.cfg.margin_m
+
+    def not_peers(self, points_m: FloatArray, now_s: float) -> NDArray[np.bool_]:
+        """Which of the range returns (K, 3) are not on a fresh peer: (K,) bool (True: keep it). A return
+        within a peer's radius + margin + match_m horizontally (and as much + 0.5 m vertically) is the peer."""
+        keep: NDArray[np.bool_] = np.ones(len(points_m), dtype=bool)
+        pos, rad = self._fresh_now(now_s)
+        if not len(pos) or not len(points_m):
+            return keep
+        gap = points_m[:, None, :] - pos[None, :, :]                       # (K, P, 3)
+        reach = (rad + self.match_m)[None, :]
+        on = (np.hypot(gap[..., 0], gap[..., 1]) <= reach) & (np.abs(gap[..., 2]) <= reach + 0.5)
+        keep &= ~on.any(axis=1)
+        return keep
 
     def split(self, sensed: Obstacles, pos_m: FloatArray, intent_mps: FloatArray, radius_m: float,
               now_s: float) -> tuple[Obstacles, Obstacles, Obstacles]:

@@ -71,6 +71,8 @@ class Service:
         self.recorder = Recorder(cfg, self.pilot.spec)
         self.notifier = Notifier()
         self.autopilot_wait = AutopilotWait(m.autopilot_system, m.autopilot_component, m.url, self.notifier)
+        if self.pilot.peers is not None:      # a fleet's vehicles: their messages, not the rangefinders' returns
+            self.view.not_peers = self.pilot.peers.not_peers
         self.goal: FloatArray | None = None if cfg.goal_m is None else np.array(cfg.goal_m)
         self.memory = Memory()
         self.reason = Reason.NOT_ENGAGED
