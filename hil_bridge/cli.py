@@ -11,7 +11,7 @@ from dataclasses import replace
 
 from companion import __version__
 from companion.core.extras import DIST, MissingExtra, require
-from companion.world.scenario import ScenarioError, scenario_names
+from companion.world.scenario import ScenarioError, fleet_names, scenario_names
 from hil_bridge.config import BridgeConfig, ConfigError, load_config
 from hil_bridge.ports import PORT_OPTIONS, add_port_options, check_free, with_ports
 
@@ -19,7 +19,9 @@ from hil_bridge.ports import PORT_OPTIONS, add_port_options, check_free, with_po
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil-bridge", description=__doc__)
     ap.add_argument("--version", action="version", version=f"hil-bridge {__version__} ({DIST})")
-    ap.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
+    ap.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a fleet scenario (several "
+                    f"vehicles, each on PX4 SITL instance i's ports: {', '.join(fleet_names())}, circle-swap-N), "
+                    "or a .toml path")
     ap.add_argument("--seed", type=int, help="seed for generated scenarios")
     ap.add_argument("--lockstep", action="store_true", default=None,
                     help="advance simulated time only as fast as the offboard client keeps up")
