@@ -9,7 +9,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ServiceConfig, load_service_config
-from companion.mavlink.link import FakeLink
+from companion.mavlink.fake import FakeLink
 from companion.service import Service
 
 PX4_OFFBOARD = 6 << 16

@@ -29,7 +29,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from pymavlink.generator.mavcrc import x25crc
 
 from companion.config import load_service_config
-from companion.mavlink.link import FakeLink, MavlinkLink
+from companion.mavlink.fake import FakeLink
+from companion.mavlink.link import MavlinkLink
 from companion.service import Service
 from hil_bridge.bridge import Bridge
 from hil_bridge.config import BridgeConfig

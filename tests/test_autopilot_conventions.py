@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.config import ConfigError, load_service_config
 from companion.core.state import Setpoint
 from companion.mavlink.dialect import ARDUPILOT, PX4, YAW_IGNORE
-from companion.mavlink.link import FakeLink
+from companion.mavlink.fake import FakeLink
 from companion.mavlink.streams import StreamRequests
 from companion.service import Reason
 from tests.autopilot_helpers import ARDU, GUIDED, PROXIMITY, PX4_OFFBOARD, Autopilot, config

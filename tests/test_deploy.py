@@ -19,7 +19,7 @@ from pkg_helpers import build_wheel
 
 from companion import __version__
 from companion.config import ServiceConfig, load_service_config
-from companion.mavlink.link import FakeLink
+from companion.mavlink.fake import FakeLink
 from companion.service import Service
 from companion.service.sdnotify import Notifier
 

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.config import ConfigError, load_service_config
 from companion.core.state import Obstacles
 from companion.core.wire import PeerState, vehicle_of_key
-from companion.mavlink.link import FakeLink
+from companion.mavlink.fake import FakeLink
 from companion.planning.reciprocal import ReciprocalConfig
 from companion.service import Service
 from companion.service.peers import MAX_PEERS, PeerTable

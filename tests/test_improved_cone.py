@@ -61,7 +61,7 @@ def test_service_perception_builds_improved_cones_when_asked(tmp_path) -> None: 
     from pymavlink.dialects.v20 import ardupilotmega as M
 
     from companion.config import load_service_config
-    from companion.mavlink.link import FakeLink
+    from companion.mavlink.fake import FakeLink
     from companion.service import Service
 
     for improved in (False, True):

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.config import load_service_config
 from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.core.wire import RangeImage, range_image_key, zenoh_config
-from companion.mavlink.link import FakeLink
+from companion.mavlink.fake import FakeLink
 from companion.service import Service
 from companion.telemetry.zenoh_link import TelemetryConfig, ZenohTelemetry, parse_goal
 
