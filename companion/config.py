@@ -97,6 +97,9 @@ class FleetConfig:
     margin_m: float = 0.1                # added to a peer's radius (the best of 0-0.3 m in the fleet harness)
     peer_share: float = 0.5              # the part of an avoidance a yielding peer is expected to take
     match_m: float = 0.3                 # a sensed obstacle this near a fresh peer's hull is that peer
+    # the cruise speed while sharing, where the top-level cruise_speed_mps is 0 (the airframe's): 1.2 m/s was
+    # the best of 1.0/1.2/1.5 over the fleet scenarios (README, Fleet); the fleet harness flies it too
+    cruise_speed_mps: float = 1.2
     # where this vehicle's local frame (its autopilot's origin, usually home) lies in the fleet's shared ENU
     # frame: states are shared in that frame. 0 where every vehicle has one frame (motion capture); the SITL
     # fleet sets each vehicle's spawn point (the bridge's local frames start at each vehicle's home)
@@ -216,6 +219,8 @@ class ServiceConfig:
             raise ConfigError(f"service config: {e}") from None
         fl = self.fleet
         need(math.isfinite(fl.match_m) and 0 <= fl.match_m <= 5, "fleet.match_m", fl.match_m, "must be in [0, 5] m")
+        need(math.isfinite(fl.cruise_speed_mps) and 0 < fl.cruise_speed_mps <= 20, "fleet.cruise_speed_mps",
+             fl.cruise_speed_mps, "must be in (0, 20] m/s")
         need(len(fl.origin_m) == 3 and all(math.isfinite(v) and abs(v) <= 1e5 for v in fl.origin_m), "fleet.origin_m",
              fl.origin_m, "must be 3 finite numbers (ENU, m)")
         need(not fl.enabled or self.telemetry.enabled, "fleet.enabled", fl.enabled,

@@ -188,3 +188,17 @@ def test_range_returns_off_a_fresh_peer_never_reach_the_tracker() -> None:
     fresh, stale = tracked(0.1), tracked(2.0)
     assert len(stale) == len(fresh) + 1
     assert all(np.hypot(p[0] - 3.0, p[1]) > 0.6 for p in fresh)
+
+
+def test_a_fleet_flies_the_fleets_cruise_speed_unless_one_is_set(tmp_path: Path) -> None:
+    from companion.service.pilot import Pilot
+    from companion.vehicle.airframe import load_airframe
+
+    base = {"log.path": str(tmp_path / "f.jsonl"), "telemetry.enabled": True}
+    alone = Pilot(load_service_config(None, **base))
+    fleet = Pilot(load_service_config(None, **base, **{"fleet.enabled": True}))
+    chosen = Pilot(load_service_config(None, cruise_speed_mps=1.0, **base, **{"fleet.enabled": True}))
+    assert alone.cruise is not None and fleet.cruise is not None and chosen.cruise is not None
+    assert alone.cruise.speed == load_airframe("ardrone2-indoor").cruise_speed_mps
+    assert fleet.cruise.speed == 1.2 and chosen.cruise.speed == 1.0
+    assert alone.peers is None and fleet.peers is not None

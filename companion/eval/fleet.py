@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.config import FleetConfig as ServiceFleetConfig
 from companion.core.state import FloatArray, Obstacles, Setpoint
 from companion.eval.harness import HarnessConfig, contacts, obstacle_view
 from companion.eval.metrics import Metrics, compute_metrics
@@ -53,7 +54,7 @@ from companion.world.scenario import FleetScenario
 
 # the fleet's defaults: the planner at the service's rate (rate_hz 50) and 1.2 m/s cruise, the best of
 # 240/50 Hz x 1.0/1.2/1.5 m/s on circle-swap-2/4/8, crossing-2 and circle-swap-4-pole (README, Fleet)
-FLEET_HARNESS = HarnessConfig(planner_hz=50.0, cruise_speed_mps=1.2)
+FLEET_HARNESS = HarnessConfig(planner_hz=50.0, cruise_speed_mps=ServiceFleetConfig().cruise_speed_mps)
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.config import FleetConfig
 from companion.core.extras import require
 from companion.core.state import FloatArray
 from companion.eval.fleet import FleetResult
@@ -69,11 +70,14 @@ def _free_runs(n: int, count: int, kind: socket.SocketKind) -> list[int]:
     raise RuntimeError(f"no {count} runs of {n} consecutive free loopback ports")
 
 
-def fly_fleet_sitl(scenario_name: str, planner: str, *, share: bool = True, cruise_speed_mps: float = 1.2,
+def fly_fleet_sitl(scenario_name: str, planner: str, *, share: bool = True, cruise_speed_mps: float | None = None,
                    max_time_s: float | None = None, workdir: str | Path | None = None,
                    wall_timeout_s: float = 900.0) -> FleetResult:
-    """Fly a fleet scenario in SITL and measure it from the bridge's ground truth (files kept on failure)."""
+    """Fly a fleet scenario in SITL and measure it from the bridge's ground truth (files kept on failure).
+    cruise_speed_mps None: the fleet's default ([fleet] cruise_speed_mps), for scan-only flights too."""
     require("fleet --sim sitl (hil-bridge)", "sim")
+    if cruise_speed_mps is None:
+        cruise_speed_mps = FleetConfig().cruise_speed_mps
     scenario = load_fleet(scenario_name)
     if workdir is not None:
         return _fly(scenario_name, scenario, planner, share, cruise_speed_mps, max_time_s, Path(workdir),

@@ -55,7 +55,10 @@ class Pilot:
         # cruise (the default): the planner's direction at a speed that can stop short of what it sees
         af = load_airframe(cfg.airframe)
         cruising = p.setpoint_mode == "cruise"
-        self.cruise = cruise_for(self.planner, af, cfg.cruise_speed_mps, cfg.cruise) if cruising else None
+        # a fleet flies its own cruise speed unless one is set (cruise_speed_mps 0: the airframe's, or the fleet's)
+        fleet = cfg.fleet.enabled and cfg.cruise_speed_mps <= 0
+        speed = cfg.fleet.cruise_speed_mps if fleet else cfg.cruise_speed_mps
+        self.cruise = cruise_for(self.planner, af, speed, cfg.cruise) if cruising else None
         self.escape = escape_for(self.planner, af, cfg.escape) if cruising else None
         self.name = p.name
         self.rate_hz = cfg.rate_hz
