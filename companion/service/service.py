@@ -5,7 +5,8 @@ autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. T
 at `rate_hz`, or in lockstep (SITL) on every state message, stamping setpoints with that state's
 time_boot_ms so the bridge stays deterministic. The Service only wires and keeps the clock: fusion
 (the vehicle view), decision (the failsafe policy), pilot (planner, cruise, escape), commander (MAVLink
-per dialect), engager (auto-engagement) and recorder (flight log, counters, telemetry) do the work.
+per dialect), engager (auto-engagement) and recorder (flight log, counters, telemetry) do the work; in a
+fleet ([fleet] enabled) peers keeps the other vehicles' shared states and every tick shares this one's.
 Each failsafe has a reason, a STATUSTEXT (on change) and a log line.
 """
 
