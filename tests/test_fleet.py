@@ -20,11 +20,14 @@ from companion.planning import make_planner
 from companion.planning.reciprocal import (
     PeerStates,
     ReciprocalConfig,
+    contact_s,
     fresh,
+    half_planes,
     in_cone,
     reciprocal_velocity,
     required_change,
     shared_obstacles,
+    take_share,
 )
 from companion.world.scenario import (
     ScenarioError,
@@ -184,6 +187,46 @@ def test_head_on_both_deflect_to_their_own_right() -> None:
                                [-1.0, 0.0, 0.0])
 
 
+def _one_peer(pos: list[float], intent: list[float], yields: bool = True) -> PeerStates:
+    return PeerStates(np.array([0.0]), np.array([pos]), np.array([intent]), np.array([0.2]), np.array([yields]))
+
+
+def test_keep_right_holds_where_the_nearer_edge_is_the_left() -> None:
+    """A near head-on whose relative velocity lies a little left of the line of sight: the nearer edge is the
+    left one, and as the two jitter across each other's line it flips; a tie of 10 m/s keeps right."""
+    rel, vel, r = np.array([[0.0, 1.5, 0.0]]), np.array([[-0.05, 2.0, 0.0]]), np.array([0.5])
+    assert required_change(rel, vel, r, tie_mps=1e-6)[0, 0] < 0                  # the nearer edge: left (west)
+    keep_right = 10.0
+    u_a, u_b = required_change(rel, vel, r, keep_right)[0], required_change(-rel, -vel, r, keep_right)[0]
+    assert u_a[0] > 0 and np.array_equal(u_b, -u_a)                               # A's right, B's right: agreed
+
+
+def test_the_cruise_takes_its_share_where_the_planner_did_not() -> None:
+    """Head-on, 2 m apart, both flying 1 m/s: each one's wanted velocity straight on is moved to its own right,
+    by its half; a velocity already out of the cone, a conflict beyond the horizon or none at all is left be."""
+    cfg = ReciprocalConfig(tie_mps=10.0, horizon_s=2.0)
+    a, b = np.array([0.0, 0.0, 1.0]), np.array([0.0, 2.0, 1.0])
+    north, south = np.array([0.0, 1.0, 0.0]), np.array([0.0, -1.0, 0.0])
+    pa = half_planes(a, north, 0.2, 0.0, _one_peer(b.tolist(), south.tolist()), cfg)
+    pb = half_planes(b, south, 0.2, 0.0, _one_peer(a.tolist(), north.tolist()), cfg)
+    assert len(pa) == len(pb) == 1
+    np.testing.assert_array_equal(pb.normal, -pa.normal)                  # one u, seen from either side
+    va, vb = take_share(1.2 * north, pa), take_share(1.2 * south, pb)
+    assert va[0] > 0.1 and vb[0] < -0.1                                   # east is A's right, west is B's
+    assert np.linalg.norm(va) <= 1.2 + 1e-12 and ((va - pa.point_mps[0]) @ pa.normal[0]) >= -1e-9
+    clear = np.array([0.9, 0.6, 0.0])                                     # the planner turned out of it
+    np.testing.assert_array_equal(take_share(clear, pa), clear)
+    far = half_planes(a, north, 0.2, 0.0, _one_peer([0.0, 8.0, 1.0], south.tolist()), cfg)
+    assert len(far) == 1 and contact_s(far.rel_pos_m, (north - far.vel_mps), far.radius_m)[0] > cfg.horizon_s
+    np.testing.assert_array_equal(take_share(1.2 * north, far), 1.2 * north)     # 7.5 m away: not yet
+    beside = half_planes(a, north, 0.2, 0.0, _one_peer([1.0, 2.0, 1.0], south.tolist()), cfg)
+    assert len(beside) == 0                                               # passing clear: no conflict
+    # a peer that holds at its goal takes no part: this vehicle's point is its intent plus all of u
+    held = half_planes(a, north, 0.2, 0.0, _one_peer(b.tolist(), [0.0, 0.0, 0.0], yields=False), cfg)
+    u = required_change((b - a)[None], north[None], np.array([0.5]), cfg.tie_mps)[0]
+    np.testing.assert_allclose(held.point_mps[0], north + u)
+
+
 def test_stale_peers_are_dropped_from_sharing() -> None:
     peers = PeerStates(t_s=np.array([9.9, 9.0, 9.6]), pos_m=np.array([[2.0, 0, 1], [0, 2.0, 1], [-2.0, 0, 1]]),
                        intent_mps=np.array([[-1.0, 0, 0], [0, -1.0, 0], [1.0, 0, 0]]), radius_m=np.full(3, 0.2),
@@ -193,7 +236,8 @@ def test_stale_peers_are_dropped_from_sharing() -> None:
     plan, limit, keep = shared_obstacles(np.array([0.0, 0, 1]), np.array([1.0, 0, 0]), 0.2, 10.0, peers, cfg)
     np.testing.assert_array_equal(keep, [True, False, True])
     assert len(plan) == len(limit) == 2
-    np.testing.assert_allclose(plan.pos_m, [[1.9, 0, 1], [-1.6, 0, 1]])    # carried along its intent to now
+    np.testing.assert_allclose(limit.pos_m, [[1.9, 0, 1], [-1.6, 0, 1]])   # carried along its intent to now
+    np.testing.assert_allclose(plan.pos_m, limit.pos_m)                    # (lookahead_s 0)
     np.testing.assert_allclose(plan.radius_m, 0.3)
     np.testing.assert_allclose(limit.vel_mps, [[-1.0, 0, 0], [1.0, 0, 0]])   # the speed limit: the intent itself
     assert plan.vel_mps[0, 1] != 0.0 and np.array_equal(plan.vel_mps[1], [1.0, 0, 0])   # head-on peer: its half

@@ -10,7 +10,8 @@ The other vehicles are moving obstacles, in one of two ways per peer:
   radius and whether it yields (not when holding at its goal). Messages arrive after `share_latency_s`.
   A fresh peer (companion.planning.reciprocal: no older than `peer_timeout_s`) is a sphere of its radius
   carried along its intent, presented to the planner at the reciprocal velocity (ORCA's half split) and
-  to the speed limit at its intent.
+  to the speed limit at its intent; the cruise takes this vehicle's share of each conflict the planner left
+  it in (reciprocal.take_share).
 - scanned (sharing off, and for any peer whose message is stale): as the harness presents sensed
   obstacles, at the true position (sampled every 1 / `scan_hz`, carried forward), with a velocity
   estimated from successive positions as the service's tracker does (the same low-pass, velocity_alpha,
@@ -32,7 +33,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,7 +48,14 @@ from companion.perception.tracker import TrackerConfig
 from companion.planning import Planner, RatePlanner
 from companion.planning.base import Shaped
 from companion.planning.cruise import CRUISE, cruise_for, escape_for
-from companion.planning.reciprocal import PeerStates, ReciprocalConfig, shared_obstacles
+from companion.planning.reciprocal import (
+    HalfPlanes,
+    PeerStates,
+    ReciprocalConfig,
+    half_planes,
+    shared_obstacles,
+    take_share,
+)
 from companion.vehicle.airframe import load_airframe
 from companion.vehicle.model import PositionController, QuadModel
 from companion.world.scenario import FleetScenario
@@ -181,6 +189,13 @@ class _Scan:
         return Obstacles(self.pos[idx] + vel * (t_s - self.t), vel, r, r.copy())
 
 
+def _steer(pos_m: FloatArray, intent_mps: FloatArray, radius_m: float, t_s: float, peers: PeerStates,
+           cfg: ReciprocalConfig) -> Callable[[FloatArray], FloatArray] | None:
+    """The cruise's steer for this tick: this vehicle's share of its conflicts (None: there are none)."""
+    planes: HalfPlanes = half_planes(pos_m, intent_mps, radius_m, t_s, peers, cfg)
+    return (lambda v: take_share(v, planes)) if len(planes) and cfg.horizon_s > 0 else None
+
+
 def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: FleetConfig | None = None
               ) -> FleetResult:
     """Fly every vehicle of `scenario` at once, vehicle i with planners[i] (one instance each)."""
@@ -289,12 +304,14 @@ def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: Flee
                 parts = [seen_as(centres, world.velocities(t)) if moving else static_seen]
                 limit_parts = list(parts)
                 stale = others
+                steer = None
                 if cfg.share:
                     got = others & has_msg
                     peers = inbox.select(got)
                     plan_obs, limit_obs, fresh = shared_obstacles(state.pos_m, intent[k], float(hull[k]), t, peers, rc)
                     parts.append(plan_obs)
                     limit_parts.append(limit_obs)
+                    steer = _steer(state.pos_m, intent[k], float(hull[k]), t, peers, rc)
                     stale = others.copy()
                     stale[np.flatnonzero(got)[fresh]] = False
                 if stale.any():
@@ -311,7 +328,7 @@ def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: Flee
                 assert cruise is not None
                 c0 = time.perf_counter_ns()
                 sp = planners[k].plan(state, seen, goal, sps[k])
-                cmd = cruise.command(state, limits, goal, sp, tick_dt)
+                cmd = cruise.command(state, limits, goal, sp, tick_dt, steer)
                 compute[k].append((time.perf_counter_ns() - c0) / 1000.0)
                 sps[k] = sp
                 tracks[k] = (cmd.pos_m, cmd.vel_mps)

@@ -27,6 +27,7 @@ the vehicle now is.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -163,8 +164,9 @@ class Cruise:
         self.vel = None
 
     def command(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray, sp: Setpoint,
-                dt_s: float) -> CruiseCommand:
-        """The command for this tick; dt_s is the time since the previous command."""
+                dt_s: float, steer: Callable[[FloatArray], FloatArray] | None = None) -> CruiseCommand:
+        """The command for this tick; dt_s is the time since the previous command. steer, where given, changes
+        the wanted velocity before the speed limit (a fleet: this vehicle's share, reciprocal.take_share)."""
         goal = np.asarray(goal_m, dtype=np.float64)
         if sp.arrived:
             self.reset()
@@ -176,7 +178,8 @@ class Cruise:
         if planar:
             to_goal[2] = 0.0
         s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * float(np.linalg.norm(to_goal)))), 0.0)
-        want = limit_velocity(state, obstacles, d * s, self.radius, self.cfg, self.decel, not planar)
+        wish = d * s if steer is None else steer(d * s)
+        want = limit_velocity(state, obstacles, wish, self.radius, self.cfg, self.decel, not planar)
         # the velocity moves toward what is wanted at most `accel` per second: a planner flipping between
         # candidate directions, or a limit that tightens, never asks for a step the vehicle cannot fly
         # (braking at accel >= decel keeps the stopping distances the limit assumed)

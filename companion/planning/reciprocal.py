@@ -15,13 +15,29 @@ vehicle for the other half, u/2, and the two changes together make u. A peer tha
 (it holds at its goal, or said it will not yield) is presented at its broadcast velocity: this
 vehicle then takes the whole change.
 
+The planner cannot always take its half: its candidates are a few directions, and each obstacle whose
+cone a candidate falls in costs the same C. In a corridor every direction but along the walls points
+into the cones of several wall pieces (the 2 m corridor-4: a 22.5 degree deflection costs four or five
+pieces' cones, flying on into the peer one), so it flies on, the cruise limit brakes it, and two
+vehicles stop nose to nose, where no cone steers any more. So the cruise takes the share as well
+(`half_planes`, `take_share`: ORCA's own form): u from the two intents, which both vehicles compute
+alike, gives this vehicle the half-plane (v - (v_A + u/2)) . n >= 0, n = u / |u|, and a wanted velocity
+still in the peer's presented cone, with the contact due within `horizon_s` (ORCA's time horizon), is
+moved by the least into it before the speed limit. A velocity the planner already took out of the cone
+is left alone. The planner's copy of a peer is carried `lookahead_s` further along its intent than the
+speed limit's: a peer flying away from this vehicle does not push back the candidate points 0.5 m ahead
+of a vehicle that follows it in file (the limit keeps the peer where it is).
+
 The cone is APF-CC's horizontal one (apf.py): apex at the relative velocity's origin, axis along the
 line of sight a = p_B - p_A, half-angle asin(R / |a|), R = r_A + r_B, not truncated in time; for
 |a| <= R it is the half-plane v . a > 0 (the planner's test in the same limit). u goes to the nearer
 edge of the cone. Symmetry is broken by one deterministic rule: when the two edges are within
 `tie_mps` of each other, u goes to the edge that turns the relative velocity clockwise, so that each
 vehicle deflects to its own right (B's view is A's turned by pi: a -> -a, v -> -v, u -> -u, and
-clockwise stays clockwise), as two walkers or ships keep right. Exactly antisymmetric in floating
+clockwise stays clockwise), as two walkers or ships keep right. A tie of 10 m/s (more than two vehicles
+close at) makes every conflict a tie: always right. With the nearer edge (a tie of 1e-6 m/s) a near
+head-on flips sides as the two jitter across each other's line of sight, each flip reversing both
+vehicles' halves. Exactly antisymmetric in floating
 point: negating both inputs negates every intermediate, so A and B agree on u to the bit.
 
 Pure functions, vectorised over peers (P). Planar: only x and y take part; u has no vertical part.
@@ -49,17 +65,22 @@ class ReciprocalConfig:
     count as a tie (the right edge wins). margin_m: added to each peer's radius as the planner sees it
     (0.1 m: the best of 0, 0.1, 0.2, 0.3 in the fleet harness, docs in the README's Fleet section).
     peer_share: the part of the avoidance a yielding peer is expected to take (0.5: ORCA's half; 0: none,
-    each vehicle avoids the other's broadcast velocity in full).
+    each vehicle avoids the other's broadcast velocity in full). tie_mps 10: always the right edge.
+    horizon_s: the cruise takes this vehicle's share of a conflict due within this (take_share; 0: never).
+    lookahead_s: the planner's copy of a peer is carried this much further along its intent.
     """
 
     peer_timeout_s: float = 0.5
     tie_mps: float = 1e-6
     margin_m: float = 0.1
     peer_share: float = 0.5
+    horizon_s: float = 0.0
+    lookahead_s: float = 0.0
 
     def validate(self, where: str = "reciprocal") -> ReciprocalConfig:
         checks = {"peer_timeout_s": 0 < self.peer_timeout_s <= 60, "tie_mps": 0 <= self.tie_mps <= 10,
-                  "margin_m": 0 <= self.margin_m <= 10, "peer_share": 0 <= self.peer_share <= 1}
+                  "margin_m": 0 <= self.margin_m <= 10, "peer_share": 0 <= self.peer_share <= 1,
+                  "horizon_s": 0 <= self.horizon_s <= 60, "lookahead_s": 0 <= self.lookahead_s <= 5}
         for name, ok in checks.items():
             v = getattr(self, name)
             if not (math.isfinite(v) and ok):
@@ -172,10 +193,10 @@ def shared_obstacles(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: 
     """The fresh peers as obstacles: (for the planner, for the speed limit, fresh mask (P,)).
 
     Each fresh peer is a sphere of its radius (+ margin_m) at its broadcast position carried forward
-    along its intent to now_s. The planner's copy moves at the reciprocal velocity (reciprocal_velocity:
-    the peer's half of the avoidance taken off), the speed limit's at the broadcast intent itself (what
-    the peer will fly). Stale peers (older than peer_timeout_s) are left out: the caller sees them as
-    its sensing does.
+    along its intent to now_s (the planner's copy lookahead_s further). The planner's copy moves at the
+    reciprocal velocity (reciprocal_velocity: the peer's half of the avoidance taken off), the speed
+    limit's at the broadcast intent itself (what the peer will fly). Stale peers (older than
+    peer_timeout_s) are left out: the caller sees them as its sensing does.
     """
     keep = fresh(peers.t_s, now_s, cfg.peer_timeout_s)
     sel = peers.select(keep)
@@ -184,5 +205,74 @@ def shared_obstacles(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: 
     rad = sel.radius_m + cfg.margin_m
     vel = reciprocal_velocity(pos_m, intent_mps, at, sel.intent_mps, rad + robot_radius_m, sel.yields, cfg.tie_mps,
                               cfg.peer_share)
-    return (Obstacles(at, vel, rad.copy(), rad.copy()), Obstacles(at.copy(), sel.intent_mps.copy(), rad.copy(),
-                                                                 rad.copy()), keep)
+    ahead = at + sel.intent_mps * cfg.lookahead_s
+    return (Obstacles(ahead, vel, rad.copy(), rad.copy()), Obstacles(at, sel.intent_mps.copy(), rad.copy(), rad.copy()),
+            keep)
+
+
+@dataclass(frozen=True, slots=True)
+class HalfPlanes:
+    """This vehicle's share of its K conflicts, ORCA's half-planes: a velocity v has taken its share of conflict
+    k when (v - point_mps[k]) . normal[k] >= 0. The peer as the planner sees its conflict: rel_pos_m (K, 3)
+    from this vehicle, at vel_mps (K, 3) (its reciprocal velocity), the cone's radius_m (K,) R; horizon_s."""
+
+    point_mps: FloatArray
+    normal: FloatArray
+    rel_pos_m: FloatArray
+    vel_mps: FloatArray
+    radius_m: FloatArray
+    horizon_s: float
+
+    def __len__(self) -> int:
+        return int(self.point_mps.shape[0])
+
+
+def half_planes(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: float, now_s: float, peers: PeerStates,
+                cfg: ReciprocalConfig) -> HalfPlanes:
+    """The half-planes of this vehicle (at pos_m, its intent intent_mps) for its fresh peers in conflict.
+
+    u is required_change of the two intents' relative velocity, the one both vehicles compute (negated);
+    this vehicle's point is its intent plus its part of u (1 - peer_share where the peer yields, all of it
+    where not), the normal u's direction. Peers as shared_obstacles takes them (fresh, carried to now_s)."""
+    sel = peers.select(fresh(peers.t_s, now_s, cfg.peer_timeout_s))
+    age = np.maximum(now_s - sel.t_s, 0.0)
+    rel = sel.pos_m + sel.intent_mps * age[:, None] - pos_m
+    big_r = sel.radius_m + cfg.margin_m + robot_radius_m
+    u = required_change(rel, intent_mps - sel.intent_mps, big_r, cfg.tie_mps)
+    size = np.hypot(u[:, 0], u[:, 1])
+    on = size > 1e-9
+    share = np.where(sel.yields, cfg.peer_share, 0.0)[:, None]
+    return HalfPlanes(intent_mps + (1.0 - share[on]) * u[on], u[on] / size[on][:, None], rel[on],
+                      sel.intent_mps[on] - share[on] * u[on], big_r[on], cfg.horizon_s)
+
+
+def contact_s(rel_pos_m: FloatArray, rel_vel_mps: FloatArray, radius_m: FloatArray) -> FloatArray:
+    """When (P,) the horizontal distance |a - v t| first comes to R (0 when it is already within, inf never)."""
+    ax, ay = rel_pos_m[:, 0], rel_pos_m[:, 1]
+    vx, vy = rel_vel_mps[:, 0], rel_vel_mps[:, 1]
+    av, vv, aa, rr = ax * vx + ay * vy, vx * vx + vy * vy, ax * ax + ay * ay, radius_m * radius_m
+    disc = av * av - vv * (aa - rr)
+    t = (av - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(vv, 1e-12)
+    out: FloatArray = np.where(aa <= rr, 0.0, np.where((disc >= 0.0) & (av > 0.0), t, np.inf))
+    return out
+
+
+def take_share(vel_mps: FloatArray, planes: HalfPlanes, passes: int = 3) -> FloatArray:
+    """vel_mps (3,), the velocity the cruise wants, moved by the least into the half-plane of each conflict it
+    is still in (the planner's presented cone, contact within the horizon): the worst first, a few passes;
+    then no faster than it was. The cruise's speed limit comes after this."""
+    v = np.array(vel_mps, dtype=np.float64)
+    if not len(planes):
+        return v
+    for _ in range(passes):
+        short = ((planes.point_mps - v) * planes.normal).sum(axis=1)
+        rel_v = v[None, :] - planes.vel_mps
+        live = in_cone(planes.rel_pos_m, rel_v, planes.radius_m)
+        live &= contact_s(planes.rel_pos_m, rel_v, planes.radius_m) <= planes.horizon_s
+        short = np.where(live, short, 0.0)
+        i = int(np.argmax(short))
+        if short[i] <= 1e-9:
+            break
+        v += short[i] * planes.normal[i]
+    top, now = float(np.linalg.norm(vel_mps)), float(np.linalg.norm(v))
+    return v * (top / now) if now > top > 0 else v

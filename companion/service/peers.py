@@ -8,7 +8,8 @@ shared frame: each vehicle's local frame lies at its `origin_m` in it ([fleet] o
 sensed obstacle within its hull (+ margin + match_m) is that peer seen by the rangefinder: it is left out,
 so the peer counts once, at its broadcast velocity rather than one estimated from scans; the rangefinders'
 returns off a fresh peer are dropped before tracking too (`not_peers`), or the tracker's memory of them
-would linger behind the peer as a ghost that moves on the scans' estimate.
+would linger behind the peer as a ghost that moves on the scans' estimate. The cruise takes this vehicle's
+share of each conflict the planner left it in (`planes`, reciprocal.take_share).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from numpy.typing import NDArray
 
 from companion.core.state import FloatArray, Obstacles
 from companion.core.wire import PeerState
-from companion.planning.reciprocal import PeerStates, ReciprocalConfig, shared_obstacles
+from companion.planning.reciprocal import HalfPlanes, PeerStates, ReciprocalConfig, half_planes, shared_obstacles
 
 MAX_PEERS = 64          # bounded whatever arrives: the longest silent goes first
 
@@ -118,10 +119,19 @@ class PeerTable:
         plan, limit, _ = shared_obstacles(pos_m, intent_mps, radius_m, now_s, peers, self.cfg)
         if len(plan) and len(sensed):
             # (K, P) horizontal distance from each sensed centre to each fresh peer
-            gap = sensed.pos_m[:, None, :2] - plan.pos_m[None, :, :2]
-            own = (np.hypot(gap[..., 0], gap[..., 1]) <= (plan.radius_m + self.match_m)[None, :]).any(axis=1)
+            gap = sensed.pos_m[:, None, :2] - limit.pos_m[None, :, :2]        # where the peer is (not looked ahead)
+            own = (np.hypot(gap[..., 0], gap[..., 1]) <= (limit.radius_m + self.match_m)[None, :]).any(axis=1)
             if own.any():
                 keep = ~own
                 sensed = Obstacles(sensed.pos_m[keep], sensed.vel_mps[keep], sensed.radius_m[keep],
                                    sensed.half_height_m[keep])
         return sensed, plan, limit
+
+    def planes(self, pos_m: FloatArray, intent_mps: FloatArray, radius_m: float, now_s: float) -> HalfPlanes | None:
+        """This vehicle's share of its conflicts with the fresh peers, for the cruise (reciprocal.take_share);
+        None where there are none (or [fleet]'s horizon is 0)."""
+        peers = self.states()
+        if not len(peers) or self.cfg.horizon_s <= 0:
+            return None
+        planes = half_planes(pos_m, intent_mps, radius_m, now_s, peers, self.cfg)
+        return planes if len(planes) else None

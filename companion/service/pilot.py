@@ -9,6 +9,7 @@ non-finite output is a Reason, never an exception out of the tick.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import time
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning import PlannerInputError, make_planner
 from companion.planning.base import CollectiveThrust, Planner, RatePlanner, StatefulPlanner
 from companion.planning.cruise import cruise_for, escape_for
+from companion.planning.reciprocal import take_share
 from companion.service.decision import Planned, Reason
 from companion.service.fusion import Snapshot, VehicleView
 from companion.service.peers import PeerTable, concat
@@ -110,10 +112,11 @@ class Pilot:
         """Plan this tick: the command, or why there is none (quiet: a planner error already said)."""
         t, state = snap.t_s, snap.state
         sensed = obstacles = view.tracker.obstacles(t, float(state.pos_m[2]))
-        peers_plan = peers_limit = None
+        peers_plan = peers_limit = planes = None
         if self.peers is not None:               # a fleet's vehicles: from their messages, not the scan
-            sensed, peers_plan, peers_limit = self.peers.split(sensed, state.pos_m, self.intent_mps(state),
-                                                               self.radius_m, t)
+            intent = self.intent_mps(state)
+            sensed, peers_plan, peers_limit = self.peers.split(sensed, state.pos_m, intent, self.radius_m, t)
+            planes = self.peers.planes(state.pos_m, intent, self.radius_m, t)
             obstacles = sensed
         if self.escape is not None:              # virtual obstacles where progress stalled (local minima)
             # (waiting behind a peer is no local minimum: the escape watches the world without them)
@@ -143,6 +146,7 @@ class Pilot:
         if self.cruise is not None and not sp.arrived:
             dt = 1.0 / self.rate_hz if self._cruise_t is None else t - self._cruise_t   # a new path: one tick
             self._cruise_t = t
-            c = self.cruise.command(state, sensed, goal_m, sp, dt)
+            steer = None if planes is None else functools.partial(take_share, planes=planes)   # its share, too
+            c = self.cruise.command(state, sensed, goal_m, sp, dt, steer)
             pos, vel = c.pos_m, c.vel_mps
         return Planned(sp, pos, vel), inputs
