@@ -193,10 +193,10 @@ def _one_peer(pos: list[float], intent: list[float], yields: bool = True) -> Pee
 
 def test_keep_right_holds_where_the_nearer_edge_is_the_left() -> None:
     """A near head-on whose relative velocity lies a little left of the line of sight: the nearer edge is the
-    left one, and as the two jitter across each other's line it flips; a tie of 10 m/s keeps right."""
+    left one, and as the two jitter across each other's line it flips; the fleet's default keeps right."""
     rel, vel, r = np.array([[0.0, 1.5, 0.0]]), np.array([[-0.05, 2.0, 0.0]]), np.array([0.5])
     assert required_change(rel, vel, r, tie_mps=1e-6)[0, 0] < 0                  # the nearer edge: left (west)
-    keep_right = 10.0
+    keep_right = ReciprocalConfig().tie_mps
     u_a, u_b = required_change(rel, vel, r, keep_right)[0], required_change(-rel, -vel, r, keep_right)[0]
     assert u_a[0] > 0 and np.array_equal(u_b, -u_a)                               # A's right, B's right: agreed
 
@@ -204,7 +204,7 @@ def test_keep_right_holds_where_the_nearer_edge_is_the_left() -> None:
 def test_the_cruise_takes_its_share_where_the_planner_did_not() -> None:
     """Head-on, 2 m apart, both flying 1 m/s: each one's wanted velocity straight on is moved to its own right,
     by its half; a velocity already out of the cone, a conflict beyond the horizon or none at all is left be."""
-    cfg = ReciprocalConfig(tie_mps=10.0, horizon_s=2.0)
+    cfg = ReciprocalConfig()
     a, b = np.array([0.0, 0.0, 1.0]), np.array([0.0, 2.0, 1.0])
     north, south = np.array([0.0, 1.0, 0.0]), np.array([0.0, -1.0, 0.0])
     pa = half_planes(a, north, 0.2, 0.0, _one_peer(b.tolist(), south.tolist()), cfg)
@@ -237,7 +237,7 @@ def test_stale_peers_are_dropped_from_sharing() -> None:
     np.testing.assert_array_equal(keep, [True, False, True])
     assert len(plan) == len(limit) == 2
     np.testing.assert_allclose(limit.pos_m, [[1.9, 0, 1], [-1.6, 0, 1]])   # carried along its intent to now
-    np.testing.assert_allclose(plan.pos_m, limit.pos_m)                    # (lookahead_s 0)
+    np.testing.assert_allclose(plan.pos_m, [[1.6, 0, 1], [-1.3, 0, 1]])    # the planner's: lookahead_s further
     np.testing.assert_allclose(plan.radius_m, 0.3)
     np.testing.assert_allclose(limit.vel_mps, [[-1.0, 0, 0], [1.0, 0, 0]])   # the speed limit: the intent itself
     assert plan.vel_mps[0, 1] != 0.0 and np.array_equal(plan.vel_mps[1], [1.0, 0, 0])   # head-on peer: its half
@@ -271,6 +271,15 @@ def test_circle_swaps_with_sharing_meet_the_issue_bar(name: str) -> None:
         assert m.closest_approach_m is not None and m.closest_approach_m >= res.min_separation_m - 0.2 - 1e-9
     again = _fly(name)
     assert np.array_equal(again.pos_m, res.pos_m)          # deterministic
+
+
+def test_corridor_pairs_pass_each_other() -> None:
+    """corridor-4 (issue 16's follow-up): two pairs in file pass in a 2 m corridor. The planner alone cannot turn
+    out of a peer's cone there (every direction but along the walls meets wall pieces' cones): with the cruise
+    taking no share (horizon 0) and the nearer-edge tie, two of them stalled nose to nose for the whole minute."""
+    res = _fly("corridor-4")
+    assert res.all_reached and res.collisions == 0, res.reached
+    assert res.min_separation_m is not None and res.min_separation_m >= 0.6
 
 
 def test_collisions_are_counted_and_end_each_vehicle_there() -> None:

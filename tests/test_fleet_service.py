@@ -74,7 +74,7 @@ def test_a_fresh_peer_replaces_its_scan_and_a_stale_one_is_left_to_the_scan() ->
     assert kept.pos_m.tolist() == [[0.0, 5.0, 1.0]]                      # the pole stays, the scanned peer goes
     assert len(plan) == 1 and len(limit) == 1
     assert limit.pos_m[0] == pytest.approx([2.8, 0.0, 1.0])              # carried 0.2 s along its intent
-    assert plan.pos_m[0] == pytest.approx([2.8, 0.0, 1.0])               # (lookahead_s 0)
+    assert plan.pos_m[0] == pytest.approx([2.5, 0.0, 1.0])               # the planner's: lookahead_s 0.3 further
     assert limit.vel_mps[0] == pytest.approx([-1.0, 0.0, 0.0])           # the limit sees what it will fly
     assert plan.vel_mps[0][0] > -1.0 and abs(plan.vel_mps[0][1]) > 0     # the planner sees it take its half
     kept, plan, limit = t.split(sensed, np.zeros(3), np.zeros(3), 0.2, now_s=10.6)   # silent for 0.6 s

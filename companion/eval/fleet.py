@@ -311,7 +311,8 @@ def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: Flee
                     plan_obs, limit_obs, fresh = shared_obstacles(state.pos_m, intent[k], float(hull[k]), t, peers, rc)
                     parts.append(plan_obs)
                     limit_parts.append(limit_obs)
-                    steer = _steer(state.pos_m, intent[k], float(hull[k]), t, peers, rc)
+                    if len(plan_obs):
+                        steer = _steer(state.pos_m, intent[k], float(hull[k]), t, peers, rc)
                     stale = others.copy()
                     stale[np.flatnonzero(got)[fresh]] = False
                 if stale.any():

@@ -34,10 +34,10 @@ line of sight a = p_B - p_A, half-angle asin(R / |a|), R = r_A + r_B, not trunca
 edge of the cone. Symmetry is broken by one deterministic rule: when the two edges are within
 `tie_mps` of each other, u goes to the edge that turns the relative velocity clockwise, so that each
 vehicle deflects to its own right (B's view is A's turned by pi: a -> -a, v -> -v, u -> -u, and
-clockwise stays clockwise), as two walkers or ships keep right. A tie of 10 m/s (more than two vehicles
-close at) makes every conflict a tie: always right. With the nearer edge (a tie of 1e-6 m/s) a near
-head-on flips sides as the two jitter across each other's line of sight, each flip reversing both
-vehicles' halves. Exactly antisymmetric in floating
+clockwise stays clockwise), as two walkers or ships keep right. The fleet's default tie (10 m/s, more
+than two vehicles close at) makes every conflict a tie: always right. With the nearer edge (a tie of
+1e-6 m/s) a near head-on flips sides as the two jitter across each other's line of sight, each flip
+reversing both vehicles' halves. Exactly antisymmetric in floating
 point: negating both inputs negates every intermediate, so A and B agree on u to the bit.
 
 Pure functions, vectorised over peers (P). Planar: only x and y take part; u has no vertical part.
@@ -68,14 +68,15 @@ class ReciprocalConfig:
     each vehicle avoids the other's broadcast velocity in full). tie_mps 10: always the right edge.
     horizon_s: the cruise takes this vehicle's share of a conflict due within this (take_share; 0: never).
     lookahead_s: the planner's copy of a peer is carried this much further along its intent.
+    (tie, horizon and lookahead: the best of a sweep over the fleet scenarios, README's Fleet section.)
     """
 
     peer_timeout_s: float = 0.5
-    tie_mps: float = 1e-6
+    tie_mps: float = 10.0
     margin_m: float = 0.1
     peer_share: float = 0.5
-    horizon_s: float = 0.0
-    lookahead_s: float = 0.0
+    horizon_s: float = 2.0
+    lookahead_s: float = 0.3
 
     def validate(self, where: str = "reciprocal") -> ReciprocalConfig:
         checks = {"peer_timeout_s": 0 < self.peer_timeout_s <= 60, "tie_mps": 0 <= self.tie_mps <= 10,
@@ -235,6 +236,9 @@ def half_planes(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: float
     this vehicle's point is its intent plus its part of u (1 - peer_share where the peer yields, all of it
     where not), the normal u's direction. Peers as shared_obstacles takes them (fresh, carried to now_s)."""
     sel = peers.select(fresh(peers.t_s, now_s, cfg.peer_timeout_s))
+    if not len(sel):
+        z = np.zeros((0, 3))
+        return HalfPlanes(z, z, z, z, np.zeros(0), cfg.horizon_s)
     age = np.maximum(now_s - sel.t_s, 0.0)
     rel = sel.pos_m + sel.intent_mps * age[:, None] - pos_m
     big_r = sel.radius_m + cfg.margin_m + robot_radius_m
