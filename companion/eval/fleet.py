@@ -139,6 +139,20 @@ class FleetResult:
                 "per_vehicle": [{"name": n, **m.as_dict()} for n, m in zip(self.names, self.metrics, strict=True)]}
 
 
+def retire(hit_pair: NDArray[np.bool_], hit_world: NDArray[np.bool_], alive: NDArray[np.bool_],
+           reached_at: NDArray[np.int_], end_at: NDArray[np.int_], step: int) -> tuple[int, NDArray[np.bool_]]:
+    """Vehicles that collided at `step` leave the flight: hit_pair (N, N) upper-triangular pairs, hit_world
+    (N,) contacts with the world. Updates alive, reached_at and end_at in place; returns (collisions, the
+    vehicles that left (N,))."""
+    a, b = np.nonzero(hit_pair)
+    out = hit_world.copy()
+    out[a] = out[b] = True
+    alive[out] = False
+    reached_at[out] = -1
+    end_at[out] = step
+    return len(a) + int(hit_world.sum()), out
+
+
 def _cat(parts: Sequence[Obstacles]) -> Obstacles:
     parts = [p for p in parts if len(p)]
     if len(parts) == 1:
@@ -269,13 +283,8 @@ def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: Flee
         hit_pair = np.triu(sep < pair_r)
         hit_world = alive & contacts(world, pos, centres, col_r)
         if hit_pair.any() or hit_world.any():
-            a, b = np.nonzero(hit_pair)
-            collisions += len(a) + int(hit_world.sum())
-            out = hit_world.copy()
-            out[a] = out[b] = True
-            alive[out] = False
-            reached_at[out] = -1
-            end_at[out] = i
+            n_hit, out = retire(hit_pair, hit_world, alive, reached_at, end_at, i)
+            collisions += n_hit
             has_msg[out] = False
         if not alive.any() or bool(np.all(~alive | (reached_at >= 0))) or i >= n_max:
             break

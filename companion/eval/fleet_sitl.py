@@ -15,11 +15,9 @@ at least two fly, and the makespan (the last arrival).
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -33,9 +31,9 @@ import numpy as np
 from companion.config import FleetConfig
 from companion.core.extras import require
 from companion.core.state import FloatArray
-from companion.eval.fleet import FleetResult
+from companion.eval.fleet import FleetResult, retire
 from companion.eval.metrics import compute_metrics
-from companion.eval.sitl import GT_COLUMNS, _last_line, _service_compute_us, _Tail, _write_toml
+from companion.eval.sitl import GT_COLUMNS, _last_line, _service_compute_us, _Tail, _write_toml, stop_processes
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import FleetScenario, load_fleet
 
@@ -182,16 +180,7 @@ def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruis
             if not fresh:
                 time.sleep(0.05)
     finally:
-        for p in procs:
-            with contextlib.suppress(ProcessLookupError):
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        for f in logs:
-            f.close()
+        stop_processes(procs, logs)
     wall = time.monotonic() - wall0
     compute = [_service_compute_us(work / f"flight_{v.name}.jsonl") for v in sc.vehicles]
     return measure(sc, rows, [tail.header or [] for tail in tails], compute, wall, share)
@@ -249,13 +238,7 @@ def measure(sc: FleetScenario, rows: list[list[list[str]]], headers: list[list[s
                     hit_pair[k, index[other]] = hit_pair[index[other], k] = True
         hit_pair = np.triu(hit_pair, 1)
         if hit_world.any() or hit_pair.any():
-            a, b = np.nonzero(hit_pair)
-            collisions += len(a) + int(hit_world.sum())
-            out = hit_world.copy()
-            out[a] = out[b] = True
-            alive[out] = False
-            reached_at[out] = -1
-            end_at[out] = i
+            collisions += retire(hit_pair, hit_world, alive, reached_at, end_at, i)[0]
         if bool(np.all(~alive | (reached_at >= 0))):
             break
     ts = t_all - t_all[start]

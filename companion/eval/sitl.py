@@ -87,6 +87,21 @@ class _Tail:
         return rows
 
 
+def stop_processes(procs: list[subprocess.Popen[bytes]], logs: list[Any]) -> None:
+    """SIGTERM every process (the bridge and services stop cleanly on it), at most 10 s each to exit, then
+    kill; then close their log files."""
+    for p in procs:
+        with contextlib.suppress(ProcessLookupError):
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    for f in logs:
+        f.close()
+
+
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -223,16 +238,7 @@ def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed:
                 if done:
                     break
     finally:
-        for p in procs:
-            with contextlib.suppress(ProcessLookupError):
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        for f in logs:
-            f.close()
+        stop_processes(procs, logs)
     wall = time.monotonic() - wall0
     assert tail.header is not None and engaged_at is not None
     h = {name: i for i, name in enumerate(tail.header)}
