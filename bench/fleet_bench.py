@@ -27,6 +27,7 @@ import json
 import platform
 import statistics
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -44,33 +45,6 @@ def _fly(name: str, share: bool) -> FleetResult:
     return fly_fleet(sc, [make_planner("apf-cc") for _ in sc.vehicles], FleetConfig(share=share))
 
 
-def scaling(sizes: list[int], repeats: int) -> list[dict[str, Any]]:
-    rows = []
-    for n in sizes:
-        runs = [_fly(f"circle-swap-{n}", True) for _ in range(repeats)]
-        rtf = [r.real_time_factor for r in runs]
-        med = runs[int(np.argsort(rtf)[len(rtf) // 2])]
-        plan_us = float(np.mean([m.compute_us_mean for m in med.metrics if m.compute_us_mean is not None]))
-        rows.append({"vehicles": n, "real_time_factor": statistics.median(rtf), "real_time_factors": rtf,
-                     "tick_us_per_vehicle": statistics.median(r.tick_us_per_vehicle for r in runs),
-                     "plan_us_per_vehicle_tick": plan_us, "sim_s": med.sim_s, "all_reached": med.all_reached,
-                     "collisions": med.collisions, "min_separation_m": med.min_separation_m,
-                     "makespan_s": med.makespan_s})
-        print(f"  N={n}: {rows[-1]['real_time_factor']:.1f}x", file=sys.stderr, flush=True)
-    return rows
-
-
-def scenarios() -> list[dict[str, Any]]:
-    rows = []
-    for name in SCENARIOS:
-        for share in (True, False):
-            r = _fly(name, share)
-            rows.append({"scenario": name, "share": share, "reached": f"{sum(r.reached)}/{len(r.reached)}",
-                         "all_reached": r.all_reached, "collisions": r.collisions,
-                         "min_separation_m": r.min_separation_m, "makespan_s": r.makespan_s, "sim_s": r.sim_s})
-    return rows
-
-
 def _sitl(name: str, share: bool) -> FleetResult:
     from companion.eval.fleet_sitl import fly_fleet_sitl
 
@@ -78,34 +52,39 @@ def _sitl(name: str, share: bool) -> FleetResult:
 
 
 SITL_SCENARIOS = ("circle-swap-2", "circle-swap-4", "circle-swap-8", "circle-swap-4-pole", "crossing-2")
+Fly = Callable[[str, bool], FleetResult]
 
 
-def sitl_scenarios() -> list[dict[str, Any]]:
-    rows = []
-    for name in SITL_SCENARIOS:
-        for share in (True, False):
-            r = _sitl(name, share)
-            rows.append({"scenario": name, "share": share, "reached": f"{sum(r.reached)}/{len(r.reached)}",
-                         "all_reached": r.all_reached, "collisions": r.collisions,
-                         "min_separation_m": r.min_separation_m, "makespan_s": r.makespan_s, "sim_s": r.sim_s,
-                         "wall_s": r.wall_s})
-            print(f"  SITL {name} share={share}: {rows[-1]['reached']}", file=sys.stderr, flush=True)
-    return rows
-
-
-def sitl_scaling(sizes: list[int], repeats: int) -> list[dict[str, Any]]:
+def scaling(sizes: list[int], repeats: int, fly: Fly = _fly, label: str = "") -> list[dict[str, Any]]:
+    """circle-swap-N, sharing on, per N: the median real-time factor of `repeats` flights and that flight's
+    figures (wall, per vehicle-tick costs, outcome)."""
     rows = []
     for n in sizes:
-        runs = [_sitl(f"circle-swap-{n}", True) for _ in range(repeats)]
+        runs = [fly(f"circle-swap-{n}", True) for _ in range(repeats)]
         rtf = [r.real_time_factor for r in runs]
         med = runs[int(np.argsort(rtf)[len(rtf) // 2])]
         plan_us = float(np.mean([m.compute_us_mean for m in med.metrics if m.compute_us_mean is not None]))
         rows.append({"vehicles": n, "real_time_factor": statistics.median(rtf), "real_time_factors": rtf,
-                     "wall_s": med.wall_s, "sim_s": med.sim_s, "tick_us_per_vehicle": med.tick_us_per_vehicle,
+                     "wall_s": med.wall_s, "sim_s": med.sim_s,
+                     "tick_us_per_vehicle": statistics.median(r.tick_us_per_vehicle for r in runs),
                      "plan_us_per_vehicle_tick": plan_us, "all_reached": med.all_reached,
                      "collisions": med.collisions, "min_separation_m": med.min_separation_m,
                      "makespan_s": med.makespan_s})
-        print(f"  SITL N={n}: {rows[-1]['real_time_factor']:.1f}x", file=sys.stderr, flush=True)
+        print(f"  {label}N={n}: {rows[-1]['real_time_factor']:.1f}x", file=sys.stderr, flush=True)
+    return rows
+
+
+def scenarios(names: tuple[str, ...] = SCENARIOS, fly: Fly = _fly, label: str = "") -> list[dict[str, Any]]:
+    """Each scenario shared and scan-only: reached, collisions, min separation, makespan."""
+    rows = []
+    for name in names:
+        for share in (True, False):
+            r = fly(name, share)
+            rows.append({"scenario": name, "share": share, "reached": f"{sum(r.reached)}/{len(r.reached)}",
+                         "all_reached": r.all_reached, "collisions": r.collisions,
+                         "min_separation_m": r.min_separation_m, "makespan_s": r.makespan_s, "sim_s": r.sim_s,
+                         "wall_s": r.wall_s})
+            print(f"  {label}{name} share={share}: {rows[-1]['reached']}", file=sys.stderr, flush=True)
     return rows
 
 
@@ -166,8 +145,8 @@ def main() -> None:
         "repeats": args.repeats, "scenarios": scenarios(), "scaling": scaling(args.sizes, args.repeats)}
     if args.sitl:
         data["sitl_repeats"] = args.sitl_repeats
-        data["sitl_scenarios"] = sitl_scenarios()
-        data["sitl_scaling"] = sitl_scaling(args.sitl_sizes, args.sitl_repeats)
+        data["sitl_scenarios"] = scenarios(SITL_SCENARIOS, _sitl, "SITL ")
+        data["sitl_scaling"] = scaling(args.sitl_sizes, args.sitl_repeats, _sitl, "SITL ")
     text = format_tables(data)
     print(text)
     if args.json:

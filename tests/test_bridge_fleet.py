@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import socket
 import threading
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -121,6 +120,8 @@ def test_lockstep_steps_the_world_only_when_every_vehicles_client_has_answered(t
     stop = threading.Event()
     answering = [threading.Event(), threading.Event()]
     heard: list[list[int]] = [[], []]
+    held = threading.Event()                     # the silent one has been told the same state 4 times
+    past_2s = threading.Event()                  # the answering clients have heard t >= 2 s
 
     def client(i: int) -> None:
         c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{remote + i}", source_system=255, source_component=190,
@@ -130,6 +131,10 @@ def test_lockstep_steps_the_world_only_when_every_vehicles_client_has_answered(t
             if m is None:
                 continue
             heard[i].append(m.time_boot_ms)
+            if heard[i].count(m.time_boot_ms) >= 4 and not answering[i].is_set():
+                held.set()
+            if m.time_boot_ms >= 2000 and all(a.is_set() for a in answering):
+                past_2s.set()
             if not answering[i].is_set():
                 continue
             assert m.get_srcSystem() == i + 1
@@ -143,15 +148,10 @@ def test_lockstep_steps_the_world_only_when_every_vehicles_client_has_answered(t
         t.start()
     try:
         answering[0].set()                       # one client answers, the other is silent
-        deadline = time.monotonic() + 10.0       # until the bridge, held, has told the silent one its state 4 times
-        while time.monotonic() < deadline and not (heard[1] and heard[1].count(heard[1][-1]) >= 4):
-            time.sleep(0.05)
-        assert heard[1] and heard[1].count(heard[1][-1]) >= 4
+        assert held.wait(10.0)                   # the bridge, held, tells the silent one its state again
         assert b.clock.t_s < 0.2                 # held at the grant: the silent vehicle's client paces it too
         answering[1].set()
-        deadline = time.monotonic() + 20.0
-        while b.clock.t_s < 2.0 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert past_2s.wait(20.0)
         assert b.clock.t_s >= 2.0
         assert all(u.clock.t_s == b.clock.t_s for u in b.units)
     finally:

@@ -70,15 +70,17 @@ def test_a_fresh_peer_replaces_its_scan_and_a_stale_one_is_left_to_the_scan() ->
     t.hear("other", _peer((3.0, 0.0, 1.0), (-1.0, 0.0, 0.0)), now_s=10.0)
     sensed = Obstacles(np.array([[3.05, 0.1, 1.0], [0.0, 5.0, 1.0]]), np.zeros((2, 3)), np.array([0.2, 0.3]),
                        np.array([1.5, 1.5]))
-    kept, plan, limit = t.split(sensed, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), 0.2, now_s=10.2)
+    kept, plan, limit, steer = t.split(sensed, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), 0.2,
+                                       now_s=10.2)
     assert kept.pos_m.tolist() == [[0.0, 5.0, 1.0]]                      # the pole stays, the scanned peer goes
     assert len(plan) == 1 and len(limit) == 1
     assert limit.pos_m[0] == pytest.approx([2.8, 0.0, 1.0])              # carried 0.2 s along its intent
     assert plan.pos_m[0] == pytest.approx([2.5, 0.0, 1.0])               # the planner's: lookahead_s 0.3 further
     assert limit.vel_mps[0] == pytest.approx([-1.0, 0.0, 0.0])           # the limit sees what it will fly
     assert plan.vel_mps[0][0] > -1.0 and abs(plan.vel_mps[0][1]) > 0     # the planner sees it take its half
-    kept, plan, limit = t.split(sensed, np.zeros(3), np.zeros(3), 0.2, now_s=10.6)   # silent for 0.6 s
-    assert len(kept) == 2 and len(plan) == 0 and len(limit) == 0
+    assert steer is not None and steer(np.array([1.0, 0.0, 0.0]))[1] < 0     # head-on: it takes its share, right
+    kept, plan, limit, steer = t.split(sensed, np.zeros(3), np.zeros(3), 0.2, now_s=10.6)   # silent for 0.6 s
+    assert len(kept) == 2 and len(plan) == 0 and len(limit) == 0 and steer is None
 
 
 def test_fleet_config_is_checked_by_name(tmp_path: Path) -> None:

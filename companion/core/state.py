@@ -7,6 +7,7 @@ in SI units; conversions from MAVLink's NED/FRD live in `companion.core.frames` 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,3 +112,16 @@ class Setpoint:
     climb_mps: float = 0.0
     # a planner that limits its own speed (px4-cp) says how fast it allows; cruise flies no faster
     speed_cap_mps: float = math.inf
+
+
+def concat_obstacles(parts: Sequence[Obstacles]) -> Obstacles:
+    """Several obstacle sets as one (positions, velocities, radii, half-heights); one non-empty set is returned
+    as it is, with its own cones and points, which a join of several drops."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return Obstacles()
+    if len(parts) == 1:
+        return parts[0]
+    c = np.concatenate
+    return Obstacles(c([p.pos_m for p in parts]), c([p.vel_mps for p in parts]), c([p.radius_m for p in parts]),
+                     c([p.half_height_m for p in parts]))

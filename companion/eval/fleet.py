@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,21 +41,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import FleetConfig as ServiceFleetConfig
-from companion.core.state import FloatArray, Obstacles, Setpoint
+from companion.core.state import FloatArray, Obstacles, Setpoint, concat_obstacles
 from companion.eval.harness import HarnessConfig, contacts, obstacle_view
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.perception.tracker import TrackerConfig
 from companion.planning import Planner, RatePlanner
 from companion.planning.base import Shaped
 from companion.planning.cruise import CRUISE, cruise_for, escape_for
-from companion.planning.reciprocal import (
-    HalfPlanes,
-    PeerStates,
-    ReciprocalConfig,
-    half_planes,
-    shared_obstacles,
-    take_share,
-)
+from companion.planning.reciprocal import PeerStates, ReciprocalConfig, shared_obstacles, steer_for
 from companion.vehicle.airframe import load_airframe
 from companion.vehicle.model import PositionController, QuadModel
 from companion.world.scenario import FleetScenario
@@ -153,17 +146,6 @@ def retire(hit_pair: NDArray[np.bool_], hit_world: NDArray[np.bool_], alive: NDA
     return len(a) + int(hit_world.sum()), out
 
 
-def _cat(parts: Sequence[Obstacles]) -> Obstacles:
-    parts = [p for p in parts if len(p)]
-    if len(parts) == 1:
-        return parts[0]
-    if not parts:
-        return Obstacles()
-    c = np.concatenate
-    return Obstacles(c([p.pos_m for p in parts]), c([p.vel_mps for p in parts]), c([p.radius_m for p in parts]),
-                     c([p.half_height_m for p in parts]))
-
-
 @dataclass(frozen=True, slots=True)
 class _Broadcast:
     """One round of state messages, sent at t_s by the vehicles `sender` (K,), received at arrive_s by all:
@@ -201,13 +183,6 @@ class _Scan:
         vel[np.linalg.norm(vel, axis=1) < self.still] = 0.0
         r = radius_m[idx].copy()
         return Obstacles(self.pos[idx] + vel * (t_s - self.t), vel, r, r.copy())
-
-
-def _steer(pos_m: FloatArray, intent_mps: FloatArray, radius_m: float, t_s: float, peers: PeerStates,
-           cfg: ReciprocalConfig) -> Callable[[FloatArray], FloatArray] | None:
-    """The cruise's steer for this tick: this vehicle's share of its conflicts (None: there are none)."""
-    planes: HalfPlanes = half_planes(pos_m, intent_mps, radius_m, t_s, peers, cfg)
-    return (lambda v: take_share(v, planes)) if len(planes) and cfg.horizon_s > 0 else None
 
 
 def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: FleetConfig | None = None
@@ -321,14 +296,14 @@ def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: Flee
                     parts.append(plan_obs)
                     limit_parts.append(limit_obs)
                     if len(plan_obs):
-                        steer = _steer(state.pos_m, intent[k], float(hull[k]), t, peers, rc)
+                        steer = steer_for(state.pos_m, intent[k], float(hull[k]), t, peers, rc)
                     stale = others.copy()
                     stale[np.flatnonzero(got)[fresh]] = False
                 if stale.any():
                     scanned = scan.obstacles(np.flatnonzero(stale).tolist(), t, hull + rc.margin_m)
                     parts.append(scanned)
                     limit_parts.append(scanned)
-                seen, limits = _cat(parts), _cat(limit_parts)
+                seen, limits = concat_obstacles(parts), concat_obstacles(limit_parts)
                 goal = goals[k]
                 esc = escapes[k]
                 if esc is not None:            # stalls behind a peer are waits, not minima: the world alone

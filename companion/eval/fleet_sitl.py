@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import FleetConfig
+from companion.config import FleetConfig, ServiceConfig
 from companion.core.extras import require
 from companion.core.state import FloatArray
 from companion.eval.fleet import FleetResult, retire
@@ -38,7 +38,6 @@ from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import FleetScenario, load_fleet
 
 PORT_SEARCH = range(20000, 60000, 101)
-SPIN_MS = 1.0    # lockstep's spin before blocking (companion/core/spin.py), while each process has a core
 
 
 def _free_runs(n: int, count: int, kind: socket.SocketKind) -> list[int]:
@@ -105,7 +104,7 @@ def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, c
     alt = sc.vehicles[0].start_m[2]
     # spinning pays while every process has a core of its own; with more processes than cores a spinning one
     # only takes the core from the one it waits for (circle-swap-8 on 2 cores: 13.1 s wall without, 19.0 s with)
-    spin = SPIN_MS if n + 1 <= (os.cpu_count() or 1) else 0.0
+    spin = ServiceConfig().lockstep_spin_ms if n + 1 <= (os.cpu_count() or 1) else 0.0
     _write_toml(work / "bridge.toml", {"scenario": scen_ref, "lockstep": True, "ground_truth": str(gt),
                                        "motion_start": "offboard", "lockstep_spin_ms": spin},
                 {"params": {"MIS_TAKEOFF_ALT": alt}},
@@ -190,7 +189,7 @@ def measure(sc: FleetScenario, rows: list[list[list[str]]], headers: list[list[s
             compute_us: list[FloatArray], wall_s: float, share: bool) -> FleetResult:
     """The fleet's result from every vehicle's ground-truth rows (one per physics step, the same steps for all)."""
     n = len(sc.vehicles)
-    af = load_airframe("ardrone2-indoor")
+    af = load_airframe(ServiceConfig().airframe)       # every vehicle flies the default airframe
     col_r = af.collision_radius_m
     steps = min(len(r) for r in rows)
     hs = [{c: i for i, c in enumerate(h)} for h in headers]

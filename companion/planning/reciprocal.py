@@ -45,7 +45,9 @@ Pure functions, vectorised over peers (P). Planar: only x and y take part; u has
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -189,6 +191,15 @@ def reciprocal_velocity(pos_m: FloatArray, intent_mps: FloatArray, peer_pos_m: F
     return out
 
 
+def carried(peers: PeerStates, now_s: float, cfg: ReciprocalConfig) -> tuple[PeerStates, FloatArray, BoolArray]:
+    """The fresh peers (no older than peer_timeout_s), their positions carried along their intents to now_s
+    (P', 3), and the fresh mask over all P."""
+    keep = fresh(peers.t_s, now_s, cfg.peer_timeout_s)
+    sel = peers.select(keep)
+    age = np.maximum(now_s - sel.t_s, 0.0)
+    return sel, sel.pos_m + sel.intent_mps * age[:, None], keep
+
+
 def shared_obstacles(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: float, now_s: float,
                      peers: PeerStates, cfg: ReciprocalConfig) -> tuple[Obstacles, Obstacles, BoolArray]:
     """The fresh peers as obstacles: (for the planner, for the speed limit, fresh mask (P,)).
@@ -199,10 +210,7 @@ def shared_obstacles(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: 
     limit's at the broadcast intent itself (what the peer will fly). Stale peers (older than
     peer_timeout_s) are left out: the caller sees them as its sensing does.
     """
-    keep = fresh(peers.t_s, now_s, cfg.peer_timeout_s)
-    sel = peers.select(keep)
-    age = np.maximum(now_s - sel.t_s, 0.0)
-    at = sel.pos_m + sel.intent_mps * age[:, None]
+    sel, at, keep = carried(peers, now_s, cfg)
     rad = sel.radius_m + cfg.margin_m
     vel = reciprocal_velocity(pos_m, intent_mps, at, sel.intent_mps, rad + robot_radius_m, sel.yields, cfg.tie_mps,
                               cfg.peer_share)
@@ -235,12 +243,11 @@ def half_planes(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: float
     u is required_change of the two intents' relative velocity, the one both vehicles compute (negated);
     this vehicle's point is its intent plus its part of u (1 - peer_share where the peer yields, all of it
     where not), the normal u's direction. Peers as shared_obstacles takes them (fresh, carried to now_s)."""
-    sel = peers.select(fresh(peers.t_s, now_s, cfg.peer_timeout_s))
+    sel, at, _ = carried(peers, now_s, cfg)
     if not len(sel):
         z = np.zeros((0, 3))
         return HalfPlanes(z, z, z, z, np.zeros(0), cfg.horizon_s)
-    age = np.maximum(now_s - sel.t_s, 0.0)
-    rel = sel.pos_m + sel.intent_mps * age[:, None] - pos_m
+    rel = at - pos_m
     big_r = sel.radius_m + cfg.margin_m + robot_radius_m
     u = required_change(rel, intent_mps - sel.intent_mps, big_r, cfg.tie_mps)
     size = np.hypot(u[:, 0], u[:, 1])
@@ -280,3 +287,13 @@ def take_share(vel_mps: FloatArray, planes: HalfPlanes, passes: int = 3) -> Floa
         v += short[i] * planes.normal[i]
     top, now = float(np.linalg.norm(vel_mps)), float(np.linalg.norm(v))
     return v * (top / now) if now > top > 0 else v
+
+
+def steer_for(pos_m: FloatArray, intent_mps: FloatArray, robot_radius_m: float, now_s: float, peers: PeerStates,
+              cfg: ReciprocalConfig) -> Callable[[FloatArray], FloatArray] | None:
+    """The cruise's steer (Cruise.command): this vehicle's share of its conflicts with the fresh peers, by
+    take_share over their half_planes; None where there are none (or cfg.horizon_s is 0)."""
+    if not len(peers) or cfg.horizon_s <= 0:
+        return None
+    planes = half_planes(pos_m, intent_mps, robot_radius_m, now_s, peers, cfg)
+    return functools.partial(take_share, planes=planes) if len(planes) else None

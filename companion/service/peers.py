@@ -14,6 +14,7 @@ share of each conflict the planner left it in (`planes`, reciprocal.take_share).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,8 +22,9 @@ from numpy.typing import NDArray
 
 from companion.core.state import FloatArray, Obstacles
 from companion.core.wire import PeerState
-from companion.planning.reciprocal import HalfPlanes, PeerStates, ReciprocalConfig, half_planes, shared_obstacles
+from companion.planning.reciprocal import PeerStates, ReciprocalConfig, carried, shared_obstacles, steer_for
 
+Steer = Callable[[FloatArray], FloatArray]     # Cruise.command's steer
 MAX_PEERS = 64          # bounded whatever arrives: the longest silent goes first
 
 
@@ -32,19 +34,6 @@ class Heard:
 
     t_s: float
     state: PeerState
-
-
-def concat(parts: list[Obstacles]) -> Obstacles:
-    """Several obstacle sets as one (positions, velocities, radii and half-heights; the pieces' own cones and
-    points are dropped when there is more than one non-empty set)."""
-    parts = [p for p in parts if len(p)]
-    if not parts:
-        return Obstacles()
-    if len(parts) == 1:
-        return parts[0]
-    c = np.concatenate
-    return Obstacles(c([p.pos_m for p in parts]), c([p.vel_mps for p in parts]), c([p.radius_m for p in parts]),
-                     c([p.half_height_m for p in parts]))
 
 
 class PeerTable:
@@ -57,12 +46,10 @@ class PeerTable:
         self.cfg = cfg.validate("fleet")
         self.match_m = float(match_m)
         self.heard: dict[str, Heard] = {}
-        self.messages = 0
 
     def hear(self, name: str, state: PeerState, now_s: float) -> None:
         if name == self.own:
             return
-        self.messages += 1
         x, y, z = (np.array(state.pos_m) - self.origin).tolist()      # the fleet's frame -> this vehicle's
         self.heard[name] = Heard(now_s, PeerState(state.t_s, (x, y, z), state.intent_mps, state.radius_m,
                                                   state.yields))
@@ -84,25 +71,14 @@ class PeerTable:
                           np.array([h.state.intent_mps for h in hs]), np.array([h.state.radius_m for h in hs]),
                           np.array([h.state.yields for h in hs], dtype=bool))
 
-    def fresh_count(self, now_s: float) -> int:
-        return sum(now_s - h.t_s <= self.cfg.peer_timeout_s for h in self.heard.values())
-
-    def _fresh_now(self, now_s: float) -> tuple[FloatArray, FloatArray]:
-        """Fresh peers' positions carried along their intent to now_s (P, 3), and their radii (P,)."""
-        hs = [h for h in self.heard.values() if now_s - h.t_s <= self.cfg.peer_timeout_s]
-        if not hs:
-            return np.zeros((0, 3)), np.zeros(0)
-        age = np.array([max(now_s - h.t_s, 0.0) for h in hs])
-        pos = np.array([h.state.pos_m for h in hs]) + np.array([h.state.intent_mps for h in hs]) * age[:, None]
-        return pos, np.array([h.state.radius_m for h in hs]) + self.cfg.margin_m
-
     def not_peers(self, points_m: FloatArray, now_s: float) -> NDArray[np.bool_]:
         """Which of the range returns (K, 3) are not on a fresh peer: (K,) bool (True: keep it). A return
         within a peer's radius + margin + match_m horizontally (and as much + 0.5 m vertically) is the peer."""
         keep: NDArray[np.bool_] = np.ones(len(points_m), dtype=bool)
-        pos, rad = self._fresh_now(now_s)
-        if not len(pos) or not len(points_m):
+        if not self.heard or not len(points_m):
             return keep
+        sel, pos, _ = carried(self.states(), now_s, self.cfg)
+        rad = sel.radius_m + self.cfg.margin_m
         gap = points_m[:, None, :] - pos[None, :, :]                       # (K, P, 3)
         reach = (rad + self.match_m)[None, :]
         on = (np.hypot(gap[..., 0], gap[..., 1]) <= reach) & (np.abs(gap[..., 2]) <= reach + 0.5)
@@ -110,12 +86,13 @@ class PeerTable:
         return keep
 
     def split(self, sensed: Obstacles, pos_m: FloatArray, intent_mps: FloatArray, radius_m: float,
-              now_s: float) -> tuple[Obstacles, Obstacles, Obstacles]:
+              now_s: float) -> tuple[Obstacles, Obstacles, Obstacles, Steer | None]:
         """(the sensed obstacles that are not a fresh peer, the fresh peers for the planner at their reciprocal
-        velocity, the same at their broadcast intent for the cruise speed limit)."""
+        velocity, the same at their broadcast intent for the cruise speed limit, the cruise's steer: this
+        vehicle's share of its conflicts, None where there are none)."""
         peers = self.states()
         if not len(peers):
-            return sensed, Obstacles(), Obstacles()
+            return sensed, Obstacles(), Obstacles(), None
         plan, limit, _ = shared_obstacles(pos_m, intent_mps, radius_m, now_s, peers, self.cfg)
         if len(plan) and len(sensed):
             # (K, P) horizontal distance from each sensed centre to each fresh peer
@@ -125,13 +102,5 @@ class PeerTable:
                 keep = ~own
                 sensed = Obstacles(sensed.pos_m[keep], sensed.vel_mps[keep], sensed.radius_m[keep],
                                    sensed.half_height_m[keep])
-        return sensed, plan, limit
-
-    def planes(self, pos_m: FloatArray, intent_mps: FloatArray, radius_m: float, now_s: float) -> HalfPlanes | None:
-        """This vehicle's share of its conflicts with the fresh peers, for the cruise (reciprocal.take_share);
-        None where there are none (or [fleet]'s horizon is 0)."""
-        peers = self.states()
-        if not len(peers) or self.cfg.horizon_s <= 0:
-            return None
-        planes = half_planes(pos_m, intent_mps, radius_m, now_s, peers, self.cfg)
-        return planes if len(planes) else None
+        steer = steer_for(pos_m, intent_mps, radius_m, now_s, peers, self.cfg) if len(plan) else None
+        return sensed, plan, limit, steer

@@ -9,7 +9,6 @@ non-finite output is a Reason, never an exception out of the tick.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import time
 from dataclasses import dataclass
@@ -18,14 +17,13 @@ from typing import Any
 import numpy as np
 
 from companion.config import ServiceConfig
-from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState, concat_obstacles
 from companion.planning import PlannerInputError, make_planner
 from companion.planning.base import CollectiveThrust, Planner, RatePlanner, StatefulPlanner
 from companion.planning.cruise import cruise_for, escape_for
-from companion.planning.reciprocal import take_share
 from companion.service.decision import Planned, Reason
 from companion.service.fusion import Snapshot, VehicleView
-from companion.service.peers import PeerTable, concat
+from companion.service.peers import PeerTable
 from companion.vehicle.airframe import load_airframe
 
 log = logging.getLogger("companion")
@@ -112,11 +110,10 @@ class Pilot:
         """Plan this tick: the command, or why there is none (quiet: a planner error already said)."""
         t, state = snap.t_s, snap.state
         sensed = obstacles = view.tracker.obstacles(t, float(state.pos_m[2]))
-        peers_plan = peers_limit = planes = None
+        peers_plan = peers_limit = steer = None
         if self.peers is not None:               # a fleet's vehicles: from their messages, not the scan
-            intent = self.intent_mps(state)
-            sensed, peers_plan, peers_limit = self.peers.split(sensed, state.pos_m, intent, self.radius_m, t)
-            planes = self.peers.planes(state.pos_m, intent, self.radius_m, t)
+            sensed, peers_plan, peers_limit, steer = self.peers.split(sensed, state.pos_m, self.intent_mps(state),
+                                                                      self.radius_m, t)
             obstacles = sensed
         if self.escape is not None:              # virtual obstacles where progress stalled (local minima)
             # (waiting behind a peer is no local minimum: the escape watches the world without them)
@@ -125,7 +122,7 @@ class Pilot:
                          self.escape.cfg.stall_s, len(self.escape.centres))
             obstacles = self.escape.augment(sensed, float(goal_m[2]))
         if peers_plan is not None and peers_limit is not None and len(peers_plan):
-            obstacles, sensed = concat([obstacles, peers_plan]), concat([sensed, peers_limit])
+            obstacles, sensed = concat_obstacles([obstacles, peers_plan]), concat_obstacles([sensed, peers_limit])
         if self.rates:                        # the GNN's DVZ is cast on the sensed points themselves
             obstacles = dataclasses.replace(obstacles, points_m=view.sensed_points(t, self.range_timeout_s))
         snap_state = None
@@ -146,7 +143,6 @@ class Pilot:
         if self.cruise is not None and not sp.arrived:
             dt = 1.0 / self.rate_hz if self._cruise_t is None else t - self._cruise_t   # a new path: one tick
             self._cruise_t = t
-            steer = None if planes is None else functools.partial(take_share, planes=planes)   # its share, too
             c = self.cruise.command(state, sensed, goal_m, sp, dt, steer)
             pos, vel = c.pos_m, c.vel_mps
         return Planned(sp, pos, vel), inputs
