@@ -3,9 +3,12 @@
 Real time: step k runs no earlier than k * dt / speed wall seconds after start. Lockstep: simulated
 time advances as fast as the machine allows but never more than `lead_s` past what the client has
 answered. A setpoint stamped with the time_boot_ms of the state it answers is applied at exactly
-stamp + lead_s (a fixed, modelled companion latency) and lets the simulation run to that instant,
-so while the client computes its answer to the state at t the bridge simulates t .. t + lead_s: both
-work at once, and the run is deterministic. Until the first stamped setpoint any message grants
+stamp + lead_s (a fixed, modelled companion latency). The bridge notes every state it publishes to
+its client (`published`); a step at time T waits only for the answers that apply at or before T, those
+to the states published at or before T - lead_s. So while the client computes its answer to the state
+at t the bridge simulates t .. t + lead_s: both work at once, and the run is deterministic, because
+no answer is ever applied later than its time. The client's other messages (commands) take effect
+with the answer they precede (`command_at`). Until the first stamped setpoint any message grants
 lead_s from now (so arming and takeoff proceed); after it only stamped setpoints do. Every message's
 time_boot_ms carries the simulated time.
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 
@@ -26,11 +30,29 @@ class SimClock:
     t_s: float = 0.0
     granted_s: float = 0.0
     _wall0: float = field(default_factory=time.monotonic)
+    stamped: bool = False            # a stamped setpoint has arrived: only those pace the run now
+    unanswered: deque[float] = field(default_factory=deque)   # when the answers to published states apply
 
     def __post_init__(self) -> None:
         self.granted_s = self.lead_s
 
-    stamped: bool = False            # a stamped setpoint has arrived: only those pace the run now
+    def apply_time(self, stamp_s: float) -> float:
+        """When the answer to the state stamped stamp_s applies: that state's step + lead_s.
+
+        time_boot_ms is the step time floored to a millisecond, so the step it names is recovered first;
+        the published states and the answers go through this one computation, so they agree to the bit.
+        """
+        step_t = math.ceil(round(stamp_s * 1000.0) / (self.dt_s * 1000.0) - 1e-9) * self.dt_s
+        return step_t + self.lead_s
+
+    def published(self, t_s: float) -> None:
+        """The state at t_s went out to the lockstep client: no step past its answer's time runs without it."""
+        if not self.lockstep:
+            return
+        pending = self.unanswered
+        pending.append(self.apply_time(math.floor(t_s * 1000.0) / 1000.0))
+        while not self.stamped and pending[0] < t_s - 1.0:   # older than any stamp grant_stamped takes
+            pending.popleft()
 
     def grant(self) -> None:
         """The client spoke (unstamped) at the current simulated time: allow `lead_s` more."""
@@ -42,16 +64,30 @@ class SimClock:
         if not self.lockstep or not (self.t_s - 1.0 <= stamp_s <= self.t_s + 1e-6):
             return None
         self.stamped = True
-        # time_boot_ms is the step time floored to a millisecond: recover the step it names
-        step_t = math.ceil(round(stamp_s * 1000.0) / (self.dt_s * 1000.0) - 1e-9) * self.dt_s
-        apply_at = step_t + self.lead_s
+        apply_at = self.apply_time(stamp_s)
         self.granted_s = max(self.granted_s, apply_at)
+        pending = self.unanswered
+        while pending and pending[0] <= apply_at + 1e-12:    # an answer stands for every state before it too
+            pending.popleft()
         return apply_at
 
+    def command_at(self) -> float:
+        """When a stamped-lockstep client's unstamped message (a command) takes effect: with the answer to the
+        oldest unanswered state, the one the client was computing when it sent it (it sends a tick's commands
+        before the tick's setpoint), so the time does not depend on when the bridge read it."""
+        if self.unanswered:
+            return self.unanswered[0]
+        return max(self.granted_s, self.t_s)
+
     def may_step(self) -> bool:
-        if self.lockstep:   # the step at t publishes the state at t, so it may run at t == granted
+        if not self.lockstep:
+            return time.monotonic() - self._wall0 >= (self.t_s + self.dt_s) / self.speed
+        if not self.stamped:   # the step at t publishes the state at t, so it may run at t == granted
             return self.t_s <= self.granted_s + 1e-9
-        return time.monotonic() - self._wall0 >= (self.t_s + self.dt_s) / self.speed
+        # the step at t runs what is due by t (MavlinkFace.apply_due: at <= t + 1e-9), so it waits for every
+        # answer due by then; with every state answered, one more lead past the newest answer
+        limit = self.unanswered[0] if self.unanswered else self.granted_s + self.lead_s
+        return not limit <= self.t_s + 1e-9
 
     def wait_s(self) -> float:
         """How long the loop may block on input before the next step is due (lockstep: until a message)."""

@@ -77,7 +77,7 @@ class MavlinkFace:
         returns how many messages were handled.
 
         In stamped lockstep the pacing client's other messages (commands, mode changes) take effect
-        at the current grant boundary, like the setpoint they follow, so runs stay deterministic.
+        with the setpoint they precede (SimClock.command_at), so runs stay deterministic.
         """
         n = 0
         for link in self.links if links is None else links:
@@ -86,7 +86,7 @@ class MavlinkFace:
                 if link.cfg.lockstep_client:
                     self.clock.grant()
                     if self.clock.stamped and msg.get_type() not in _STAMPED:
-                        self.scheduled.append((self.clock.granted_s, partial(self.handle, link, msg)))
+                        self.scheduled.append((self.clock.command_at(), partial(self.handle, link, msg)))
                         continue
                 self.handle(link, msg)
         return n
@@ -174,6 +174,8 @@ class MavlinkFace:
                         sender(self, link, st)
                     except Exception:      # a value that will not encode must not stop the simulation
                         self.stats.handler_errors += 1
+            if state_due and link.cfg.lockstep_client:
+                self.clock.published(t)
             if scan is not None:
                 self._send_scan(link, scan, encoded)
             if link.pending and (state_due or t + 1e-9 >= link.flush_due_s
