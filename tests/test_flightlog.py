@@ -1,12 +1,14 @@
-"""The flight log's writer thread: every record, in order, one JSON line each; rotated by size; drained on close."""
+"""The flight log: every record, in order, one JSON line each, formatted as written and written on its own thread;
+rotated by size; drained on close."""
 
 from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 
-from companion.service.flightlog import BATCH_RECORDS, FlightLog
+from companion.service.flightlog import BATCH_RECORDS, WRITE_EVERY_S, FlightLog
 
 
 def _lines(path: Path) -> list[dict]:
@@ -22,33 +24,36 @@ def test_every_record_is_written_in_order_and_close_drains_the_queue(tmp_path: P
     assert [r["k"] for r in _lines(tmp_path / "f.jsonl")] == list(range(n))
 
 
-def test_records_built_on_the_log_thread_come_out_in_order(tmp_path: Path) -> None:
+def test_records_are_built_when_written_and_come_out_in_order(tmp_path: Path) -> None:
+    """A builder runs at once on the writer's thread of control (the tick's), so it sees the values of its tick."""
     log = FlightLog(tmp_path / "f.jsonl", 10**9, 1)
     built_on: set[str] = set()
+    box = {"k": -1}
 
-    def make(k: int):
-        def build() -> dict:
-            built_on.add(threading.current_thread().name)
-            return {"k": k}
-        return build
+    def build() -> dict:
+        built_on.add(threading.current_thread().name)
+        return {"k": box["k"]}
 
     for k in range(200):
-        log.write(make(k))
+        box["k"] = k
+        log.write(build)
     log.close()
     assert [r["k"] for r in _lines(tmp_path / "f.jsonl")] == list(range(200))
-    assert built_on == {"flightlog"}
+    assert built_on == {threading.current_thread().name}
 
 
-def test_a_flushed_record_is_on_disk_before_close(tmp_path: Path) -> None:
-    """Nothing waits for a batch to fill: a lone record is written and flushed once the thread takes it."""
-    log = FlightLog(tmp_path / "f.jsonl", 10**9, 1)
-    seen = threading.Event()
+def test_a_lone_record_reaches_the_disk_before_close(tmp_path: Path) -> None:
+    """Nothing waits for a batch to fill: a single record is written and flushed within about WRITE_EVERY_S."""
+    path = tmp_path / "f.jsonl"
+    log = FlightLog(path, 10**9, 1)
     log.write({"k": 1})
-    log.write(lambda: (seen.set(), {"k": 2})[1])
-    assert seen.wait(5)
-    log.write({"k": 3})
+    deadline = time.monotonic() + 5.0
+    while not path.read_text() and time.monotonic() < deadline:
+        time.sleep(WRITE_EVERY_S / 10)          # poll the file: the condition, not the sleep, ends the wait
+    assert [r["k"] for r in _lines(path)] == [1]
+    log.write({"k": 2})
     log.close()
-    assert [r["k"] for r in _lines(tmp_path / "f.jsonl")] == [1, 2, 3]
+    assert [r["k"] for r in _lines(path)] == [1, 2]
 
 
 def test_the_log_rotates_by_size_between_batches_and_loses_nothing_it_keeps(tmp_path: Path) -> None:

@@ -9,9 +9,9 @@ from __future__ import annotations
 import json
 import logging.handlers
 import math
-import queue
 import sys
 import threading
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,47 +22,53 @@ from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.planning import make_planner
 from companion.planning.base import Planner, StatefulPlanner
 
-BATCH_RECORDS = 64        # at most this many queued records are formatted and written per flush
+BATCH_RECORDS = 64        # this many formatted lines waiting wake the writer at once
+WRITE_EVERY_S = 0.05      # otherwise it writes what has accumulated this often
 
 
 class FlightLog:
-    """Writes on its own thread: the tick only enqueues, so disk I/O never delays a setpoint.
+    """Formats each record as it is written, and writes and flushes the lines on its own thread.
 
-    Records are formatted and written in order. The thread takes what has queued since its last write (at
-    most BATCH_RECORDS) and writes and flushes it at once: a record waits no longer than the write before
-    it, and a busy tick loop (lockstep SITL: 50 records a simulated second, a few thousand a wall second)
-    costs one write and one flush a batch, not a line. close() drains the queue first.
+    The caller formats (json.dumps of a record is tens of microseconds); a deque carries the lines, and the
+    writer takes what has accumulated every WRITE_EVERY_S, or at once when BATCH_RECORDS lines wait, and
+    writes it with one flush. So disk I/O never delays a setpoint, and a busy tick loop (lockstep SITL: a few
+    thousand records a wall second) neither wakes another thread per record nor contends with it for the
+    interpreter lock while it ticks. A record is on disk within about WRITE_EVERY_S; close() writes the rest.
     """
 
     def __init__(self, path: str | Path, max_bytes: int, backups: int) -> None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self._h = logging.handlers.RotatingFileHandler(path, maxBytes=max_bytes, backupCount=backups, delay=False)
         self._h.setFormatter(logging.Formatter("%(message)s"))
-        self._q: queue.SimpleQueue[Callable[[], dict[str, Any]] | None] = queue.SimpleQueue()
+        self._lines: deque[str] = deque()
+        self._wake = threading.Event()
+        self._closing = False
         self._t = threading.Thread(target=self._run, daemon=True, name="flightlog")
         self._t.start()
 
     def _run(self) -> None:
-        q, done = self._q, False
-        while not done:
-            lines: list[str] = []
-            make = q.get()
-            while make is not None:
-                lines.append(json.dumps(make(), allow_nan=True))
-                if len(lines) >= BATCH_RECORDS or q.empty():
-                    break
-                make = q.get()
-            done = make is None
-            if lines:            # one record of several lines: the handler rotates between batches
-                self._h.emit(logging.LogRecord("flight", logging.INFO, "", 0, "\n".join(lines), None, None))
+        lines, wake = self._lines, self._wake
+        while True:
+            wake.wait(WRITE_EVERY_S)
+            wake.clear()
+            closing = self._closing           # read before taking the lines: nothing written after it is missed
+            while lines:
+                batch = [lines.popleft() for _ in range(min(len(lines), BATCH_RECORDS))]
+                # one record of several lines: the handler rotates between batches
+                self._h.emit(logging.LogRecord("flight", logging.INFO, "", 0, "\n".join(batch), None, None))
                 self._h.flush()
+            if closing:
+                return
 
     def write(self, record: dict[str, Any] | Callable[[], dict[str, Any]]) -> None:
-        """Queue a record (or a function that builds it, run on the log's thread)."""
-        self._q.put(record if callable(record) else (lambda: record))
+        """Format a record (or what a function builds) and queue its line for the writer."""
+        self._lines.append(json.dumps(record() if callable(record) else record, allow_nan=True))
+        if len(self._lines) >= BATCH_RECORDS:
+            self._wake.set()
 
     def close(self) -> None:
-        self._q.put(None)
+        self._closing = True
+        self._wake.set()
         self._t.join(5)
         self._h.close()
 

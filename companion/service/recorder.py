@@ -1,8 +1,8 @@
 """The recorder: the flight log (companion.service.flightlog: a tick record per planned tick, a hold record per tick
 that did not plan), the service's counters, and the telemetry feed of planned ticks and status changes.
 
-Records are built on the flight log's thread (the tick only enqueues a closure), so logging never delays
-a setpoint; a planned tick is recorded once its setpoint is on its way.
+A planned tick is recorded once its setpoint is on its way, so formatting the record never delays it; the
+flight log's own thread writes the lines (companion.service.flightlog).
 """
 
 from __future__ import annotations
