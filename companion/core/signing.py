@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as M
+from companion.core.mavfast import FastMAVLink
 
 log = logging.getLogger("companion.signing")
 
@@ -79,8 +79,9 @@ class SigningCounts:
     unsigned: int               # no signature at all (or MAVLink 1)
 
 
-class SignedMAVLink(M.MAVLink):  # type: ignore[misc]
-    """pymavlink's MAVLink with signing done as the spec says (see the module docstring)."""
+class SignedMAVLink(FastMAVLink):
+    """pymavlink's MAVLink with signing done as the spec says (see the module docstring); unsigned frames of
+    numeric messages take companion.core.mavfast's direct path."""
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         s = self.signing

@@ -1,0 +1,132 @@
+"""pymavlink's MAVLink with the per-frame Python of its common case trimmed: byte-identical frames, equal messages.
+
+Encoding and decoding a frame in pymavlink builds a header object, a CRC object, several bytearrays and,
+on receipt, walks the frame byte by byte through its stream parser: about 4 us to send and 8 us to
+receive a frame, which lockstep SITL pays some 600 times a simulated second on each side. `FastMAVLink`
+does the common case directly: an unsigned MAVLink 2 frame of a message whose fields are all numbers
+(the state, setpoint and range messages; on sending, one with no array field). The message class's own
+`struct` packs or unpacks the payload, and pymavlink's own CRC function checks the frame. Everything
+else (signed links, MAVLink 1, text fields, a datagram with anything unusual in it) goes to pymavlink
+unchanged. Tests hold the frames and the decoded messages equal to pymavlink's for every numeric class.
+"""
+
+from __future__ import annotations
+
+import operator
+import struct
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_V2 = 0xFD
+_CRC_FN: Any = getattr(M, "mcrf4xx", None)   # the C CRC pymavlink uses when fastcrc is installed
+_AVAILABLE = _CRC_FN is not None and float(M.WIRE_PROTOCOL_VERSION) == 2.0
+
+
+def _mcrf4xx(data: bytes, crc: int) -> int:
+    return int(_CRC_FN(data, crc))
+
+
+class _Spec:
+    """What framing a message class needs: its payload struct, CRC extra and field layout."""
+
+    __slots__ = ("arrays", "cls", "crc_extra", "ctor", "fields", "msgid", "size", "unpacker")
+
+    def __init__(self, cls: Any) -> None:
+        self.cls = cls
+        self.unpacker = cls.unpacker
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.msgid = cls.id
+        self.fields = operator.attrgetter(*cls.ordered_fieldnames)     # the wire order
+        self.arrays = any(n > 0 for n in cls.array_lengths)
+        # the constructor's argument i is wire field orders[i]: (start, length) in the unpacked tuple
+        lengths = list(cls.lengths)
+        starts = [sum(lengths[:k]) for k in range(len(lengths))]
+        self.ctor = tuple((starts[o], lengths[o] if cls.array_lengths[o] else 0) for o in cls.orders)
+
+    def payload(self, msg: Any) -> bytes:
+        """The packed payload of a message with no array field (pymavlink's own pack is as quick with one)."""
+        vals = self.fields(msg)
+        return bytes(self.unpacker.pack(*vals) if isinstance(vals, tuple) else self.unpacker.pack(vals))
+
+    def message(self, t: tuple[Any, ...]) -> Any:
+        if not self.arrays:
+            return self.cls(*[t[s] for s, _ in self.ctor])
+        return self.cls(*[list(t[s:s + n]) if n else t[s] for s, n in self.ctor])
+
+
+def _numeric(cls: Any) -> bool:
+    fmt = cls.unpacker.format
+    return "s" not in (fmt if isinstance(fmt, str) else fmt.decode())
+
+
+_SPECS: dict[int, _Spec] = {mid: _Spec(cls) for mid, cls in M.mavlink_map.items() if _numeric(cls)}
+_SENDS: dict[type, _Spec] = {s.cls: s for s in _SPECS.values() if not s.arrays}
+
+
+class FastMAVLink(M.MAVLink):  # type: ignore[misc]
+    """pymavlink's MAVLink; unsigned MAVLink 2 frames of numeric messages take the direct path both ways."""
+
+    seq: int           # pymavlink's own attributes, declared for the type checker
+
+    def _fast(self) -> bool:
+        sg = self.signing
+        return _AVAILABLE and sg.secret_key is None and not sg.sign_outgoing and self.callback is None \
+            and self.send_callback is None
+
+    def send(self, mavmsg: Any, force_mavlink1: bool = False) -> None:
+        spec = _SENDS.get(type(mavmsg))
+        if spec is None or force_mavlink1 or not self._fast():
+            super().send(mavmsg, force_mavlink1=force_mavlink1)
+            return
+        payload = spec.payload(mavmsg)
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:        # MAVLink 2 drops the payload's trailing zeros
+            n -= 1
+        mid, seq = spec.msgid, self.seq
+        body = _HEADER.pack(_V2, n, 0, 0, seq, self.srcSystem, self.srcComponent, mid & 0xFFFF, mid >> 16) \
+            + payload[:n]
+        buf = body + _CRC.pack(_mcrf4xx(body[1:] + spec.crc_extra, 0xFFFF))
+        mavmsg._msgbuf = bytearray(buf)
+        self.file.write(buf)
+        self.seq = (seq + 1) % 256
+        self.total_packets_sent += 1
+        self.total_bytes_sent += len(buf)
+
+    def parse_buffer(self, s: Any) -> list[Any] | None:
+        """A datagram of whole unsigned MAVLink 2 frames of numeric messages, decoded directly; anything
+        else (or a parser holding part of a frame) goes through pymavlink's parser."""
+        if self.buf_len() or not s or not self._fast():
+            return super().parse_buffer(s)  # type: ignore[no-any-return]
+        buf = bytes(s)
+        frames: list[tuple[_Spec, int, int, int, int, int]] = []
+        i, end = 0, len(buf)
+        while i < end:
+            if end - i < 12 or buf[i] != _V2 or buf[i + 2]:   # not a v2 frame, or flags (signed) set
+                return super().parse_buffer(s)  # type: ignore[no-any-return]
+            plen = buf[i + 1]
+            stop = i + 12 + plen
+            spec = _SPECS.get(buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16)
+            if spec is None or stop > end or _mcrf4xx(buf[i + 1:stop - 2] + spec.crc_extra, 0xFFFF) != \
+                    buf[stop - 2] | buf[stop - 1] << 8:
+                return super().parse_buffer(s)  # type: ignore[no-any-return]
+            frames.append((spec, i, plen, stop, buf[i + 3], buf[i + 4]))
+            i = stop
+        out = []
+        for spec, i, plen, stop, compat, seq in frames:
+            payload = buf[i + 10:i + 10 + plen]
+            if plen < spec.size:
+                payload += bytes(spec.size - plen)
+            m = spec.message(spec.unpacker.unpack(payload[:spec.size]))
+            m._signed = False
+            m._msgbuf = bytearray(buf[i:stop])
+            m._payload = bytearray(buf[i + 6:stop - 2])
+            m._crc = buf[stop - 2] | buf[stop - 1] << 8
+            m._header = M.MAVLink_header(spec.msgid, 0, compat, plen, seq, buf[i + 5], buf[i + 6])
+            out.append(m)
+        self.total_bytes_received += end
+        self.total_packets_received += len(out)
+        return out
