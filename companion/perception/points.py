@@ -13,6 +13,7 @@ sector without a return with max_distance itself. Non-finite input is dropped an
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -26,6 +27,8 @@ UINT16_MAX = 65535
 # bins measured clockwise from the vehicle's heading, or from north
 HEADING_FRAMES = (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_LOCAL_FRD)
 NORTH_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_LOCAL_NED)
+SCAN_FRAMES = frozenset(HEADING_FRAMES + NORTH_FRAMES)
+_NO_READING = frozenset({0, UINT16_MAX})   # an OBSTACLE_DISTANCE bin that says nothing
 MAX_RANGE_M = 1000.0               # beyond any rangefinder: a larger value is a broken message
 
 
@@ -63,6 +66,14 @@ def is_horizontal(orientation: int) -> bool:
     return d is not None and abs(d[2]) < 0.9
 
 
+@functools.lru_cache(maxsize=64)
+def _bin_angles(n: int, inc_deg: float, offset_deg: float) -> FloatArray:
+    """Clockwise angle (n,) of each bin, radians (a scanner's geometry: the same for every message it sends)."""
+    ang: FloatArray = np.radians(offset_deg + np.arange(n) * inc_deg)
+    ang.flags.writeable = False
+    return ang
+
+
 def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> tuple[FloatArray, FloatArray]:
     """(K, 3) ENU points of an OBSTACLE_DISTANCE message seen from pos_m with ENU heading yaw_rad, and
     each return's half-width (K,): range x tan(half the bin)."""
@@ -73,15 +84,22 @@ def obstacle_distance_points(msg: Any, pos_m: FloatArray, yaw_rad: float) -> tup
     n = min(len(d), round(360.0 / inc))
     d = d[:n]
     offset = float(msg.angle_offset) if math.isfinite(msg.angle_offset) else 0.0
-    valid = (d > 0) & (d != UINT16_MAX) & (d >= msg.min_distance) & (d < msg.max_distance)
-    if not valid.any():
+    lo, hi = msg.min_distance, msg.max_distance
+    if lo > 0 and hi <= UINT16_MAX:      # then d > 0 and d != UINT16_MAX follow from lo <= d < hi
+        idx = np.flatnonzero((d >= lo) & (d < hi))
+    else:
+        idx = np.flatnonzero((d > 0) & (d != UINT16_MAX) & (d >= lo) & (d < hi))
+    k = len(idx)
+    if not k:
         return np.zeros((0, 3)), np.zeros(0)
-    ang = np.radians(offset + np.arange(n)[valid] * inc)       # clockwise
-    r = d[valid] / 100.0
+    ang = _bin_angles(n, inc, offset)[idx]                      # clockwise
+    r = d[idx] / 100.0
     # ENU heading of each ray (CCW from east): from the vehicle's heading, or from north
     heading = yaw_rad - ang if msg.frame in HEADING_FRAMES else math.pi / 2 - ang
-    pts = np.column_stack([pos_m[0] + r * np.cos(heading), pos_m[1] + r * np.sin(heading),
-                           np.full(len(r), pos_m[2])])
+    pts = np.empty((k, 3))
+    pts[:, 0] = pos_m[0] + r * np.cos(heading)
+    pts[:, 1] = pos_m[1] + r * np.sin(heading)
+    pts[:, 2] = pos_m[2]
     return pts, r * math.tan(math.radians(inc) / 2)
 
 
@@ -95,11 +113,9 @@ def scan_increment_deg(msg: Any) -> float | None:
 def scan_usable(msg: Any) -> bool:
     """Whether an OBSTACLE_DISTANCE says anything: a known frame, a bin width, min <= max, and at least one
     bin that is a reading (a distance, or max_distance and beyond: nothing seen), not all 'unknown'."""
-    if msg.frame not in HEADING_FRAMES + NORTH_FRAMES or scan_increment_deg(msg) is None \
-            or msg.min_distance > msg.max_distance:
+    if msg.frame not in SCAN_FRAMES or scan_increment_deg(msg) is None or msg.min_distance > msg.max_distance:
         return False
-    d = np.asarray(msg.distances)
-    return bool(((d != 0) & (d != UINT16_MAX)).any())
+    return any(x not in _NO_READING for x in msg.distances)
 
 
 def distance_sensor_point(msg: Any, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:

@@ -48,30 +48,38 @@ class TrackerConfig:
         return self
 
 
-def cluster_runs(points: FloatArray, cfg: TrackerConfig) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+Runs = tuple[NDArray[np.intp], NDArray[np.intp]]
+
+
+def cluster_runs(points: FloatArray, cfg: TrackerConfig) -> Runs:
     """(starts, owner): the first index of each cluster's contiguous run, and each point's cluster."""
     k = len(points)
+    d = points[1:] - points[:-1]
     step = np.zeros(k)
-    step[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    step[1:] = np.sqrt(np.add.reduce(d * d, axis=1))          # |p_i - p_(i-1)|, as np.linalg.norm sums it
     new_group = step > cfg.gap_m
-    along = np.cumsum(np.where(new_group, 0.0, step))
-    group_start = np.maximum.accumulate(np.where(new_group | (np.arange(k) == 0), np.arange(k), 0))
-    piece = np.floor((along - along[group_start]) / cfg.max_width_m)
+    along = np.where(new_group, 0.0, step).cumsum()
+    # `along` at each point's group start: it never decreases, so the running maximum over the starts
+    base = np.maximum.accumulate(np.where(new_group, along, 0.0))
+    piece = np.floor((along - base) / cfg.max_width_m)
     boundary = np.ones(k, dtype=bool)
     boundary[1:] = new_group[1:] | (piece[1:] != piece[:-1])
-    return np.flatnonzero(boundary).astype(np.intp), (np.cumsum(boundary) - 1).astype(np.intp)
+    owner: NDArray[np.intp] = boundary.cumsum() - 1
+    return boundary.nonzero()[0], owner
 
 
-def improved_cones(points: FloatArray, starts: NDArray[np.intp], origin: FloatArray, grow_m: float
-                   ) -> tuple[FloatArray, FloatArray]:
+def improved_cones(points: FloatArray, starts: NDArray[np.intp], origin: FloatArray, grow_m: float,
+                   owner: NDArray[np.intp] | None = None) -> tuple[FloatArray, FloatArray]:
     """Alsaab and Bicker's cone per cluster (thesis, "Addition of Collision Cone"): every point grown by
     the vehicle radius, the outermost left and right tangents seen from origin. Returns the cone's
-    axis angle and half-angle per cluster (ENU, radians). Vectorised with reduceat over the runs."""
+    axis angle and half-angle per cluster (ENU, radians). Vectorised with reduceat over the runs;
+    owner (K,), each point's run, as cluster_runs gives it (found from starts when not given)."""
     rel = points[:, :2] - origin[:2]
     d = np.hypot(rel[:, 0], rel[:, 1])
     phi = np.arctan2(rel[:, 1], rel[:, 0])
     # unwrap each run around its first point so that left/right compare across +-pi
-    owner = np.cumsum(np.isin(np.arange(len(points)), starts)) - 1
+    if owner is None:
+        owner = np.cumsum(np.isin(np.arange(len(points)), starts)) - 1
     ref = phi[starts][owner]
     phi = ref + np.remainder(phi - ref + np.pi, 2 * np.pi) - np.pi
     half = np.arcsin(np.minimum(grow_m / np.maximum(d, 1e-9), 1.0))
@@ -80,8 +88,15 @@ def improved_cones(points: FloatArray, starts: NDArray[np.intp], origin: FloatAr
     return 0.5 * (left + right), 0.5 * (left - right)
 
 
+def _reach(points: FloatArray, centre: FloatArray, owner: NDArray[np.intp], foot: FloatArray | None) -> FloatArray:
+    """Each point's distance (K,) from its cluster's centre, plus its footprint (np.linalg.norm's sum)."""
+    rel = points - centre[owner]
+    reach: FloatArray = np.sqrt(np.add.reduce(rel * rel, axis=1))
+    return reach if foot is None else reach + foot
+
+
 def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = None,
-            footprint_m: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+            footprint_m: FloatArray | None = None, runs: Runs | None = None) -> tuple[FloatArray, FloatArray]:
     """Centres (M, 3) and radii (M,) of the obstacles in one ordered scan of points (K, 3). Vectorised.
 
     Successive points more than gap_m apart start a new obstacle, and a long run (a wall) is cut
@@ -90,27 +105,26 @@ def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = 
     one radius (at most half max_width_m) behind the visible surface, and the radius grown so that the
     circle still holds every point. footprint_m (K,) is each
     return's half-width (range x tan(half a bin)): a far obstacle hit by one beam is that wide.
+    runs: cluster_runs(points, cfg), where the caller has it already.
     """
-    k = len(points)
-    if k == 0:
+    if len(points) == 0:
         return np.zeros((0, 3)), np.zeros(0)
-    starts, owner = cluster_runs(points, cfg)
-    lo = np.minimum.reduceat(points, starts, axis=0)
-    hi = np.maximum.reduceat(points, starts, axis=0)
-    centre = 0.5 * (lo + hi)
-    foot = np.zeros(k) if footprint_m is None else footprint_m
-    reach = np.linalg.norm(points - centre[owner], axis=1) + foot
-    radius = np.maximum(np.maximum.reduceat(reach, starts), cfg.min_radius_m)
+    starts, owner = cluster_runs(points, cfg) if runs is None else runs
+    centre = 0.5 * (np.minimum.reduceat(points, starts, axis=0) + np.maximum.reduceat(points, starts, axis=0))
+    radius = np.maximum(np.maximum.reduceat(_reach(points, centre, owner, footprint_m), starts), cfg.min_radius_m)
     if origin is not None:
         away = centre[:, :2] - origin[:2]
         n = np.hypot(away[:, 0], away[:, 1])
         ok = n > 1e-6
-        push = np.minimum(radius, cfg.max_width_m / 2)[ok] / n[ok]
-        centre[ok, :2] += away[ok] * push[:, None]
+        push = np.minimum(radius, cfg.max_width_m / 2)
+        if np.count_nonzero(ok) == len(ok):
+            centre[:, :2] += away * (push / n)[:, None]
+        else:
+            centre[ok, :2] += away[ok] * (push[ok] / n[ok])[:, None]
         # the circle must still hold every point seen: a flat piece (a wall) whose circle only touched the
         # surface at its middle would leave a notch as deep as the push where two pieces meet
-        reach = np.linalg.norm(points - centre[owner], axis=1) + foot
-        radius = np.maximum(np.maximum.reduceat(reach, starts), cfg.min_radius_m)
+        radius = np.maximum(np.maximum.reduceat(_reach(points, centre, owner, footprint_m), starts),
+                            cfg.min_radius_m)
     return centre, radius
 
 
@@ -135,65 +149,88 @@ class Tracker:
         flight level (cfg.half_height_m about the vehicle's altitude).
         """
         cfg = self.cfg
-        m = len(centres)
-        hh_new = np.full(m, np.nan) if half_heights is None else np.asarray(half_heights, dtype=np.float64)
-        ax_new, half_new = (np.full(m, np.nan), np.full(m, np.nan)) if cones is None else cones
-        match = np.full(m, -1)
-        if len(self.pos) and m:
-            pred = self.pos + self.vel * (t_s - self.seen_s)[:, None]
-            dx = np.subtract.outer(centres[:, 0], pred[:, 0])
-            dy = np.subtract.outer(centres[:, 1], pred[:, 1])
-            dist = np.sqrt(dx * dx + dy * dy)                                           # (M, N)
-            best = dist.argmin(axis=1)
-            best_d = dist[np.arange(m), best]
-            ok = best_d <= cfg.gate_m + radii
-            # one cluster per track: the nearest claimant keeps it
-            order = np.lexsort((best_d, best))
-            first = np.ones(m, dtype=bool)
-            first[1:] = best[order][1:] != best[order][:-1]
-            winner = np.zeros(m, dtype=bool)
-            winner[order[first]] = True
-            match = np.where(ok & winner, best, -1)
+        m, n = len(centres), len(self.pos)
+        hh_new = None if half_heights is None else np.asarray(half_heights, dtype=np.float64)
+        match = self._match(centres, radii, t_s) if n and m else np.full(m, -1)
         hit = match >= 0
-        j = match[hit]
-        if j.size:
+        n_hit = int(np.count_nonzero(hit))
+        j = match if n_hit == m else match[hit]
+        if n_hit:
+            got, r_got = (centres, radii) if n_hit == m else (centres[hit], radii[hit])
+            vel_j = self.vel[j]
             dt = (t_s - self.seen_s[j])[:, None]
-            v = np.where(dt > 1e-6, (centres[hit] - self.pos[j]) / np.maximum(dt, 1e-6), self.vel[j])
-            self.vel[j] = (1 - cfg.velocity_alpha) * self.vel[j] + cfg.velocity_alpha * v
+            v = np.where(dt > 1e-6, (got - self.pos[j]) / np.maximum(dt, 1e-6), vel_j)
+            vel_j = (1 - cfg.velocity_alpha) * vel_j + cfg.velocity_alpha * v
             # wider than any one mover: structure (a wall seen in part), whose centre moves with the view
-            self.vel[j[radii[hit] > cfg.max_width_m]] = 0.0
-            self.pos[j], self.radius[j] = centres[hit], radii[hit]
-            self.seen_s[j], self.half_height[j] = t_s, hh_new[hit]
-            self.cone_axis[j], self.cone_half[j] = ax_new[hit], half_new[hit]
-        keep = (t_s - self.seen_s) <= cfg.memory_s
-        new = ~hit
-        self.pos = np.concatenate([self.pos[keep], centres[new]])
-        self.vel = np.concatenate([self.vel[keep], np.zeros((int(new.sum()), 3))])
-        self.radius = np.concatenate([self.radius[keep], radii[new]])
-        self.seen_s = np.concatenate([self.seen_s[keep], np.full(int(new.sum()), t_s)])
-        self.half_height = np.concatenate([self.half_height[keep], hh_new[new]])
+            vel_j[r_got > cfg.max_width_m] = 0.0
+            self.vel[j], self.pos[j], self.radius[j], self.seen_s[j] = vel_j, got, r_got, t_s
+            self.half_height[j] = np.nan if hh_new is None else hh_new[hit]
         # a cone holds for the scan it came from: tracks not refreshed now fall back to their circle
-        refreshed = np.zeros(len(keep), dtype=bool)
-        refreshed[j] = True
-        self.cone_axis = np.concatenate([np.where(refreshed, self.cone_axis, np.nan)[keep], ax_new[new]])
-        self.cone_half = np.concatenate([np.where(refreshed, self.cone_half, np.nan)[keep], half_new[new]])
+        if cones is None:
+            self.cone_axis.fill(np.nan)
+            self.cone_half.fill(np.nan)
+        else:
+            if j.size < n:
+                stale = np.ones(n, dtype=bool)
+                stale[j] = False
+                self.cone_axis[stale] = np.nan
+                self.cone_half[stale] = np.nan
+            self.cone_axis[j], self.cone_half[j] = cones[0][hit], cones[1][hit]
+        keep = (t_s - self.seen_s) <= cfg.memory_s
+        if n_hit == m and n <= cfg.max_tracks and np.count_nonzero(keep) == n:   # no new track, none dropped
+            return
+        new = ~hit
+        fresh = m - n_hit
+        unknown = np.full(fresh, np.nan)
+        self.pos = np.concatenate([self.pos[keep], centres[new]])
+        self.vel = np.concatenate([self.vel[keep], np.zeros((fresh, 3))])
+        self.radius = np.concatenate([self.radius[keep], radii[new]])
+        self.seen_s = np.concatenate([self.seen_s[keep], np.full(fresh, t_s)])
+        self.half_height = np.concatenate([self.half_height[keep], unknown if hh_new is None else hh_new[new]])
+        self.cone_axis = np.concatenate([self.cone_axis[keep], unknown if cones is None else cones[0][new]])
+        self.cone_half = np.concatenate([self.cone_half[keep], unknown if cones is None else cones[1][new]])
         if len(self.seen_s) > cfg.max_tracks:      # a flood of clusters: keep the most recently seen
             last = np.argsort(self.seen_s, kind="stable")[-cfg.max_tracks:]
             for name in ("pos", "vel", "radius", "seen_s", "half_height", "cone_axis", "cone_half"):
                 setattr(self, name, getattr(self, name)[last])
 
+    def _match(self, centres: FloatArray, radii: FloatArray, t_s: float) -> NDArray[np.intp]:
+        """Each new obstacle's track (M,), -1 for none: the nearest (predicted to t_s) within the gate;
+        where several want one track, the nearest claimant (the first of equals) keeps it."""
+        pred = self.pos + self.vel * (t_s - self.seen_s)[:, None]
+        d = centres[:, None, :2] - pred[None, :, :2]
+        dist = np.sqrt((d * d).sum(axis=2))                                    # (M, N) horizontal
+        best = dist.argmin(axis=1)
+        best_d = dist.min(axis=1)
+        ok = best_d <= self.cfg.gate_m + radii
+        if len(set(best.tolist())) < len(best):        # a track claimed twice
+            order = np.lexsort((best_d, best))
+            claimed = best[order]
+            first = np.ones(len(best), dtype=bool)
+            first[1:] = claimed[1:] != claimed[:-1]
+            winner = np.zeros(len(best), dtype=bool)
+            winner[order[first]] = True
+            ok &= winner
+        match: NDArray[np.intp] = np.where(ok, best, -1)
+        return match
+
     def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
-        keep = (t_s - self.seen_s) <= self.cfg.memory_s
-        vel = self.vel[keep].copy()
-        vel[np.linalg.norm(vel, axis=1) < self.cfg.still_mps] = 0.0
-        pos = self.pos[keep] + vel * (t_s - self.seen_s[keep])[:, None]
-        hh = self.half_height[keep].copy()
+        age = t_s - self.seen_s
+        keep = age <= self.cfg.memory_s
+        if keep.all():                     # (copies: the tracks change with the next scan)
+            pos, vel, radius, hh = self.pos, self.vel.copy(), self.radius.copy(), self.half_height.copy()
+            axis, half = self.cone_axis, self.cone_half
+        else:
+            pos, vel, radius, hh = self.pos[keep], self.vel[keep], self.radius[keep], self.half_height[keep]
+            axis, half, age = self.cone_axis[keep], self.cone_half[keep], age[keep]
+        vel[np.sqrt((vel * vel).sum(axis=1)) < self.cfg.still_mps] = 0.0          # (np.linalg.norm's sum)
+        pos = pos + vel * age[:, None]
         flat = np.isnan(hh)
         pos[flat, 2] = flight_z_m
         hh[flat] = self.cfg.half_height_m
-        cones = (self.cone_axis[keep].copy(), self.cone_half[keep].copy()) if self.cfg.improved_cone else (None, None)
-        return Obstacles(pos, vel, self.radius[keep].copy(), hh, *cones)
+        cones = (axis.copy(), half.copy()) if self.cfg.improved_cone else (None, None)
+        return Obstacles(pos, vel, radius, hh, *cones)
 
 
 _NEIGHBOURS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)

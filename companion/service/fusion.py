@@ -295,9 +295,9 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
     if not math.isfinite(v.state_t) or not scan_usable(m):   # unknown frame, no bin width, all bins unknown
         return False
     pts, foot = obstacle_distance_points(m, v.pos_m, v.yaw_rad)
-    above = pts[:, 2] > v.tracker.cfg.ground_clear_m
-    pts, foot = pts[above], foot[above]
     cfg = v.tracker.cfg
+    if not v.pos_m[2] > cfg.ground_clear_m:     # a level scan's points are all at the vehicle's height
+        pts, foot = pts[:0], foot[:0]
     t = v.clock()
     keep = v._off_peers(pts, t)
     if keep is not None:
@@ -306,11 +306,9 @@ def _obstacle_distance(v: VehicleView, m: Any) -> bool:
     v.range_t = t
     if _image_fresh(v):
         return True
-    centres, radii = cluster(pts, cfg, v.pos_m, foot)
-    cones = None
-    if cfg.improved_cone and len(pts):
-        starts, _ = cluster_runs(pts, cfg)
-        cones = improved_cones(pts, starts, v.pos_m, cfg.vehicle_radius_m)
+    runs = cluster_runs(pts, cfg) if cfg.improved_cone and len(pts) else None
+    centres, radii = cluster(pts, cfg, v.pos_m, foot, runs)
+    cones = None if runs is None else improved_cones(pts, runs[0], v.pos_m, cfg.vehicle_radius_m, runs[1])
     v.tracker.update(centres, radii, t, cones=cones)
     return True
 
