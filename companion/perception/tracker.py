@@ -218,17 +218,21 @@ class Tracker:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
         age = t_s - self.seen_s
         keep = age <= self.cfg.memory_s
-        if keep.all():                     # (copies: the tracks change with the next scan)
+        if np.count_nonzero(keep) == len(keep):     # every track live (copies: the tracks change with the next scan)
             pos, vel, radius, hh = self.pos, self.vel.copy(), self.radius.copy(), self.half_height.copy()
             axis, half = self.cone_axis, self.cone_half
         else:
             pos, vel, radius, hh = self.pos[keep], self.vel[keep], self.radius[keep], self.half_height[keep]
             axis, half, age = self.cone_axis[keep], self.cone_half[keep], age[keep]
-        vel[np.sqrt((vel * vel).sum(axis=1)) < self.cfg.still_mps] = 0.0          # (np.linalg.norm's sum)
+        vel[np.sqrt(np.add.reduce(vel * vel, axis=1)) < self.cfg.still_mps] = 0.0     # (np.linalg.norm's sum)
         pos = pos + vel * age[:, None]
         flat = np.isnan(hh)
-        pos[flat, 2] = flight_z_m
-        hh[flat] = self.cfg.half_height_m
+        if np.count_nonzero(flat) == len(flat):     # every track from a level scan
+            pos[:, 2] = flight_z_m
+            hh.fill(self.cfg.half_height_m)
+        else:
+            pos[flat, 2] = flight_z_m
+            hh[flat] = self.cfg.half_height_m
         cones = (axis.copy(), half.copy()) if self.cfg.improved_cone else (None, None)
         return Obstacles(pos, vel, radius, hh, *cones)
 

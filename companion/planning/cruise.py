@@ -72,17 +72,31 @@ def stop_speed(clearance_m: FloatArray, decel_mps2: float, latency_s: float, mar
     return out
 
 
+def norm(v: FloatArray) -> float:
+    """|v| of a 1-D vector exactly as np.linalg.norm computes it (sqrt of v.dot(v)), without its wrapper's cost."""
+    return math.sqrt(v.dot(v))
+
+
 def nearest_offsets(pos_m: FloatArray, obstacles: Obstacles) -> tuple[FloatArray, FloatArray]:
     """From the vehicle to each obstacle's bounding cylinder: offset to its nearest point (N, 3) and
     the distance (N,), 0 inside. Vectorised over obstacles."""
-    rel = obstacles.pos_m - pos_m                                     # (N, 3) vehicle -> centre
+    return _nearest(obstacles.pos_m - pos_m, obstacles)
+
+
+def _nearest(rel: FloatArray, obstacles: Obstacles) -> tuple[FloatArray, FloatArray]:
+    """nearest_offsets from rel (N, 3), vehicle -> each centre."""
+    r = obstacles.radius_m
     dxy = np.hypot(rel[:, 0], rel[:, 1])
-    scale = np.where(dxy > obstacles.radius_m, (dxy - obstacles.radius_m) / np.maximum(dxy, 1e-12), 0.0)
+    scale = np.where(dxy > r, (dxy - r) / np.maximum(dxy, 1e-12), 0.0)
     off = np.empty_like(rel)
     off[:, :2] = rel[:, :2] * scale[:, None]
     dz = np.abs(rel[:, 2]) - obstacles.half_height_m
     off[:, 2] = np.where(dz > 0, np.sign(rel[:, 2]) * dz, 0.0)
-    return off, np.sqrt((off * off).sum(axis=1))
+    return off, np.sqrt(np.add.reduce(off * off, axis=1))           # (np.linalg.norm's sum)
+
+
+_DOWN = np.array([[0.0, 0.0, -1.0]])
+_DOWN.flags.writeable = False
 
 
 def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArray, robot_radius_m: float,
@@ -98,18 +112,20 @@ def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArra
     rows: list[FloatArray] = []
     lims: list[FloatArray] = []
     if len(obstacles):
-        off, dist = nearest_offsets(state.pos_m, obstacles)
-        u = np.where(dist[:, None] > 1e-9, off, obstacles.pos_m - state.pos_m)
-        u = u / np.maximum(np.linalg.norm(u, axis=1), 1e-12)[:, None]
-        away = (obstacles.vel_mps * u).sum(axis=1)                    # the obstacle's own speed away from us
+        rel = obstacles.pos_m - state.pos_m
+        off, dist = _nearest(rel, obstacles)
+        outside = dist > 1e-9
+        u = off if np.count_nonzero(outside) == len(outside) else np.where(outside[:, None], off, rel)
+        u = u / np.maximum(np.sqrt(np.add.reduce(u * u, axis=1)), 1e-12)[:, None]   # (np.linalg.norm's sum)
+        away = np.add.reduce(obstacles.vel_mps * u, axis=1)          # the obstacle's own speed away from us
         rows.append(u)
         lims.append(np.maximum(stop_speed(dist - robot_radius_m, a, lat, margin) + np.minimum(away, 0.0), 0.0))
     if ground:
-        rows.append(np.array([[0.0, 0.0, -1.0]]))
+        rows.append(_DOWN)
         lims.append(stop_speed(np.array([float(state.pos_m[2]) - robot_radius_m]), a, lat, margin))
     if not rows:
         return vel_mps
-    u_all, lim = np.concatenate(rows), np.concatenate(lims)
+    u_all, lim = (rows[0], lims[0]) if len(rows) == 1 else (np.concatenate(rows), np.concatenate(lims))
     v = np.array(vel_mps, dtype=np.float64)
     for _ in range(passes):
         excess = u_all @ v - lim
@@ -118,7 +134,7 @@ def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArra
             break
         v -= excess[i] * u_all[i]
     # the passes can leave a small excess on a face met at an angle: scale what is left so none remains
-    worst = float(np.max((u_all @ v) / np.maximum(lim, 1e-9), initial=0.0))
+    worst = float(np.maximum.reduce((u_all @ v) / np.maximum(lim, 1e-9), initial=0.0))
     return v / worst if worst > 1.0 else v
 
 
@@ -177,7 +193,7 @@ class Cruise:
         to_goal = goal - pos
         if planar:
             to_goal[2] = 0.0
-        s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * float(np.linalg.norm(to_goal)))), 0.0)
+        s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * norm(to_goal))), 0.0)
         wish = d * s if steer is None else steer(d * s)
         want = limit_velocity(state, obstacles, wish, self.radius, self.cfg, self.decel, not planar)
         # the velocity moves toward what is wanted at most `accel` per second: a planner flipping between
@@ -185,13 +201,13 @@ class Cruise:
         # (braking at accel >= decel keeps the stopping distances the limit assumed)
         base = state.vel_mps if self.vel is None else self.vel
         step = want - base
-        n_step = float(np.linalg.norm(step))
+        n_step = norm(step)
         lim = self.accel * max(dt_s, 0.0)
         vel = want if n_step <= lim else base + step * (lim / n_step)
         if planar:
             vel[2] = 0.0
         self.vel = vel
-        speed = float(np.linalg.norm(vel))
+        speed = norm(vel)
         along = vel / speed if speed > 1e-3 else d
         # the anchor moved with the previous command and the vehicle as it did: keep their difference across
         # this command's direction only, bounded
@@ -199,7 +215,7 @@ class Cruise:
         off -= (off @ along) * along
         if planar:
             off[2] = 0.0
-        n = float(np.linalg.norm(off))
+        n = norm(off)
         if n > self.cfg.max_offset_m:
             off *= self.cfg.max_offset_m / n
         self.offset = off + vel * dt_s

@@ -10,6 +10,7 @@ must remember for the next comes back in `Decision.memory`: no I/O, no hidden st
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from enum import Enum
 
@@ -102,6 +103,13 @@ class Decision:
     announce_arrival: bool = False        # first tick at the goal: say so
 
 
+def _distance(a: FloatArray, b: FloatArray) -> float:
+    """|a - b| exactly as np.linalg.norm computes it (sqrt of the difference's dot with itself), without its
+    wrapper's cost: these run every tick."""
+    d = a - b
+    return math.sqrt(d.dot(d))
+
+
 def held(snap: Snapshot, mem: Memory, reason: Reason) -> Decision:
     """Hold where the hold was first taken (latched), else here."""
     hold = mem.hold_m if mem.hold_m is not None else snap.state.pos_m.copy()
@@ -122,7 +130,7 @@ def check(snap: Snapshot, goal_m: FloatArray | None, mem: Memory, policy: Policy
         return held(snap, mem, Reason.NO_GOAL)
     released = False
     if mem.arrived_hold:                  # hold the goal itself until pushed well away from it
-        if float(np.linalg.norm(snap.state.pos_m - goal_m)) <= policy.goal_release_m:
+        if _distance(snap.state.pos_m, goal_m) <= policy.goal_release_m:
             return Decision(goal_m.copy(), np.zeros(3), Reason.ARRIVED, mem)
         mem, released = replace(mem, arrived_hold=False, arrived_said=False, prev=None), True
     range_stale = snap.range_age_s > policy.range_timeout_s
@@ -142,11 +150,11 @@ def decide(snap: Snapshot, goal_m: FloatArray, clear: Clearance, planned: Planne
     mem = replace(mem, prev=sp, hold_m=None)
     pos, vel = planned.pos_m, planned.vel_mps
     if clear.range_stale:                 # configured to cap speed rather than hold
-        speed = float(np.linalg.norm(vel))
+        speed = math.sqrt(vel.dot(vel))     # (as np.linalg.norm computes it)
         if speed > policy.range_speed_cap_mps:
             vel = vel * (policy.range_speed_cap_mps / speed)
         return Decision(pos, vel, Reason.RANGE_STALE, mem, VELOCITY, planned=True)
-    if sp.arrived and float(np.linalg.norm(snap.state.pos_m - goal_m)) <= policy.goal_tolerance_m:
+    if sp.arrived and _distance(snap.state.pos_m, goal_m) <= policy.goal_tolerance_m:
         return Decision(goal_m.copy(), np.zeros(3), Reason.ARRIVED, replace(mem, arrived_hold=True, arrived_said=True),
                         planned=True, announce_arrival=not mem.arrived_said)
     rates = policy.rates and sp.rates_rad_s is not None and not sp.arrived   # arrived: a position setpoint

@@ -137,7 +137,7 @@ class Pilot:
             return Reason.PLANNER_ERROR, None
         us = (time.perf_counter_ns() - c0) / 1000.0
         inputs = PlanInputs(state, obstacles, goal_m, prev, us, snap_state)
-        if not (np.all(np.isfinite(sp.pos_m)) and np.all(np.isfinite(sp.vel_mps))):
+        if not (np.isfinite(sp.pos_m).all() and np.isfinite(sp.vel_mps).all()):
             return Reason.NON_FINITE, inputs
         pos, vel = sp.pos_m, sp.vel_mps
         if self.cruise is not None and not sp.arrived:
