@@ -71,13 +71,19 @@ class SimClock:
             pending.popleft()
         return apply_at
 
-    def command_at(self) -> float:
-        """When a stamped-lockstep client's unstamped message (a command) takes effect: with the answer to the
-        oldest unanswered state, the one the client was computing when it sent it (it sends a tick's commands
-        before the tick's setpoint), so the time does not depend on when the bridge read it."""
+    def command_at(self, next_state_s: float) -> float:
+        """When a stamped-lockstep client's unstamped message (a command) takes effect: with the next setpoint
+        the client sends after it, whenever the bridge happens to read it.
+
+        That is the answer to the oldest unanswered state, the one the client was computing when it sent
+        the command (it sends a tick's commands before the tick's setpoint); with every state answered, the
+        answer to the next state the bridge publishes (at the first step at or after `next_state_s`, the
+        state stream's next due time), which it cannot have published yet.
+        """
         if self.unanswered:
             return self.unanswered[0]
-        return max(self.granted_s, self.t_s)
+        steps = max(0, math.ceil((next_state_s - 1e-9 - self.t_s) / self.dt_s - 1e-9))
+        return self.apply_time(math.floor((self.t_s + steps * self.dt_s) * 1000.0) / 1000.0)
 
     def may_step(self) -> bool:
         if not self.lockstep:

@@ -86,7 +86,8 @@ class MavlinkFace:
                 if link.cfg.lockstep_client:
                     self.clock.grant()
                     if self.clock.stamped and msg.get_type() not in _STAMPED:
-                        self.scheduled.append((self.clock.command_at(), partial(self.handle, link, msg)))
+                        at = self.clock.command_at(link.next_due_s.get(_STATE_MSG, self.clock.t_s))
+                        self.scheduled.append((at, partial(self.handle, link, msg)))
                         continue
                 self.handle(link, msg)
         return n

@@ -71,12 +71,15 @@ def test_before_any_stamped_answer_unstamped_messages_pace_the_run() -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(delays=st.lists(st.integers(0, 12), min_size=40, max_size=40),
-       read_every=st.integers(1, 7), commands=st.sets(st.integers(1, 38), max_size=8))
-def test_when_anything_takes_effect_does_not_depend_on_when_it_was_read(delays, read_every, commands) -> None:
-    """A client answers the k-th state delays[k] bridge iterations after it went out (sending command k, if
-    any, just before that answer); the bridge reads its socket every read_every iterations and whenever it
-    is blocked. Every answer and command takes effect at a time fixed by the states alone, never after the
-    bridge has passed it."""
+       read_every=st.integers(1, 7), commands=st.sets(st.integers(1, 38), max_size=8),
+       late=st.sets(st.integers(1, 38), max_size=8))
+def test_when_anything_takes_effect_does_not_depend_on_when_it_was_read(delays, read_every, commands,
+                                                                        late) -> None:
+    """A client answers the k-th state delays[k] bridge iterations after it went out, sending command k (if
+    any) just before that answer, and a late command k just after it (a stale tick's, say); the bridge reads
+    its socket every read_every iterations and whenever it is blocked. Every answer and command takes
+    effect at a time fixed by the states alone (a late one with the next answer), never after the bridge
+    has passed it."""
     c = _answered_clock()
     outbox: deque[tuple[int, str, float]] = deque()     # (iteration it arrives, kind, stamp)
     states: list[float] = []
@@ -89,7 +92,8 @@ def test_when_anything_takes_effect_does_not_depend_on_when_it_was_read(delays, 
         if blocked or it % read_every == 0:
             while outbox and outbox[0][0] <= it:
                 _, kind, stamp = outbox.popleft()
-                at = c.command_at() if kind == "command" else c.grant_stamped(stamp)
+                next_state = math.ceil(round(c.t_s / DT) / PERIOD_STEPS) * PERIOD_STEPS * DT
+                at = c.command_at(next_state) if kind != "answer" else c.grant_stamped(stamp)
                 # never late: the step it is due by (apply_due: at <= t + 1e-9) has not run yet
                 assert at is not None and not at <= last_run + 1e-9
                 effects.append((kind, at))
@@ -104,10 +108,14 @@ def test_when_anything_takes_effect_does_not_depend_on_when_it_was_read(delays, 
             if k in commands:
                 outbox.append((arrive, "command", 0.0))
             outbox.append((arrive, "answer", _stamp(c.t_s)))
+            if k in late:
+                outbox.append((arrive, "late", 0.0))
         last_run = c.t_s
         c.advance()
     want = []
-    for k, t in enumerate(states):
-        due = c.apply_time(_stamp(t))
+    dues = [c.apply_time(_stamp(t)) for t in states]
+    for k, due in enumerate(dues):
         want += [("command", due)] * (k in commands) + [("answer", due)]
+        if k in late:
+            want.append(("late", dues[k + 1]))
     assert effects == want
