@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
@@ -98,13 +98,15 @@ class MavlinkFace:
             if link.pending:
                 link.flush()
 
-    def submit(self, time_boot_ms: int, sp: OffboardSetpoint) -> None:
-        """Hand a setpoint to the autopilot: now, or (lockstep, stamped) at its stamp + lead."""
+    def submit(self, time_boot_ms: int, kind: str, **fields: Any) -> None:
+        """Hand a setpoint (OffboardSetpoint's kind and fields) to the autopilot: now, or (lockstep, stamped)
+        at its stamp + lead, which is then its time."""
         apply_at = self.clock.grant_stamped(time_boot_ms / 1000.0)
         if apply_at is None:
-            self.autopilot.offboard_setpoint(sp)
+            self.autopilot.offboard_setpoint(OffboardSetpoint(kind, self.clock.t_s, **fields))
         else:
-            self.scheduled.append((apply_at, partial(self.autopilot.offboard_setpoint, replace(sp, t_s=apply_at))))
+            self.scheduled.append((apply_at, partial(self.autopilot.offboard_setpoint,
+                                                     OffboardSetpoint(kind, apply_at, **fields))))
 
     def apply_due(self, t_s: float) -> None:
         """Run the scheduled setpoints and commands whose time has come (lockstep), in arrival order."""

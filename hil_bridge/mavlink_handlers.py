@@ -11,7 +11,6 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core import frames
-from hil_bridge.autopilot import OffboardSetpoint
 from hil_bridge.modes import Mode, mode_from_custom, mode_from_px4
 from hil_bridge.streaming import CAPABILITIES, STREAMABLE, link_defaults
 
@@ -192,50 +191,44 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
     if st is None:
         return
     mask = msg.type_mask
+    frame = msg.coordinate_frame
     # per axis, as PX4: x y z position bits 1 2 4, velocity 8 16 32; an ignored axis is NaN here
-    pos_axes = [not mask & b for b in (1, 2, 4)]
-    vel_axes = [not mask & b for b in (8, 16, 32)]
-    use_pos, use_vel = any(pos_axes), any(vel_axes)
-    if msg.coordinate_frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) or not (use_pos or use_vel):
+    on = tuple(not mask & b for b in (1, 2, 4, 8, 16, 32))
+    use_pos, use_vel = on[0] or on[1] or on[2], on[3] or on[4] or on[5]
+    if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) or not (use_pos or use_vel):
         f.stats.rejected += 1
-        if msg.coordinate_frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) and not f.stats.frame_warned:
+        if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) and not f.stats.frame_warned:
             f.stats.frame_warned = True
-            f.statustext(M.MAV_SEVERITY_WARNING, f"offboard: frame {msg.coordinate_frame} not supported")
+            f.statustext(M.MAV_SEVERITY_WARNING, f"offboard: frame {frame} not supported")
         return
     # scalar checks: this runs for every setpoint the client streams
-    pos_v = [v if on else math.nan for v, on in zip((msg.x, msg.y, msg.z), pos_axes, strict=True)]
-    vel_v = [v if on else math.nan for v, on in zip((msg.vx, msg.vy, msg.vz), vel_axes, strict=True)]
-    for values, axes in ((pos_v, pos_axes), (vel_v, vel_axes)):
-        if not all(math.isfinite(v) for v, on in zip(values, axes, strict=True) if on):
-            f.stats.rejected += 1
-            return
-    pos = np.array(pos_v) if use_pos else None
-    vel = np.array(vel_v) if use_vel else None
+    given = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+    if not all(math.isfinite(v) for v, used in zip(given, on, strict=True) if used):
+        f.stats.rejected += 1
+        return
+    nan = math.nan
+    pos_v = tuple(v if used else nan for v, used in zip(given[:3], on[:3], strict=True)) if use_pos else None
+    vel_v = tuple(v if used else nan for v, used in zip(given[3:], on[3:], strict=True)) if use_vel else None
     yaw = msg.yaw if not mask & YAW_IGNORE else None
     yaw_rate = msg.yaw_rate if yaw is None and not mask & YAW_RATE_IGNORE else None
     if yaw is not None and not math.isfinite(yaw):
         yaw = None
     if yaw_rate is not None and not math.isfinite(yaw_rate):
         yaw_rate = None
-    if msg.coordinate_frame == M.MAV_FRAME_BODY_NED:   # offsets and velocities along the current heading
+    if frame == M.MAV_FRAME_BODY_NED:   # offsets and velocities along the current heading
         h = frames.yaw_enu_to_ned(st.euler_rad[2])
         rot = np.array([[math.cos(h), -math.sin(h), 0.0], [math.sin(h), math.cos(h), 0.0], [0.0, 0.0, 1.0]])
         here = frames.enu_to_ned(st.pos_m - f.autopilot.home_m)
-        pos = None if pos is None else here + _rotated(rot, pos)
-        vel = None if vel is None else _rotated(rot, vel)
+        pos_v = None if pos_v is None else tuple((here + _rotated(rot, np.array(pos_v))).tolist())
+        vel_v = None if vel_v is None else tuple(_rotated(rot, np.array(vel_v)).tolist())
         yaw = None if yaw is None else h + yaw
-    kind = "posvel" if pos is not None and vel is not None else "pos" if pos is not None else "vel"
+    kind = "posvel" if pos_v is not None and vel_v is not None else "pos" if pos_v is not None else "vel"
     f.stats.setpoints += 1
-    if pos is not None:                                 # NED from home -> ENU
-        pos = np.add(frames.ned_to_enu_xyz(*pos.tolist()), f.autopilot.home_m)
-    if vel is not None:
-        vel = np.array(frames.ned_to_enu_xyz(*vel.tolist()))
-    f.submit(msg.time_boot_ms, OffboardSetpoint(
-        kind, f.clock.t_s,
-        pos_m=pos,
-        vel_mps=vel,
-        yaw_rad=None if yaw is None else frames.yaw_ned_to_enu(yaw),
-        yaw_rate_rad_s=None if yaw_rate is None else -yaw_rate))     # NED (clockwise) -> ENU (counter-clockwise)
+    f.submit(msg.time_boot_ms, kind,            # NED from home -> ENU
+             pos_m=None if pos_v is None else np.add(frames.ned_to_enu_xyz(*pos_v), f.autopilot.home_m),
+             vel_mps=None if vel_v is None else np.array(frames.ned_to_enu_xyz(*vel_v)),
+             yaw_rad=None if yaw is None else frames.yaw_ned_to_enu(yaw),
+             yaw_rate_rad_s=None if yaw_rate is None else -yaw_rate)    # NED (clockwise) -> ENU (counter-clockwise)
 
 
 def _attitude_target(f: MavlinkFace, link: Link, msg: Any) -> None:
@@ -246,8 +239,7 @@ def _attitude_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         f.stats.rejected += 1       # only body rates + thrust are supported, as the GNN sends
         return
     f.stats.setpoints += 1
-    f.submit(msg.time_boot_ms, OffboardSetpoint("rates", f.clock.t_s, rates_rad_s=frames.frd_to_flu(rates),
-                                                   thrust=float(msg.thrust)))
+    f.submit(msg.time_boot_ms, "rates", rates_rad_s=frames.frd_to_flu(rates), thrust=float(msg.thrust))
 
 
 # ---- parameters and housekeeping ---------------------------------------------------------------------

@@ -4,7 +4,7 @@ Encoding and decoding a frame in pymavlink builds a header object, a CRC object,
 on receipt, walks the frame byte by byte through its stream parser: about 4 us to send and 8 us to
 receive a frame, which lockstep SITL pays some 600 times a simulated second on each side. `FastMAVLink`
 does the common case directly: an unsigned MAVLink 2 frame of a message whose fields are all numbers
-(the state, setpoint and range messages; on sending, one with no array field). The message class's own
+(the state, setpoint and range messages). The message class's own
 `struct` packs or unpacks the payload, and pymavlink's own CRC function checks the frame. Everything
 else (signed links, MAVLink 1, text fields, a datagram with anything unusual in it) goes to pymavlink
 unchanged. Tests hold the frames and the decoded messages equal to pymavlink's for every numeric class.
@@ -32,7 +32,7 @@ def _mcrf4xx(data: bytes, crc: int) -> int:
 class _Spec:
     """What framing a message class needs: its payload struct, CRC extra and field layout."""
 
-    __slots__ = ("arrays", "cls", "crc_extra", "ctor", "fields", "msgid", "size", "unpacker")
+    __slots__ = ("arrays", "cls", "crc_extra", "ctor", "fields", "lengths", "msgid", "size", "unpacker")
 
     def __init__(self, cls: Any) -> None:
         self.cls = cls
@@ -42,15 +42,26 @@ class _Spec:
         self.msgid = cls.id
         self.fields = operator.attrgetter(*cls.ordered_fieldnames)     # the wire order
         self.arrays = any(n > 0 for n in cls.array_lengths)
+        self.lengths = tuple(cls.array_lengths)                       # per wire field: 0, or its array's length
         # the constructor's argument i is wire field orders[i]: (start, length) in the unpacked tuple
         lengths = list(cls.lengths)
         starts = [sum(lengths[:k]) for k in range(len(lengths))]
         self.ctor = tuple((starts[o], lengths[o] if cls.array_lengths[o] else 0) for o in cls.orders)
 
     def payload(self, msg: Any) -> bytes:
-        """The packed payload of a message with no array field (pymavlink's own pack is as quick with one)."""
+        """The packed payload: the fields in wire order, an array's first `length` elements in its place."""
         vals = self.fields(msg)
-        return bytes(self.unpacker.pack(*vals) if isinstance(vals, tuple) else self.unpacker.pack(vals))
+        if not isinstance(vals, tuple):                      # a message of one field
+            vals = (vals,)
+        if self.arrays:
+            flat: list[Any] = []
+            for v, n in zip(vals, self.lengths, strict=True):
+                if n:
+                    flat.extend(v[:n])
+                else:
+                    flat.append(v)
+            vals = tuple(flat)
+        return bytes(self.unpacker.pack(*vals))
 
     def message(self, t: tuple[Any, ...]) -> Any:
         if not self.arrays:
@@ -64,7 +75,7 @@ def _numeric(cls: Any) -> bool:
 
 
 _SPECS: dict[int, _Spec] = {mid: _Spec(cls) for mid, cls in M.mavlink_map.items() if _numeric(cls)}
-_SENDS: dict[type, _Spec] = {s.cls: s for s in _SPECS.values() if not s.arrays}
+_SENDS: dict[type, _Spec] = {s.cls: s for s in _SPECS.values()}
 
 
 class FastMAVLink(M.MAVLink):  # type: ignore[misc]
