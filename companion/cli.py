@@ -15,7 +15,6 @@ from typing import Any
 from companion import __version__
 from companion.core.extras import DIST, require
 from companion.core.progress import bar, flight_bar
-from companion.eval.harness import HarnessConfig
 from companion.planning import ParamError, all_param_names, all_planner_names, all_preset_names
 from companion.planning.cruise import SETPOINT_MODES
 from companion.world.scenario import ScenarioError, load_scenario, scenario_names
@@ -65,6 +64,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         require("--planner gnn", "gnn")
     if args.sim == "sitl":
         require("evaluate --sim sitl (hil-bridge)", "sim")
+    from companion.eval.harness import HarnessConfig  # evaluate's own: `companion run` starts without it
+
     overrides = dict(p for group in (args.param or []) for p in group)
     mode = args.setpoint_mode or ("position" if args.sweep else "cruise")
     harness = HarnessConfig(planner_hz=args.planner_hz, setpoint_mode=mode, airframe=args.airframe,

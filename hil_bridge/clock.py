@@ -45,14 +45,17 @@ class SimClock:
         step_t = math.ceil(round(stamp_s * 1000.0) / (self.dt_s * 1000.0) - 1e-9) * self.dt_s
         return step_t + self.lead_s
 
-    def published(self, t_s: float) -> None:
-        """The state at t_s went out to the lockstep client: no step past its answer's time runs without it."""
+    def published(self, t_s: float) -> float | None:
+        """The state at t_s went out to the lockstep client: no step past its answer's time (returned) runs
+        without it."""
         if not self.lockstep:
-            return
+            return None
         pending = self.unanswered
-        pending.append(self.apply_time(math.floor(t_s * 1000.0) / 1000.0))
+        at = self.apply_time(math.floor(t_s * 1000.0) / 1000.0)
+        pending.append(at)
         while not self.stamped and pending[0] < t_s - 1.0:   # older than any stamp grant_stamped takes
             pending.popleft()
+        return at
 
     def grant(self) -> None:
         """The client spoke (unstamped) at the current simulated time: allow `lead_s` more."""

@@ -59,6 +59,8 @@ class MavlinkFace:
     after_ack: list[Callable[[], None]] = field(default_factory=list)
     scheduled: list[tuple[float, Callable[[], None]]] = field(default_factory=list)
     _state: RigidState | None = None
+    # the frames of the states the lockstep client has not answered, by their answers' times (repeat_state)
+    _unanswered_frames: dict[float, tuple[Link, bytes]] = field(default_factory=dict)
     _ned: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None
     _ned_t: float = -1.0
 
@@ -169,16 +171,20 @@ class MavlinkFace:
         lockstep = self.clock.lockstep
         for link in self.links:
             state_due = False
+            state_frame = -1
             for msg_id in (link.due_now(t) if t + 1e-9 >= link.earliest_s else ()):
                 sender = _PERIODIC.get(msg_id)
-                state_due |= msg_id == _STATE_MSG
+                if msg_id == _STATE_MSG:
+                    state_due, state_frame = True, len(link.pending)
                 if sender is not None:
                     try:
                         sender(self, link, st)
                     except Exception:      # a value that will not encode must not stop the simulation
                         self.stats.handler_errors += 1
             if state_due and link.cfg.lockstep_client:
-                self.clock.published(t)
+                at = self.clock.published(t)
+                if at is not None and state_frame < len(link.pending):
+                    self._keep_unanswered(at, link, link.pending[state_frame])
             if scan is not None:
                 self._send_scan(link, scan, encoded)
             if link.pending and (state_due or t + 1e-9 >= link.flush_due_s
@@ -199,13 +205,32 @@ class MavlinkFace:
             return GCS_FLUSH_S
         return link.intervals_s.get(_STATE_MSG) or DEFAULT_INTERVALS[_STATE_MSG]
 
+    def _keep_unanswered(self, at: float, link: Link, frame: bytes) -> None:
+        """Remember a state frame the lockstep client is to answer (by its answer's time); forget answered ones."""
+        frames_ = self._unanswered_frames
+        frames_[at] = (link, frame)
+        oldest = self.clock.unanswered[0] if self.clock.unanswered else at
+        for k in [k for k in frames_ if k < oldest]:
+            del frames_[k]
+
     def repeat_state(self) -> None:
-        """Send HEARTBEAT and LOCAL_POSITION_NED again for the current (unchanged) simulated time."""
+        """Nothing came while the bridge waited: say where we are again, on every link.
+
+        A stamped lockstep client hears the very state it has not answered yet (the same frame, so the same
+        stamp: a client that is only slow sees a repeat of a state it answers, not a new state, and the run
+        stays what it would have been); any other link, and a client before its first stamped setpoint,
+        HEARTBEAT and LOCAL_POSITION_NED at the current simulated time.
+        """
         if self._state is None:
             return
+        c = self.clock
+        waited = self._unanswered_frames.get(c.unanswered[0]) if c.stamped and c.unanswered else None
         for link in self.links:
             _heartbeat(self, link, self._state)
-            _local_position(self, link, self._state)
+            if waited is not None and link is waited[0]:
+                link.pending.append(waited[1])
+            else:
+                _local_position(self, link, self._state)
         self.flush()
 
     def ned(self, st: RigidState) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], tuple[float, ...]]:

@@ -223,3 +223,34 @@ def test_lockstep_is_deterministic(tmp_path) -> None:  # type: ignore[no-untyped
         runs.append([r for r in rows[1:] if float(r.split(",")[0]) <= 2.9])
     assert len(runs[0]) == len(runs[1]) > 600
     assert runs[0] == runs[1]                          # every step, to the printed digit
+
+
+def test_a_lockstep_client_that_is_slow_hears_the_state_it_owes_again_not_a_new_one() -> None:
+    """The bridge, waiting in vain for an answer, repeats the very state frame the client has not answered
+    (the same stamp), so a slow client sees a repeat of a state, never a state the flight would not have
+    had; the answer then lets the run go on."""
+    with running_bridge(lockstep=True, spawn="start") as (bridge, port):
+        cl = Client(port)
+        m = None
+        while bridge.clock.t_s < 1.0:                  # answered, stamped: the run is paced by setpoints
+            m = cl.wait("LOCAL_POSITION_NED", 2)
+            assert m is not None
+            cl.mav.set_position_target_local_ned_send(m.time_boot_ms, 1, 1, M.MAV_FRAME_LOCAL_NED,
+                                                      0b110111111000, 0, 0, -1, *[0] * 8)
+        owed = cl.wait("LOCAL_POSITION_NED", 2)        # not answered
+        assert owed is not None
+        stamps = []
+        deadline = time.monotonic() + 1.0              # the bridge repeats after 0.2 s of silence
+        while time.monotonic() < deadline and stamps.count(owed.time_boot_ms) < 2:
+            r = cl.wait("LOCAL_POSITION_NED", 1)
+            if r is not None:
+                stamps.append(r.time_boot_ms)
+        assert stamps.count(owed.time_boot_ms) >= 1    # the owed state again, the same stamp
+        assert max(stamps) <= owed.time_boot_ms + 50   # and nothing past what it could publish unanswered
+        t_blocked = bridge.clock.t_s
+        for s in sorted({owed.time_boot_ms, *stamps}):
+            cl.mav.set_position_target_local_ned_send(s, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
+                                                      0, 0, -1, *[0] * 8)
+        later = cl.wait("LOCAL_POSITION_NED", 2, lambda x: x.time_boot_ms > max(stamps))
+        assert later is not None and bridge.clock.t_s > t_blocked
+        cl.close()

@@ -433,3 +433,25 @@ def test_auto_engage_on_ardupilot_arms_in_guided_and_takes_off_to_the_altitude(t
     take = [c for c in rig.link.sent_of("COMMAND_LONG") if c.command == M.MAV_CMD_NAV_TAKEOFF]
     assert take and take[-1].param7 == 1.5 and all(math.isfinite(getattr(take[-1], f"param{i}")) for i in range(1, 8))
     assert not rig.link.sent_of("PARAM_SET")           # MIS_TAKEOFF_ALT is PX4's
+
+
+def test_lockstep_answers_a_repeated_state_again_and_never_ticks_twice_on_one(tmp_path: Path) -> None:
+    rig = Rig(load_service_config(None, lockstep=True, goal_m=(0.0, 5.0, 1.0),
+                                  **{"log.path": str(tmp_path / "f.jsonl")}))
+    rig.heartbeat(custom_mode=PX4_OFFBOARD)
+    for _ in range(60):                                # 1.2 s of the bridge's clock
+        rig.step(scan=EMPTY)
+    ticks, sent = rig.svc.stats.ticks, len(rig.setpoints())
+    rig.state()                                        # the bridge repeats the state it waits on
+    assert rig.svc.stats.ticks == ticks                # not planned again: the flight is the same
+    again = rig.setpoints()
+    assert len(again) == sent + 1 and again[-1].to_dict() == again[-2].to_dict()
+    rig.ms -= 20
+    rig.state()                                        # an older, stale datagram: nothing
+    assert rig.svc.stats.ticks == ticks and len(rig.setpoints()) == sent + 1
+    rig.ms += 20
+    rig.step(scan=EMPTY)                               # a new state: a tick
+    assert rig.svc.stats.ticks == ticks + 1
+    rig.ms = 0
+    rig.step(scan=EMPTY)                               # the bridge restarted (over a second back): a tick
+    assert rig.svc.stats.ticks == ticks + 2

@@ -9,9 +9,10 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
-from tqdm import tqdm
+if TYPE_CHECKING:        # imported when a bar is made: a service's start-up never pays for tqdm
+    from tqdm import tqdm
 
 Progress = Callable[[float], None]      # told the simulated seconds flown so far
 
@@ -24,6 +25,8 @@ def wanted(quiet: bool, stream: TextIO | None = None) -> bool:
 
 def bar(total: float, desc: str, unit: str, quiet: bool = False, stream: TextIO | None = None) -> tqdm:
     """A tqdm bar on stderr, disabled when not `wanted`; it disappears when closed."""
+    from tqdm import tqdm
+
     s = stream or sys.stderr
     return tqdm(total=total, desc=desc, unit=unit, file=s, disable=not wanted(quiet, s), leave=False,
                 dynamic_ncols=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} {unit} "

@@ -30,7 +30,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import signing
@@ -234,6 +233,8 @@ class MavlinkLink:
         # pymavlink picks its MAVLink 1 dialect unless MAVLINK20 is set when the connection is made; the
         # spec (and PX4's offboard API) wants MAVLink 2 on the wire
         os.environ["MAVLINK20"] = "1"
+        from pymavlink import mavutil  # serial and TCP only: UDP, the SITL and companion case, never loads it
+
         self.conn = mavutil.mavlink_connection(device, **kw)
         self.conn.mav = signing.new_mav(self.conn, self.system_id, self.component_id, self.signing_key,
                                         self.link_id)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -43,6 +44,14 @@ class Commander:
     link: Link
     system: int
     component: int
+    answer: tuple[int, Any] | None = None     # the last setpoint sent, with the state stamp it answers
+
+    def resend(self, stamp_ms: int) -> bool:
+        """Send the answer to the state stamped stamp_ms again, if it was the last one (a repeated state)."""
+        if self.answer is None or self.answer[0] != stamp_ms:
+            return False
+        self.link.send(self.answer[1])
+        return True
 
     def command(self, cmd: int, *params: float) -> None:
         """COMMAND_LONG; params left out are 0."""
@@ -72,6 +81,7 @@ class Commander:
             stamp_ms, self.system, self.component, M.MAV_FRAME_LOCAL_NED, d.setpoint_mask(mode),
             *p, *v, 0.0, 0.0, 0.0, frames.yaw_enu_to_ned(yaw_enu_rad), 0.0)
         self.link.send(msg)
+        self.answer = (stamp_ms, msg)
 
     def rates(self, stamp_ms: int, rates_flu_rad_s: FloatArray, thrust: float) -> None:
         """SET_ATTITUDE_TARGET: body rates (FLU in, FRD on the wire) and the thrust field as given."""
@@ -79,3 +89,4 @@ class Commander:
         msg = self.link.mav.set_attitude_target_encode(stamp_ms, self.system, self.component, ATT_IGNORE,
                                                        list(IDENTITY_QUAT), p, q, r, thrust)
         self.link.send(msg)
+        self.answer = (stamp_ms, msg)

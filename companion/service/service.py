@@ -161,12 +161,23 @@ class Service:
             self.pilot.peers.hear(name, state, self.now())
 
     def _on_state(self) -> None:
-        """A state message: tick now (lockstep: every one; otherwise at most at rate_hz by the autopilot's
-        own time_boot_ms, so a fast state stream never drives setpoints faster than configured)."""
+        """A state message: tick now (lockstep: every new one; otherwise at most at rate_hz by the autopilot's
+        own time_boot_ms, so a fast state stream never drives setpoints faster than configured).
+
+        In lockstep a state stamped as the one last answered is the bridge repeating it (it waited for the
+        answer in vain): the answer goes out again, and the tick is not run twice on one state, so a slow
+        or lost answer never changes the flight. An older stamp is a stale datagram; a much older one (over
+        a second), a bridge that restarted."""
         ms = self.view.state_ms
-        if self.cfg.lockstep or not 0 <= ms - self._last_state_tick_ms < 900.0 / self.cfg.rate_hz:
-            self._last_state_tick_ms = ms
-            self.tick()
+        last = self._last_state_tick_ms
+        if self.cfg.lockstep:
+            if last - 1000 < ms <= last:
+                self.commander.resend(ms)
+                return
+        elif 0 <= ms - last < 900.0 / self.cfg.rate_hz:
+            return
+        self._last_state_tick_ms = ms
+        self.tick()
 
     def now(self) -> float:
         """Seconds on the service's clock: the vehicle's time_boot_ms in lockstep, else monotonic."""
