@@ -216,19 +216,19 @@ class MavlinkFace:
     def repeat_state(self) -> None:
         """Nothing came while the bridge waited: say where we are again, on every link.
 
-        A stamped lockstep client hears the very state it has not answered yet (the same frame, so the same
-        stamp: a client that is only slow sees a repeat of a state it answers, not a new state, and the run
-        stays what it would have been); any other link, and a client before its first stamped setpoint,
-        HEARTBEAT and LOCAL_POSITION_NED at the current simulated time.
+        A lockstep client hears again every state it has not answered yet, oldest first, the same frames
+        (so the same stamps): a client that is only slow, or started after those states went out, sees the
+        states the flight had, never one it would not have had, so when it started or how long it took
+        changes nothing. Any other link hears HEARTBEAT and LOCAL_POSITION_NED at the current time.
         """
         if self._state is None:
             return
-        c = self.clock
-        waited = self._unanswered_frames.get(c.unanswered[0]) if c.stamped and c.unanswered else None
+        owed = sorted(self._unanswered_frames.items()) if self.clock.unanswered else []
         for link in self.links:
             _heartbeat(self, link, self._state)
-            if waited is not None and link is waited[0]:
-                link.pending.append(waited[1])
+            frames_ = [f for at, (lk, f) in owed if lk is link and at >= self.clock.unanswered[0]]
+            if frames_:
+                link.pending.extend(frames_)
             else:
                 _local_position(self, link, self._state)
         self.flush()

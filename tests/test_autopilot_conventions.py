@@ -4,6 +4,7 @@ max-range readings, "healthy, nothing seen", sensor sources, stream requests, th
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import math
 from pathlib import Path
@@ -319,7 +320,7 @@ def test_the_request_loop_waits_for_the_autopilot_and_stops_at_once(tmp_path: Pa
     from companion.service import Service
 
     link = AnsweringLink(set(), {})
-    cfg = config(tmp_path)
+    cfg = config(tmp_path, lockstep=False)            # on a real vehicle: the loop on the wall clock
 
     async def go() -> None:
         svc = await Service.create(cfg, link)
@@ -366,3 +367,42 @@ def test_acks_for_any_number_of_commands_are_bounded_and_the_latest_is_kept(tmp_
     assert len(v.acks) <= 64 and len(v.ack_count) <= 64
     assert v.acks[M.MAV_CMD_SET_MESSAGE_INTERVAL] == M.MAV_RESULT_ACCEPTED
     assert v.ack_count[M.MAV_CMD_SET_MESSAGE_INTERVAL] == 1 and 1299 in v.acks and 1000 not in v.acks
+
+
+def test_in_lockstep_the_ticks_ask_for_the_streams_one_at_a_time_on_the_vehicles_clock(tmp_path: Path) -> None:
+    """SITL: the requests go out from the ticks, so at simulated times the flight alone decides; the loop task
+    asks nothing. Each waits for its ACK (or ACK_WAIT_S of simulated time) before the next."""
+    from companion.mavlink.streams import ACK_WAIT_S
+    from companion.service import Service
+
+    link = FakeLink()
+    cfg = config(tmp_path)
+    unanswered = M.MAVLINK_MSG_ID_HOME_POSITION
+
+    async def go() -> list[tuple[int, int]]:
+        svc = await Service.create(cfg, link)
+        stop = asyncio.Event()
+        task = asyncio.create_task(svc._request_streams(stop))
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
+        link.feed(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, PX4_OFFBOARD, 4, 3))
+        await asyncio.sleep(0.05)
+        assert not _asked(link)                       # the task waits; nothing without a tick
+        asked_at: list[tuple[int, int]] = []
+        for ms in range(0, 3000, 20):                 # 3 s of states, answered as the bridge does
+            link.feed(M.MAVLink_local_position_ned_message(ms, 0.0, 0.0, -1.0, 0, 0, 0))
+            for m in link.sent_of("COMMAND_LONG")[len(asked_at):]:
+                if m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    asked_at.append((int(m.param1), ms))
+                    if int(m.param1) != unanswered:   # the autopilot never answers one of them
+                        link.feed(M.MAVLink_command_ack_message(m.command, M.MAV_RESULT_ACCEPTED))
+        stop.set()
+        await asyncio.wait_for(task, 1.0)
+        return asked_at
+
+    asked_at = asyncio.run(go())
+    times = [ms for _, ms in asked_at]
+    assert len(set(times)) == len(times)              # one request per tick at most
+    assert sorted(mid for mid, _ in asked_at) == sorted(mid for mid, _ in PX4.streams)   # each once in 3 s
+    gaps = [(mid, b - a) for (mid, a), (_, b) in itertools.pairwise(asked_at)]
+    assert all(gap == 20 for mid, gap in gaps if mid != unanswered)     # the next with the tick after the ACK
+    assert next(gap for mid, gap in gaps if mid == unanswered) >= ACK_WAIT_S * 1000   # or after the wait

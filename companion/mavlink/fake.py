@@ -3,6 +3,7 @@ service sends is kept, encoded, in `sent` (no sockets, no threads)."""
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from typing import Any
 
@@ -35,6 +36,10 @@ class FakeLink:
     def send(self, msg: Any) -> None:
         msg.pack(self.mav)
         self.sent.append(msg)
+
+    def batch(self) -> contextlib.AbstractContextManager[None]:
+        """Sends are recorded as they happen (a tick's batching is the real link's business)."""
+        return contextlib.nullcontext()
 
     def close(self) -> None:
         self._deliver = None

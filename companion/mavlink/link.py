@@ -26,7 +26,8 @@ import queue
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -35,6 +36,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.core import signing
 
 MAX_DATAGRAM = 65535
+MAX_BATCH = 1400          # a batch of frames stays within one Ethernet MTU
 DRAIN_DATAGRAMS = 64           # per readable event: a flood cannot starve the loop's other callbacks
 Address = tuple[str, int]
 
@@ -66,6 +68,8 @@ class Link(Protocol):
     def start(self, deliver: Callable[[Any], None]) -> None: ...
 
     def send(self, msg: Any) -> None: ...
+
+    def batch(self) -> AbstractContextManager[None]: ...
 
     def close(self) -> None: ...
 
@@ -166,19 +170,44 @@ class LinkCounters:
 
 
 class _UdpSink:
-    """pymavlink writes each encoded frame here; it goes to the peer, or nowhere before there is one."""
+    """pymavlink writes each encoded frame here; it goes to the peer, or nowhere before there is one.
+
+    While `held` (a tick, MavlinkLink.batch) the frames wait and then leave together, several to a datagram
+    (at most MAX_BATCH bytes, as PX4 packs its own): one send instead of one per message, and the
+    autopilot reads a tick's commands and setpoint at once (lockstep SITL relies on that before the first
+    stamped setpoint: a bridge that read them apart could step between them)."""
 
     def __init__(self, sock: socket.socket, gate: PeerGate) -> None:
         self.sock, self.gate = sock, gate
         self.unsent = 0
+        self.held: list[bytes] | None = None
 
     def write(self, buf: bytes) -> None:
+        if self.held is not None:
+            self.held.append(bytes(buf))
+            return
+        self._send(buf)
+
+    def _send(self, buf: bytes) -> None:
         peer = self.gate.peer
         if peer is None:
             self.unsent += 1
             return
         with contextlib.suppress(OSError):        # full buffer or nobody listening: UDP drops it
             self.sock.sendto(buf, peer)
+
+    def release(self) -> None:
+        frames, self.held = self.held or [], None
+        batch: list[bytes] = []
+        size = 0
+        for f in frames:
+            if batch and size + len(f) > MAX_BATCH:
+                self._send(b"".join(batch))
+                batch, size = [], 0
+            batch.append(f)
+            size += len(f)
+        if batch:
+            self._send(b"".join(batch))
 
 
 @dataclass
@@ -363,6 +392,19 @@ class MavlinkLink:
             # the port vanished: the next send retries
             with contextlib.suppress(OSError):
                 self.conn.mav.send(msg)
+
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Within it, UDP frames wait and leave together at its end (_UdpSink); serial and TCP are unchanged."""
+        sink = self._sink if self._sock is not None else None
+        if sink is None or sink.held is not None:
+            yield
+            return
+        sink.held = []
+        try:
+            yield
+        finally:
+            sink.release()
 
     def send(self, msg: Any) -> None:
         """UDP goes straight out from the caller (a non-blocking datagram send, dropped if the socket is

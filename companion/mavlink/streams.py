@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -92,6 +93,9 @@ class StreamRequests:
     accepted: set[int] = field(default_factory=set)     # intervals in force: the eager rounds skip them
     param_tries: Counter[str] = field(default_factory=Counter)
     rounds: int = 0
+    _queue: list[tuple[int, float]] = field(default_factory=list)     # lockstep (step): this round's rest
+    _waiting: tuple[int, float, int] | None = None   # lockstep: (message id, asked at, SET_MESSAGE_INTERVAL ACKs then)
+    _next_round_t: float = -math.inf
     reported: Counter[str] = field(default_factory=Counter)
     foreign_reported: int = 0
     foreign_said: bool = False
@@ -107,28 +111,72 @@ class StreamRequests:
 
     async def round(self, stop: asyncio.Event) -> None:
         """One round: the streams (when due) and the parameters not read yet."""
+        for mid, hz in self._wanted():
+            if stop.is_set():
+                break
+            self._settle(mid, await self._ask(stop, M.MAV_CMD_SET_MESSAGE_INTERVAL, float(mid), 1e6 / hz))
+        self._read_params()
+
+    def step(self, t: float) -> None:
+        """Lockstep: the rounds on the vehicle's clock, run from the tick (the service's `run` task then only
+        waits), so the requests go out at simulated times the flight alone decides; waiting for ACKs on the
+        wall clock let them land wherever the machine's speed put them. One request at a time, as `round`
+        asks: the next goes out with the tick after its ACK, or after ACK_WAIT_S of simulated time."""
+        v = self.view
+        if v.dialect is None:
+            return
+        cmd = M.MAV_CMD_SET_MESSAGE_INTERVAL
+        if self._waiting is not None:
+            mid, sent_t, before = self._waiting
+            if v.ack_count[cmd] > before:
+                self._settle(mid, v.acks.get(cmd))
+            elif t - sent_t < ACK_WAIT_S:
+                return
+            else:
+                self._settle(mid, None)
+            self._waiting = None
+        if not self._queue and t >= self._next_round_t:
+            self._queue = self._wanted()
+            self._read_params()
+            self.report()
+            self._next_round_t = t + ROUND_S
+        if self._queue:
+            mid, hz = self._queue.pop(0)
+            self._waiting = (mid, t, v.ack_count[cmd])
+            self._send(cmd, float(mid), 1e6 / hz)
+
+    def _wanted(self) -> list[tuple[int, float]]:
+        """This round's stream requests, (message id, Hz): every stream not accepted nor refused, in the
+        eager rounds and whenever the data has gone; none otherwise."""
         v, m = self.view, self.cfg
         d = v.dialect
         if d is None:
-            return
+            return []
         t = self.clock()
         gone = t - v.state_t > DATA_GONE_S or t - v.range_t > DATA_GONE_S
         if gone:                              # an autopilot reboot forgets every interval asked for
             self.accepted.clear()
-        if self.rounds < EAGER_ROUNDS or gone:
-            rates = {RATE_STATE: m.state_hz, RATE_SCAN: m.scan_hz}
-            for mid, rate in d.streams:
-                if mid in self.refused or mid in self.accepted or stop.is_set():
-                    continue
-                hz = rates[rate] if isinstance(rate, str) else rate
-                result = await self._ask(stop, M.MAV_CMD_SET_MESSAGE_INTERVAL, float(mid), 1e6 / hz)
-                if result == M.MAV_RESULT_ACCEPTED:
-                    self.accepted.add(mid)
-                elif result in REFUSED:
-                    self.refused.add(mid)
-                    log.info("the autopilot refused to stream %s (MAV_RESULT %d): not asked again",
-                             _msg_name(mid), result)
-            self.rounds += 1
+        if not (self.rounds < EAGER_ROUNDS or gone):
+            return []
+        self.rounds += 1
+        rates = {RATE_STATE: m.state_hz, RATE_SCAN: m.scan_hz}
+        return [(mid, rates[rate] if isinstance(rate, str) else rate) for mid, rate in d.streams
+                if mid not in self.refused and mid not in self.accepted]
+
+    def _settle(self, mid: int, result: int | None) -> None:
+        """What the ACK to a stream request said (None: none came): accepted, or refused for good."""
+        if result == M.MAV_RESULT_ACCEPTED:
+            self.accepted.add(mid)
+        elif result in REFUSED:
+            self.refused.add(mid)
+            log.info("the autopilot refused to stream %s (MAV_RESULT %d): not asked again", _msg_name(mid), result)
+
+    def _read_params(self) -> None:
+        """PARAM_REQUEST_READ for each of the dialect's parameters not answered yet, at most PARAM_TRIES times."""
+        v, m = self.view, self.cfg
+        d = v.dialect
+        if d is None:
+            return
         for name in d.params:
             if name not in v.params and self.param_tries[name] < PARAM_TRIES:
                 self.param_tries[name] += 1
@@ -138,12 +186,16 @@ class StreamRequests:
                     log.info("asked for %s %d times; until it answers the dialect's default applies", name,
                              PARAM_TRIES)
 
-    async def _ask(self, stop: asyncio.Event, cmd: int, *params: float) -> int | None:
-        """Send a COMMAND_LONG and wait for its ACK: the result, or None when none came in time."""
-        v, m = self.view, self.cfg
-        before = v.ack_count[cmd]
+    def _send(self, cmd: int, *params: float) -> None:
+        m = self.cfg
         p = list(params) + [0.0] * (7 - len(params))
         self.link.send(self.link.mav.command_long_encode(m.autopilot_system, m.autopilot_component, cmd, 0, *p))
+
+    async def _ask(self, stop: asyncio.Event, cmd: int, *params: float) -> int | None:
+        """Send a COMMAND_LONG and wait for its ACK: the result, or None when none came in time."""
+        v = self.view
+        before = v.ack_count[cmd]
+        self._send(cmd, *params)
         loop = asyncio.get_running_loop()
         deadline = loop.time() + ACK_WAIT_S
         while v.ack_count[cmd] == before and loop.time() < deadline and not stop.is_set():

@@ -69,6 +69,7 @@ class Service:
         self.policy = Policy.from_config(cfg, self.pilot.rates)
         self.commander = Commander(link, m.autopilot_system, m.autopilot_component)
         self.engager = Engager(self.view, self.commander, cfg.engage)
+        self.streams = StreamRequests(self.view, link, m, self.now)
         self.recorder = Recorder(cfg, self.pilot.spec)
         self.notifier = Notifier()
         self.autopilot_wait = AutopilotWait(m.autopilot_system, m.autopilot_component, m.url, self.notifier)
@@ -209,7 +210,12 @@ class Service:
 
     # ---- the tick ---------------------------------------------------------------------------------
     def tick(self) -> None:
-        """One tick; nothing raised in it ends the service: an unexpected error is a planner failsafe."""
+        """One tick; nothing raised in it ends the service: an unexpected error is a planner failsafe. What
+        it sends leaves together at its end (Link.batch)."""
+        with self.link.batch():
+            self._tick_safely()
+
+    def _tick_safely(self) -> None:
         try:
             self._tick()
         except Exception:
@@ -231,6 +237,8 @@ class Service:
         self.notifier.watchdog()             # systemd restarts us if the tick loop ever stalls
         if v.dialect is None:
             return
+        if self.cfg.lockstep:
+            self.streams.step(t)
         if t - v.autopilot_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
             self._set_reason(Reason.LINK_LOST, t)   # the autopilot's own offboard-loss failsafe takes over
             self.pilot.restart_path()
@@ -371,7 +379,10 @@ class Service:
     async def _request_streams(self, stop: asyncio.Event) -> None:
         """Ask for the dialect's streams and parameters, never again for one refused, and report the input
         dropped (companion.mavlink.streams)."""
-        await StreamRequests(self.view, self.link, self.cfg.mavlink, self.now).run(stop)
+        if self.cfg.lockstep:       # the tick runs them on the vehicle's clock (StreamRequests.step)
+            await stop.wait()
+            return
+        await self.streams.run(stop)
 
     async def _ticks(self, stop: asyncio.Event) -> None:
         """Ticks run on each state message (see create); this timer ticks only when the state stream is
