@@ -224,3 +224,49 @@ def test_tcp_still_works() -> None:
         assert "HEARTBEAT" in asyncio.run(_round_trip(f"tcp:127.0.0.1:{server.getsockname()[1]}", serve))
     finally:
         server.close()
+
+
+def test_a_batch_leaves_as_few_datagrams_as_fit_and_in_order() -> None:
+    """What a tick sends (MavlinkLink.batch) goes out together: a tick's commands and its setpoint reach
+    the autopilot in one read; a batch never outgrows one Ethernet MTU; outside one, each message is sent."""
+
+    async def go() -> tuple[list[bytes], list[bytes]]:
+        port = free_port()
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 196)
+        ap = loopback_udp()
+        try:
+            link.start(lambda _m: None)
+            ap.sendto(_hb(), ("127.0.0.1", port))
+            await _until(lambda: link.counters().peer is not None)
+            with link.batch():
+                with link.batch():                              # nested: still one batch
+                    link.send(link.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, *[0] * 6))
+                for k in range(40):                             # about 2 kB: two datagrams
+                    link.send(link.mav.set_position_target_local_ned_encode(k, 1, 1, M.MAV_FRAME_LOCAL_NED,
+                                                                            0, 1.0, 2.0, -1.0, *[0.5] * 8))
+            batched: list[bytes] = []
+            await _until(lambda: (batched.extend(_datagrams(ap)) or True) and sum(map(len, batched)) > 1500)
+            link.send(link.mav.heartbeat_encode(18, 8, 0, 0, 4))
+            link.send(link.mav.heartbeat_encode(18, 8, 0, 0, 4))
+            single: list[bytes] = []
+            await _until(lambda: (single.extend(_datagrams(ap)) or True) and len(single) >= 2)
+            return batched, single
+        finally:
+            link.close()
+            ap.close()
+
+    batched, single = asyncio.run(go())
+    assert len(batched) == 2 and all(len(d) <= 1400 for d in batched)
+    msgs = M.MAVLink(None).parse_buffer(b"".join(batched))
+    assert [m.get_type() for m in msgs] == ["COMMAND_LONG"] + ["SET_POSITION_TARGET_LOCAL_NED"] * 40
+    assert [m.time_boot_ms for m in msgs[1:]] == list(range(40))
+    assert len(single) == 2
+
+
+def _datagrams(sock: socket.socket) -> list[bytes]:
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(65535))
+        except BlockingIOError:
+            return out
