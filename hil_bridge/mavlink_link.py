@@ -12,6 +12,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core import signing
+from companion.core.mavfast import datagrams
 
 MAX_DATAGRAM = 65535
 MAX_PAYLOAD = 1400    # frames sent together stay within one Ethernet MTU, as PX4 packs its UDP datagrams
@@ -88,15 +89,8 @@ class Link:
         if not self.pending:
             return
         frames, self.pending = self.pending, []
-        batch: list[bytes] = []
-        size = 0
-        for f in frames:
-            if batch and size + len(f) > MAX_PAYLOAD:
-                self.send_bytes(b"".join(batch))
-                batch, size = [], 0
-            batch.append(f)
-            size += len(f)
-        self.send_bytes(b"".join(batch))
+        for d in datagrams(frames, MAX_PAYLOAD):
+            self.send_bytes(d)
 
     def send_bytes(self, buf: bytes) -> None:
         try:

@@ -385,8 +385,9 @@ def test_in_lockstep_the_ticks_ask_for_the_streams_one_at_a_time_on_the_vehicles
         task = asyncio.create_task(svc._request_streams(stop))
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
         link.feed(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, PX4_OFFBOARD, 4, 3))
-        await asyncio.sleep(0.05)
-        assert not _asked(link)                       # the task waits; nothing without a tick
+        for _ in range(20):                           # let the task run: it only waits on stop
+            await asyncio.sleep(0)
+        assert not _asked(link) and not task.done()   # nothing without a tick
         asked_at: list[tuple[int, int]] = []
         for ms in range(0, 3000, 20):                 # 3 s of states, answered as the bridge does
             link.feed(M.MAVLink_local_position_ned_message(ms, 0.0, 0.0, -1.0, 0, 0, 0))

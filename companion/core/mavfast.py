@@ -141,3 +141,20 @@ class FastMAVLink(M.MAVLink):  # type: ignore[misc]
         self.total_bytes_received += end
         self.total_packets_received += len(out)
         return out
+
+
+def datagrams(frames: list[bytes], max_bytes: int) -> list[bytes]:
+    """Frames joined, in order, into as few datagrams of at most `max_bytes` as they fit in (a frame longer
+    than that goes alone): MAVLink over UDP carries several frames a datagram, as PX4 packs its own."""
+    out: list[bytes] = []
+    batch: list[bytes] = []
+    size = 0
+    for f in frames:
+        if batch and size + len(f) > max_bytes:
+            out.append(b"".join(batch))
+            batch, size = [], 0
+        batch.append(f)
+        size += len(f)
+    if batch:
+        out.append(b"".join(batch))
+    return out

@@ -34,6 +34,7 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import signing
+from companion.core.mavfast import datagrams
 
 MAX_DATAGRAM = 65535
 MAX_BATCH = 1400          # a batch of frames stays within one Ethernet MTU
@@ -198,16 +199,8 @@ class _UdpSink:
 
     def release(self) -> None:
         frames, self.held = self.held or [], None
-        batch: list[bytes] = []
-        size = 0
-        for f in frames:
-            if batch and size + len(f) > MAX_BATCH:
-                self._send(b"".join(batch))
-                batch, size = [], 0
-            batch.append(f)
-            size += len(f)
-        if batch:
-            self._send(b"".join(batch))
+        for d in datagrams(frames, MAX_BATCH):
+            self._send(d)
 
 
 @dataclass
