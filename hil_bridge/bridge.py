@@ -199,11 +199,12 @@ class Bridge:
     def run(self, stop: threading.Event | None = None) -> None:
         """Serve until `stop` is set, or for cfg.duration_s of simulated time.
 
-        Lockstep reads its sockets only when a grant runs out (and at least every 50 ms of
-        simulated time): a stamped setpoint always arrives before the time it applies at (its
-        stamp + lead is past the grant in force when it was sent), so reading later changes no
-        result, and the loop saves two empty socket reads a step. With several vehicles the world
-        steps once every vehicle's client has granted the step.
+        Lockstep reads its sockets when a step must wait for an answer (SimClock.may_step) and at
+        least every 50 ms of simulated time: a stamped setpoint takes effect at its stamp + lead and a
+        command with the setpoint after it, and no step runs before what is due by it has arrived, so
+        reading later changes no result, and the loop saves two empty socket reads a step. Waiting in
+        vain for 0.2 s, it repeats the states still owed (MavlinkFace.repeat_state). With several
+        vehicles the world steps once every vehicle's client has granted the step.
         """
         stop = stop or threading.Event()
         end = self.cfg.duration_s
