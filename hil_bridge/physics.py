@@ -35,6 +35,7 @@ except ImportError as e:  # pragma: no cover - exercised only without the extra
 
 BODY_HEIGHT_M = 0.1
 MAX_RAY_BATCH = 16384   # PyBullet's limit on one rayTestBatch call
+RAY_BOX_PAD_M = 0.05    # Bullet's broadphase box reaches this far past getAABB's (its contact margin, measured)
 
 
 @dataclass(frozen=True, slots=True)
@@ -180,6 +181,31 @@ class Body:
             frac += [r[2] if r[0] >= 0 and r[0] != own else 1.0 for r in res]   # (body, link, fraction, ...)
         return np.array(frac, dtype=np.float64)
 
+    def ray_starts(self, origin: FloatArray, dirs: FloatArray, near_m: float) -> FloatArray:
+        """Where rays from `origin` along unit `dirs` (K, 3) may start (K,) so that they give what rays from
+        near_m would: outside this body's broadphase box when nothing else is in it.
+
+        A ray that starts inside a body's box is tested against the body itself, and for this cylinder that
+        took PyBullet about 1.3 us a ray: 130 us a scan against 30 us from outside. When no other body (the
+        ground excepted) reaches into the box, padded by Bullet's contact margin, and the box is clear of the
+        ground, nothing but this body lies between near_m and the box's edge, so the rays start there.
+        """
+        cid, ph = self.physics.cid, self.physics
+        lo, hi = pb.getAABB(self.id, physicsClientId=cid)
+        lo_p = np.array(lo) - RAY_BOX_PAD_M
+        hi_p = np.array(hi) + RAY_BOX_PAD_M
+        near = np.full(len(dirs), near_m)
+        if lo_p[2] <= 0.0:                     # the ground may be inside the box
+            return near
+        inside = pb.getOverlappingObjects(lo_p.tolist(), hi_p.tolist(), physicsClientId=cid) or ()
+        if any(b not in (self.id, ph.ground) for b, _ in inside):
+            return near
+        rel_hi, rel_lo = hi_p - origin, lo_p - origin
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(dirs > 0, rel_hi / dirs, np.where(dirs < 0, rel_lo / dirs, np.inf))
+        out: FloatArray = np.maximum(near, t.min(axis=1))
+        return out
+
     def start_motion(self) -> None:
         self.physics.start_motion()
 
@@ -264,6 +290,9 @@ class Physics:
 
     def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
         return self.bodies[0].ray_test(origins, ends)
+
+    def ray_starts(self, origin: FloatArray, dirs: FloatArray, near_m: float) -> FloatArray:
+        return self.bodies[0].ray_starts(origin, dirs, near_m)
 
     # ---- the world ------------------------------------------------------------------------------------
     def step_all(self, motor_cmds_n: Sequence[Sequence[float] | FloatArray],

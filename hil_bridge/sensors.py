@@ -103,10 +103,11 @@ class Sensors:
 
         max_m is one range or one per ray (K, 1).
         """
-        start = origin + dirs_world * (self.radius_m + 0.01)
+        near = self.physics.ray_starts(origin, dirs_world, self.radius_m + 0.01)     # (K,)
+        start = origin + dirs_world * near[:, None]
         end = origin + dirs_world * max_m
         frac = self.physics.ray_test(start, end)
-        rng = (self.radius_m + 0.01) + frac * (np.ravel(max_m) - self.radius_m - 0.01)
+        rng = near + frac * (np.ravel(max_m) - near)
         out = np.where(frac < 1.0, rng, np.nan)
         if self.cfg.noise_std_m > 0:
             out = out + self.rng.normal(0.0, self.cfg.noise_std_m, out.shape)

@@ -187,3 +187,35 @@ def test_levelled_3d_scan_reports_the_frame_it_was_cast_in() -> None:
     frd = scan.points3d_frd[np.isfinite(scan.points3d_frd[:, 0])]
     world = st.pos_m + (frd * np.array([1.0, -1.0, -1.0])) @ quat_to_matrix(st.quat).T
     assert np.abs(world[:, 2]).max() < 0.02
+
+
+@pytest.mark.parametrize("start", [(0.0, 0.0, 1.0), (0.0, 1.9, 1.0), (0.45, 2.1, 0.6), (0.0, 0.0, 0.15),
+                                   (0.0, 2.0, 1.0), (0.0, 0.0, 0.08)])
+def test_rays_from_outside_the_vehicles_box_read_what_rays_from_its_hull_read(start) -> None:  # type: ignore[no-untyped-def]
+    """Sensors start the rays outside the vehicle's broadphase box when nothing else reaches into it (PyBullet
+    tests a ray that starts in a body's box against that body: 4x the cost); the ranges are those the rays
+    from just outside the hull give, to float32 rounding, near obstacles (the fallback) and the ground too."""
+    from hil_bridge.sensors import SensorConfig, Sensors
+
+    wall = [{"name": f"w{i}", "shape": "box", "centre_m": [x, 2.5, 1.0], "size_m": [0.4, 0.4, 2.0]}
+            for i, x in enumerate((-0.4, 0.0, 0.4))]
+    ph, _ = _sim(wall, start)
+    sensors = Sensors(SensorConfig(scan3d=True, up=True, forward=True), ph, AF.collision_radius_m)
+    body = ph.bodies[0]
+    st = ph.state()
+    dirs = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.6, 0.8, 0.0]])
+    starts = body.ray_starts(np.array(st.pos_m), dirs, AF.collision_radius_m + 0.01)
+    fast = sensors.scan(st)
+    body.ray_starts = lambda o, d, near: np.full(len(d), near)      # type: ignore[method-assign]
+    slow = sensors.scan(st)
+    beams = [np.array([s.down_m, s.up_m, s.forward_m], dtype=float) for s in (fast, slow)]
+    for a, b in ((fast.scan_m, slow.scan_m), (fast.image3d_m, slow.image3d_m), tuple(beams)):
+        assert a is not None and b is not None
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        assert np.allclose(np.nan_to_num(a), np.nan_to_num(b), rtol=0, atol=2e-5)
+    # the shortcut applies with the wall and the ground out of the padded box (0.2 m hull + 0.05 m margins)
+    clear = start[1] + 0.25 < 2.3 and start[2] - 0.05 - 0.05 > 0.0
+    assert (starts > AF.collision_radius_m + 0.01 + 1e-9).all() == clear
+    assert np.isfinite(fast.down_m) or start[2] < 0.21     # the down beam starts 0.21 m out: below ground there
+    assert np.isfinite(fast.scan_m).any() or start[1] > 2.0    # in the wall's face there
+    ph.close()
