@@ -52,7 +52,8 @@ def _unit(cfg: BridgeConfig, af: Airframe, physics: Physics, index: int, name: s
     dt = 1.0 / cfg.physics_hz
     # lockstep needs the next state out before it waits: lead spans at least one state period in steps
     state_period = math.ceil(DEFAULT_INTERVALS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] / dt - 1e-9) * dt
-    clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCK_LEAD"], state_period + 1e-9), cfg.speed)
+    clock = SimClock(dt, cfg.lockstep, max(params["SIM_LOCK_LEAD"], state_period + 1e-9), cfg.speed,
+                     overlap=not cfg.zenoh.enabled)       # a range image on Zenoh keeps the client in step
     links = _bind(with_ports(cfg.links, index) if n > 1 else cfg.links, sysid=index + 1)
     face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
                        sensor_period_s=1.0 / cfg.sensors.rate_hz,

@@ -32,6 +32,9 @@ class SimClock:
     _wall0: float = field(default_factory=time.monotonic)
     stamped: bool = False            # a stamped setpoint has arrived: only those pace the run now
     unanswered: deque[float] = field(default_factory=deque)   # when the answers to published states apply
+    # simulate the next state period while the client computes; off: never past the newest answer's time, as
+    # when the client also reads the bridge on the wall clock (Zenoh's range image), which must not fall behind
+    overlap: bool = True
 
     def __post_init__(self) -> None:
         self.granted_s = self.lead_s
@@ -92,6 +95,8 @@ class SimClock:
         if not self.lockstep:
             return time.monotonic() - self._wall0 >= (self.t_s + self.dt_s) / self.speed
         if not self.stamped:   # the step at t publishes the state at t, so it may run at t == granted
+            return self.t_s <= self.granted_s + 1e-9
+        if not self.overlap:
             return self.t_s <= self.granted_s + 1e-9
         # the step at t runs what is due by t (MavlinkFace.apply_due: at <= t + 1e-9), so it waits for every
         # answer due by then; with every state answered, one more lead past the newest answer

@@ -119,3 +119,22 @@ def test_when_anything_takes_effect_does_not_depend_on_when_it_was_read(delays, 
         if k in late:
             want.append(("late", dues[k + 1]))
     assert effects == want
+
+
+def test_without_overlap_the_bridge_never_runs_past_the_newest_answer() -> None:
+    """A client that also reads the bridge on the wall clock (the range image on Zenoh) keeps the old pacing: the
+    step after a published state waits for its answer, so the image cannot fall behind the state."""
+    c = SimClock(DT, lockstep=True, lead_s=LEAD, overlap=False)
+    c.published(0.0)
+    c.grant_stamped(0.0)
+    ran = 0
+    while c.may_step():
+        if ran == 2:
+            c.published(c.t_s)
+        ran += 1
+        c.advance()
+    assert c.t_s <= c.apply_time(0.0) + DT            # stopped at the answer to the first state
+    overlapped = _answered_clock()
+    for _ in range(ran):
+        overlapped.advance()
+    assert overlapped.may_step()                       # the overlapping clock would have gone on
