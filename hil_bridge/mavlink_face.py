@@ -171,20 +171,17 @@ class MavlinkFace:
         lockstep = self.clock.lockstep
         for link in self.links:
             state_due = False
-            state_frame = -1
             for msg_id in (link.due_now(t) if t + 1e-9 >= link.earliest_s else ()):
                 sender = _PERIODIC.get(msg_id)
-                if msg_id == _STATE_MSG:
-                    state_due, state_frame = True, len(link.pending)
+                state_due |= msg_id == _STATE_MSG
                 if sender is not None:
+                    n = len(link.pending)
                     try:
                         sender(self, link, st)
                     except Exception:      # a value that will not encode must not stop the simulation
                         self.stats.handler_errors += 1
-            if state_due and link.cfg.lockstep_client:
-                at = self.clock.published(t)
-                if at is not None and state_frame < len(link.pending):
-                    self._keep_unanswered(at, link, link.pending[state_frame])
+                    if msg_id == _STATE_MSG and link.cfg.lockstep_client and len(link.pending) > n:
+                        self._keep_unanswered(t, link, link.pending[n])
             if scan is not None:
                 self._send_scan(link, scan, encoded)
             if link.pending and (state_due or t + 1e-9 >= link.flush_due_s
@@ -205,13 +202,21 @@ class MavlinkFace:
             return GCS_FLUSH_S
         return link.intervals_s.get(_STATE_MSG) or DEFAULT_INTERVALS[_STATE_MSG]
 
-    def _keep_unanswered(self, at: float, link: Link, frame: bytes) -> None:
-        """Remember a state frame the lockstep client is to answer (by its answer's time); forget answered ones."""
+    def _keep_unanswered(self, t: float, link: Link, frame: bytes) -> None:
+        """A state frame went out to the lockstep client: the clock waits for its answer, and the frame is kept
+        (by the answer's time) to be repeated until then."""
+        at = self.clock.published(t)
+        if at is not None:
+            self._owed()
+            self._unanswered_frames[at] = (link, frame)
+
+    def _owed(self) -> list[tuple[float, tuple[Link, bytes]]]:
+        """The kept state frames not answered yet, oldest first (the answered ones are dropped)."""
+        pending = self.clock.unanswered
         frames_ = self._unanswered_frames
-        frames_[at] = (link, frame)
-        oldest = self.clock.unanswered[0] if self.clock.unanswered else at
-        for k in [k for k in frames_ if k < oldest]:
+        for k in [k for k in frames_ if not pending or k < pending[0]]:
             del frames_[k]
+        return sorted(frames_.items())
 
     def repeat_state(self) -> None:
         """Nothing came while the bridge waited: say where we are again, on every link.
@@ -223,10 +228,10 @@ class MavlinkFace:
         """
         if self._state is None:
             return
-        owed = sorted(self._unanswered_frames.items()) if self.clock.unanswered else []
+        owed = self._owed()
         for link in self.links:
             _heartbeat(self, link, self._state)
-            frames_ = [f for at, (lk, f) in owed if lk is link and at >= self.clock.unanswered[0]]
+            frames_ = [f for _, (lk, f) in owed if lk is link]
             if frames_:
                 link.pending.extend(frames_)
             else:

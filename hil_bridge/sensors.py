@@ -94,9 +94,10 @@ class Sensors:
         e, a = np.meshgrid(el, az, indexing="ij")
         self._grid_el, self._grid_az = e, a
         self._grid_flu = np.stack([np.cos(e) * np.cos(a), -np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
-        # the scanner and the single beams go out in one batch: scan bins, down, then up and forward if fitted
+        # every ray of a scan goes out in one batch: scan bins, down, up and forward if fitted, the 3-D grid
         beams = [c.down_range_m] + [c.beam_range_m] * (int(c.up) + int(c.forward))
-        self._max_m = np.array([c.scan_range_m] * n + beams)[:, None]
+        grid = [c.scan3d_range_m] * (len(self._grid_flu) if c.scan3d else 0)
+        self._max_m = np.array([c.scan_range_m] * n + beams + grid)[:, None]
 
     def _cast(self, origin: FloatArray, dirs_world: FloatArray, max_m: float | FloatArray) -> FloatArray:
         """Ranges along unit directions (K, 3) from just outside the vehicle; NaN beyond max, -1 dropped.
@@ -123,7 +124,8 @@ class Sensors:
         scan_rot = level if c.stabilised else rot
         n = c.scan_bins
         beams = [-rot[:, 2]] + ([rot[:, 2]] if c.up else []) + ([rot[:, 0]] if c.forward else [])
-        ranges = self._cast(st.pos_m, np.concatenate([self._scan_flu @ scan_rot.T, beams]), self._max_m)
+        grid = [self._grid_flu @ scan_rot.T] if c.scan3d else []
+        ranges = self._cast(st.pos_m, np.concatenate([self._scan_flu @ scan_rot.T, beams, *grid]), self._max_m)
         scan = ranges[:n]
         down = float(ranges[n])
         up = float(ranges[n + 1]) if c.up else None
@@ -131,8 +133,7 @@ class Sensors:
         pts = img = None
         frame_q = None
         if c.scan3d:
-            r = self._cast(st.pos_m, self._grid_flu @ scan_rot.T, c.scan3d_range_m)
-            img = r.reshape(c.scan3d_el_bins, c.scan3d_az_bins)
+            img = ranges[n + len(beams):].reshape(c.scan3d_el_bins, c.scan3d_az_bins)
             pts = self._sector_nearest(img)
             if c.stabilised:
                 # cast level: OBSTACLE_DISTANCE_3D says body FRD, so turn the points into the tilted body frame,

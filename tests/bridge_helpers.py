@@ -23,6 +23,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def free_tcp_port() -> int:
+    """A loopback TCP port free now (Zenoh endpoints in tests)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 @contextmanager
 def running_bridge(**cfg: Any) -> Iterator[tuple[Bridge, int]]:
     """A bridge serving in a thread; yields it and the client port it sends to (offboard link)."""

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ from companion.mavlink.fake import FakeLink
 from companion.planning.reciprocal import ReciprocalConfig
 from companion.service import Service
 from companion.service.peers import MAX_PEERS, PeerTable
+from tests.bridge_helpers import free_tcp_port
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 
@@ -97,14 +97,8 @@ def test_fleet_config_is_checked_by_name(tmp_path: Path) -> None:
             load_service_config(str(f))
 
 
-def _tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 async def _two_services(tmp_path: Path) -> tuple[dict, dict]:
-    port = _tcp_port()
+    port = free_tcp_port()
     svcs, links = [], []
     for name, origin, ep in (("a", (0.0, 0.0, 0.0), {"telemetry.listen": (f"tcp/127.0.0.1:{port}",),
                                                        "telemetry.connect": ()}),

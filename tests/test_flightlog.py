@@ -4,7 +4,6 @@ rotated by size; drained on close."""
 from __future__ import annotations
 
 import json
-import threading
 import time
 from pathlib import Path
 
@@ -24,22 +23,17 @@ def test_every_record_is_written_in_order_and_close_drains_the_queue(tmp_path: P
     assert [r["k"] for r in _lines(tmp_path / "f.jsonl")] == list(range(n))
 
 
-def test_records_are_built_when_written_and_come_out_in_order(tmp_path: Path) -> None:
-    """A builder runs at once on the writer's thread of control (the tick's), so it sees the values of its tick."""
+def test_a_record_is_formatted_when_written(tmp_path: Path) -> None:
+    """The line is the record as it was at write(): a record the tick changes afterwards is not what is logged."""
     log = FlightLog(tmp_path / "f.jsonl", 10**9, 1)
-    built_on: set[str] = set()
-    box = {"k": -1}
-
-    def build() -> dict:
-        built_on.add(threading.current_thread().name)
-        return {"k": box["k"]}
-
+    rec = {"k": 0, "pos_m": [1.0, 2.0]}
     for k in range(200):
-        box["k"] = k
-        log.write(build)
+        rec["k"] = k
+        log.write(rec)
+    rec["pos_m"].append(3.0)
     log.close()
-    assert [r["k"] for r in _lines(tmp_path / "f.jsonl")] == list(range(200))
-    assert built_on == {threading.current_thread().name}
+    out = _lines(tmp_path / "f.jsonl")
+    assert [r["k"] for r in out] == list(range(200)) and all(r["pos_m"] == [1.0, 2.0] for r in out)
 
 
 def test_a_lone_record_reaches_the_disk_before_close(tmp_path: Path) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import socket
 import warnings
 from pathlib import Path
 
@@ -20,16 +19,11 @@ from companion.core.wire import RangeImage, range_image_key, zenoh_config
 from companion.mavlink.fake import FakeLink
 from companion.service import Service
 from companion.telemetry.zenoh_link import TelemetryConfig, ZenohTelemetry, parse_goal
-
-
-def _tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.bridge_helpers import free_tcp_port
 
 
 async def _scenario(tmp_path: Path) -> dict[str, object]:
-    port = _tcp_port()
+    port = free_tcp_port()
     cfg = load_service_config(None, lockstep=True, vehicle="zt", goal_m=(0.0, 5.0, 1.0), **{
         "log.path": str(tmp_path / "f.jsonl"), "telemetry.enabled": True,
         "telemetry.listen": (f"tcp/127.0.0.1:{port}",), "telemetry.connect": ()})
@@ -134,7 +128,7 @@ async def _acl_scenario(tmp_path: Path) -> dict[str, object]:
     acl = tmp_path / "acl.json5"
     acl.write_text((Path(__file__).parents[1] / "deploy" / "zenoh-acl.json5").read_text()
                    .replace("/etc/companion/zenoh-users.txt", str(users)))
-    port = _tcp_port()
+    port = free_tcp_port()
     cfg = load_service_config(None, lockstep=True, vehicle="av", goal_m=(0.0, 5.0, 1.0), **{
         "log.path": str(tmp_path / "f.jsonl"), "telemetry.enabled": True, "telemetry.connect": (),
         "telemetry.listen": (f"tcp/127.0.0.1:{port}",), "telemetry.zenoh_config_file": str(acl)})
@@ -183,7 +177,7 @@ def test_only_named_peers_may_put_goals_under_the_deploy_acl(tmp_path: Path) -> 
 
 def test_telemetry_never_raises_into_the_tick(tmp_path: Path) -> None:
     """Zenoh closes its sessions on SIGINT before the service shuts down; JSON cannot carry inf."""
-    port = _tcp_port()
+    port = free_tcp_port()
     cfg = TelemetryConfig(enabled=True, listen=(f"tcp/127.0.0.1:{port}",), connect=())
     loop = asyncio.new_event_loop()
     tel = ZenohTelemetry(cfg, "cl", loop, lambda g: None, lambda i: None, lambda s: None)

@@ -52,6 +52,7 @@ from companion.planning.reciprocal import PeerStates, ReciprocalConfig, shared_o
 from companion.vehicle.airframe import load_airframe
 from companion.vehicle.model import PositionController, QuadModel
 from companion.world.scenario import FleetScenario
+from companion.world.shapes import World
 
 # the fleet's defaults: the planner at the service's rate (rate_hz 50) and 1.2 m/s cruise, the best of
 # 240/50 Hz x 1.0/1.2/1.5 m/s on circle-swap-2/4/8, crossing-2 and circle-swap-4-pole (README, Fleet)
@@ -130,6 +131,19 @@ class FleetResult:
                 "all_reached": self.all_reached, "collisions": self.collisions,
                 "min_separation_m": self.min_separation_m, "makespan_s": self.makespan_s,
                 "per_vehicle": [{"name": n, **m.as_dict()} for n, m in zip(self.names, self.metrics, strict=True)]}
+
+
+def separation(pos: FloatArray, alive: NDArray[np.bool_], col_r: float, world: World,
+               centres: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Centre distances between the vehicles still in the flight, (N, N) (inf for a vehicle with itself and
+    for a retired one), and each vehicle's clearance (N,): to its nearest peer's hull or obstacle surface."""
+    sep = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    np.fill_diagonal(sep, np.inf)
+    sep[~alive[:, None] | ~alive[None, :]] = np.inf
+    clear = sep - col_r
+    if len(world):
+        clear = np.concatenate([clear, world.surface_distance(pos, centres)], axis=1)
+    return sep, clear.min(axis=1)
 
 
 def retire(hit_pair: NDArray[np.bool_], hit_world: NDArray[np.bool_], alive: NDArray[np.bool_],
@@ -227,7 +241,6 @@ def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: Flee
     per_tick, per_share, per_scan = h.physics_hz / h.planner_hz, h.physics_hz / cfg.share_hz, h.physics_hz / cfg.scan_hz
     rc = cfg.reciprocal
     pair_r = 2.0 * col_r
-    eye = np.eye(n, dtype=bool)
     collisions = 0
     min_sep = math.inf
     ticks = 0
@@ -247,14 +260,10 @@ def fly_fleet(scenario: FleetScenario, planners: Sequence[Planner], config: Flee
         new = alive & (reached_at < 0) & (d_goal <= scenario.goal_tolerance_m)
         reached_at[new] = i
         end_at[new] = i
-        sep = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-        sep[eye | ~alive[:, None] | ~alive[None, :]] = np.inf
+        sep, clear = separation(pos, alive, col_r, world, centres)
         if n > 1:
             min_sep = min(min_sep, float(sep.min()))
-        clear = sep - col_r
-        if len(world):
-            clear = np.concatenate([clear, world.surface_distance(pos, centres)], axis=1)
-        clear_hist[i] = np.where(alive, clear.min(axis=1), clear_hist[i - 1] if i else np.inf)
+        clear_hist[i] = np.where(alive, clear, clear_hist[i - 1] if i else np.inf)
         hit_pair = np.triu(sep < pair_r)
         hit_world = alive & contacts(world, pos, centres, col_r)
         if hit_pair.any() or hit_world.any():

@@ -31,7 +31,7 @@ import numpy as np
 from companion.config import FleetConfig, ServiceConfig
 from companion.core.extras import require
 from companion.core.state import FloatArray
-from companion.eval.fleet import FleetResult, retire
+from companion.eval.fleet import FleetResult, retire, separation
 from companion.eval.metrics import compute_metrics
 from companion.eval.sitl import GT_COLUMNS, _last_line, _service_compute_us, _Tail, _write_toml, stop_processes
 from companion.vehicle.airframe import load_airframe
@@ -212,19 +212,12 @@ def measure(sc: FleetScenario, rows: list[list[list[str]]], headers: list[list[s
     collisions = 0
     min_sep = math.inf
     clear_hist = np.full((steps, n), np.inf)
-    eye = np.eye(n, dtype=bool)
     for i in range(start, steps):
         p = pos[i]
         live = alive & (reached_at < 0)
-        sep = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
-        sep[eye | ~alive[:, None] | ~alive[None, :]] = np.inf
+        sep, clear_hist[i] = separation(p, alive, col_r, world, world.centres(float(t_all[i] - t_all[start])))
         if n > 1:
             min_sep = min(min_sep, float(sep.min()))
-        clear = sep - col_r
-        if len(world):
-            centres = world.centres(float(t_all[i] - t_all[start]))
-            clear = np.concatenate([clear, world.surface_distance(p, centres)], axis=1)
-        clear_hist[i] = clear.min(axis=1)
         new = live & (np.linalg.norm(p - goals, axis=1) <= sc.goal_tolerance_m)
         reached_at[new] = i
         end_at[new] = i

@@ -12,7 +12,6 @@ import math
 import sys
 import threading
 from collections import deque
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -60,9 +59,9 @@ class FlightLog:
             if closing:
                 return
 
-    def write(self, record: dict[str, Any] | Callable[[], dict[str, Any]]) -> None:
-        """Format a record (or what a function builds) and queue its line for the writer."""
-        self._lines.append(json.dumps(record() if callable(record) else record, allow_nan=True))
+    def write(self, record: dict[str, Any]) -> None:
+        """Format a record and queue its line for the writer."""
+        self._lines.append(json.dumps(record, allow_nan=True))
         if len(self._lines) >= BATCH_RECORDS:
             self._wake.set()
 

@@ -46,7 +46,7 @@ class Recorder:
     def planned(self, t: float, inputs: PlanInputs, sp: Setpoint) -> None:
         """A tick whose planner setpoint went out."""
         spec, i = self.planner_spec, inputs
-        self.flightlog.write(lambda: tick_record(t, spec, i.state, i.obstacles, i.goal_m, i.prev, sp, "ok",
+        self.flightlog.write(tick_record(t, spec, i.state, i.obstacles, i.goal_m, i.prev, sp, "ok",
                                                  i.compute_us, i.planner_state))
         if self.telemetry is not None:
             self.telemetry.tick(t, i.state, i.obstacles, sp, "ok")
@@ -54,7 +54,7 @@ class Recorder:
     def held(self, t: float, reason: Reason, state: VehicleState, pos_m: FloatArray, vel_mps: FloatArray,
              mode: str | None) -> None:
         """A tick that did not plan: why, and what was sent (mode None: nothing)."""
-        self.flightlog.write(lambda: hold_record(t, reason.value, state, pos_m, vel_mps, mode))
+        self.flightlog.write(hold_record(t, reason.value, state, pos_m, vel_mps, mode))
 
     def share(self, t: float, state: VehicleState, pos_fleet_m: tuple[float, float, float], intent_mps: FloatArray,
               radius_m: float, yields: bool) -> None:

@@ -54,6 +54,7 @@ from companion.service.recorder import Recorder, Stats
 from companion.service.sdnotify import Notifier
 
 log = logging.getLogger("companion")
+BRIDGE_RESTART_MS = 1000    # lockstep: a state stamped this much before the last answered one is a new bridge
 STOP_HOLD_WAIT_S = 1.0      # on a clean stop, how long to wait for the autopilot to take its hold mode
 
 
@@ -172,7 +173,7 @@ class Service:
         ms = self.view.state_ms
         last = self._last_state_tick_ms
         if self.cfg.lockstep:
-            if last - 1000 < ms <= last:
+            if last - BRIDGE_RESTART_MS < ms <= last:
                 self.commander.resend(ms)
                 return
         elif 0 <= ms - last < 900.0 / self.cfg.rate_hz:
