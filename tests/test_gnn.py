@@ -220,10 +220,14 @@ def test_one_policy_step_for_a_batch_and_for_the_vehicles_still_flying() -> None
     rows = torch.tensor([0, 2, 5])
     part = policy_step(policy, genomes, first.hist, ranges.flip(0)[rows], dirs, pos[rows, 2], pos, vel, att, goal,
                        rows)
-    assert torch.equal(part.hist[rows], full.hist[rows]) and torch.equal(part.intrusion, full.intrusion[rows])
+    # the rows perceived get the batch's answer up to float32 rounding: a CPU kernel may sum a batch of 3
+    # in another order than one of 6 (seen with AVX-512 builds), so equal to the bit is not promised
+    close = {"rtol": 1e-5, "atol": 1e-6}
+    assert torch.allclose(part.hist[rows], full.hist[rows], **close)
+    assert torch.allclose(part.intrusion, full.intrusion[rows], **close)
     rest = torch.tensor([1, 3, 4])
     assert torch.equal(part.hist[rest, -1], first.hist[rest, -1])     # not perceived: the last image again
-    assert torch.equal(part.out[rows], full.out[rows])
+    assert torch.allclose(part.out[rows], full.out[rows], **close)
     assert not torch.equal(part.out[rest], full.out[rest])            # and the network acted on it
     rates, climb = policy.command(full.out)
     assert torch.equal(rates, full.out[:, :2] * policy.airframe.max_body_rate_rad_s)

@@ -59,7 +59,8 @@ class Motion:
         if self.kind == "static":
             return np.zeros(3)
         if self.kind == "linear":
-            return np.asarray(self.vel_mps) * t_s
+            moved: FloatArray = np.asarray(self.vel_mps) * t_s
+            return moved
         pts, cum = self._polyline()
         s = math.fmod(self.speed_mps * t_s, cum[-1]) if cum[-1] > 0 else 0.0
         out: FloatArray = np.stack([np.interp(s, cum, pts[:, j]) for j in range(3)])
