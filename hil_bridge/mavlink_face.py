@@ -185,7 +185,7 @@ class MavlinkFace:
             if scan is not None:
                 self._send_scan(link, scan, encoded)
             if link.pending and (state_due or t + 1e-9 >= link.flush_due_s
-                                 or (link.cfg.profile == "onboard" and not lockstep)):
+                                 or (link.cfg.profile == "onboard" and (not lockstep or scan is not None))):
                 link.flush()
                 link.flush_due_s = t + self._hold_s(link)
 
@@ -193,10 +193,11 @@ class MavlinkFace:
     def _hold_s(link: Link) -> float:
         """How long a link's stream frames may wait to share a datagram (each sendto wakes the client).
 
-        A ground station's: GCS_FLUSH_S. In lockstep, the offboard link's frames (the scans between
-        two states) wait for the next state message, at most one state period: the client reads them
-        in order just before the state it answers, which is when it acts on them. In real time they
-        leave every step.
+        A ground station's: GCS_FLUSH_S. The offboard link's frames leave every step in real time. In
+        lockstep they wait for the next state message (at most one state period), except a scan's, which
+        leave at the scan's step: the client reads them in the same order either way, but one sent with
+        the state it precedes is processed on the answer's critical path (the client decodes it and
+        updates its map before it can tick on the state), one sent at once while the bridge simulates on.
         """
         if link.cfg.profile != "onboard":
             return GCS_FLUSH_S
@@ -251,11 +252,10 @@ class MavlinkFace:
             self._ned_t = st.t_s
         return self._ned
 
-    def _encode_scan(self, scan: Scan) -> list[tuple[int, Any]]:
-        """The scan's MAVLink messages, built once per scan for every link: (message id, message)."""
+    def _encode_scan(self, scan: Scan) -> list[tuple[int, Any, tuple[Any, ...]]]:
+        """The scan's MAVLink messages, worked out once per scan for every link: (message id, class, fields)."""
         ms = self.clock.time_boot_ms
-        mav = self.links[0].mav
-        out: list[tuple[int, Any]] = []
+        out: list[tuple[int, Any, tuple[Any, ...]]] = []
         for value, orient, sid, top_m in ((scan.down_m, M.MAV_SENSOR_ROTATION_PITCH_270, 0, self.down_range_m),
                                           (scan.up_m, M.MAV_SENSOR_ROTATION_PITCH_90, 1, self.beam_range_m),
                                           (scan.forward_m, M.MAV_SENSOR_ROTATION_NONE, 2, self.beam_range_m)):
@@ -263,35 +263,36 @@ class MavlinkFace:
                 continue
             top_cm = min(round(top_m * 100), UINT16_MAX - 1)
             cm = UINT16_MAX if not math.isfinite(value) or value < 0 else min(round(value * 100), UINT16_MAX)
-            out.append((M.MAVLINK_MSG_ID_DISTANCE_SENSOR, mav.distance_sensor_encode(
-                ms, 5, top_cm, cm, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, 0)))
+            out.append((M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLink_distance_sensor_message,
+                        (ms, 5, top_cm, cm, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, 0)))
         min_cm = max(round(self.scan_range_m[0] * 100), 1)
         max_cm = min(round(self.scan_range_m[1] * 100), UINT16_MAX - 2)
         d = [UINT16_MAX if v < 0 else max_cm + 1 if v != v else min(max(round(v * 100), min_cm), max_cm + 1)
              for v in scan.scan_m.tolist()]
         d += [UINT16_MAX] * (72 - len(d))
-        out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, mav.obstacle_distance_encode(
-            self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d, int(scan.increment_deg), min_cm, max_cm,
-            scan.increment_deg, 0.0, M.MAV_FRAME_BODY_FRD)))
+        out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, M.MAVLink_obstacle_distance_message,
+                    (self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d, int(scan.increment_deg), min_cm, max_cm,
+                     scan.increment_deg, 0.0, M.MAV_FRAME_BODY_FRD)))
         if scan.points3d_frd is not None:
             for i, p in enumerate(scan.points3d_frd.tolist()):
                 if all(math.isfinite(c) for c in p):
-                    out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D, mav.obstacle_distance_3d_encode(
-                        ms, M.MAV_DISTANCE_SENSOR_LASER, M.MAV_FRAME_BODY_FRD, i, p[0], p[1], p[2], 0.1, 20.0)))
+                    out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D, M.MAVLink_obstacle_distance_3d_message,
+                                (ms, M.MAV_DISTANCE_SENSOR_LASER, M.MAV_FRAME_BODY_FRD, i, p[0], p[1], p[2], 0.1,
+                                 20.0)))
         return out
 
-    def _send_scan(self, link: Link, scan: Scan, encoded: list[tuple[int, Any]]) -> None:
+    def _send_scan(self, link: Link, scan: Scan, encoded: list[tuple[int, Any, tuple[Any, ...]]]) -> None:
         """A fresh scan's messages, each as often as its interval asks (never faster than the sensors run)."""
         t = self.clock.t_s
-        for msg_id in {mid for mid, _ in encoded}:
+        for msg_id in {mid for mid, _, _ in encoded}:
             interval = link.intervals_s.get(msg_id, self.sensor_period_s)
             due = link.sensor_due_s.get(msg_id, 0.0)
             if interval <= 0 or t + 1e-9 < due:
                 continue
             link.sensor_due_s[msg_id] = max(due + interval, t) if interval > self.sensor_period_s + 1e-9 else 0.0
-            for mid, msg in encoded:
+            for mid, cls, fields in encoded:
                 if mid == msg_id:
-                    link.mav.send(msg)
+                    link.mav.send_fields(cls, *fields)
 
     def latlon(self, pos_enu: np.ndarray) -> tuple[int, int, int]:
         lat = self.home_lat_deg + math.degrees(pos_enu[1] / EARTH_R_M)
@@ -304,15 +305,16 @@ def _heartbeat(f: MavlinkFace, link: Link, st: RigidState) -> None:
     ap = f.autopilot
     base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
     status = (M.MAV_STATE_EMERGENCY if ap.crashed else M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY)
-    link.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, px4_custom_mode(ap.mode), status)
+    link.mav.send_fields(M.MAVLink_heartbeat_message, M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
+                         px4_custom_mode(ap.mode), status, 3)
 
 
 def _sys_status(f: MavlinkFace, link: Link, st: RigidState) -> None:
     ap = f.autopilot
     can_arm = ap.armed or (not ap.crashed and ap.mode in ARMABLE_MODES)
     main, ext = sys_status_bits(can_arm, ap.crashed)
-    link.mav.sys_status_send(main.present, main.enabled, main.health, 100, 11100, 500, 90, 0, 0, 0, 0, 0, 0,
-                             ext.present, ext.enabled, ext.health)
+    link.mav.send_fields(M.MAVLink_sys_status_message, main.present, main.enabled, main.health, 100, 11100, 500, 90,
+                         0, 0, 0, 0, 0, 0, ext.present, ext.enabled, ext.health)
 
 
 def _extended(f: MavlinkFace, link: Link, st: RigidState) -> None:
@@ -320,23 +322,23 @@ def _extended(f: MavlinkFace, link: Link, st: RigidState) -> None:
     landed = (M.MAV_LANDED_STATE_ON_GROUND if ap.landed or not ap.armed else
               M.MAV_LANDED_STATE_TAKEOFF if ap.mode is Mode.AUTO_TAKEOFF else
               M.MAV_LANDED_STATE_LANDING if ap.mode is Mode.AUTO_LAND else M.MAV_LANDED_STATE_IN_AIR)
-    link.mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, landed)
+    link.mav.send_fields(M.MAVLink_extended_sys_state_message, M.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
 def _local_position(f: MavlinkFace, link: Link, st: RigidState) -> None:
     p, v, _, _ = f.ned(st)
-    link.mav.local_position_ned_send(f.clock.time_boot_ms, *p, *v)
+    link.mav.send_fields(M.MAVLink_local_position_ned_message, f.clock.time_boot_ms, *p, *v)
 
 
 def _attitude(f: MavlinkFace, link: Link, st: RigidState) -> None:
     _, _, q, w = f.ned(st)
     r, p, y = frames.quat_to_euler(q)
-    link.mav.attitude_send(f.clock.time_boot_ms, r, p, y, *w)
+    link.mav.send_fields(M.MAVLink_attitude_message, f.clock.time_boot_ms, r, p, y, *w)
 
 
 def _attitude_q(f: MavlinkFace, link: Link, st: RigidState) -> None:
     _, _, q, w = f.ned(st)
-    link.mav.attitude_quaternion_send(f.clock.time_boot_ms, *q, *w)
+    link.mav.send_fields(M.MAVLink_attitude_quaternion_message, f.clock.time_boot_ms, *q, *w)
 
 
 def _global_position(f: MavlinkFace, link: Link, st: RigidState) -> None:
@@ -344,7 +346,8 @@ def _global_position(f: MavlinkFace, link: Link, st: RigidState) -> None:
     v = frames.enu_to_ned(st.vel_mps) * 100
     hdg = int(math.degrees(frames.yaw_enu_to_ned(st.euler_rad[2])) % 360 * 100)
     rel = int((st.pos_m[2] - f.autopilot.home_m[2]) * 1000)
-    link.mav.global_position_int_send(f.clock.time_boot_ms, lat, lon, alt, rel, int(v[0]), int(v[1]), int(v[2]), hdg)
+    link.mav.send_fields(M.MAVLink_global_position_int_message, f.clock.time_boot_ms, lat, lon, alt, rel,
+                         int(v[0]), int(v[1]), int(v[2]), hdg)
 
 
 def _home(f: MavlinkFace, link: Link, st: RigidState) -> None:
@@ -360,7 +363,8 @@ def _battery(f: MavlinkFace, link: Link, st: RigidState) -> None:
 def _gps(f: MavlinkFace, link: Link, st: RigidState) -> None:
     lat, lon, alt = f.latlon(st.pos_m)
     speed = int(math.hypot(st.vel_mps[0], st.vel_mps[1]) * 100)
-    link.mav.gps_raw_int_send(f.clock.time_usec, M.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 80, 100, speed, UINT16_MAX, 12)
+    link.mav.send_fields(M.MAVLink_gps_raw_int_message, f.clock.time_usec, M.GPS_FIX_TYPE_3D_FIX, lat, lon, alt,
+                         80, 100, speed, UINT16_MAX, 12)
 
 
 _PERIODIC: dict[int, Callable[[MavlinkFace, Link, RigidState], None]] = {

@@ -182,7 +182,7 @@ def test_scan_messages_state_the_configured_ranges() -> None:
     b = Bridge.create(cfg)
     try:
         scan = b.sensors.scan(b.physics.state())
-        enc = dict(b.face._encode_scan(scan))
+        enc = {mid: cls(*fields) for mid, cls, fields in b.face._encode_scan(scan)}
         od = enc[M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE]
         assert od.max_distance == 1000 and max(od.distances) <= 1001            # "nothing within 10 m"
         assert enc[M.MAVLINK_MSG_ID_DISTANCE_SENSOR].max_distance == 400
@@ -307,7 +307,11 @@ def test_state_messages_carry_the_frame_conversions_and_share_datagrams(bridge) 
 
 
 @pytest.mark.parametrize("lockstep", [False, True])
-def test_scans_between_states_wait_for_the_next_state_only_in_lockstep(lockstep: bool) -> None:
+def test_scans_leave_in_their_own_step_and_other_frames_wait_for_the_next_state_only_in_lockstep(
+        lockstep: bool) -> None:
+    """A scan between two states goes out in its own step either way (in lockstep the client then takes it in
+    while the bridge simulates on, not on the answer's critical path), ahead of the next state as before; a
+    stream off the state grid waits for the next state in lockstep only."""
     links = (LinkConfig("offboard", free_port(), free_port(), lockstep_client=True),)
     cfg = replace(BridgeConfig(ground_truth=None, spawn="start", lockstep=lockstep), links=links)
     b = Bridge.create(cfg.validate())
@@ -315,6 +319,7 @@ def test_scans_between_states_wait_for_the_next_state_only_in_lockstep(lockstep:
         datagrams: list[tuple[float, list[str]]] = []
         parser = M.MAVLink(None)
         on = b.face.links[0]
+        on.set_interval(M.MAVLINK_MSG_ID_SYS_STATUS, 0.03, 0.0)     # due at .03, .06, .09, ... (steps 8, 15, 22)
         on.send_bytes = lambda buf: datagrams.append(  # type: ignore[method-assign]
             (b.clock.t_s, [m.get_type() for m in parser.parse_buffer(buf) or []]))
         for _ in range(48):                                   # 0.2 s: scans at 0.05, 0.10, 0.15
@@ -325,10 +330,14 @@ def test_scans_between_states_wait_for_the_next_state_only_in_lockstep(lockstep:
         for k, (t, types) in enumerate(with_scan):
             if k % 2 == 0:                                    # 0.0, 0.10: taken in the same step as a state
                 assert "LOCAL_POSITION_NED" in types and round(t * 240) == 24 * (k // 2)
-            elif lockstep:                                    # 0.05, 0.15: held for the state at .06/.16
-                assert round(t * 240) == 24 * (k // 2) + 15 and "LOCAL_POSITION_NED" in types
-                assert types.index("OBSTACLE_DISTANCE") < types.index("LOCAL_POSITION_NED")
-            else:                                             # real time: the scan leaves in its own step
+                assert types.index("LOCAL_POSITION_NED") < types.index("OBSTACLE_DISTANCE")
+            else:                                             # 0.05, 0.15: in its own step, before .06/.16's state
                 assert round(t * 240) == 24 * (k // 2) + 12 and "LOCAL_POSITION_NED" not in types
+        status = [(round(t * 240), types) for t, types in datagrams if "SYS_STATUS" in types]
+        first_step, first_types = status[1]                   # due at 0.03 (step 8), between the states at 5 and 10
+        if lockstep:
+            assert first_step == 10 and "LOCAL_POSITION_NED" in first_types
+        else:
+            assert first_step == 8 and "LOCAL_POSITION_NED" not in first_types
     finally:
         b.close()

@@ -128,3 +128,43 @@ def test_trailing_zeros_are_dropped_as_mavlink_2_says(cls: type) -> None:
     slow.send(msg)
     fast.send(msg)
     assert fast_out.frames == slow_out.frames and fast_out.frames[0][1] == 1     # one payload byte kept
+
+
+def _ctor_args(cls: type, rng: random.Random) -> list[object]:
+    return [[_value(ftype, rng) for _ in range(n)] if n else _value(ftype, rng)
+            for ftype, n in zip(cls.fieldtypes, [cls.array_lengths[o] for o in cls.orders], strict=True)]
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(0, len(NUMERIC) - 1), seq=st.integers(0, 255),
+       drop=st.integers(0, 4))
+def test_fields_sent_without_a_message_frame_as_the_message_would(seed: int, k: int, seq: int, drop: int) -> None:
+    """send_fields(cls, *args) puts out pymavlink's frame of cls(*args), extension fields left out included."""
+    rng = random.Random(seed)
+    cls = NUMERIC[k]
+    slow, fast, slow_out, fast_out = _pair()
+    slow.seq = fast.seq = seq
+    args = _ctor_args(cls, rng)
+    n_ext = len(cls.__init__.__defaults__ or ())
+    args = args[:len(args) - min(drop, n_ext)]               # trailing extension fields at their defaults
+    slow.send(cls(*args))
+    fast.send_fields(cls, *args)
+    assert fast_out.frames == slow_out.frames
+    assert (fast.seq, fast.total_packets_sent, fast.total_bytes_sent) == \
+        (slow.seq, slow.total_packets_sent, slow.total_bytes_sent)
+
+
+def test_fields_of_a_signed_link_or_a_text_message_go_through_pymavlink() -> None:
+    key = bytes(range(32))
+    a, b = signing.new_mav(_Capture(), 1, 1, key), signing.new_mav(_Capture(), 1, 1, key)
+    a.signing.timestamp = b.signing.timestamp = 1000
+    a.send_fields(M.MAVLink_local_position_ned_message, 10, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0)
+    frame = a.file.frames[0]
+    assert frame[2] & 0x01                                  # signed (incompatibility flag)
+    assert b.parse_buffer(frame)[0].x == 1.0               # and verified by the peer
+    slow, fast, slow_out, fast_out = _pair()
+    slow.send(M.MAVLink_statustext_message(6, b"hello"))
+    fast.send_fields(M.MAVLink_statustext_message, 6, b"hello")
+    assert fast_out.frames == slow_out.frames
+    with pytest.raises(TypeError, match="fields"):
+        fast.send_fields(M.MAVLink_local_position_ned_message, 10, 1.0)

@@ -32,7 +32,19 @@ def _mcrf4xx(data: bytes, crc: int) -> int:
 class _Spec:
     """What framing a message class needs: its payload struct, CRC extra and field layout."""
 
-    __slots__ = ("arrays", "cls", "crc_extra", "ctor", "fields", "lengths", "msgid", "size", "unpacker")
+    __slots__ = (
+        "arrays",
+        "cls",
+        "crc_extra",
+        "ctor",
+        "defaults",
+        "fields",
+        "lengths",
+        "msgid",
+        "size",
+        "unpacker",
+        "wire_args",
+    )
 
     def __init__(self, cls: Any) -> None:
         self.cls = cls
@@ -47,6 +59,9 @@ class _Spec:
         lengths = list(cls.lengths)
         starts = [sum(lengths[:k]) for k in range(len(lengths))]
         self.ctor = tuple((starts[o], lengths[o] if cls.array_lengths[o] else 0) for o in cls.orders)
+        # wire field k is the constructor's argument wire_args[k]
+        self.wire_args = tuple(sorted(range(len(cls.orders)), key=lambda i: cls.orders[i]))
+        self.defaults = tuple(cls.__init__.__defaults__ or ())          # the extension fields' defaults
 
     def payload(self, msg: Any) -> bytes:
         """The packed payload: the fields in wire order, an array's first `length` elements in its place."""
@@ -62,6 +77,23 @@ class _Spec:
                     flat.append(v)
             vals = tuple(flat)
         return bytes(self.unpacker.pack(*vals))
+
+    def payload_of(self, args: tuple[Any, ...]) -> bytes:
+        """The packed payload of the message the constructor would build from `args`, without building it."""
+        missing = len(self.wire_args) - len(args)
+        if missing > 0:                                      # extension fields left at their defaults
+            if missing > len(self.defaults):
+                raise TypeError(f"{self.cls.__name__} has {len(self.wire_args)} fields, {len(args)} given")
+            args = args + self.defaults[len(self.defaults) - missing:]
+        if not self.arrays:
+            return bytes(self.unpacker.pack(*[args[i] for i in self.wire_args]))
+        flat: list[Any] = []
+        for i, n in zip(self.wire_args, self.lengths, strict=True):
+            if n:
+                flat.extend(args[i][:n])
+            else:
+                flat.append(args[i])
+        return bytes(self.unpacker.pack(*flat))
 
     def message(self, t: tuple[Any, ...]) -> Any:
         if not self.arrays:
@@ -93,7 +125,19 @@ class FastMAVLink(M.MAVLink):  # type: ignore[misc]
         if spec is None or force_mavlink1 or not self._fast():
             super().send(mavmsg, force_mavlink1=force_mavlink1)
             return
-        payload = spec.payload(mavmsg)
+        mavmsg._msgbuf = bytearray(self._frame(spec, spec.payload(mavmsg)))
+
+    def send_fields(self, cls: Any, *args: Any) -> None:
+        """Send the message `cls(*args)` would be, without building it where the direct path takes it (the
+        streams a simulated autopilot sends every state period); otherwise built and sent as by send()."""
+        spec = _SENDS.get(cls)
+        if spec is None or not self._fast():
+            self.send(cls(*args))
+            return
+        self._frame(spec, spec.payload_of(args))
+
+    def _frame(self, spec: _Spec, payload: bytes) -> bytes:
+        """An unsigned MAVLink 2 frame of `payload`, written out; returns it."""
         n = len(payload)
         while n > 1 and payload[n - 1] == 0:        # MAVLink 2 drops the payload's trailing zeros
             n -= 1
@@ -101,11 +145,11 @@ class FastMAVLink(M.MAVLink):  # type: ignore[misc]
         body = _HEADER.pack(_V2, n, 0, 0, seq, self.srcSystem, self.srcComponent, mid & 0xFFFF, mid >> 16) \
             + payload[:n]
         buf = body + _CRC.pack(_mcrf4xx(body[1:] + spec.crc_extra, 0xFFFF))
-        mavmsg._msgbuf = bytearray(buf)
         self.file.write(buf)
         self.seq = (seq + 1) % 256
         self.total_packets_sent += 1
         self.total_bytes_sent += len(buf)
+        return buf
 
     def parse_buffer(self, s: Any) -> list[Any] | None:
         """A datagram of whole unsigned MAVLink 2 frames of numeric messages, decoded directly; anything
