@@ -172,26 +172,27 @@ class Bridge:
         sensing = self.steps % self._sensor_every == 0
         states: list[RigidState] = []
         motors: list[Any] = []
+        zenoh = self.zenoh
         for u in self.units:
-            st = u.body.state()
+            body, face, ap = u.body, u.face, u.autopilot
+            st = body.state()
             scan: Scan | None = u.sensors.scan(st) if sensing else None
-            u.face.publish(st, scan)
-            u.face.apply_due(st.t_s)
-            contacts = u.body.contacts()
-            motors.append(u.autopilot.update(st, contacts))
+            face.publish(st, scan)
+            face.apply_due(st.t_s)
+            contacts = body.contacts()
+            motors.append(ap.update(st, contacts))
             states.append(st)
-            offboard = u.autopilot.mode is Mode.OFFBOARD
+            mode = ap.mode
+            offboard = mode is Mode.OFFBOARD
             if offboard:
                 self.physics.start_motion()
             contact = ";".join(c.obstacle for c in contacts) if contacts else ""
             if u.log is not None:
-                u.log.write(st, u.body.rotor_speeds(), u.autopilot.mode.value, u.autopilot.armed,
-                            u.autopilot.setpoint if offboard else None, contact)
-            if self.zenoh is not None:
-                self.zenoh.ground_truth(st, u.body.rotor_speed_rad_s, u.autopilot.mode.value,
-                                        u.autopilot.armed, contact)
+                u.log.write(st, body.rotor_speeds(), mode.value, ap.armed, ap.setpoint if offboard else None, contact)
+            if zenoh is not None:
+                zenoh.ground_truth(st, body.rotor_speed_rad_s, mode.value, ap.armed, contact)
                 if scan is not None and scan.image3d_m is not None and scan.image3d_quat is not None:
-                    self.zenoh.range_image(st, scan.image3d_m, scan.image3d_quat)
+                    zenoh.range_image(st, scan.image3d_m, scan.image3d_quat)
         self.physics.step_all(motors, states)
         for u in self.units:
             u.clock.advance()

@@ -42,8 +42,8 @@ class GroundTruthLog:
         self.flush_rows = max(1, int(flush_rows))
         self.max_bytes = max(1, int(max_bytes))
         self.rotations = 0
+        self._pending: list[str] = []                # rows since the last flush
         self._f: TextIO = self._start()
-        self._rows = 0
         self._command: tuple[str, bool, OffboardSetpoint | None, str] | None = None   # (mode, armed, sp, text)
 
     def write(self, st: RigidState, rotor_speed: FloatArray | list[float], mode: str, armed: bool,
@@ -58,14 +58,19 @@ class GroundTruthLog:
             text = _COMMAND % (mode, int(armed), "" if sp is None else sp.kind, *pos, *vel, *rates)
             c = self._command = (mode, armed, sp, text)
         row = _STATE % (st.t_s, *st.pos_f, *st.quat_f, *st.vel_f, *rotor_speed) + c[3] + contact + "\n"
-        self._f.write(row)
+        rows = self._pending
+        rows.append(row)                             # one write call per flush, not per row
         self._bytes += len(row)                      # ASCII: characters are bytes
-        self._rows += 1
         if self._bytes >= self.max_bytes:
             self._rotate()
-        elif self._rows >= self.flush_rows:
-            self._f.flush()
-            self._rows = 0
+        elif len(rows) >= self.flush_rows:
+            self._write_out()
+
+    def _write_out(self) -> None:
+        if self._pending:
+            self._f.write("".join(self._pending))
+            self._pending.clear()
+        self._f.flush()
 
     def _start(self) -> TextIO:
         """A new file holding the header (written out at once)."""
@@ -77,13 +82,14 @@ class GroundTruthLog:
         return f
 
     def _rotate(self) -> None:
+        self._write_out()
         self._f.close()
         os.replace(self.path, self.path.with_name(self.path.name + ".1"))
         self._f = self._start()
-        self._rows = 0
         self.rotations += 1
 
     def close(self) -> None:
+        self._write_out()
         self._f.close()
 
 

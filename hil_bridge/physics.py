@@ -110,7 +110,8 @@ class Body:
 
     def rotor_speeds(self) -> list[float]:
         kf = self._kf
-        return [math.sqrt(max(t, 0.0) / kf) for t in self._thrust]
+        sqrt = math.sqrt
+        return [sqrt(t / kf) if t > 0.0 else 0.0 for t in self._thrust]
 
     @property
     def rotor_speed_rad_s(self) -> FloatArray:
@@ -125,9 +126,14 @@ class Body:
         """
         af = self.af
         top, alpha = af.max_thrust_per_motor_n, self._alpha
-        motors = motor_cmd_n.tolist() if isinstance(motor_cmd_n, np.ndarray) else motor_cmd_n
-        cmd = [min(max(c, 0.0), top) if math.isfinite(c) else 0.0 for c in motors]
-        thrust = [t + (c - t) * alpha for t, c in zip(self._thrust, cmd, strict=True)]
+        c1, c2, c3, c4 = motor_cmd_n.tolist() if isinstance(motor_cmd_n, np.ndarray) else motor_cmd_n
+        t1, t2, t3, t4 = self._thrust
+        # each command within [0, top] (NaN or inf: 0), then the motor's first-order lag, unrolled
+        c1 = (top if c1 > top else c1 if c1 > 0.0 else 0.0) if c1 - c1 == 0.0 else 0.0
+        c2 = (top if c2 > top else c2 if c2 > 0.0 else 0.0) if c2 - c2 == 0.0 else 0.0
+        c3 = (top if c3 > top else c3 if c3 > 0.0 else 0.0) if c3 - c3 == 0.0 else 0.0
+        c4 = (top if c4 > top else c4 if c4 > 0.0 else 0.0) if c4 - c4 == 0.0 else 0.0
+        thrust = [t1 + (c1 - t1) * alpha, t2 + (c2 - t2) * alpha, t3 + (c3 - t3) * alpha, t4 + (c4 - t4) * alpha]
         self._thrust = thrust
         st = st or self.state()
         total, tx, ty, tz = self.mixer.wrench(thrust)
@@ -175,8 +181,9 @@ class Body:
         (the obstacles and every other vehicle are seen)."""
         own, cid = self.id, self.physics.cid
         frac: list[float] = []
-        for s in range(0, len(origins), MAX_RAY_BATCH):
-            res = pb.rayTestBatch(origins[s:s + MAX_RAY_BATCH].tolist(), ends[s:s + MAX_RAY_BATCH].tolist(),
+        for s in range(0, len(origins), MAX_RAY_BATCH):     # PyBullet reads the float64 arrays as they are
+            res = pb.rayTestBatch(np.ascontiguousarray(origins[s:s + MAX_RAY_BATCH], dtype=np.float64),
+                                  np.ascontiguousarray(ends[s:s + MAX_RAY_BATCH], dtype=np.float64),
                                   physicsClientId=cid)
             frac += [r[2] if r[0] >= 0 and r[0] != own else 1.0 for r in res]   # (body, link, fraction, ...)
         return np.array(frac, dtype=np.float64)
@@ -192,18 +199,19 @@ class Body:
         """
         cid, ph = self.physics.cid, self.physics
         lo, hi = pb.getAABB(self.id, physicsClientId=cid)
-        lo_p = np.array(lo) - RAY_BOX_PAD_M
-        hi_p = np.array(hi) + RAY_BOX_PAD_M
-        near = np.full(len(dirs), near_m)
+        pad = RAY_BOX_PAD_M
+        lo_p = [lo[0] - pad, lo[1] - pad, lo[2] - pad]
+        hi_p = [hi[0] + pad, hi[1] + pad, hi[2] + pad]
         if lo_p[2] <= 0.0:                     # the ground may be inside the box
-            return near
-        inside = pb.getOverlappingObjects(lo_p.tolist(), hi_p.tolist(), physicsClientId=cid) or ()
+            return np.full(len(dirs), near_m)
+        inside = pb.getOverlappingObjects(lo_p, hi_p, physicsClientId=cid) or ()
         if any(b not in (self.id, ph.ground) for b, _ in inside):
-            return near
-        rel_hi, rel_lo = hi_p - origin, lo_p - origin
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(dirs > 0, rel_hi / dirs, np.where(dirs < 0, rel_lo / dirs, np.inf))
-        out: FloatArray = np.maximum(near, t.min(axis=1))
+            return np.full(len(dirs), near_m)
+        # per ray and axis, the distance to the box's face ahead (inf along an axis the ray does not move on)
+        t = np.full(dirs.shape, np.inf)
+        np.divide(np.subtract(hi_p, origin), dirs, out=t, where=dirs > 0)
+        np.divide(np.subtract(lo_p, origin), dirs, out=t, where=dirs < 0)
+        out: FloatArray = np.maximum(np.minimum.reduce(t, axis=1), near_m)
         return out
 
     def start_motion(self) -> None:

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from companion.core.frames import euler_to_quat, quat_to_matrix
+from companion.core.frames import euler_to_quat
 from companion.core.state import FloatArray
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
@@ -118,7 +118,7 @@ class Sensors:
 
     def scan(self, st: RigidState) -> Scan:
         c = self.cfg
-        rot = quat_to_matrix(st.quat)
+        rot = np.array(st.rows)                # quat_to_matrix of the state's quaternion, as read
         yaw = st.euler_rad[2]
         level = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1.0]])
         scan_rot = level if c.stabilised else rot
