@@ -101,10 +101,11 @@ class Service:
         if link is None:
             link = await asyncio.to_thread(MavlinkLink.from_config, cfg.mavlink, cfg.failsafe.link_timeout_s)
         svc = cls(cfg, link)
-        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
-        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
-        svc.view.on_state = svc._on_state
-        link.start(svc.view.handle)
+        # Zenoh first: its range images are subscribed to before the first state is answered, and nothing
+        # is awaited between the link's start and run()'s tasks, so in lockstep the service's first messages
+        # (heartbeat, then the first tick's) leave in the same order however long Zenoh took to open: with
+        # the link started first, ticks ran while Zenoh opened, and the arm command reached the bridge
+        # before or after the first heartbeat's grant (armed at 0.0417 s or 0.0500 s)
         if cfg.telemetry.enabled:
             from companion.telemetry.zenoh_link import ZenohTelemetry
 
@@ -113,6 +114,10 @@ class Service:
             svc.recorder.telemetry = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop,
                                                              svc.set_goal, svc.view.range_image, svc._bad_input,
                                                              on_peer)
+        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
+        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
+        svc.view.on_state = svc._on_state
+        link.start(svc.view.handle)
         svc.notifier.ready()
         return svc
 
