@@ -59,8 +59,14 @@ async def _scenario(tmp_path: Path) -> dict[str, object]:
         await until(lambda: svc.view.dropped["zenoh"] == 2)
         ranges = np.full((36, 72), np.nan)
         ranges[18, 0] = 2.0                       # one return dead ahead, at the horizon
-        peer.put(range_image_key("zt"), RangeImage(0.0, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0]),
+        ms += 20
+        peer.put(range_image_key("zt"), RangeImage(ms / 1000, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0]),
                                                    ranges).encode())
+        assert svc.view.images is not None        # lockstep: the image waits for the scan taken with it
+        await until(lambda: svc.view.images.arrived == 1)
+        assert svc.view.received["range_image"] == 0
+        link.feed(M.MAVLink_obstacle_distance_message(ms * 1000, 0, [4001] * 72, 5, 10, 4000, 5.0, 0.0,
+                                                      M.MAV_FRAME_BODY_FRD).pack(enc))
         await until(lambda: svc.view.received["range_image"] == 1)
         obs = svc.view.tracker.obstacles(svc.now(), 1.0)
         return {"n_state": len(got), "t": [g["t_s"] for g in got], "goal": svc.goal.tolist(),
@@ -155,7 +161,8 @@ async def _acl_scenario(tmp_path: Path) -> dict[str, object]:
     try:
         ranges = np.full((4, 8), np.nan)
         image = RangeImage(0.0, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0]), ranges).encode()
-        await until(lambda: svc.view.received["range_image"] > 0, sensor_puts)
+        assert svc.view.images is not None        # lockstep: images wait there for their scan
+        await until(lambda: svc.view.images.arrived > 0, sensor_puts)
         anonymous.put("companion/av/goal", b'{"goal_m": [8.0, 8.0, 1.0]}')
         await until(lambda: svc.goal is not None and svc.goal[0] == 3.0,
                     lambda: operator.put("companion/av/goal", b'{"goal_m": [3.0, 4.0, 1.5]}'))

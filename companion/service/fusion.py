@@ -18,12 +18,21 @@ beyond the sensor's maximum), or, where the dialect reports proximity in SYS_STA
 proximity sensor that is present, enabled and healthy: ArduPilot sends no DISTANCE_SENSOR at all
 while none of its sectors has a return, so a healthy sensor with nothing to report means clear.
 No proximity bit, or an unhealthy one, means no sensor: range_t ages and the service holds.
+
+Range images (Zenoh) come on another transport than the MAVLink stream, so when one arrives says
+nothing about which tick it belongs to. In lockstep they wait in an `ImageInbox` (filled on Zenoh's
+thread) and are folded in where the MAVLink stream says the scan was taken: at the OBSTACLE_DISTANCE
+the simulator sends from the same scan (the same stamp), each with its own stamp as its time. That
+scan's MAVLink frames always reach the service before the next state it answers, so every tick sees the
+images taken before its state and none after, however late Zenoh delivers them. Elsewhere an image is
+folded in on arrival, on the service's clock.
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter
+import threading
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -54,6 +63,53 @@ MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting ga
 RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "OBSTACLE_DISTANCE_3D"})
 MAX_ACKS_KEPT = 64                 # commands whose last ACK is kept (the service sends a handful)
 MAX_FOREIGN_KEPT = 16              # foreign (system, component) pairs remembered for the log; the count is exact
+IMAGE_WAIT_S = 1.0                 # lockstep: how long a scan waits (wall time) for its range image on Zenoh
+MAX_IMAGES_KEPT = 64               # lockstep: range images waiting for their scan (the oldest go first)
+STAMP_SLACK_S = 5e-4               # a range image's stamp (simulated seconds) against its scan's (whole us/ms)
+
+
+class ImageInbox:
+    """Range images from Zenoh's thread, handed to the tick's thread by stamp (lockstep).
+
+    `take(upto_s)` returns, oldest first, every image stamped at or before upto_s, first waiting (at most
+    `wait_s` of wall time) for one stamped upto_s or later once images have been arriving: one Zenoh session
+    delivers them in order, so by then every earlier one is in. Should none come in time (the publisher went
+    away), no later scan waits until an image arrives again."""
+
+    def __init__(self, wait_s: float = IMAGE_WAIT_S, keep: int = MAX_IMAGES_KEPT) -> None:
+        self.wait_s = wait_s
+        self._cond = threading.Condition()
+        self._images: deque[RangeImage] = deque(maxlen=keep)
+        self.newest_s = -math.inf
+        self.arrived = 0                  # images put, ever
+        self.waits = 0                    # scans that waited for their image (Zenoh behind the MAVLink stream)
+        self.late = 0                     # scans whose image did not come within wait_s
+        self.waiting = False              # a scan waits now (tests: put from another thread while it does)
+        self._stalled = False
+
+    def put(self, img: RangeImage) -> None:
+        with self._cond:
+            self._images.append(img)
+            self.newest_s = max(self.newest_s, img.t_s)
+            self.arrived += 1
+            self._stalled = False
+            self._cond.notify_all()
+
+    def take(self, upto_s: float) -> list[RangeImage]:
+        with self._cond:
+            if self.arrived and not self._stalled and self.newest_s < upto_s - STAMP_SLACK_S:
+                self.waits += 1
+                self.waiting = True
+                try:
+                    if not self._cond.wait_for(lambda: self.newest_s >= upto_s - STAMP_SLACK_S, self.wait_s):
+                        self.late += 1
+                        self._stalled = True
+                finally:
+                    self.waiting = False
+            out: list[RangeImage] = []
+            while self._images and self._images[0].t_s <= upto_s + STAMP_SLACK_S:
+                out.append(self._images.popleft())
+            return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +173,8 @@ class VehicleView:
     # a fleet: which returns are not on another vehicle of it (companion.service.peers: those are planned
     # around from their own messages); None keeps every return
     not_peers: Callable[[FloatArray, float], NDArray[np.bool_]] | None = None
+    # lockstep: range images wait here for the scan they were taken with (see the module's docstring)
+    images: ImageInbox | None = None
 
     def _off_peers(self, pts: FloatArray, t_s: float) -> NDArray[np.bool_] | None:
         """The keep mask (K,) for returns `pts` (K, 3), None when nothing is to be dropped."""
@@ -145,6 +203,9 @@ class VehicleView:
                 stamp = msg.time_usec // 1000
             if isinstance(stamp, int) and (self.sim_ms == 0 or 0 <= stamp - self.sim_ms < 600_000):
                 self.sim_ms = stamp       # time only moves forward, and never jumps by more than 10 min
+            if mtype == "OBSTACLE_DISTANCE" and self.images is not None and isinstance(msg.time_usec, int):
+                for img in self.images.take(msg.time_usec / 1e6):   # the images taken with this scan
+                    self.range_image(img, int(img.t_s * 1000.0) / 1000.0)
             t = self.clock()              # before the handler: the tick a state message runs sees a live link
             if t - self.autopilot_t >= self.outage_s and math.isfinite(self.autopilot_t):
                 self.resumed_t = t
@@ -159,8 +220,9 @@ class VehicleView:
         if not ok:
             self.dropped[mtype] += 1
 
-    def range_image(self, img: RangeImage) -> None:
-        """A dense range image (Zenoh): every return as a world point, voxel-clustered into 3-D obstacles."""
+    def range_image(self, img: RangeImage, t_s: float | None = None) -> None:
+        """A dense range image (Zenoh): every return as a world point, voxel-clustered into 3-D obstacles,
+        seen at t_s (default: now on the service's clock)."""
         el_bins, az_bins = img.ranges_m.shape
         el = np.radians(-90.0 + (np.arange(el_bins) + 0.5) * 180.0 / el_bins)[:, None]
         az = np.radians((np.arange(az_bins) + 0.5) * 360.0 / az_bins)[None, :]
@@ -175,14 +237,14 @@ class VehicleView:
         pts_body = d[ok] * r[ok][:, None]
         pts = img.pos_m + pts_body @ frames.quat_to_matrix(img.quat).T
         pts = pts[pts[:, 2] > self.tracker.cfg.ground_clear_m]
-        t = self.clock()
+        t = self.clock() if t_s is None else t_s
         keep = self._off_peers(pts, t)
         if keep is not None:
             pts = pts[keep]
         centres, radii, half = voxel_cluster(pts, self.tracker.cfg.gap_m, self.tracker.cfg.max_width_m)
         self.points["range_image"] = (pts, t)
         self.tracker.update(centres, radii, t, half)
-        self.range_t = t
+        self.range_t = max(self.range_t, t)
         self.received["range_image"] += 1
 
     def home_z_m(self) -> float:

@@ -47,7 +47,7 @@ from companion.service.decision import (
 )
 from companion.service.engager import Engager, Phase
 from companion.service.flightlog import FlightLog
-from companion.service.fusion import Snapshot, VehicleView
+from companion.service.fusion import ImageInbox, Snapshot, VehicleView
 from companion.service.journal import AutopilotWait
 from companion.service.pilot import Pilot, PlanInputs
 from companion.service.recorder import Recorder, Stats
@@ -103,17 +103,17 @@ class Service:
         svc = cls(cfg, link)
         # Zenoh first: its range images are subscribed to before the first state is answered, and nothing
         # is awaited between the link's start and run()'s tasks, so in lockstep the service's first messages
-        # (heartbeat, then the first tick's) leave in the same order however long Zenoh took to open: with
-        # the link started first, ticks ran while Zenoh opened, and the arm command reached the bridge
-        # before or after the first heartbeat's grant (armed at 0.0417 s or 0.0500 s)
+        # (heartbeat, then the first tick's) leave in the same order however long Zenoh took to open
         if cfg.telemetry.enabled:
             from companion.telemetry.zenoh_link import ZenohTelemetry
 
             loop = asyncio.get_running_loop()
             on_peer = svc._peer if svc.pilot.peers is not None else None
+            if cfg.lockstep:              # images fold in with their scan (fusion: ImageInbox)
+                svc.view.images = ImageInbox()
             svc.recorder.telemetry = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop,
                                                              svc.set_goal, svc.view.range_image, svc._bad_input,
-                                                             on_peer)
+                                                             on_peer, svc.view.images)
         # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
         # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
         svc.view.on_state = svc._on_state

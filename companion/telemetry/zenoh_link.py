@@ -18,7 +18,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,6 +32,9 @@ from companion.core.wire import (
     vehicle_of_key,
     zenoh_config,
 )
+
+if TYPE_CHECKING:
+    from companion.service.fusion import ImageInbox
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,7 +122,10 @@ def _short(value: object, limit: int = 80) -> str:
 class ZenohTelemetry:
     def __init__(self, cfg: TelemetryConfig, vehicle: str, loop: asyncio.AbstractEventLoop,
                  on_goal: Callable[[np.ndarray], None], on_range_image: Callable[[RangeImage], None],
-                 on_bad: Callable[[str], None], on_peer: Callable[[str, PeerState], None] | None = None) -> None:
+                 on_bad: Callable[[str], None], on_peer: Callable[[str, PeerState], None] | None = None,
+                 images: ImageInbox | None = None) -> None:
+        """`images` given (lockstep), a range image goes there from Zenoh's thread, not to `on_range_image`:
+        the MAVLink stream says when it is folded in (companion.service.fusion.ImageInbox)."""
         import zenoh
 
         self.cfg = cfg.validate()
@@ -145,7 +151,10 @@ class ZenohTelemetry:
             except ValueError as e:
                 loop.call_soon_threadsafe(on_bad, str(e))
                 return
-            loop.call_soon_threadsafe(on_range_image, img)
+            if images is not None:
+                images.put(img)
+            else:
+                loop.call_soon_threadsafe(on_range_image, img)
 
         def peer_cb(sample: Any) -> None:
             name = vehicle_of_key(str(sample.key_expr))
