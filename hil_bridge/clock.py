@@ -96,8 +96,8 @@ class SimClock:
             return time.monotonic() - self._wall0 >= (self.t_s + self.dt_s) / self.speed
         if not self.stamped:   # the step at t publishes the state at t, so it may run at t == granted
             return self.t_s <= self.granted_s + 1e-9
-        if not self.overlap:
-            return self.t_s <= self.granted_s + 1e-9
+        if not self.overlap:     # and never past an answer due (the grant before the first stamp may reach further)
+            return self.t_s <= self.granted_s + 1e-9 and not (self.unanswered and self.unanswered[0] <= self.t_s + 1e-9)
         # the step at t runs what is due by t (MavlinkFace.apply_due: at <= t + 1e-9), so it waits for every
         # answer due by then; with every state answered, one more lead past the newest answer
         limit = self.unanswered[0] if self.unanswered else self.granted_s + self.lead_s

@@ -20,8 +20,8 @@ def _stamp(t_s: float) -> float:
     return math.floor(t_s * 1000.0) / 1000.0     # time_boot_ms, as the client reads it
 
 
-def _answered_clock() -> SimClock:
-    c = SimClock(DT, lockstep=True, lead_s=LEAD)
+def _answered_clock(overlap: bool = True) -> SimClock:
+    c = SimClock(DT, lockstep=True, lead_s=LEAD, overlap=overlap)
     c.published(0.0)
     c.grant_stamped(0.0)
     return c
@@ -72,15 +72,15 @@ def test_before_any_stamped_answer_unstamped_messages_pace_the_run() -> None:
 @settings(max_examples=60, deadline=None)
 @given(delays=st.lists(st.integers(0, 12), min_size=40, max_size=40),
        read_every=st.integers(1, 7), commands=st.sets(st.integers(1, 38), max_size=8),
-       late=st.sets(st.integers(1, 38), max_size=8))
+       late=st.sets(st.integers(1, 38), max_size=8), overlap=st.booleans())
 def test_when_anything_takes_effect_does_not_depend_on_when_it_was_read(delays, read_every, commands,
-                                                                        late) -> None:
+                                                                        late, overlap) -> None:
     """A client answers the k-th state delays[k] bridge iterations after it went out, sending command k (if
     any) just before that answer, and a late command k just after it (a stale tick's, say); the bridge reads
     its socket every read_every iterations and whenever it is blocked. Every answer and command takes
     effect at a time fixed by the states alone (a late one with the next answer), never after the bridge
     has passed it."""
-    c = _answered_clock()
+    c = _answered_clock(overlap)
     outbox: deque[tuple[int, str, float]] = deque()     # (iteration it arrives, kind, stamp)
     states: list[float] = []
     effects: list[tuple[str, float]] = []
@@ -138,3 +138,30 @@ def test_without_overlap_the_bridge_never_runs_past_the_newest_answer() -> None:
     for _ in range(ran):
         overlapped.advance()
     assert overlapped.may_step()                       # the overlapping clock would have gone on
+
+
+def test_without_overlap_the_first_answers_grant_does_not_run_past_the_next_answer_due() -> None:
+    """The service's first tick sends a command, then its first stamped setpoint, in one datagram: the command,
+    read before any stamp, grants a lead from the bridge's current step, which reaches past the answer to the
+    second state. Without overlap the bridge ran on to it anyway (to 0.050 s instead of stopping at 0.0417 s),
+    so the second tick's commands (the arm) took effect at 0.0417 s or at 0.050 s, as the bridge read them."""
+    c = SimClock(DT, lockstep=True, lead_s=LEAD, overlap=False)
+    states = []
+    while c.may_step():                   # before the client: the first lead
+        if round(c.t_s / DT) % PERIOD_STEPS == 0:
+            states.append(c.t_s)
+            c.published(c.t_s)
+        c.advance()
+    assert len(states) == 2
+    c.grant()                             # the first tick's command...
+    c.grant_stamped(_stamp(states[0]))    # ...and its answer to the first state
+    assert c.granted_s > c.apply_time(_stamp(states[1]))
+    last_run = -1.0
+    while c.may_step():
+        if round(c.t_s / DT) % PERIOD_STEPS == 0:
+            c.published(c.t_s)
+        last_run = c.t_s
+        c.advance()
+    due = c.apply_time(_stamp(states[1]))
+    assert last_run < due - 1e-9 <= c.t_s        # stopped at the step the second answer is due by
+    assert c.command_at(c.t_s) == due            # the second tick's command: with that answer, never late
