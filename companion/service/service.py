@@ -101,9 +101,9 @@ class Service:
         if link is None:
             link = await asyncio.to_thread(MavlinkLink.from_config, cfg.mavlink, cfg.failsafe.link_timeout_s)
         svc = cls(cfg, link)
-        # Zenoh first: its range images are subscribed to before the first state is answered, and nothing
-        # is awaited between the link's start and run()'s tasks, so in lockstep the service's first messages
-        # (heartbeat, then the first tick's) leave in the same order however long Zenoh took to open
+        # Zenoh first: its range images are subscribed to before the first state is answered (however long
+        # Zenoh takes to open, no tick runs before), and nothing is awaited between the link's start and
+        # run()'s tasks, as without Zenoh
         if cfg.telemetry.enabled:
             from companion.telemetry.zenoh_link import ZenohTelemetry
 
