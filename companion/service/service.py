@@ -47,7 +47,7 @@ from companion.service.decision import (
 )
 from companion.service.engager import Engager, Phase
 from companion.service.flightlog import FlightLog
-from companion.service.fusion import Snapshot, VehicleView
+from companion.service.fusion import ImageInbox, Snapshot, VehicleView
 from companion.service.journal import AutopilotWait
 from companion.service.pilot import Pilot, PlanInputs
 from companion.service.recorder import Recorder, Stats
@@ -101,18 +101,23 @@ class Service:
         if link is None:
             link = await asyncio.to_thread(MavlinkLink.from_config, cfg.mavlink, cfg.failsafe.link_timeout_s)
         svc = cls(cfg, link)
-        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
-        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
-        svc.view.on_state = svc._on_state
-        link.start(svc.view.handle)
+        # Zenoh first: its range images are subscribed to before the first state is answered (however long
+        # Zenoh takes to open, no tick runs before), and nothing is awaited between the link's start and
+        # run()'s tasks, as without Zenoh
         if cfg.telemetry.enabled:
             from companion.telemetry.zenoh_link import ZenohTelemetry
 
             loop = asyncio.get_running_loop()
             on_peer = svc._peer if svc.pilot.peers is not None else None
+            if cfg.lockstep:              # images fold in with their scan (fusion: ImageInbox)
+                svc.view.images = ImageInbox()
             svc.recorder.telemetry = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop,
                                                              svc.set_goal, svc.view.range_image, svc._bad_input,
-                                                             on_peer)
+                                                             on_peer, svc.view.images)
+        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
+        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
+        svc.view.on_state = svc._on_state
+        link.start(svc.view.handle)
         svc.notifier.ready()
         return svc
 
