@@ -216,6 +216,9 @@ class Bridge:
         lockstep = lead.lockstep
         spin_s = self.cfg.lockstep_spin_ms / 1000.0 if lockstep else 0.0
         read_every = max(1, round(0.05 * self.cfg.physics_hz))
+        if lockstep and len(units) == 1:
+            self._run_lockstep(stop, end, socks, spin_s, read_every)
+            return
         while not stop.is_set() and (end is None or lead.t_s < end - 1e-9):
             wait = max(u.clock.wait_s() for u in units)
             if wait > 0:
@@ -229,6 +232,27 @@ class Bridge:
                     u.face.poll()
             if all(u.clock.may_step() for u in units):
                 self.step()
+
+    def _run_lockstep(self, stop: threading.Event, end: float | None, socks: list[Link], spin_s: float,
+                      read_every: int) -> None:
+        """run() for one vehicle in lockstep, the same decisions with the clock asked once where the loop
+        above asks it two or three times a step (a tenth of a step's cost at 50x)."""
+        clock, face = self.units[0].clock, self.units[0].face
+        is_set, may_step, step, poll = stop.is_set, clock.may_step, self.step, face.poll
+        until = math.inf if end is None else end - 1e-9
+        while clock.t_s < until and not is_set():
+            go = may_step()
+            if not go:
+                ready = wait_readable(socks, 0.2, spin_s)
+                if not ready and self.steps and not may_step():
+                    face.repeat_state()      # a client that joins late still hears where we are
+                poll(ready)
+                go = may_step()
+            elif self.steps % read_every == 0:
+                poll()
+                go = may_step()
+            if go:
+                step()
 
     def close(self) -> None:
         for u in self.units:
