@@ -75,8 +75,8 @@ class Commander:
     def setpoint(self, d: Dialect, stamp_ms: int, pos_m: FloatArray, vel_mps: FloatArray, mode: str,
                  yaw_enu_rad: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED for a setpoint mode (both dialects follow the yaw field)."""
-        p = frames.enu_to_ned(pos_m - np.zeros(3)).tolist()
-        v = frames.enu_to_ned(vel_mps).tolist()
+        p = frames.enu_to_ned_xyz(*np.asarray(pos_m, dtype=np.float64).tolist())    # scalars: every tick
+        v = frames.enu_to_ned_xyz(*np.asarray(vel_mps, dtype=np.float64).tolist())
         msg = self.link.mav.set_position_target_local_ned_encode(
             stamp_ms, self.system, self.component, M.MAV_FRAME_LOCAL_NED, d.setpoint_mask(mode),
             *p, *v, 0.0, 0.0, 0.0, frames.yaw_enu_to_ned(yaw_enu_rad), 0.0)

@@ -317,8 +317,8 @@ def _local_position(v: VehicleView, m: Any) -> bool:
     if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz) or max(abs(m.x), abs(m.y), abs(m.z)) > 1e5 \
             or max(abs(m.vx), abs(m.vy), abs(m.vz)) > MAX_SPEED_MPS:
         return False
-    v.pos_m = frames.ned_to_enu(np.array([m.x, m.y, m.z]))
-    v.vel_mps = frames.ned_to_enu(np.array([m.vx, m.vy, m.vz]))
+    v.pos_m = np.array(frames.ned_to_enu_xyz(m.x, m.y, m.z), dtype=np.float64)     # scalars: every state
+    v.vel_mps = np.array(frames.ned_to_enu_xyz(m.vx, m.vy, m.vz), dtype=np.float64)
     v.state_ms = int(m.time_boot_ms)
     v.state_t = v.clock()
     if v.on_state is not None:
