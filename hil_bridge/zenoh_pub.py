@@ -40,7 +40,11 @@ class ZenohPublisher:
         self.cfg = cfg.validate()
         self.session: Any = zenoh.open(zenoh_config(list(cfg.listen), list(cfg.connect)))
         self._gt = self.session.declare_publisher(ground_truth_key(cfg.vehicle))
-        self._img = self.session.declare_publisher(range_image_key(cfg.vehicle))
+        # a range image is a planner's input: never dropped when the queue is full (Zenoh's default for a put),
+        # the bridge waits instead; the ground-truth stream is telemetry and keeps the default
+        self._img = self.session.declare_publisher(range_image_key(cfg.vehicle),
+                                                   congestion_control=zenoh.CongestionControl.BLOCK,
+                                                   reliability=zenoh.Reliability.RELIABLE)
         self._n = 0
 
     def ground_truth(self, st: RigidState, rotor_speed: np.ndarray, mode: str, armed: bool, contact: str) -> None:
