@@ -25,6 +25,11 @@ BATCH_RECORDS = 64        # this many formatted lines waiting wake the writer at
 WRITE_EVERY_S = 0.05      # otherwise it writes what has accumulated this often
 
 
+# json.dumps's own encoder with the cycle check off: a record is plain data built here, never cyclic, and the
+# check's bookkeeping costs about a third of encoding one (the same text, byte for byte)
+_ENCODE = json.JSONEncoder(allow_nan=True, check_circular=False).encode
+
+
 class FlightLog:
     """Formats each record as it is written, and writes and flushes the lines on its own thread.
 
@@ -61,7 +66,7 @@ class FlightLog:
 
     def write(self, record: dict[str, Any]) -> None:
         """Format a record and queue its line for the writer."""
-        self._lines.append(json.dumps(record, allow_nan=True))
+        self._lines.append(_ENCODE(record))
         if len(self._lines) >= BATCH_RECORDS:
             self._wake.set()
 
