@@ -209,50 +209,34 @@ class Bridge:
         vehicles the world steps once every vehicle's client has granted the step.
         """
         stop = stop or threading.Event()
-        end = self.cfg.duration_s
+        end = math.inf if self.cfg.duration_s is None else self.cfg.duration_s - 1e-9
         units = self.units
         socks = [lk for u in units for lk in u.face.links]
         lead = self.clock
         lockstep = lead.lockstep
         spin_s = self.cfg.lockstep_spin_ms / 1000.0 if lockstep else 0.0
         read_every = max(1, round(0.05 * self.cfg.physics_hz))
-        if lockstep and len(units) == 1:
-            self._run_lockstep(stop, end, socks, spin_s, read_every)
-            return
-        while not stop.is_set() and (end is None or lead.t_s < end - 1e-9):
-            wait = max(u.clock.wait_s() for u in units)
+        # asked once a step where it decides (a tenth of a step's cost at 50x); one vehicle's clock directly
+        may_step = lead.may_step if len(units) == 1 else lambda: all(u.clock.may_step() for u in units)
+        while lead.t_s < end and not stop.is_set():
+            if lockstep:                 # it waits only when a step may not run
+                go = may_step()
+                wait = 0.0 if go else 0.2
+            else:                        # real time: until the next step is due
+                go, wait = False, max(u.clock.wait_s() for u in units)
             if wait > 0:
                 ready = wait_readable(socks, min(wait, 0.2), spin_s)
                 for u in units:
                     if not ready and lockstep and self.steps and not u.clock.may_step():
                         u.face.repeat_state()    # a client that joins late still hears where we are
                     u.face.poll(ready if len(units) == 1 else [lk for lk in ready if lk in u.face.links])
+                go = may_step()
             elif not lockstep or self.steps % read_every == 0:
                 for u in units:
                     u.face.poll()
-            if all(u.clock.may_step() for u in units):
-                self.step()
-
-    def _run_lockstep(self, stop: threading.Event, end: float | None, socks: list[Link], spin_s: float,
-                      read_every: int) -> None:
-        """run() for one vehicle in lockstep, the same decisions with the clock asked once where the loop
-        above asks it two or three times a step (a tenth of a step's cost at 50x)."""
-        clock, face = self.units[0].clock, self.units[0].face
-        is_set, may_step, step, poll = stop.is_set, clock.may_step, self.step, face.poll
-        until = math.inf if end is None else end - 1e-9
-        while clock.t_s < until and not is_set():
-            go = may_step()
-            if not go:
-                ready = wait_readable(socks, 0.2, spin_s)
-                if not ready and self.steps and not may_step():
-                    face.repeat_state()      # a client that joins late still hears where we are
-                poll(ready)
-                go = may_step()
-            elif self.steps % read_every == 0:
-                poll()
                 go = may_step()
             if go:
-                step()
+                self.step()
 
     def close(self) -> None:
         for u in self.units:

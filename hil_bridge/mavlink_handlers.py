@@ -224,11 +224,11 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         yaw = None if yaw is None else h + yaw
     kind = "posvel" if pos_v is not None and vel_v is not None else "pos" if pos_v is not None else "vel"
     f.stats.setpoints += 1
+    pos_m = None
     if pos_v is not None:                       # NED from home -> ENU
         (e, n, u), (hx, hy, hz) = frames.ned_to_enu_xyz(*pos_v), f.autopilot.home_m.tolist()
         pos_m = np.array((e + hx, n + hy, u + hz))
-    f.submit(msg.time_boot_ms, kind,
-             pos_m=None if pos_v is None else pos_m,
+    f.submit(msg.time_boot_ms, kind, pos_m=pos_m,
              vel_mps=None if vel_v is None else np.array(frames.ned_to_enu_xyz(*vel_v)),
              yaw_rad=None if yaw is None else frames.yaw_ned_to_enu(yaw),
              yaw_rate_rad_s=None if yaw_rate is None else -yaw_rate)    # NED (clockwise) -> ENU (counter-clockwise)

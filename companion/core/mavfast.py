@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import operator
 import struct
+from collections.abc import Sequence
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -64,19 +65,9 @@ class _Spec:
         self.defaults = tuple(cls.__init__.__defaults__ or ())          # the extension fields' defaults
 
     def payload(self, msg: Any) -> bytes:
-        """The packed payload: the fields in wire order, an array's first `length` elements in its place."""
+        """The packed payload of a message object."""
         vals = self.fields(msg)
-        if not isinstance(vals, tuple):                      # a message of one field
-            vals = (vals,)
-        if self.arrays:
-            flat: list[Any] = []
-            for v, n in zip(vals, self.lengths, strict=True):
-                if n:
-                    flat.extend(v[:n])
-                else:
-                    flat.append(v)
-            vals = tuple(flat)
-        return bytes(self.unpacker.pack(*vals))
+        return self._pack(vals if isinstance(vals, tuple) else (vals,))      # a message of one field: a value
 
     def payload_of(self, args: tuple[Any, ...]) -> bytes:
         """The packed payload of the message the constructor would build from `args`, without building it."""
@@ -85,15 +76,19 @@ class _Spec:
             if missing > len(self.defaults):
                 raise TypeError(f"{self.cls.__name__} has {len(self.wire_args)} fields, {len(args)} given")
             args = args + self.defaults[len(self.defaults) - missing:]
-        if not self.arrays:
-            return bytes(self.unpacker.pack(*[args[i] for i in self.wire_args]))
-        flat: list[Any] = []
-        for i, n in zip(self.wire_args, self.lengths, strict=True):
-            if n:
-                flat.extend(args[i][:n])
-            else:
-                flat.append(args[i])
-        return bytes(self.unpacker.pack(*flat))
+        return self._pack([args[i] for i in self.wire_args])
+
+    def _pack(self, vals: Sequence[Any]) -> bytes:
+        """The fields in wire order packed, an array's first `length` elements in its place."""
+        if self.arrays:
+            flat: list[Any] = []
+            for v, n in zip(vals, self.lengths, strict=True):
+                if n:
+                    flat.extend(v[:n])
+                else:
+                    flat.append(v)
+            vals = flat
+        return bytes(self.unpacker.pack(*vals))
 
     def message(self, t: tuple[Any, ...]) -> Any:
         if not self.arrays:
