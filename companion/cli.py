@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -255,12 +256,7 @@ def _add_compare(sub: Any) -> None:
     co.set_defaults(func=_cmd_compare)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="companion", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--version", action="version", version=f"companion {__version__} ({DIST})")
-    sub = ap.add_subparsers(dest="command", required=True)
-
+def _add_evaluate(sub: Any) -> None:
     ev = sub.add_parser("evaluate", help="fly a scenario and report its metrics",
                         description="Fly one scenario (or a k x eta sweep): a short summary, or design.md's "
                                     "JSON with --json FILE|-.")
@@ -289,12 +285,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=_cmd_evaluate)
 
+
+def _add_reproduce(sub: Any) -> None:
     rp = sub.add_parser("reproduce", help="fly the thesis's reported cases; table ours beside theirs")
     rp.add_argument("--markdown", metavar="FILE", help="also write the table to FILE")
     rp.add_argument("--json", metavar="FILE|-")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.set_defaults(func=_cmd_reproduce)
 
+
+def _add_run(sub: Any) -> None:
     ru = sub.add_parser("run", help="the companion service (MAVLink, planner, failsafes)")
     ru.add_argument("--config", help="service TOML (example: deploy/companion.toml)")
     ru.add_argument("--url", help="MAVLink URL, e.g. udpin:127.0.0.1:14540, tcp:127.0.0.1:5760, /dev/ttyAMA0:921600")
@@ -305,10 +305,14 @@ def build_parser() -> argparse.ArgumentParser:
     ru.add_argument("--check", action="store_true", help="validate the config and load its planner, then exit")
     ru.set_defaults(func=_cmd_run)
 
+
+def _add_replay(sub: Any) -> None:
     rl = sub.add_parser("replay", help="rerun the planner over a flight log and compare setpoints to the bit")
     rl.add_argument("log")
     rl.set_defaults(func=_cmd_replay)
 
+
+def _add_train(sub: Any) -> None:
     tr = sub.add_parser("train", help="evolve the GNN planner (GA over the vectorised simulator)",
                         description="Train the GNN: a checkpoint every generation, best.pt, history.json, fitness.png.")
     tr.add_argument("--config", help="training TOML (the shipped model's: models/train-72x36.toml)")
@@ -323,6 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds an earlier run")
     tr.set_defaults(func=_cmd_train)
 
+
+def _add_bench(sub: Any) -> None:
     be = sub.add_parser("bench", help="benchmarks: planner, gnn")
     be.add_argument("what", choices=["planner", "gnn"])
     be.add_argument("--json", metavar="FILE|-")
@@ -332,19 +338,44 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--seed", type=int, default=0)
     be.add_argument("--device", help='gnn: where the training simulator flies ("cpu", the default; "auto", "cuda")')
     be.set_defaults(func=_cmd_bench)
-    _add_compare(sub)
-    from companion.eval.tune import add_subcommand as add_tune
 
-    add_tune(sub)
+
+def _add_tune(sub: Any) -> None:
+    from companion.eval.tune import add_subcommand
+
+    add_subcommand(sub)
+
+
+def _add_fleet(sub: Any) -> None:
     from companion.config import PlannerConfig
-    from companion.eval.fleet_cli import add_subcommand as add_fleet
+    from companion.eval.fleet_cli import add_subcommand
 
-    add_fleet(sub, [n for n in all_planner_names() if n != "gnn"], PlannerConfig().name)
+    add_subcommand(sub, [n for n in all_planner_names() if n != "gnn"], PlannerConfig().name)
+
+
+# each subcommand's parser, in --help's order (a table: `companion run` builds only its own)
+SUBCOMMANDS: dict[str, Callable[[Any], None]] = {
+    "evaluate": _add_evaluate, "reproduce": _add_reproduce, "run": _add_run, "replay": _add_replay,
+    "train": _add_train, "bench": _add_bench, "compare": _add_compare, "tune": _add_tune, "fleet": _add_fleet}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line; `only`, a subcommand's name, builds that subcommand alone: the service starts without
+    importing (and, with no bytecode cache, compiling) the evaluation modules the other subcommands' options
+    come from (about 0.1 s of `companion run`'s start-up)."""
+    ap = argparse.ArgumentParser(prog="companion", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"companion {__version__} ({DIST})")
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, add in SUBCOMMANDS.items():
+        if only is None or name == only:
+            add(sub)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    words = sys.argv[1:] if argv is None else argv
+    args = build_parser(words[0] if words and words[0] in SUBCOMMANDS else None).parse_args(words)
     try:
         code: int = args.func(args)
         return code
