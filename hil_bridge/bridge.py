@@ -25,6 +25,11 @@ from hil_bridge.sensors import Scan, Sensors
 from hil_bridge.streaming import DEFAULT_INTERVALS
 from hil_bridge.zenoh_pub import ZenohPublisher
 
+REPEAT_S = 0.2          # lockstep: a wait this long in vain and the states owed go out again
+# ... until the client first speaks: it hears the first state within this of binding its port (a service takes
+# 0.4 s to start, and the state it waits for came on average 0.1 s after at REPEAT_S)
+JOIN_REPEAT_S = 0.02
+
 
 def _bind(configs: tuple[LinkConfig, ...], sysid: int = 1) -> list[Link]:
     """Every link bound, or none: a port in use is a ConfigError naming the link and the port."""
@@ -205,8 +210,9 @@ class Bridge:
         least every 50 ms of simulated time: a stamped setpoint takes effect at its stamp + lead and a
         command with the setpoint after it, and no step runs before what is due by it has arrived, so
         reading later changes no result, and the loop saves two empty socket reads a step. Waiting in
-        vain for 0.2 s, it repeats the states still owed (MavlinkFace.repeat_state). With several
-        vehicles the world steps once every vehicle's client has granted the step.
+        vain for REPEAT_S (JOIN_REPEAT_S until its lockstep client first speaks), it repeats the states
+        still owed (MavlinkFace.repeat_state). With several vehicles the world steps once every vehicle's
+        client has granted the step.
         """
         stop = stop or threading.Event()
         end = math.inf if self.cfg.duration_s is None else self.cfg.duration_s - 1e-9
@@ -221,11 +227,11 @@ class Bridge:
         while lead.t_s < end and not stop.is_set():
             if lockstep:                 # it waits only when a step may not run
                 go = may_step()
-                wait = 0.0 if go else 0.2
+                wait = 0.0 if go else REPEAT_S if all(u.face.heard_client for u in units) else JOIN_REPEAT_S
             else:                        # real time: until the next step is due
                 go, wait = False, max(u.clock.wait_s() for u in units)
             if wait > 0:
-                ready = wait_readable(socks, min(wait, 0.2), spin_s)
+                ready = wait_readable(socks, min(wait, REPEAT_S), spin_s)
                 for u in units:
                     if not ready and lockstep and self.steps and not u.clock.may_step():
                         u.face.repeat_state()    # a client that joins late still hears where we are

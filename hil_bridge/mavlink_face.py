@@ -58,6 +58,7 @@ class MavlinkFace:
     stats: Stats = field(default_factory=Stats)
     after_ack: list[Callable[[], None]] = field(default_factory=list)
     scheduled: list[tuple[float, Callable[[], None]]] = field(default_factory=list)
+    heard_client: bool = False            # a lockstep client has spoken on one of the links
     _state: RigidState | None = None
     # the frames of the states the lockstep client has not answered, by their answers' times (repeat_state)
     _unanswered_frames: dict[float, tuple[Link, bytes]] = field(default_factory=dict)
@@ -86,6 +87,7 @@ class MavlinkFace:
             for msg in link.receive():
                 n += 1
                 if link.cfg.lockstep_client:
+                    self.heard_client = True
                     self.clock.grant()
                     if self.clock.stamped and msg.get_type() not in _STAMPED:
                         at = self.clock.command_at(link.next_due_s.get(_STATE_MSG, self.clock.t_s))

@@ -201,6 +201,36 @@ def test_lockstep_waits_for_the_client() -> None:
         cl.close()
 
 
+def test_lockstep_repeats_its_state_often_until_the_client_first_speaks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A service takes a fraction of a second to start: until its client has spoken the bridge waits
+    JOIN_REPEAT_S between repeats of the state it owes (so the client hears it soon after binding), and
+    REPEAT_S once it has."""
+    import hil_bridge.bridge as hb
+
+    waits: list[tuple[float, bool]] = []
+    real_wait = hb.wait_readable
+
+    def recorded(socks: list, timeout_s: float, spin_s: float) -> list:  # type: ignore[type-arg]
+        waits.append((timeout_s, bridge.face.heard_client))
+        return real_wait(socks, timeout_s, spin_s)
+
+    monkeypatch.setattr(hb, "wait_readable", recorded)
+    with running_bridge(lockstep=True) as (bridge, port):
+        cl = Client(port)                               # its first HEARTBEAT: a repeat of the owed state's
+        cl.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        for _ in range(3):                              # each heartbeat grants a lead more; then it waits
+            assert cl.wait("LOCAL_POSITION_NED", 2) is not None
+            cl.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        deadline = time.monotonic() + 2.0
+        while not any(heard for _, heard in waits) and time.monotonic() < deadline:
+            cl.wait("LOCAL_POSITION_NED", 0.1)
+        cl.close()
+    before = {t for t, heard in waits if not heard}
+    after = {t for t, heard in waits if heard}
+    assert before == {hb.JOIN_REPEAT_S} and after == {hb.REPEAT_S}
+    assert hb.JOIN_REPEAT_S < hb.REPEAT_S
+
+
 def test_lockstep_is_deterministic(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """Two lockstep runs with a client answering every state with a stamped setpoint fly identically."""
     runs = []
