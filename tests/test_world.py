@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import hypothesis.strategies as st
 import numpy as np
 import pytest
+from hypothesis import given, settings
 
 from companion.world.scenario import ScenarioError, load_scenario, parse_scenario, scenario_names
 from companion.world.shapes import Motion
@@ -73,3 +75,27 @@ def test_bad_scenarios_name_the_field(data: dict[str, object], field: str) -> No
 def test_unknown_scenario_lists_the_known_ones() -> None:
     with pytest.raises(ScenarioError, match="single-static"):
         load_scenario("no-such-scenario")
+
+
+@settings(max_examples=40, deadline=None)
+@given(times=st.lists(st.floats(0.0, 600.0, allow_nan=False), min_size=1, max_size=30),
+       name=st.sampled_from(["forest-fast", "moving-head-on", "line-of-obstacles"]), seed=st.integers(0, 20))
+def test_centres_at_many_times_are_the_centres_at_each_to_the_bit(times: list[float], name: str, seed: int) -> None:
+    """The SITL metrics place every mover at every ground-truth row at once (World.centres_at): the same
+    values, bit for bit, as asking the world row by row, whatever the path (linear, pingpong, loop)."""
+    world = load_scenario(name, seed).world()
+    t = np.array(times)
+    at_once = world.centres_at(t)
+    one_by_one = np.stack([world.centres(float(x)) for x in t])
+    assert at_once.shape == (len(t), len(world), 3)
+    assert np.array_equal(at_once, one_by_one)
+
+
+def test_a_path_is_worked_out_once_and_cannot_be_changed_through_a_motion() -> None:
+    m = Motion("pingpong", waypoints_m=((0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (2.0, 1.0, 0.0)), speed_mps=1.0)
+    pts, cum = m._polyline()
+    assert m._polyline()[0] is pts                     # cached: the bridge places its movers every step
+    assert cum.tolist() == [0.0, 2.0, 3.0, 4.0, 6.0]   # out 3 m and back
+    with pytest.raises(ValueError):
+        pts[0, 0] = 5.0
+    assert np.allclose(m.offset(3.5), [2.0, 0.5, 0.0]) and np.allclose(m.offsets(np.array([3.5]))[0], m.offset(3.5))

@@ -251,8 +251,7 @@ def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed:
     collided = any(c and c != "ground" for c, k in zip(contacts, keep, strict=True) if k)
     world = scenario.world()
     # the bridge starts the obstacles' scripted motion when OFFBOARD takes effect, as the harness does at t = 0
-    centres = (np.stack([world.centres(float(t - engaged_at)) for t in t_abs]) if len(world)
-               else np.zeros((len(t_abs), 0, 3)))
+    centres = world.centres_at(t_abs - engaged_at) if len(world) else np.zeros((len(t_abs), 0, 3))
     clear = world.surface_distance(pos, centres).min(axis=1) if len(world) else np.full(len(t_abs), np.inf)
     reached = bool(float(((pos[-1] - goal) ** 2).sum()) <= tol2) and not collided
     compute = _service_compute_us(flight)

@@ -7,6 +7,7 @@ closest-approach metric use real geometry while the planner sees bounding cylind
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from enum import Enum
@@ -21,6 +22,22 @@ class Shape(Enum):
     BOX = "box"
     SPHERE = "sphere"
     CYLINDER = "cylinder"  # vertical axis
+
+
+@functools.cache
+def _polyline(kind: str, waypoints_m: tuple[tuple[float, float, float], ...]) -> tuple[FloatArray, FloatArray]:
+    """A waypoint path's vertices (closed for a loop, walked back for a pingpong) and the distance along it at
+    each, (P, 3) and (P,): worked out once per path (the bridge places its movers every step), read-only."""
+    pts = np.asarray(waypoints_m, dtype=np.float64)
+    if kind == "loop":
+        pts = np.vstack([pts, pts[:1]])
+    elif kind == "pingpong":
+        pts = np.vstack([pts, pts[-2::-1]])
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    pts.flags.writeable = False
+    cum.flags.writeable = False
+    return pts, cum
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,13 +63,7 @@ class Motion:
                 raise ValueError(f"{where}.motion.speed_mps must be > 0 for {self.kind}")
 
     def _polyline(self) -> tuple[FloatArray, FloatArray]:
-        pts = np.asarray(self.waypoints_m, dtype=np.float64)
-        if self.kind == "loop":
-            pts = np.vstack([pts, pts[:1]])
-        elif self.kind == "pingpong":
-            pts = np.vstack([pts, pts[-2::-1]])
-        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        return pts, np.concatenate([[0.0], np.cumsum(seg)])
+        return _polyline(self.kind, self.waypoints_m)
 
     def offset(self, t_s: float) -> FloatArray:
         """Displacement of the centre from its start at time t_s, (3,)."""
@@ -64,6 +75,19 @@ class Motion:
         pts, cum = self._polyline()
         s = math.fmod(self.speed_mps * t_s, cum[-1]) if cum[-1] > 0 else 0.0
         out: FloatArray = np.stack([np.interp(s, cum, pts[:, j]) for j in range(3)])
+        return out
+
+    def offsets(self, t_s: FloatArray) -> FloatArray:
+        """`offset` at every time of t_s (T,), (T, 3): the same values, computed at once."""
+        t = np.asarray(t_s, dtype=np.float64)
+        if self.kind == "static":
+            return np.zeros((len(t), 3))
+        if self.kind == "linear":
+            moved: FloatArray = np.asarray(self.vel_mps)[None, :] * t[:, None]
+            return moved
+        pts, cum = self._polyline()
+        s = np.fmod(self.speed_mps * t, cum[-1]) if cum[-1] > 0 else np.zeros(len(t))
+        out: FloatArray = np.stack([np.interp(s, cum, pts[:, j]) for j in range(3)], axis=1)
         return out
 
     def velocity(self, t_s: float, dt_s: float = 1e-3) -> FloatArray:
@@ -128,6 +152,14 @@ class World:
         c = self.start_m.copy()
         for i in self._moving:
             c[i] += self.obstacles[i].motion.offset(t_s)
+        return c
+
+    def centres_at(self, t_s: FloatArray) -> FloatArray:
+        """Obstacle centres at every time of t_s (T,), (T, N, 3): `centres` at each, computed at once."""
+        t = np.asarray(t_s, dtype=np.float64)
+        c = np.repeat(self.start_m[None, :, :], len(t), axis=0)
+        for i in self._moving:
+            c[:, i] += self.obstacles[i].motion.offsets(t)
         return c
 
     def velocities(self, t_s: float) -> FloatArray:
