@@ -204,6 +204,7 @@ def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed:
     rows: list[list[str]] = []
     engaged_at: float | None = None
     goal = scenario.goal
+    gx, gy, gz = goal.tolist()
     tol2 = scenario.goal_tolerance_m ** 2
     wall0 = time.monotonic()
     done = False
@@ -232,8 +233,9 @@ def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed:
                 if engaged_at is not None:
                     if progress is not None:
                         progress(t - engaged_at)
-                    here = np.array([float(r[h["x_m"]]), float(r[h["y_m"]]), float(r[h["z_m"]])])
-                    if float(((here - goal) ** 2).sum()) <= tol2 or t - engaged_at >= limit:
+                    # scalars (every row, in a process beside the two it watches): numpy's sum in its order
+                    dx, dy, dz = float(r[h["x_m"]]) - gx, float(r[h["y_m"]]) - gy, float(r[h["z_m"]]) - gz
+                    if dx * dx + dy * dy + dz * dz <= tol2 or t - engaged_at >= limit:
                         done = True
                 if done:
                     break
