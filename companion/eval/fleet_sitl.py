@@ -33,7 +33,15 @@ from companion.core.extras import require
 from companion.core.state import FloatArray
 from companion.eval.fleet import FleetResult, retire, separation
 from companion.eval.metrics import compute_metrics
-from companion.eval.sitl import GT_COLUMNS, _last_line, _service_compute_us, _Tail, _write_toml, stop_processes
+from companion.eval.sitl import (
+    GT_COLUMNS,
+    TAIL_POLL_S,
+    _last_line,
+    _service_compute_us,
+    _Tail,
+    _write_toml,
+    stop_processes,
+)
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import FleetScenario, load_fleet
 
@@ -177,7 +185,7 @@ def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruis
                             or t - e >= limit:
                         done[k] = True
             if not fresh:
-                time.sleep(0.05)
+                time.sleep(TAIL_POLL_S)
     finally:
         stop_processes(procs, logs)
     wall = time.monotonic() - wall0

@@ -40,6 +40,11 @@ def _free_port_tcp() -> int:
         return int(s.getsockname()[1])
 
 
+# how often the ground truth is read while flying: at 40x real time 20 ms is 0.8 simulated s the bridge flies on
+# past the end before it is told to stop
+TAIL_POLL_S = 0.02
+
+
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -87,12 +92,16 @@ class _Tail:
         return rows
 
 
-def stop_processes(procs: list[subprocess.Popen[bytes]], logs: list[Any]) -> None:
-    """SIGTERM every process (the bridge and services stop cleanly on it), at most 10 s each to exit, then
-    kill; then close their log files."""
+def terminate(procs: list[subprocess.Popen[bytes]]) -> None:
+    """SIGTERM every process still running (the bridge and services stop cleanly on it)."""
     for p in procs:
         with contextlib.suppress(ProcessLookupError):
             p.send_signal(signal.SIGTERM)
+
+
+def stop_processes(procs: list[subprocess.Popen[bytes]], logs: list[Any]) -> None:
+    """SIGTERM every process, at most 10 s each to exit, then kill; then close their log files."""
+    terminate(procs)
     for p in procs:
         try:
             p.wait(10)
@@ -209,54 +218,57 @@ def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed:
     wall0 = time.monotonic()
     done = False
     try:
-        while not done:
-            for p, log in zip(procs, ("bridge.log", "service.log"), strict=True):
-                if p.poll() is not None:
-                    raise RuntimeError(f"the SITL {log[:-4]} exited early (status {p.returncode}): "
-                                       f"{_last_line(work / log)}; see {work}/{log}")
-            if time.monotonic() - wall0 > wall_timeout_s:
-                raise TimeoutError(f"SITL run took over {wall_timeout_s} s of wall time; see {work}")
-            new = tail.read()
-            if not new:
-                time.sleep(0.05)
-                continue
-            assert tail.header is not None
-            h = {name: i for i, name in enumerate(tail.header)}
-            for r in new:
-                rows.append(r)
-                t = float(r[h["t_s"]])
-                if engaged_at is None and r[h["mode"]] == "OFFBOARD":
-                    engaged_at = t
-                contact = r[h["contact"]].strip()
-                if contact and contact != "ground" and engaged_at is not None:
-                    done = True
-                if engaged_at is not None:
-                    if progress is not None:
-                        progress(t - engaged_at)
-                    # scalars (every row, in a process beside the two it watches): numpy's sum in its order
-                    dx, dy, dz = float(r[h["x_m"]]) - gx, float(r[h["y_m"]]) - gy, float(r[h["z_m"]]) - gz
-                    if dx * dx + dy * dy + dz * dz <= tol2 or t - engaged_at >= limit:
+        try:
+            while not done:
+                for p, log in zip(procs, ("bridge.log", "service.log"), strict=True):
+                    if p.poll() is not None:
+                        raise RuntimeError(f"the SITL {log[:-4]} exited early (status {p.returncode}): "
+                                           f"{_last_line(work / log)}; see {work}/{log}")
+                if time.monotonic() - wall0 > wall_timeout_s:
+                    raise TimeoutError(f"SITL run took over {wall_timeout_s} s of wall time; see {work}")
+                new = tail.read()
+                if not new:
+                    time.sleep(TAIL_POLL_S)
+                    continue
+                assert tail.header is not None
+                h = {name: i for i, name in enumerate(tail.header)}
+                for r in new:
+                    rows.append(r)
+                    t = float(r[h["t_s"]])
+                    if engaged_at is None and r[h["mode"]] == "OFFBOARD":
+                        engaged_at = t
+                    contact = r[h["contact"]].strip()
+                    if contact and contact != "ground" and engaged_at is not None:
                         done = True
-                if done:
-                    break
+                    if engaged_at is not None:
+                        if progress is not None:
+                            progress(t - engaged_at)
+                        # scalars (every row, in a process beside the two it watches): numpy's sum in its order
+                        dx, dy, dz = float(r[h["x_m"]]) - gx, float(r[h["y_m"]]) - gy, float(r[h["z_m"]]) - gz
+                        if dx * dx + dy * dy + dz * dz <= tol2 or t - engaged_at >= limit:
+                            done = True
+                    if done:
+                        break
+        finally:                # the processes stop while the flight is measured from its ground truth
+            terminate(procs)
+        wall = time.monotonic() - wall0
+        assert tail.header is not None and engaged_at is not None
+        h = {name: i for i, name in enumerate(tail.header)}
+        data = np.array([[float(r[h[c]]) for c in GT_COLUMNS] for r in rows])
+        contacts = [r[h["contact"]].strip() for r in rows]
+        keep = data[:, 0] >= engaged_at
+        t_abs = data[keep, 0]
+        pos = data[keep, 1:4]
+        rotors = data[keep, 4:8]
+        collided = any(c and c != "ground" for c, k in zip(contacts, keep, strict=True) if k)
+        world = scenario.world()
+        # the bridge starts the obstacles' scripted motion when OFFBOARD takes effect, as the harness does at t = 0
+        centres = world.centres_at(t_abs - engaged_at) if len(world) else np.zeros((len(t_abs), 0, 3))
+        clear = world.surface_distance(pos, centres).min(axis=1) if len(world) else np.full(len(t_abs), np.inf)
+        reached = bool(float(((pos[-1] - goal) ** 2).sum()) <= tol2) and not collided
     finally:
         stop_processes(procs, logs)
-    wall = time.monotonic() - wall0
-    assert tail.header is not None and engaged_at is not None
-    h = {name: i for i, name in enumerate(tail.header)}
-    data = np.array([[float(r[h[c]]) for c in GT_COLUMNS] for r in rows])
-    contacts = [r[h["contact"]].strip() for r in rows]
-    keep = data[:, 0] >= engaged_at
-    t_abs = data[keep, 0]
-    pos = data[keep, 1:4]
-    rotors = data[keep, 4:8]
-    collided = any(c and c != "ground" for c, k in zip(contacts, keep, strict=True) if k)
-    world = scenario.world()
-    # the bridge starts the obstacles' scripted motion when OFFBOARD takes effect, as the harness does at t = 0
-    centres = world.centres_at(t_abs - engaged_at) if len(world) else np.zeros((len(t_abs), 0, 3))
-    clear = world.surface_distance(pos, centres).min(axis=1) if len(world) else np.full(len(t_abs), np.inf)
-    reached = bool(float(((pos[-1] - goal) ** 2).sum()) <= tol2) and not collided
-    compute = _service_compute_us(flight)
+    compute = _service_compute_us(flight)   # the service's flight log is whole once it has exited
     metrics = compute_metrics(t_abs - engaged_at, pos, clear, reached=reached, collided=collided,
                               compute_us=compute, rotor_speed=rotors)
     failsafes = _service_failsafes(work / "service.log")
@@ -278,6 +290,8 @@ def _service_compute_us(flight: Path) -> FloatArray:
         return np.zeros(0)
     vals = []
     for line in flight.read_text().splitlines():
+        if '"compute_us"' not in line:                            # a hold record: not parsed
+            continue
         with contextlib.suppress(json.JSONDecodeError):          # a last line cut by the service's stop
             rec = json.loads(line)
             if "compute_us" in rec:                              # planned ticks (holds have none)
