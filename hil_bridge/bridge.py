@@ -184,7 +184,7 @@ class Bridge:
             scan: Scan | None = u.sensors.scan(st) if sensing else None
             face.publish(st, scan)
             face.apply_due(st.t_s)
-            contacts = body.contacts()
+            contacts = body.contacts(st)
             motors.append(ap.update(st, contacts))
             states.append(st)
             mode = ap.mode

@@ -39,6 +39,11 @@ except ImportError as e:  # pragma: no cover - exercised only without the extra
 BODY_HEIGHT_M = 0.1
 MAX_RAY_BATCH = 16384   # PyBullet's limit on one rayTestBatch call
 RAY_BOX_PAD_M = 0.05    # Bullet's broadphase box reaches this far past getAABB's (its contact margin, measured)
+# a contact-free horizon (Body.contacts) keeps the hull this far from every surface: well past Bullet's contact
+# breaking threshold (0.02 m) and its shapes' collision margins (0.04 m)
+CONTACT_CLEAR_M = 0.25
+MAX_CLEAR_S = 0.5       # the longest horizon granted at once
+RECHECK_S = 0.05        # near a surface: contacts read every step, the horizon worked out again after this
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +106,12 @@ class Body:
         self.dt = physics.dt
         self._alpha = self.dt / (af.motor_time_constant_s + self.dt)
         self._kf = af.max_thrust_per_motor_n / af.max_rotor_speed_rad_s ** 2
+        # the contact-free horizon: no contact can exist before clear_until_s (horizon_s); worked out again at
+        # recheck_s; the hull's reach from its centre, and the most its speed can grow a second
+        self._clear_until_s = -math.inf
+        self._recheck_s = -math.inf
+        self._reach_m = math.hypot(af.collision_radius_m, BODY_HEIGHT_M / 2) + CONTACT_CLEAR_M
+        self._accel_max = af.max_thrust_n / af.mass_kg + GRAVITY_MPS2
 
     @property
     def t_s(self) -> float:
@@ -164,10 +175,19 @@ class Body:
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return RigidState(self.physics.t_s, pos, vel, (w, x, y, z), rates, (roll, pitch, yaw), r)
 
-    def contacts(self) -> list[Contact]:
+    def contacts(self, st: RigidState | None = None) -> list[Contact]:
+        """What the vehicle touches now. Given this step's state `st`, a lone vehicle that is provably clear
+        of everything (`horizon_s`) is not asked of PyBullet again until the horizon ends: the same contacts
+        (none), one PyBullet query and its status copy fewer a step."""
         ph = self.physics
+        if st is not None and ph.t_s < self._clear_until_s:
+            return []
         pts = pb.getContactPoints(bodyA=self.id, physicsClientId=ph.cid)
         if not pts:
+            if st is not None and ph.t_s >= self._recheck_s and len(ph.bodies) == 1:
+                h = self.horizon_s(st)
+                self._clear_until_s = ph.t_s + h
+                self._recheck_s = ph.t_s + max(h, RECHECK_S)
             return []
         vel, _ = pb.getBaseVelocity(self.id, physicsClientId=ph.cid)
         speed = math.sqrt(sum(v * v for v in vel))
@@ -178,6 +198,27 @@ class Body:
                 name = "ground" if other == ph.ground else ph.obstacle_names.get(other, str(other))
                 seen[other] = Contact(name, speed)
         return list(seen.values())
+
+    def horizon_s(self, st: RigidState) -> float:
+        """How long no contact can begin (0 to MAX_CLEAR_S): until the hull, at the most it can speed up,
+        and the obstacles, at their scripted speeds, could close the gap between them but CONTACT_CLEAR_M.
+
+        The gap is the true-surface distance from the hull's bounding sphere to the ground and to every
+        obstacle where PyBullet has put it; the vehicle's speed grows at most by its thrust plus gravity (drag
+        only slows it, and nothing else pushes it without a contact)."""
+        ph = self.physics
+        gap = st.pos_f[2] - self._reach_m               # the ground plane: z = 0
+        if gap > 0.0 and len(ph.world):
+            moved = ph.moving and ph.motion_t0_s is not None
+            centres = ph.world.centres(ph.t_s - ph.motion_t0_s) if moved and ph.motion_t0_s is not None \
+                else ph.world.start_m
+            gap = min(gap, float(ph.world.surface_distance(np.array(st.pos_f), centres).min()) - self._reach_m)
+        if gap <= 0.0:
+            return 0.0
+        vx, vy, vz = st.vel_f
+        v = math.sqrt(vx * vx + vy * vy + vz * vz) + ph.obstacle_speed_mps
+        a = self._accel_max
+        return min((math.sqrt(v * v + 2.0 * a * gap) - v) / a, MAX_CLEAR_S)   # v h + a h^2 / 2 = gap
 
     def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
         """Hit fractions (K,) of rays from origins to ends (K, 3), 1.0 for no hit; this vehicle is ignored
@@ -258,6 +299,10 @@ class Physics:
             self.obstacle_ids.append(body)
             self.obstacle_names[body] = ob.name or f"obstacle{i}"
         self.moving = [(self.obstacle_ids[i], i) for i, ob in enumerate(scenario.obstacles) if ob.moving]
+        # the fastest any obstacle moves on its scripted path (a bound for Body.horizon_s)
+        self.obstacle_speed_mps = max([math.hypot(*ob.motion.vel_mps) if ob.motion.kind == "linear"
+                                       else ob.motion.speed_mps for ob in scenario.obstacles if ob.moving],
+                                      default=0.0)
         self.mixer = Mixer.of(airframe)
         starts = [tuple(scenario.start_m)] if starts_m is None else [tuple(p) for p in starts_m]
         if not starts:
@@ -296,8 +341,8 @@ class Physics:
     def state(self) -> RigidState:
         return self.bodies[0].state()
 
-    def contacts(self) -> list[Contact]:
-        return self.bodies[0].contacts()
+    def contacts(self, st: RigidState | None = None) -> list[Contact]:
+        return self.bodies[0].contacts(st)
 
     def ray_test(self, origins: FloatArray, ends: FloatArray) -> FloatArray:
         return self.bodies[0].ray_test(origins, ends)

@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import hypothesis.strategies as st
 import numpy as np
 import pytest
+from hypothesis import given, settings
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.vehicle.airframe import GRAVITY_MPS2, load_airframe
@@ -218,4 +220,79 @@ def test_rays_from_outside_the_vehicles_box_read_what_rays_from_its_hull_read(st
     assert (starts > AF.collision_radius_m + 0.01 + 1e-9).all() == clear
     assert np.isfinite(fast.down_m) or start[2] < 0.21     # the down beam starts 0.21 m out: below ground there
     assert np.isfinite(fast.scan_m).any() or start[1] > 2.0    # in the wall's face there
+    ph.close()
+
+
+def _contact_log(obstacles: list[dict[str, object]], vel: tuple[float, float, float], thrust: float,
+                 horizon: bool, seconds: float = 1.5) -> list[tuple[int, tuple[str, ...]]]:
+    """Every step's contacts of a vehicle launched at `vel` with each motor at `thrust`; `horizon`: contacts read
+    as the bridge reads them (with the step's state, so the contact-free horizon applies)."""
+    import pybullet as pb
+
+    sc = parse_scenario({"name": "t", "start_m": [0.0, 0.0, 1.0], "goal_m": [0, 5, 1], "obstacle": obstacles}, "t")
+    ph = Physics(sc, AF, spawn_on_ground=False)
+    pb.resetBaseVelocity(ph.vehicle, list(vel), [0.0, 0.0, 0.0], physicsClientId=ph.cid)
+    out = []
+    for k in range(round(seconds * 240)):
+        st = ph.state()
+        touching = ph.contacts(st) if horizon else ph.contacts()
+        if touching:
+            out.append((k, tuple(c.obstacle for c in touching)))
+        ph.step([thrust] * 4, st)
+    ph.close()
+    return out
+
+
+@settings(max_examples=25, deadline=None)
+@given(shape=st.sampled_from(["box", "cylinder", "sphere"]), dist=st.floats(0.6, 3.0), speed=st.floats(0.5, 6.0),
+       angle=st.floats(-0.6, 0.6), mover=st.floats(0.0, 8.0), fall=st.booleans())
+def test_the_contact_free_horizon_never_hides_a_contact(shape: str, dist: float, speed: float, angle: float,
+                                                        mover: float, fall: bool) -> None:
+    """Read with the step's state, a lone vehicle's contacts skip PyBullet while no contact can begin (its speed
+    growing at full thrust plus gravity, the obstacles at their scripted speed): the very same contacts, at
+    the very same steps, as asking PyBullet every step, whether it flies into an obstacle, an obstacle comes
+    at it, or it falls to the ground."""
+    size = ({"size_m": [0.6, 0.6, 1.6]} if shape == "box" else {"radius_m": 0.3, "height_m": 1.6}
+            if shape == "cylinder" else {"radius_m": 0.3})
+    ob: dict[str, object] = {"name": "post", "shape": shape, "centre_m": [dist, 0.0, 1.0], **size}
+    if mover > 0:
+        ob["motion"] = {"kind": "linear", "vel_mps": [-mover, 0.0, 0.0]}
+    hover = AF.mass_kg * GRAVITY_MPS2 / 4
+    vel = (speed * math.cos(angle), speed * math.sin(angle), 0.0)
+    seen = _contact_log([ob], vel, 0.0 if fall else hover, horizon=True)
+    asked = _contact_log([ob], vel, 0.0 if fall else hover, horizon=False)
+    assert seen == asked
+
+
+@pytest.mark.parametrize(("vel", "mover", "thrust", "touched"), [
+    ((4.0, 0.0, 0.0), 0.0, 1.0, "post"),       # flies into it
+    ((0.0, 0.0, 0.0), 8.0, 1.0, "post"),       # it comes at the hovering vehicle
+    ((0.0, 0.0, 0.0), 0.0, 0.0, "ground"),     # motors off: falls
+])
+def test_the_horizon_keeps_the_first_contact_step(vel: tuple[float, float, float], mover: float, thrust: float,
+                                                  touched: str) -> None:
+    ob: dict[str, object] = {"name": "post", "shape": "cylinder", "centre_m": [1.5, 0.0, 1.0], "radius_m": 0.2,
+                             "height_m": 2.0}
+    if mover:
+        ob["motion"] = {"kind": "linear", "vel_mps": [-mover, 0.0, 0.0]}
+    hover = AF.mass_kg * GRAVITY_MPS2 / 4
+    seen = _contact_log([ob], vel, thrust * hover, horizon=True)
+    asked = _contact_log([ob], vel, thrust * hover, horizon=False)
+    assert seen == asked and seen and touched in seen[0][1]
+
+
+def test_the_horizon_is_zero_near_a_surface_and_grows_with_the_gap() -> None:
+    ph, _ = _sim([{"name": "wall", "shape": "box", "centre_m": [3.0, 0.0, 1.0], "size_m": [0.2, 4.0, 2.0]}])
+    st = ph.state()
+    h_open = ph.bodies[0].horizon_s(st)
+    assert 0.0 < h_open <= 0.5
+    import pybullet as pb
+
+    for x, expect_zero in ((2.5, True), (1.5, False)):
+        pb.resetBasePositionAndOrientation(ph.vehicle, [x, 0.0, 1.0], [0, 0, 0, 1], physicsClientId=ph.cid)
+        h = ph.bodies[0].horizon_s(ph.state())
+        assert (h == 0.0) is expect_zero
+        assert h <= h_open
+    pb.resetBasePositionAndOrientation(ph.vehicle, [-3.0, 0.0, 0.2], [0, 0, 0, 1], physicsClientId=ph.cid)
+    assert ph.bodies[0].horizon_s(ph.state()) == 0.0     # just over the ground
     ph.close()
