@@ -158,7 +158,7 @@ class Autopilot:
         self._watch(st, contacts)
         if not self.armed:
             return [0.0, 0.0, 0.0, 0.0]
-        if self.mode is Mode.OFFBOARD and t - self.last_setpoint_t > self.params["COM_OF_LOSS_T"]:
+        if self.mode is Mode.OFFBOARD and t - self.last_setpoint_t > self.params.values["COM_OF_LOSS_T"]:
             self.failsafe_at = t
             hold = self.params["COM_OBL_ACT"] == 1
             self.say(4, "Failsafe: offboard lost, " + ("holding position" if hold else "landing"))
@@ -205,7 +205,7 @@ class Autopilot:
 
     def firmware(self, st: RigidState, cmd: AttitudeCommand) -> list[float]:
         """The AR.Drone control interface: the parameters' limits on companion.vehicle.loops, then the mixer."""
-        params = self.params
+        params = self.params.values          # the dict itself: three reads a step
         tilt = math.radians(params["ARD_TILT_MAX"])
         roll, pitch, _ = st.euler_rad
         p_sp, q_sp = attitude_rates(cmd.roll_rad, cmd.pitch_rad, roll, pitch, tilt)

@@ -123,9 +123,10 @@ class Body:
         return np.array(self._thrust)
 
     def rotor_speeds(self) -> list[float]:
-        kf = self._kf
-        sqrt = math.sqrt
-        return [sqrt(t / kf) if t > 0.0 else 0.0 for t in self._thrust]
+        kf, sqrt = self._kf, math.sqrt
+        t1, t2, t3, t4 = self._thrust                # every step (the ground truth's columns)
+        return [sqrt(t1 / kf) if t1 > 0.0 else 0.0, sqrt(t2 / kf) if t2 > 0.0 else 0.0,
+                sqrt(t3 / kf) if t3 > 0.0 else 0.0, sqrt(t4 / kf) if t4 > 0.0 else 0.0]
 
     @property
     def rotor_speed_rad_s(self) -> FloatArray:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.vehicle import batched, loops
@@ -187,3 +187,38 @@ def test_the_harness_model_flies_the_shared_vertical_speed_loop() -> None:
     assert m.thrust_n == pytest.approx(want, rel=1e-4)
     k = AF.vz_gain_per_s
     assert m.vel[2] == pytest.approx(k * AF.max_vz_mps / (k + AF.linear_drag_per_s), rel=1e-4)
+
+
+def _allocate_by_the_builtins(mx: Mixer, collective_n: float, torque_nm: tuple[float, float, float]) -> list[float]:
+    """Mixer.allocate as first written (list comprehensions and min/max): the unrolled one must equal it."""
+    top_c = mx.max_collective_n              # the collective's clip (unchanged: a NaN passes it)
+    c = 0.0 if collective_n < 0.0 else collective_n
+    c = top_c if top_c < c else c
+    tx, ty, tz = torque_nm
+    cmd = [a * c + b * tx + d * ty + e * tz for a, b, d, e in mx.unmix_rows]
+    top = mx.max_per_motor_n
+    hi, lo = max(cmd), min(cmd)
+    if hi - lo > top:
+        mean = sum(cmd) / 4.0
+        scale = top / (hi - lo)
+        cmd = [mean + (m - mean) * scale for m in cmd]
+        hi, lo = max(cmd), min(cmd)
+    shift = hi - top if hi > top else lo if lo < 0.0 else 0.0
+    return [min(max(m - shift, 0.0), top) for m in cmd]
+
+
+_ANY = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=400, deadline=None)
+@example(c=math.nan, t=(0.0, 0.0, 0.0))
+@example(c=1.0, t=(math.nan, 0.0, 0.0))
+@example(c=math.inf, t=(0.0, -math.inf, 0.0))
+@example(c=2.0, t=(0.4, -0.4, 0.09))          # saturated: the torques scaled about the mean
+@example(c=0.0, t=(-0.0, 0.0, -0.0))
+@given(c=st.one_of(st.floats(-1.0, 10.0), _ANY), t=st.tuples(st.one_of(st.floats(-0.5, 0.5), _ANY),
+                                                           st.one_of(st.floats(-0.5, 0.5), _ANY),
+                                                           st.one_of(st.floats(-0.1, 0.1), _ANY)))
+def test_the_unrolled_mixer_allocates_as_the_builtins_do(c: float, t: tuple[float, float, float]) -> None:
+    got, want = MIXER.allocate(c, t), _allocate_by_the_builtins(MIXER, c, t)
+    assert [repr(v) for v in got] == [repr(v) for v in want]      # to the bit, NaN and the sign of zero included

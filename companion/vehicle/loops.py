@@ -103,7 +103,9 @@ class Mixer:
         c = 0.0 if collective_n < 0.0 else collective_n        # min(max(collective, 0), max), inline
         c = top_c if top_c < c else c
         tx, ty, tz = torque_nm
-        cmd = [a * c + b * tx + d * ty + e * tz for a, b, d, e in self.unmix_rows]
+        (a0, b0, d0, e0), (a1, b1, d1, e1), (a2, b2, d2, e2), (a3, b3, d3, e3) = self.unmix_rows
+        cmd = [a0 * c + b0 * tx + d0 * ty + e0 * tz, a1 * c + b1 * tx + d1 * ty + e1 * tz,
+               a2 * c + b2 * tx + d2 * ty + e2 * tz, a3 * c + b3 * tx + d3 * ty + e3 * tz]
         top = self.max_per_motor_n
         hi, lo = max(cmd), min(cmd)
         if hi - lo > top:                       # the torques alone do not fit: scale them
@@ -112,7 +114,11 @@ class Mixer:
             cmd = [mean + (m - mean) * scale for m in cmd]
             hi, lo = max(cmd), min(cmd)
         shift = hi - top if hi > top else lo if lo < 0.0 else 0.0
-        return [min(max(m - shift, 0.0), top) for m in cmd]
+        # min(max(m - shift, 0.0), top) per motor, as the builtins compare (a NaN passes), without their calls
+        m0, m1, m2, m3 = cmd[0] - shift, cmd[1] - shift, cmd[2] - shift, cmd[3] - shift
+        m0, m1, m2, m3 = (0.0 if m0 < 0.0 else m0), (0.0 if m1 < 0.0 else m1), (0.0 if m2 < 0.0 else m2), \
+            (0.0 if m3 < 0.0 else m3)
+        return [top if top < m0 else m0, top if top < m1 else m1, top if top < m2 else m2, top if top < m3 else m3]
 
     def wrench(self, thrusts_n: Sequence[float]) -> tuple[float, float, float, float]:
         """(collective N, roll, pitch, yaw torque N m) that motor thrusts make: the mixer's forward map."""
