@@ -206,13 +206,13 @@ class Body:
 
         The gap is the true-surface distance from the hull's bounding sphere to the ground and to every
         obstacle where PyBullet has put it; the vehicle's speed grows at most by its thrust plus gravity (drag
-        only slows it, and nothing else pushes it without a contact)."""
+        only slows it, and nothing else pushes it without a contact). Nothing but the physics moves the vehicle
+        (no teleport), so the bound holds for the whole horizon."""
         ph = self.physics
         gap = st.pos_f[2] - self._reach_m               # the ground plane: z = 0
         if gap > 0.0 and len(ph.world):
-            moved = ph.moving and ph.motion_t0_s is not None
-            centres = ph.world.centres(ph.t_s - ph.motion_t0_s) if moved and ph.motion_t0_s is not None \
-                else ph.world.start_m
+            t0 = ph.motion_t0_s                         # the movers are where Physics.advance put them
+            centres = ph.world.centres(ph.t_s - t0) if ph.moving and t0 is not None else ph.world.start_m
             gap = min(gap, float(ph.world.surface_distance(np.array(st.pos_f), centres).min()) - self._reach_m)
         if gap <= 0.0:
             return 0.0
