@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -122,3 +123,26 @@ def test_sweep_json_to_stdout_is_the_json_alone(capsys: pytest.CaptureFixture[st
     out, err = capsys.readouterr()
     data = json.loads(out)
     assert len(data["cells"]) == 2 and "Time to completion (s)" in err
+
+
+def test_a_named_subcommand_builds_its_parser_alone_and_the_same() -> None:
+    """`companion run` builds only the run parser (the service starts without the evaluation modules), with the
+    very options the full command line gives it; a word that is no subcommand still gets the full parser."""
+    from companion.cli import SUBCOMMANDS, build_parser
+
+    def options(ap: argparse.ArgumentParser, name: str) -> list[tuple[str, ...]]:
+        sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+        return [tuple(a.option_strings) for a in sub.choices[name]._actions]
+
+    for name in SUBCOMMANDS:
+        alone = build_parser(name)
+        sub = next(a for a in alone._actions if isinstance(a, argparse._SubParsersAction))
+        assert list(sub.choices) == [name]
+        assert options(alone, name) == options(build_parser(), name)
+    code = ("import sys; from companion.cli import build_parser; build_parser('run'); "
+            "print(sorted(m for m in ('companion.eval.compare', 'companion.eval.fleet', 'companion.eval.tune') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    with pytest.raises(SystemExit):
+        main(["no-such-command"])
