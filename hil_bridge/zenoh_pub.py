@@ -6,6 +6,7 @@ never scouts (companion.core.wire.zenoh_config).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -42,7 +43,8 @@ class ZenohPublisher:
         self._gt = self.session.declare_publisher(ground_truth_key(cfg.vehicle))
         # a range image is a planner's input: never dropped when the queue is full (Zenoh's default for a put),
         # the bridge waits instead; the ground-truth stream is telemetry and keeps the default
-        self._img = self.session.declare_publisher(range_image_key(cfg.vehicle),
+        # (typed loosely: zenoh's stubs say matching_status is a bool, it is a MatchingStatus)
+        self._img: Any = self.session.declare_publisher(range_image_key(cfg.vehicle),
                                                    congestion_control=zenoh.CongestionControl.BLOCK,
                                                    reliability=zenoh.Reliability.RELIABLE)
         self._n = 0
@@ -58,6 +60,18 @@ class ZenohPublisher:
     def range_image(self, st: RigidState, ranges_m: np.ndarray, frame_quat: np.ndarray) -> None:
         """The image with the pose of the frame its rays were cast in (levelled scanner: yaw only)."""
         self._img.put(RangeImage(st.t_s, st.pos_m, frame_quat, np.where(ranges_m > 0, ranges_m, np.nan)).encode())
+
+    def await_image_subscriber(self, timeout_s: float) -> bool:
+        """Wait, at most timeout_s, until a subscriber matches the range-image publisher (Zenoh drops a put that
+        none matches); whether one does."""
+        if self._img.matching_status.matching:
+            return True
+        matched = threading.Event()
+        listener: Any = self._img.declare_matching_listener(lambda status: matched.set() if status.matching else None)
+        try:       # matched between the first look and the listener: the second look sees it
+            return bool(self._img.matching_status.matching) or matched.wait(timeout_s)
+        finally:
+            listener.undeclare()
 
     def close(self) -> None:
         self.session.close()

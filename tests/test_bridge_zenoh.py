@@ -72,3 +72,48 @@ def test_zenoh_config_never_scouts_and_rejects_bad_endpoints() -> None:
         zenoh_config(listen=["127.0.0.1:7447"])
     with pytest.raises(ValueError, match="vehicle"):
         replace(ZenohConfig(), vehicle="a/b").validate()
+
+
+def test_lockstep_goes_past_the_clients_first_message_once_its_images_have_a_subscriber() -> None:
+    """Zenoh drops a put no subscriber matches, and a subscription reaches the bridge on Zenoh's own time. The
+    bridge holds the run at its lockstep client's first message until the range images have a subscriber, so
+    the first scan after that message (50 ms) reaches the client however late it subscribes (here 0.1 s after
+    it started speaking, its heartbeats meanwhile granting a lead each)."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    port = free_port()
+    zcfg = ZenohConfig(enabled=True, vehicle="t2", listen=(f"tcp/127.0.0.1:{port}",))
+    stamps: list[float] = []
+    got = threading.Event()
+
+    def on_img(sample: zenoh.Sample) -> None:
+        stamps.append(RangeImage.decode(bytes(sample.payload.to_bytes())).t_s)
+        got.set()
+
+    with running_bridge(lockstep=True, scenario="single-static", spawn="start", zenoh=zcfg,
+                        sensors=SensorConfig(scan3d=True)) as (bridge, cport):
+        cl = Client(cport)
+        talking = threading.Event()
+        stop = threading.Event()
+
+        def talk() -> None:
+            while not stop.is_set():
+                cl.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                talking.set()
+                stop.wait(0.002)
+
+        talker = threading.Thread(target=talk, daemon=True)
+        talker.start()
+        assert talking.wait(5)
+        assert not got.wait(0.1)                   # nobody subscribed yet: the run holds at the first message
+        session = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+        try:
+            session.declare_subscriber(range_image_key("t2"), on_img)
+            assert got.wait(10), "no range image arrived"
+            assert bridge.face.heard_client
+        finally:
+            stop.set()
+            talker.join(5)
+            session.close()
+            cl.close()
+    assert stamps[0] == pytest.approx(0.05, abs=1e-6)

@@ -104,3 +104,25 @@ def test_a_scan_whose_image_never_comes_waits_once_and_then_goes_on_without_it()
     inbox.put(late)
     assert [img.t_s for img in inbox.take(late.t_s)] == [late.t_s]
     assert inbox.waits == 1
+
+
+def test_the_first_scan_waits_for_its_image_too() -> None:
+    """Before any image has arrived a scan still waits for its own (the bridge publishes none before the client's
+    subscription is in), so whether Zenoh's first image beat its scan changes nothing the ticks see."""
+    inbox = ImageInbox(wait_s=10.0)
+    view = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: view.sim_ms / 1000.0, images=inbox)
+    first = _images()[0]
+
+    def feed() -> None:
+        end = time.monotonic() + 10.0
+        while not (inbox.waiting and inbox.waits == 1):
+            assert time.monotonic() < end, "the first scan did not wait for its image"
+        inbox.put(first)
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    for m in _stream()[:3]:                        # the state at 0 ms, the scan at 0 ms, the state at 20 ms
+        view.handle(m)
+    feeder.join(5.0)
+    assert (inbox.waits, inbox.late, view.received["range_image"]) == (1, 0, 1)
+    assert view.tracker.seen_s.tolist() == [0.0]           # folded in at its scan, 0 ms

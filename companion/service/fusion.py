@@ -72,9 +72,11 @@ class ImageInbox:
     """Range images from Zenoh's thread, handed to the tick's thread by stamp (lockstep).
 
     `take(upto_s)` returns, oldest first, every image stamped at or before upto_s, first waiting (at most
-    `wait_s` of wall time) for one stamped upto_s or later once images have been arriving: one Zenoh session
-    delivers them in order, so by then every earlier one is in. Should none come in time (the publisher went
-    away), no later scan waits until an image arrives again."""
+    `wait_s` of wall time) for one stamped upto_s or later: one Zenoh session delivers them in order, so by
+    then every earlier one is in. The first scan waits too (the bridge sends no scan before its image
+    publisher has a subscriber: hil_bridge.bridge.Bridge.run), so whether the first image beat its scan
+    changes nothing. Should none come in time (the publisher went away, or never publishes images), no
+    later scan waits until an image arrives again."""
 
     def __init__(self, wait_s: float = IMAGE_WAIT_S, keep: int = MAX_IMAGES_KEPT) -> None:
         self.wait_s = wait_s
@@ -97,7 +99,7 @@ class ImageInbox:
 
     def take(self, upto_s: float) -> list[RangeImage]:
         with self._cond:
-            if self.arrived and not self._stalled and self.newest_s < upto_s - STAMP_SLACK_S:
+            if not self._stalled and self.newest_s < upto_s - STAMP_SLACK_S:
                 self.waits += 1
                 self.waiting = True
                 try:
