@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,9 +30,9 @@ REPEAT_S = 0.2          # lockstep: a wait this long in vain and the states owed
 # ... until the client first speaks: it hears the first state within this of binding its port (a service takes
 # 0.4 s to start, and the state it waits for came on average 0.1 s after at REPEAT_S)
 JOIN_REPEAT_S = 0.02
-# lockstep with Zenoh: once the client first speaks, the run waits this long at most for a subscriber to the
-# range images (an image Zenoh dropped for want of one would leave the client's first scans to chance)
-IMAGE_SUBSCRIBER_WAIT_S = 1.0
+# lockstep with Zenoh: the run's first step waits this long at most for a subscriber to the range images (a
+# service subscribes as it starts; an image Zenoh dropped for want of one would leave its first scans to chance)
+IMAGE_SUBSCRIBER_WAIT_S = 5.0
 
 
 def _bind(configs: tuple[LinkConfig, ...], sysid: int = 1) -> list[Link]:
@@ -214,9 +215,9 @@ class Bridge:
         command with the setpoint after it, and no step runs before what is due by it has arrived, so
         reading later changes no result, and the loop saves two empty socket reads a step. Waiting in
         vain for REPEAT_S (JOIN_REPEAT_S until its lockstep client first speaks), it repeats the states
-        still owed (MavlinkFace.repeat_state). With Zenoh, the run goes on past the client's first message
-        once its range images have a subscriber (at most IMAGE_SUBSCRIBER_WAIT_S). With several vehicles the
-        world steps once every vehicle's client has granted the step.
+        still owed (MavlinkFace.repeat_state). With Zenoh the first step waits until the range images have a
+        subscriber (at most IMAGE_SUBSCRIBER_WAIT_S), so the client gets every image from the first on. With
+        several vehicles the world steps once every vehicle's client has granted the step.
         """
         stop = stop or threading.Event()
         end = math.inf if self.cfg.duration_s is None else self.cfg.duration_s - 1e-9
@@ -228,7 +229,10 @@ class Bridge:
         read_every = max(1, round(0.05 * self.cfg.physics_hz))
         # asked once a step where it decides (a tenth of a step's cost at 50x); one vehicle's clock directly
         may_step = lead.may_step if len(units) == 1 else lambda: all(u.clock.may_step() for u in units)
-        images_wait = lockstep and self.zenoh is not None      # until the client first speaks
+        if lockstep and self.zenoh is not None:
+            heard_by = time.monotonic() + IMAGE_SUBSCRIBER_WAIT_S
+            while not (stop.is_set() or self.zenoh.await_image_subscriber(0.05) or time.monotonic() > heard_by):
+                pass
         while lead.t_s < end and not stop.is_set():
             if lockstep:                 # it waits only when a step may not run
                 go = may_step()
@@ -246,9 +250,6 @@ class Bridge:
                 for u in units:
                     u.face.poll()
                 go = may_step()
-            if images_wait and units[0].face.heard_client and self.zenoh is not None:
-                images_wait = False
-                self.zenoh.await_image_subscriber(IMAGE_SUBSCRIBER_WAIT_S)
             if go:
                 self.step()
 

@@ -74,13 +74,10 @@ def test_zenoh_config_never_scouts_and_rejects_bad_endpoints() -> None:
         replace(ZenohConfig(), vehicle="a/b").validate()
 
 
-def test_lockstep_goes_past_the_clients_first_message_once_its_images_have_a_subscriber() -> None:
-    """Zenoh drops a put no subscriber matches, and a subscription reaches the bridge on Zenoh's own time. The
-    bridge holds the run at its lockstep client's first message until the range images have a subscriber, so
-    the first scan after that message (50 ms) reaches the client however late it subscribes (here 0.1 s after
-    it started speaking, its heartbeats meanwhile granting a lead each)."""
-    from pymavlink.dialects.v20 import ardupilotmega as M
-
+def test_lockstep_takes_its_first_step_once_its_range_images_have_a_subscriber() -> None:
+    """Zenoh drops a put no subscriber matches, and a service subscribes only as it starts. In lockstep the bridge
+    takes its first step once its range images have a subscriber, so the client gets every image from the
+    first scan's (t = 0) on, however late it subscribes."""
     port = free_port()
     zcfg = ZenohConfig(enabled=True, vehicle="t2", listen=(f"tcp/127.0.0.1:{port}",))
     stamps: list[float] = []
@@ -92,28 +89,14 @@ def test_lockstep_goes_past_the_clients_first_message_once_its_images_have_a_sub
 
     with running_bridge(lockstep=True, scenario="single-static", spawn="start", zenoh=zcfg,
                         sensors=SensorConfig(scan3d=True)) as (bridge, cport):
-        cl = Client(cport)
-        talking = threading.Event()
-        stop = threading.Event()
-
-        def talk() -> None:
-            while not stop.is_set():
-                cl.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-                talking.set()
-                stop.wait(0.002)
-
-        talker = threading.Thread(target=talk, daemon=True)
-        talker.start()
-        assert talking.wait(5)
-        assert not got.wait(0.1)                   # nobody subscribed yet: the run holds at the first message
+        assert not got.wait(0.2) and bridge.steps == 0     # nobody subscribed yet: not a step
         session = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
         try:
             session.declare_subscriber(range_image_key("t2"), on_img)
             assert got.wait(10), "no range image arrived"
-            assert bridge.face.heard_client
-        finally:
-            stop.set()
-            talker.join(5)
-            session.close()
+            cl = Client(cport)                         # and the MAVLink side runs as ever
+            assert cl.wait("LOCAL_POSITION_NED", 3) is not None
             cl.close()
-    assert stamps[0] == pytest.approx(0.05, abs=1e-6)
+        finally:
+            session.close()
+    assert stamps[0] == 0.0

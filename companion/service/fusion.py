@@ -73,7 +73,7 @@ class ImageInbox:
 
     `take(upto_s)` returns, oldest first, every image stamped at or before upto_s, first waiting (at most
     `wait_s` of wall time) for one stamped upto_s or later: one Zenoh session delivers them in order, so by
-    then every earlier one is in. The first scan waits too (the bridge sends no scan before its image
+    then every earlier one is in. The first scan waits too (the bridge takes no step before its image
     publisher has a subscriber: hil_bridge.bridge.Bridge.run), so whether the first image beat its scan
     changes nothing. Should none come in time (the publisher went away, or never publishes images), no
     later scan waits until an image arrives again."""
