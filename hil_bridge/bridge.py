@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -230,9 +229,7 @@ class Bridge:
         # asked once a step where it decides (a tenth of a step's cost at 50x); one vehicle's clock directly
         may_step = lead.may_step if len(units) == 1 else lambda: all(u.clock.may_step() for u in units)
         if lockstep and self.zenoh is not None:
-            heard_by = time.monotonic() + IMAGE_SUBSCRIBER_WAIT_S
-            while not (stop.is_set() or self.zenoh.await_image_subscriber(0.05) or time.monotonic() > heard_by):
-                pass
+            self.zenoh.await_image_subscriber(IMAGE_SUBSCRIBER_WAIT_S, stop)
         while lead.t_s < end and not stop.is_set():
             if lockstep:                 # it waits only when a step may not run
                 go = may_step()

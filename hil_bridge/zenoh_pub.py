@@ -7,6 +7,7 @@ never scouts (companion.core.wire.zenoh_config).
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -61,15 +62,21 @@ class ZenohPublisher:
         """The image with the pose of the frame its rays were cast in (levelled scanner: yaw only)."""
         self._img.put(RangeImage(st.t_s, st.pos_m, frame_quat, np.where(ranges_m > 0, ranges_m, np.nan)).encode())
 
-    def await_image_subscriber(self, timeout_s: float) -> bool:
-        """Wait, at most timeout_s, until a subscriber matches the range-image publisher (Zenoh drops a put that
-        none matches); whether one does."""
+    def await_image_subscriber(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
+        """Wait, at most timeout_s (or until `stop` is set), until a subscriber matches the range-image
+        publisher (Zenoh drops a put that none matches); whether one does."""
         if self._img.matching_status.matching:
             return True
         matched = threading.Event()
         listener: Any = self._img.declare_matching_listener(lambda status: matched.set() if status.matching else None)
         try:       # matched between the first look and the listener: the second look sees it
-            return bool(self._img.matching_status.matching) or matched.wait(timeout_s)
+            end = time.monotonic() + timeout_s
+            while not (matched.is_set() or self._img.matching_status.matching):
+                left = end - time.monotonic()
+                if left <= 0 or (stop is not None and stop.is_set()):
+                    return False
+                matched.wait(min(left, 0.05))       # in slices, so a stop is seen within 50 ms
+            return True
         finally:
             listener.undeclare()
 
