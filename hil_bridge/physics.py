@@ -233,6 +233,18 @@ class Body:
             frac += [r[2] if r[0] >= 0 and r[0] != own else 1.0 for r in res]   # (body, link, fraction, ...)
         return np.array(frac, dtype=np.float64)
 
+    def ray_targets(self) -> tuple[FloatArray, FloatArray, float]:
+        """What this body's rays can hit (hil_bridge.rays): bounding spheres (centres (N, 3), radii (N,)) of the
+        obstacles (the still ones' found once) and the other vehicles, and how near the ground plane a ray must
+        come to reach it, all padded past Bullet's reach."""
+        ph = self.physics
+        if ph.still_spheres is None:
+            moving = {b for b, _ in ph.moving}
+            ph.still_spheres = _spheres(ph.cid, [b for b in ph.obstacle_ids if b not in moving])
+        live = _spheres(ph.cid, [b for b, _ in ph.moving] + [b.id for b in ph.bodies if b is not self])
+        return (np.concatenate([ph.still_spheres[0], live[0]]), np.concatenate([ph.still_spheres[1], live[1]]),
+                2.0 * RAY_BOX_PAD_M)
+
     def ray_starts(self, origin: FloatArray, dirs: FloatArray, near_m: float) -> FloatArray:
         """Where rays from `origin` along unit `dirs` (K, 3) may start (K,) so that they give what rays from
         near_m would: outside this body's broadphase box when nothing else is in it.
@@ -261,6 +273,13 @@ class Body:
 
     def start_motion(self) -> None:
         self.physics.start_motion()
+
+
+def _spheres(cid: int, ids: list[int]) -> tuple[FloatArray, FloatArray]:
+    """The bodies' bounding spheres: centre and half-diagonal of each one's box, plus twice Bullet's reach past it."""
+    boxes = np.array([pb.getAABB(b, physicsClientId=cid) for b in ids], dtype=np.float64).reshape(-1, 2, 3)
+    half = (boxes[:, 1] - boxes[:, 0]) / 2.0
+    return boxes[:, 0] + half, np.sqrt(np.einsum("ij,ij->i", half, half)) + 2.0 * RAY_BOX_PAD_M
 
 
 class Physics:
@@ -300,6 +319,7 @@ class Physics:
             self.obstacle_ids.append(body)
             self.obstacle_names[body] = ob.name or f"obstacle{i}"
         self.moving = [(self.obstacle_ids[i], i) for i, ob in enumerate(scenario.obstacles) if ob.moving]
+        self.still_spheres: tuple[FloatArray, FloatArray] | None = None    # (Body.ray_targets)
         # the fastest any obstacle moves on its scripted path (a bound for Body.horizon_s)
         self.obstacle_speed_mps = max([math.hypot(*ob.motion.vel_mps) if ob.motion.kind == "linear"
                                        else ob.motion.speed_mps for ob in scenario.obstacles if ob.moving],
@@ -350,6 +370,9 @@ class Physics:
 
     def ray_starts(self, origin: FloatArray, dirs: FloatArray, near_m: float) -> FloatArray:
         return self.bodies[0].ray_starts(origin, dirs, near_m)
+
+    def ray_targets(self) -> tuple[FloatArray, FloatArray, float]:
+        return self.bodies[0].ray_targets()
 
     # ---- the world ------------------------------------------------------------------------------------
     def step_all(self, motor_cmds_n: Sequence[Sequence[float] | FloatArray],

@@ -16,9 +16,11 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.core.frames import euler_to_quat
 from companion.core.state import FloatArray
+from hil_bridge import rays
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
     from hil_bridge.physics import Body, Physics, RigidState
@@ -52,7 +54,8 @@ class SensorConfig:
                   "scan3d_az_bins": self.scan3d_az_bins >= 4, "scan3d_el_bins": self.scan3d_el_bins >= 2,
                   "scan3d_range_m": self.scan3d_range_m > 0, "noise_std_m": self.noise_std_m >= 0,
                   "dropout": 0 <= self.dropout < 1,
-                  "scan3d_sectors_az": self.scan3d_sectors_az >= 1, "scan3d_sectors_el": self.scan3d_sectors_el >= 1}
+                  "scan3d_sectors_az": 1 <= self.scan3d_sectors_az <= self.scan3d_az_bins,
+                  "scan3d_sectors_el": 1 <= self.scan3d_sectors_el <= self.scan3d_el_bins}    # no sector empty
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"sensors.{name}={getattr(self, name)!r} is out of range")
@@ -72,6 +75,36 @@ class Scan:
     points3d_frd: FloatArray | None = None    # (S, 3) nearest point per sector, body FRD; NaN rows empty
     image3d_m: FloatArray | None = None       # (el_bins, az_bins) range image
     image3d_quat: FloatArray | None = None    # (4,) attitude of the frame the image's rays were cast in
+
+
+@dataclass(frozen=True, slots=True)
+class _Sectors:
+    """The 3-D grid's cells grouped by OBSTACLE_DISTANCE_3D sector: the cells (row-major indices) in sector
+    order, each sector's first place and size in it, the sector of each place, and each cell's direction's
+    cosines and sines (math's, as the per-sector loop this replaces computed them)."""
+
+    order: NDArray[np.intp]
+    starts: NDArray[np.intp]
+    counts: NDArray[np.intp]
+    sector_of: NDArray[np.intp]
+    cos_el: FloatArray
+    sin_el: FloatArray
+    cos_az: FloatArray
+    sin_az: FloatArray
+
+    @classmethod
+    def of(cls, c: SensorConfig, el: FloatArray, az: FloatArray) -> _Sectors:
+        el_edges = np.linspace(0, c.scan3d_el_bins, c.scan3d_sectors_el + 1).astype(int)
+        az_edges = np.linspace(0, c.scan3d_az_bins, c.scan3d_sectors_az + 1).astype(int)
+        rows = np.searchsorted(el_edges, np.arange(c.scan3d_el_bins), side="right") - 1
+        cols = np.searchsorted(az_edges, np.arange(c.scan3d_az_bins), side="right") - 1
+        sector = (rows[:, None] * c.scan3d_sectors_az + cols[None, :]).ravel()
+        order = np.argsort(sector, kind="stable")
+        counts = np.bincount(sector, minlength=c.scan3d_sectors_el * c.scan3d_sectors_az)   # none empty (validate)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        trig = [np.array([f(v) for v in arr.ravel().tolist()]) for arr, f in
+                ((el, math.cos), (el, math.sin), (az, math.cos), (az, math.sin))]
+        return cls(order, starts, counts, sector[order], *trig)
 
 
 @dataclass
@@ -98,6 +131,7 @@ class Sensors:
         beams = [c.down_range_m] + [c.beam_range_m] * (int(c.up) + int(c.forward))
         grid = [c.scan3d_range_m] * (len(self._grid_flu) if c.scan3d else 0)
         self._max_m = np.array([c.scan_range_m] * n + beams + grid)[:, None]
+        self._sectors = _Sectors.of(c, e, a)
 
     def _cast(self, origin: FloatArray, dirs_world: FloatArray, max_m: float | FloatArray) -> FloatArray:
         """Ranges along unit directions (K, 3) from just outside the vehicle; NaN beyond max, -1 dropped.
@@ -107,8 +141,16 @@ class Sensors:
         near = self.physics.ray_starts(origin, dirs_world, self.radius_m + 0.01)     # (K,)
         start = origin + dirs_world * near[:, None]
         end = origin + dirs_world * max_m
-        frac = self.physics.ray_test(start, end)
-        rng = near + frac * (np.ravel(max_m) - near)
+        far = np.broadcast_to(np.ravel(max_m), near.shape)
+        if len(near) >= rays.MIN_RAYS:     # only the rays that can hit anything are cast (the rest: no hit)
+            centres, radii, ground = self.physics.ray_targets()
+            cast = np.flatnonzero(rays.may_hit(origin, dirs_world, near, far, centres, radii, ground))
+            frac = np.ones(len(near))
+            if len(cast):
+                frac[cast] = self.physics.ray_test(start[cast], end[cast])
+        else:
+            frac = self.physics.ray_test(start, end)
+        rng = near + frac * (far - near)
         out = np.where(frac < 1.0, rng, np.nan)
         if self.cfg.noise_std_m > 0:
             out = out + self.rng.normal(0.0, self.cfg.noise_std_m, out.shape)
@@ -147,21 +189,16 @@ class Sensors:
         return Scan(st.t_s, scan, self.increment_deg, down, up, fwd, pts, img, frame_q)
 
     def _sector_nearest(self, img: FloatArray) -> FloatArray:
-        """Nearest return per (elevation, azimuth) sector as body FRD points, (S, 3); NaN rows empty."""
-        c = self.cfg
-        valid = np.where(img > 0, img, np.nan)
-        el_edges = np.linspace(0, c.scan3d_el_bins, c.scan3d_sectors_el + 1).astype(int)
-        az_edges = np.linspace(0, c.scan3d_az_bins, c.scan3d_sectors_az + 1).astype(int)
-        out = np.full((c.scan3d_sectors_el * c.scan3d_sectors_az, 3), np.nan)
-        k = 0
-        for i in range(c.scan3d_sectors_el):
-            for j in range(c.scan3d_sectors_az):
-                block = valid[el_edges[i]:el_edges[i + 1], az_edges[j]:az_edges[j + 1]]
-                if np.isfinite(block).any():
-                    bi, bj = np.unravel_index(np.nanargmin(block), block.shape)
-                    e = self._grid_el[el_edges[i] + bi, az_edges[j] + bj]
-                    a = self._grid_az[el_edges[i] + bi, az_edges[j] + bj]
-                    d = block[bi, bj]
-                    out[k] = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), -d * math.sin(e))
-                k += 1
+        """Nearest return per (elevation, azimuth) sector as body FRD points, (S, 3); NaN rows empty. Of equal
+        nearest returns a sector's first in row-major order (np.nanargmin's), all sectors at once."""
+        t = self._sectors
+        vals = np.where(img > 0, img, np.inf).ravel()[t.order]          # grouped by sector, row-major within
+        near = np.minimum.reduceat(vals, t.starts)                       # (S,)
+        hit = np.flatnonzero(vals == np.repeat(near, t.counts))
+        first = hit[np.r_[True, t.sector_of[hit[1:]] != t.sector_of[hit[:-1]]]]   # each sector's first nearest
+        out = np.full((len(near), 3), np.nan)
+        sec = np.flatnonzero(np.isfinite(near))                          # the sectors with a return
+        cell, d = t.order[first[sec]], near[sec]
+        out[sec] = np.stack([d * t.cos_el[cell] * t.cos_az[cell], d * t.cos_el[cell] * t.sin_az[cell],
+                             -d * t.sin_el[cell]], axis=1)
         return out
