@@ -57,3 +57,18 @@ def test_structure_wider_than_a_mover_gets_no_velocity() -> None:
     wide = int(np.argmax(ob.radius_m))
     assert np.all(ob.vel_mps[wide] == 0.0)                 # the wall's centre moved with the view
     assert ob.vel_mps[1 - wide, 0] > 0.15                  # the small one keeps its estimate
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.lists(st.lists(st.integers(-(2 ** 62), 2 ** 62) | st.integers(-40, 40), min_size=3, max_size=3),
+                     min_size=1, max_size=60),
+       repeat=st.booleans())
+def test_unique_rows_is_numpys_unique_by_rows(rows: list[list[int]], repeat: bool) -> None:
+    """The coded form gives numpy's distinct rows (lexicographic) and inverse, small keys or near int64's
+    limits (where it falls back), repeated rows too."""
+    from companion.perception.tracker import unique_rows
+
+    r = np.array(rows + rows[::2] if repeat else rows, dtype=np.int64)
+    want_u, want_i = np.unique(r, axis=0, return_inverse=True)
+    got_u, got_i = unique_rows(r)
+    assert np.array_equal(got_u, want_u) and np.array_equal(got_i, want_i.reshape(-1))
