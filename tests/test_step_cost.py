@@ -2,26 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
-from bridge_helpers import free_port
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _step_cost():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("step_cost", ROOT / "bench" / "step_cost.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["step_cost"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+from bridge_helpers import bench_module, free_port
 
 
 def test_the_same_lockstep_run_twice_gives_the_same_fingerprint(tmp_path: Path) -> None:
-    sc = _step_cost()
+    sc = bench_module("step_cost")
     prints = []
     for k in range(2):
         ports = (free_port(), free_port(), free_port(), free_port())

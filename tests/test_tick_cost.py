@@ -2,26 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
-from bridge_helpers import free_port
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _tick_cost():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("tick_cost", ROOT / "bench" / "tick_cost.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["tick_cost"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+from bridge_helpers import bench_module, free_port
 
 
 def test_the_replay_sends_the_live_services_setpoints_and_its_fingerprint_is_stable(tmp_path: Path) -> None:
-    tc = _tick_cost()
+    tc = bench_module("tick_cost")
     path = tmp_path / "flight.stream"
     ports = (free_port(), free_port(), free_port())
     n, heard = tc.record(path, "line-of-obstacles", "apf-cc", 6.0, ports)   # takeoff, engagement, 2 s of flight
