@@ -235,15 +235,12 @@ class Body:
 
     def ray_targets(self) -> tuple[FloatArray, FloatArray, float]:
         """What this body's rays can hit (hil_bridge.rays): bounding spheres (centres (N, 3), radii (N,)) of the
-        obstacles (the still ones' found once) and the other vehicles, and how near the ground plane a ray must
+        obstacles (the still ones' from the start) and the other vehicles, and how near the ground plane a ray must
         come to reach it, all padded past Bullet's reach."""
         ph = self.physics
-        if ph.still_spheres is None:
-            moving = {b for b, _ in ph.moving}
-            ph.still_spheres = _spheres(ph.cid, [b for b in ph.obstacle_ids if b not in moving])
+        still = ph.still_spheres
         live = _spheres(ph.cid, [b for b, _ in ph.moving] + [b.id for b in ph.bodies if b is not self])
-        return (np.concatenate([ph.still_spheres[0], live[0]]), np.concatenate([ph.still_spheres[1], live[1]]),
-                2.0 * RAY_BOX_PAD_M)
+        return np.concatenate([still[0], live[0]]), np.concatenate([still[1], live[1]]), 2.0 * RAY_BOX_PAD_M
 
     def ray_starts(self, origin: FloatArray, dirs: FloatArray, near_m: float) -> FloatArray:
         """Where rays from `origin` along unit `dirs` (K, 3) may start (K,) so that they give what rays from
@@ -319,7 +316,8 @@ class Physics:
             self.obstacle_ids.append(body)
             self.obstacle_names[body] = ob.name or f"obstacle{i}"
         self.moving = [(self.obstacle_ids[i], i) for i, ob in enumerate(scenario.obstacles) if ob.moving]
-        self.still_spheres: tuple[FloatArray, FloatArray] | None = None    # (Body.ray_targets)
+        moving = {b for b, _ in self.moving}      # the still obstacles' bounding spheres (Body.ray_targets)
+        self.still_spheres = _spheres(self.cid, [b for b in self.obstacle_ids if b not in moving])
         # the fastest any obstacle moves on its scripted path (a bound for Body.horizon_s)
         self.obstacle_speed_mps = max([math.hypot(*ob.motion.vel_mps) if ob.motion.kind == "linear"
                                        else ob.motion.speed_mps for ob in scenario.obstacles if ob.moving],

@@ -125,7 +125,6 @@ class Sensors:
         az = np.radians((np.arange(c.scan3d_az_bins) + 0.5) * 360.0 / c.scan3d_az_bins)
         el = np.radians(-90.0 + (np.arange(c.scan3d_el_bins) + 0.5) * 180.0 / c.scan3d_el_bins)
         e, a = np.meshgrid(el, az, indexing="ij")
-        self._grid_el, self._grid_az = e, a
         self._grid_flu = np.stack([np.cos(e) * np.cos(a), -np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
         # every ray of a scan goes out in one batch: scan bins, down, up and forward if fitted, the 3-D grid
         beams = [c.down_range_m] + [c.beam_range_m] * (int(c.up) + int(c.forward))

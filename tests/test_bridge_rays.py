@@ -78,9 +78,8 @@ def test_rays_left_out_are_those_that_hit_nothing(obstacles, x, y, z, roll, pitc
         for a, b in ((kept.scan_m, full.scan_m), (kept.image3d_m, full.image3d_m),
                      (kept.points3d_frd, full.points3d_frd)):
             assert _same(a, b)
-        assert (kept.down_m, kept.up_m, kept.forward_m) == (full.down_m, full.up_m, full.forward_m) or \
-            np.array_equal([kept.down_m, kept.up_m, kept.forward_m], [full.down_m, full.up_m, full.forward_m],
-                           equal_nan=True)
+        assert np.array_equal([kept.down_m, kept.up_m, kept.forward_m], [full.down_m, full.up_m, full.forward_m],
+                              equal_nan=True)
         assert cast == [len(sensors._max_m)]
     finally:
         ph.close()
@@ -106,9 +105,11 @@ def test_rays_up_and_clear_of_everything_are_not_cast() -> None:
     assert not behind[0]                                   # the segment ends before the sphere
 
 
-def _sector_loop(s: Sensors, img: np.ndarray) -> np.ndarray:
+def _sector_loop(c: SensorConfig, img: np.ndarray) -> np.ndarray:
     """The nearest return per sector, one sector at a time (the form the sensors used before)."""
-    c = s.cfg
+    el = np.radians(-90.0 + (np.arange(c.scan3d_el_bins) + 0.5) * 180.0 / c.scan3d_el_bins)
+    az = np.radians((np.arange(c.scan3d_az_bins) + 0.5) * 360.0 / c.scan3d_az_bins)
+    grid_el, grid_az = np.meshgrid(el, az, indexing="ij")
     valid = np.where(img > 0, img, np.nan)
     el_edges = np.linspace(0, c.scan3d_el_bins, c.scan3d_sectors_el + 1).astype(int)
     az_edges = np.linspace(0, c.scan3d_az_bins, c.scan3d_sectors_az + 1).astype(int)
@@ -118,8 +119,8 @@ def _sector_loop(s: Sensors, img: np.ndarray) -> np.ndarray:
             block = valid[el_edges[i]:el_edges[i + 1], az_edges[j]:az_edges[j + 1]]
             if np.isfinite(block).any():
                 bi, bj = np.unravel_index(np.nanargmin(block), block.shape)
-                e = s._grid_el[el_edges[i] + bi, az_edges[j] + bj]
-                a = s._grid_az[el_edges[i] + bi, az_edges[j] + bj]
+                e = grid_el[el_edges[i] + bi, az_edges[j] + bj]
+                a = grid_az[el_edges[i] + bi, az_edges[j] + bj]
                 d = block[bi, bj]
                 out[i * c.scan3d_sectors_az + j] = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a),
                                                     -d * math.sin(e))
@@ -139,7 +140,7 @@ def test_sector_nearest_is_the_per_sector_minimum(el_bins: int, az_bins: int, da
     cells = st.sampled_from([math.nan, -1.0, 0.5, 1.0, 2.0]) | st.floats(0.05, 30)
     img = np.array(data.draw(st.lists(cells, min_size=el_bins * az_bins, max_size=el_bins * az_bins)),
                    dtype=np.float64).reshape(el_bins, az_bins)
-    assert s._sector_nearest(img).tobytes() == _sector_loop(s, img).tobytes()
+    assert s._sector_nearest(img).tobytes() == _sector_loop(c, img).tobytes()
 
 
 def test_more_sectors_than_bins_is_a_config_error() -> None:
