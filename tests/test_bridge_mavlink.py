@@ -209,13 +209,16 @@ def test_lockstep_repeats_its_state_often_until_the_client_first_speaks(monkeypa
 
     waits: list[tuple[float, bool]] = []
     real_wait = hb.wait_readable
+    faces: list[hb.MavlinkFace] = []     # the face once the test holds the bridge (its thread waits before that)
 
     def recorded(socks: list, timeout_s: float, spin_s: float) -> list:  # type: ignore[type-arg]
-        waits.append((timeout_s, bridge.face.heard_client))
+        # until the test holds the bridge no client exists, so none has spoken
+        waits.append((timeout_s, bool(faces) and faces[0].heard_client))
         return real_wait(socks, timeout_s, spin_s)
 
     monkeypatch.setattr(hb, "wait_readable", recorded)
     with running_bridge(lockstep=True) as (bridge, port):
+        faces.append(bridge.face)
         cl = Client(port)                               # its first HEARTBEAT: a repeat of the owed state's
         cl.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         for _ in range(3):                              # each heartbeat grants a lead more; then it waits
