@@ -144,6 +144,20 @@ def lockstep(seconds: float) -> dict[str, float]:
             "setpoints": float(out or 0), "offboard": float(b.autopilot.mode.name == "OFFBOARD")}
 
 
+def service_toml(work: Path, scenario: str, planner: str, port: int) -> Path:
+    """work/service.toml for a lockstep service flying the scenario's goal with `planner`'s defaults, auto-engaging,
+    on udpin:127.0.0.1:port, its flight log in work."""
+    from companion.world.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    path = work / "service.toml"
+    path.write_text(
+        f'lockstep = true\ngoal_m = {list(sc.goal_m)}\ngoal_tolerance_m = {sc.goal_tolerance_m}\n'
+        f'[mavlink]\nurl = "udpin:127.0.0.1:{port}"\n[planner]\nname = "{planner}"\n'
+        f'[engage]\nauto = true\ntakeoff_alt_m = {sc.start_m[2]}\n[log]\npath = "{work}/flight.jsonl"\n')
+    return path
+
+
 def lockstep_service(seconds: float, planner: str = "apf-cc", scenario: str = "line-of-obstacles") -> dict[str, float]:
     """Lockstep with the real service (`companion run`, another process) flying the scenario's goal with the
     default planner: auto-engagement (arm, takeoff, offboard), the cruise command, then holding at the goal.
@@ -157,13 +171,10 @@ def lockstep_service(seconds: float, planner: str = "apf-cc", scenario: str = "l
                                duration_s=seconds, motion_start="offboard", params=takeoff),
                   links=_links(remote, local))
     work = Path(tempfile.mkdtemp(prefix="bench-lockstep-"))
-    (work / "service.toml").write_text(
-        f'lockstep = true\ngoal_m = {list(sc.goal_m)}\ngoal_tolerance_m = {sc.goal_tolerance_m}\n'
-        f'[mavlink]\nurl = "udpin:127.0.0.1:{remote}"\n[planner]\nname = "{planner}"\n'
-        f'[engage]\nauto = true\ntakeoff_alt_m = {sc.start_m[2]}\n[log]\npath = "{work}/flight.jsonl"\n')
+    toml = service_toml(work, scenario, planner, remote)
     b = Bridge.create(cfg)
     heard = _note_first_message(b)
-    svc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(work / "service.toml")],
+    svc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(toml)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.perf_counter()
     try:

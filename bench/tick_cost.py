@@ -41,7 +41,9 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
+from bridge_bench import service_toml  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
 
 from hil_bridge.bridge import Bridge  # noqa: E402
@@ -56,18 +58,6 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _service_toml(work: Path, scenario: str, planner: str, port: int = REMOTE) -> Path:
-    from companion.world.scenario import load_scenario
-
-    sc = load_scenario(scenario)
-    path = work / "service.toml"
-    path.write_text(
-        f'lockstep = true\ngoal_m = {list(sc.goal_m)}\ngoal_tolerance_m = {sc.goal_tolerance_m}\n'
-        f'[mavlink]\nurl = "udpin:127.0.0.1:{port}"\n[planner]\nname = "{planner}"\n'
-        f'[engage]\nauto = true\ntakeoff_alt_m = {sc.start_m[2]}\n[log]\npath = "{work}/flight.jsonl"\n')
-    return path
 
 
 def _digests(msgs: list[Any]) -> list[bytes]:
@@ -122,7 +112,7 @@ def record(path: Path, scenario: str, planner: str, seconds: float,
 
     link.receive = hear  # type: ignore[method-assign]
     svc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config",
-                            str(_service_toml(work, scenario, planner, remote))], stdout=subprocess.DEVNULL,
+                            str(service_toml(work, scenario, planner, remote))], stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
     try:
         b.run()
@@ -161,7 +151,7 @@ def replay(stream: list[tuple[float, bytes]], upto: int, scenario: str, planner:
     from companion.service import Service
 
     work = Path(tempfile.mkdtemp(prefix="tick-cost-replay-"))
-    cfg = load_service_config(str(_service_toml(work, scenario, planner, _free_port())))   # never sent to
+    cfg = load_service_config(str(service_toml(work, scenario, planner, _free_port())))   # never sent to
 
     async def main() -> dict[str, Any]:
         svc = await Service.create(cfg)
