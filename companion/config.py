@@ -104,6 +104,10 @@ class FleetConfig:
     # frame: states are shared in that frame. 0 where every vehicle has one frame (motion capture); the SITL
     # fleet sets each vehicle's spawn point (the bridge's local frames start at each vehicle's home)
     origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # the fleet's other vehicles by name, where they are known up front (a SITL fleet): in lockstep the service
+    # answers its first state only once each one's Zenoh session is up, and every tick waits for each one's
+    # state of the tick before (companion.service.peers: the same flight every run). Others are heard as they come
+    peers: tuple[str, ...] = ()
 
     def reciprocal(self) -> ReciprocalConfig:
         return ReciprocalConfig(self.peer_timeout_s, margin_m=self.margin_m, peer_share=self.peer_share)
@@ -223,6 +227,9 @@ class ServiceConfig:
              fl.cruise_speed_mps, "must be in (0, 20] m/s")
         need(len(fl.origin_m) == 3 and all(math.isfinite(v) and abs(v) <= 1e5 for v in fl.origin_m), "fleet.origin_m",
              fl.origin_m, "must be 3 finite numbers (ENU, m)")
+        need(all(p and "/" not in p and "*" not in p for p in fl.peers) and len(set(fl.peers)) == len(fl.peers)
+             and self.vehicle not in fl.peers, "fleet.peers", fl.peers,
+             "must be distinct vehicle names without '/' or '*', not this vehicle's own")
         need(not fl.enabled or self.telemetry.enabled, "fleet.enabled", fl.enabled,
              "needs telemetry.enabled = true (the fleet's states travel on Zenoh)")
         return self

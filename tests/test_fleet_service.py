@@ -141,12 +141,19 @@ def test_two_services_hear_each_other_over_zenoh_in_their_own_frames(tmp_path: P
 
 @pytest.mark.slow
 def test_a_sitl_fleet_sharing_swaps_without_collision_and_faster_than_scan_only(tmp_path: Path) -> None:
-    """circle-swap-4 in SITL (one bridge, four services), shared and scan-only. Zenoh delivers on wall time
-    while the bridge keeps simulated time, so shared flights vary a little from run to run (7.0-7.3 s over
-    four runs here): the bar of 1.5 x the straight line at cruise (7.5 s) is held with 10 % to spare."""
+    """circle-swap-4 in SITL (one bridge, four services), shared and scan-only: the bar of 1.5 x the straight
+    line at cruise (7.5 s), with 10 % to spare. Shared twice: each tick takes its peers' states by stamp
+    (companion.service.peers), so the flight is the same to the bit however Zenoh's deliveries fall; before
+    that it varied from run to run (7.0-8.6 s) and once failed here."""
     from companion.eval.fleet_sitl import fly_fleet_sitl
 
     shared = fly_fleet_sitl("circle-swap-4", "apf-cc", workdir=tmp_path / "shared").as_json("sitl")
+    again = fly_fleet_sitl("circle-swap-4", "apf-cc", workdir=tmp_path / "again").as_json("sitl")
+    assert again["makespan_s"] == shared["makespan_s"]
+    for gt in (tmp_path / "shared").glob("ground_truth*.csv"):      # each runs on until every process stops
+        one, two = gt.read_text().splitlines(), (tmp_path / "again" / gt.name).read_text().splitlines()
+        n = min(len(one), len(two))
+        assert n > 240 * 6 and one[:n] == two[:n], gt.name
     scanned = fly_fleet_sitl("circle-swap-4", "apf-cc", share=False, workdir=tmp_path / "scan").as_json("sitl")
     assert shared["all_reached"] and shared["collisions"] == 0
     assert shared["min_separation_m"] >= 0.6

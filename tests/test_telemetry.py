@@ -144,6 +144,9 @@ async def _acl_scenario(tmp_path: Path) -> dict[str, object]:
     status: dict[str, list[object]] = {"operator": [], "anonymous": []}
     for name, peer in (("operator", operator), ("anonymous", anonymous)):
         peer.declare_subscriber("companion/av/status", lambda s, n=name: status[n].append(1))
+    alive: list[str] = []           # the service's presence token reaches a logged-in peer through the ACL
+    operator.liveliness().declare_subscriber("companion/*/alive", lambda s: alive.append(str(s.key_expr)),
+                                             history=True)
     loop = asyncio.get_running_loop()
 
     async def until(cond, act, timeout: float = 10.0) -> None:  # type: ignore[no-untyped-def]
@@ -167,6 +170,7 @@ async def _acl_scenario(tmp_path: Path) -> dict[str, object]:
         await until(lambda: svc.goal is not None and svc.goal[0] == 3.0,
                     lambda: operator.put("companion/av/goal", b'{"goal_m": [3.0, 4.0, 1.5]}'))
         await until(lambda: len(status["operator"]) > 0, lambda: svc.telemetry.status("ping"))
+        await until(lambda: "companion/av/alive" in alive, lambda: None)
         return {"goal": svc.goal.tolist(), "dropped": svc.view.dropped["zenoh"],
                 "anonymous_status": len(status["anonymous"]), "operator_status": len(status["operator"])}
     finally:

@@ -4,7 +4,9 @@
 Vehicle i's offboard link is the bridge's instance i (local port base + i, client port base + i, system
 id i + 1, its own ground-truth CSV; hil_bridge.bridge). With sharing on, service i has `[fleet] enabled`
 and a Zenoh session on loopback (tcp/127.0.0.1, scouting off) that listens on its own port and connects
-to every earlier service's: a full mesh, no router. Scan-only (`share=False`) runs no Zenoh at all: the
+to every earlier service's: a full mesh, no router. Each names the others ([fleet] peers): it starts once
+their sessions are up, and each tick takes their states of the tick before by stamp (companion.service.peers),
+so a shared flight is the same every run. Scan-only (`share=False`) runs no Zenoh at all: the
 vehicles see each other through the bridge's rangefinders only.
 
 Each vehicle is timed from the moment OFFBOARD takes effect for it; the fleet from the first vehicle's.
@@ -42,6 +44,7 @@ from companion.eval.sitl import (
     _write_toml,
     stop_processes,
 )
+from companion.service.peers import STALL_WARNING
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import FleetScenario, load_fleet
 
@@ -131,7 +134,8 @@ def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, c
         if share:
             tables["telemetry"] = {"enabled": True, "rate_hz": 10.0, "listen": [f"tcp/127.0.0.1:{zen_base + i}"],
                                    "connect": [f"tcp/127.0.0.1:{zen_base + j}" for j in range(i)]}
-            tables["fleet"] = {"enabled": True, "origin_m": origin}
+            tables["fleet"] = {"enabled": True, "origin_m": origin,
+                               "peers": [u.name for u in sc.vehicles if u.name != v.name]}
         _write_toml(work / f"service_{v.name}.toml",
                     {"vehicle": v.name, "lockstep": True, "lockstep_spin_ms": spin, "goal_m": goal,
                      "goal_tolerance_m": sc.goal_tolerance_m, "cruise_speed_mps": cruise_speed_mps}, tables, {})
@@ -189,6 +193,11 @@ def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruis
     finally:
         stop_processes(procs, logs)
     wall = time.monotonic() - wall0
+    stalled = [v.name for v in sc.vehicles
+               if STALL_WARNING in (work / f"service_{v.name}.log").read_text(errors="replace")]
+    if stalled:                   # companion.service.peers: a tick went on without a peer's state
+        print(f"companion: in this SITL fleet flight {', '.join(stalled)} went on without a peer's state (see "
+              f"{work}/service_*.log): it may differ from another run of it", file=sys.stderr)
     compute = [_service_compute_us(work / f"flight_{v.name}.jsonl") for v in sc.vehicles]
     return measure(sc, rows, [tail.header or [] for tail in tails], compute, wall, share)
 

@@ -10,11 +10,23 @@ so the peer counts once, at its broadcast velocity rather than one estimated fro
 returns off a fresh peer are dropped before tracking too (`not_peers`), or the tracker's memory of them
 would linger behind the peer as a ghost that moves on the scans' estimate. The cruise takes this vehicle's
 share of each conflict the planner left it in (`planes`, reciprocal.take_share).
+
+In lockstep (SITL) the messages do not go into the table as they arrive: Zenoh delivers them on the wall
+clock, so which of a peer's messages a tick saw would change from run to run. They wait in a `PeerInbox`
+instead and are taken by stamp: everything from before a state is handled (its scan's frames and its
+tick) is what the peers sent at or before the last tick answered, each peer's message from that tick
+waited for. Every service of one bridge ticks on the same steps and shares at the end of each tick, so a
+tick at t sees each peer's state of the tick before t, whoever runs ahead. A SITL fleet flies the same
+every run (companion.eval.fleet_sitl).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import logging
+import math
+import threading
+from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,8 +36,79 @@ from companion.core.state import FloatArray, Obstacles
 from companion.core.wire import PeerState
 from companion.planning.reciprocal import PeerStates, ReciprocalConfig, carried, shared_obstacles, steer_for
 
+log = logging.getLogger("companion")
 Steer = Callable[[FloatArray], FloatArray]     # Cruise.command's steer
 MAX_PEERS = 64          # bounded whatever arrives: the longest silent goes first
+# lockstep: how long (wall time) a tick waits for its peers' states of the tick before. A peer's state is due
+# within a tick's work; the bound only matters once a peer stops (waited for once, then not until it is back),
+# and is ample so that a loaded machine (ten processes on two cores) never runs out of it mid-flight
+PEER_WAIT_S = 5.0
+STALL_WARNING = "lockstep: no state from peer(s)"    # logged when a wait runs out (fleet_sitl looks for it)
+STAMP_SLACK_S = 5e-4    # stamps are whole milliseconds of one clock (the bridge's)
+RESTART_S = 1.0         # lockstep: answered times going back this far is a new bridge (service.BRIDGE_RESTART_MS)
+
+
+class PeerInbox:
+    """Peers' messages from Zenoh's threads, handed to the tick's thread by stamp (lockstep).
+
+    `take(upto_s)` returns, in arrival order, every message stamped at or before upto_s, first waiting (at
+    most `wait_s` of wall time) until every expected peer has sent one stamped upto_s or later: a peer's
+    messages come from one session, in order, so by then its earlier ones are in. Expected are the peers
+    named up front ([fleet] peers) and every peer heard. A peer that does not send in time (it stopped, or
+    ticks on other steps) is not waited for again until it sends again. Bounded: at most `keep` messages
+    wait (the oldest go first)."""
+
+    def __init__(self, expected: Iterable[str] = (), wait_s: float = PEER_WAIT_S, keep: int = 8 * MAX_PEERS) -> None:
+        self.wait_s = wait_s
+        self._cond = threading.Condition()
+        self._queue: deque[tuple[str, PeerState]] = deque(maxlen=keep)
+        self.newest: dict[str, float] = dict.fromkeys(expected, -math.inf)   # each peer's newest stamp
+        self._stalled: set[str] = set()
+        self.waits = 0                    # takes that waited for a peer (Zenoh behind the MAVLink stream)
+        self.late = 0                     # takes whose wait ran out (the peers then left behind are in `stalled`)
+        self.waiting = False              # a take waits now (tests: put from another thread while it does)
+
+    @property
+    def stalled(self) -> frozenset[str]:
+        with self._cond:
+            return frozenset(self._stalled)
+
+    def put(self, name: str, state: PeerState) -> None:
+        with self._cond:
+            self._queue.append((name, state))
+            if name not in self.newest and len(self.newest) >= MAX_PEERS:    # bounded: the longest silent goes
+                del self.newest[min(self.newest, key=lambda k: self.newest[k])]
+            self.newest[name] = max(self.newest.get(name, -math.inf), state.t_s)
+            self._stalled.discard(name)
+            self._cond.notify_all()
+
+    def _behind(self, upto_s: float) -> list[str]:
+        return [n for n, t in self.newest.items() if t < upto_s - STAMP_SLACK_S and n not in self._stalled]
+
+    def take(self, upto_s: float) -> list[tuple[str, PeerState]]:
+        with self._cond:
+            if self._behind(upto_s):
+                self.waits += 1
+                self.waiting = True
+                try:
+                    if not self._cond.wait_for(lambda: not self._behind(upto_s), self.wait_s):
+                        self.late += 1
+                        self._stalled.update(self._behind(upto_s))
+                finally:
+                    self.waiting = False
+            out = [m for m in self._queue if m[1].t_s <= upto_s + STAMP_SLACK_S]
+            if out:
+                self._queue = deque((m for m in self._queue if m[1].t_s > upto_s + STAMP_SLACK_S),
+                                    maxlen=self._queue.maxlen)
+            return out
+
+    def restart(self) -> None:
+        """A new bridge (its clock went back): what waits is from the old one's run, and no stamp is owed."""
+        with self._cond:
+            self._queue.clear()
+            for n in self.newest:
+                self.newest[n] = -math.inf
+            self._stalled.clear()
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +129,29 @@ class PeerTable:
         self.cfg = cfg.validate("fleet")
         self.match_m = float(match_m)
         self.heard: dict[str, Heard] = {}
+        self.inbox: PeerInbox | None = None     # lockstep: messages wait here (module docstring), taken by sync()
+        self.upto_s = -math.inf                 # lockstep: the last tick answered: sync() takes what came before
+
+    def answered(self, t_s: float) -> None:
+        """Lockstep: the tick at t_s is done; from now on its peers' messages count. A time going back over
+        RESTART_S is a new bridge: the table and the inbox start afresh."""
+        if t_s < self.upto_s - RESTART_S:
+            self.heard.clear()
+            if self.inbox is not None:
+                self.inbox.restart()
+        self.upto_s = t_s
+
+    def sync(self) -> None:
+        """Lockstep: hear every message stamped at or before the last tick answered (waiting for each peer's
+        from that tick), each as of its own stamp: one bridge's clock is every service's."""
+        if self.inbox is None or self.upto_s == -math.inf:
+            return
+        late = self.inbox.late
+        for name, state in self.inbox.take(self.upto_s):
+            self.hear(name, state, state.t_s)
+        if self.inbox.late != late:
+            log.warning("%s %s for the tick at t=%.3f within %.1f s; not waiting for them until they send again",
+                        STALL_WARNING, sorted(self.inbox.stalled), self.upto_s, self.inbox.wait_s)
 
     def hear(self, name: str, state: PeerState, now_s: float) -> None:
         if name == self.own:
@@ -74,6 +180,7 @@ class PeerTable:
     def not_peers(self, points_m: FloatArray, now_s: float) -> NDArray[np.bool_]:
         """Which of the range returns (K, 3) are not on a fresh peer: (K,) bool (True: keep it). A return
         within a peer's radius + margin + match_m horizontally (and as much + 0.5 m vertically) is the peer."""
+        self.sync()
         keep: NDArray[np.bool_] = np.ones(len(points_m), dtype=bool)
         if not self.heard or not len(points_m):
             return keep

@@ -49,12 +49,14 @@ from companion.service.engager import Engager, Phase
 from companion.service.flightlog import FlightLog
 from companion.service.fusion import ImageInbox, Snapshot, VehicleView
 from companion.service.journal import AutopilotWait
+from companion.service.peers import PeerInbox
 from companion.service.pilot import Pilot, PlanInputs
 from companion.service.recorder import Recorder, Stats
 from companion.service.sdnotify import Notifier
 
 log = logging.getLogger("companion")
 BRIDGE_RESTART_MS = 1000    # lockstep: a state stamped this much before the last answered one is a new bridge
+PEERS_START_WAIT_S = 60.0   # lockstep fleet: how long the first state waits for the named peers' sessions
 STOP_HOLD_WAIT_S = 1.0      # on a clean stop, how long to wait for the autopilot to take its hold mode
 
 
@@ -108,12 +110,21 @@ class Service:
             from companion.telemetry.zenoh_link import ZenohTelemetry
 
             loop = asyncio.get_running_loop()
-            on_peer = svc._peer if svc.pilot.peers is not None else None
-            if cfg.lockstep:              # images fold in with their scan (fusion: ImageInbox)
+            peers = svc.pilot.peers
+            on_peer = svc._peer if peers is not None else None
+            if cfg.lockstep:              # images and peers' states fold in by stamp (ImageInbox, PeerInbox)
                 svc.view.images = ImageInbox()
-            svc.recorder.telemetry = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop,
-                                                             svc.set_goal, svc.view.range_image, svc._bad_input,
-                                                             on_peer, svc.view.images)
+                if peers is not None:
+                    peers.inbox = PeerInbox(cfg.fleet.peers)
+            tel = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop, svc.set_goal,
+                                          svc.view.range_image, svc._bad_input, on_peer, svc.view.images,
+                                          peers.inbox if peers is not None else None)
+            svc.recorder.telemetry = tel
+            if cfg.lockstep and peers is not None and cfg.fleet.peers:   # a SITL fleet starts together
+                missing = await asyncio.to_thread(tel.wait_for_peers, cfg.fleet.peers, PEERS_START_WAIT_S)
+                if missing:
+                    log.warning("fleet peers %s not up after %.0f s; starting without waiting for them", missing,
+                                PEERS_START_WAIT_S)
         # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
         # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
         svc.view.on_state = svc._on_state
@@ -184,7 +195,14 @@ class Service:
         elif 0 <= ms - last < 900.0 / self.cfg.rate_hz:
             return
         self._last_state_tick_ms = ms
+        peers = self.pilot.peers if self.cfg.lockstep else None
+        if peers is None:
+            self.tick()
+            return
+        t = self.now()
+        peers.sync()                  # the peers' states of the tick before (companion.service.peers)
         self.tick()
+        peers.answered(t)
 
     def now(self) -> float:
         """Seconds on the service's clock: the vehicle's time_boot_ms in lockstep, else monotonic."""

@@ -5,7 +5,9 @@ Publishes `companion/<vehicle>/{state,obstacles,setpoint,scores}` at most `rate_
 tick with the vehicle's intent (companion.core.wire.PeerState's fields added), and every other vehicle's
 `companion/*/state` is read and handed to `on_peer`. Subscribes to `companion/<vehicle>/goal` (JSON
 `{"goal_m": [x, y, z]}`, ENU, refused beyond `goal_max_dist_m` from home or outside the optional
-`goal_box_m`) and `companion/<vehicle>/range_image` (companion.core.wire.RangeImage).
+`goal_box_m`) and `companion/<vehicle>/range_image` (companion.core.wire.RangeImage). A liveliness token
+`companion/<vehicle>/alive`, declared after the subscribers, says the session is up and hears them: a peer
+that sees it knows its own messages reach this service (`wait_for_peers`).
 Zenoh's callbacks run on its own threads; they only hand data to the event loop. Sessions get an
 explicit loopback config with scouting off (companion.core.wire.zenoh_config).
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +38,13 @@ from companion.core.wire import (
 
 if TYPE_CHECKING:
     from companion.service.fusion import ImageInbox
+    from companion.service.peers import PeerInbox
+
+ALIVE_KEYS = "companion/*/alive"
+
+
+def alive_key(vehicle: str) -> str:
+    return f"companion/{vehicle}/alive"
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,9 +133,10 @@ class ZenohTelemetry:
     def __init__(self, cfg: TelemetryConfig, vehicle: str, loop: asyncio.AbstractEventLoop,
                  on_goal: Callable[[np.ndarray], None], on_range_image: Callable[[RangeImage], None],
                  on_bad: Callable[[str], None], on_peer: Callable[[str, PeerState], None] | None = None,
-                 images: ImageInbox | None = None) -> None:
+                 images: ImageInbox | None = None, peers: PeerInbox | None = None) -> None:
         """`images` given (lockstep), a range image goes there from Zenoh's thread, not to `on_range_image`:
-        the MAVLink stream says when it is folded in (companion.service.fusion.ImageInbox)."""
+        the MAVLink stream says when it is folded in (companion.service.fusion.ImageInbox); `peers` given
+        (lockstep), so do the peers' states (companion.service.peers.PeerInbox), not to `on_peer`."""
         import zenoh
 
         self.cfg = cfg.validate()
@@ -165,13 +176,39 @@ class ZenohTelemetry:
             except ValueError as e:
                 loop.call_soon_threadsafe(on_bad, f"{name}: {e}")
                 return
-            loop.call_soon_threadsafe(on_peer, name, st)
+            if peers is not None:
+                peers.put(name, st)
+            else:
+                loop.call_soon_threadsafe(on_peer, name, st)
 
         self.sharing = on_peer is not None
         self._subs = [self.session.declare_subscriber(f"{base}/goal", goal_cb),
                       self.session.declare_subscriber(range_image_key(vehicle), image_cb)]
         if self.sharing:
             self._subs.append(self.session.declare_subscriber(STATE_KEYS, peer_cb))
+        self._token = self.session.liveliness().declare_token(alive_key(vehicle))
+
+    def wait_for_peers(self, names: tuple[str, ...], timeout_s: float) -> list[str]:
+        """Block (at most timeout_s) until every named vehicle's session is up and hears this one (its
+        liveliness token is seen: it was declared after its subscribers, and this session's after its own);
+        the names not seen in time, sorted."""
+        seen: set[str] = set()
+        cond = threading.Condition()
+
+        def alive_cb(sample: Any) -> None:
+            parts = str(sample.key_expr).split("/")
+            if len(parts) == 3 and str(sample.kind).endswith("PUT"):
+                with cond:
+                    seen.add(parts[1])
+                    cond.notify_all()
+
+        sub = self.session.liveliness().declare_subscriber(ALIVE_KEYS, alive_cb, history=True)
+        try:
+            with cond:
+                cond.wait_for(lambda: seen.issuperset(names), timeout_s)
+                return sorted(set(names) - seen)
+        finally:
+            sub.undeclare()
 
     def tick(self, t_s: float, state: VehicleState, obstacles: Obstacles, sp: Setpoint | None, reason: str) -> None:
         """Publish at most rate_hz; put() hands off to Zenoh's own threads and returns at once."""
