@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -76,6 +77,25 @@ def test_a_peer_that_stops_is_waited_for_once_and_again_once_it_is_back() -> Non
     assert [m[1].t_s for m in inbox.take(0.08)] == [0.06] and (inbox.waits, inbox.late) == (2, 2)
 
 
+def test_a_peer_whose_session_closes_is_not_waited_for_even_by_a_take_waiting_now() -> None:
+    inbox = PeerInbox(expected=("b", "c"), wait_s=10.0)
+    inbox.put("c", _state("c", 20))
+
+    def close_b() -> None:
+        end = time.monotonic() + 10.0
+        while not inbox.waiting:
+            assert time.monotonic() < end, "the take never waited for b"
+        inbox.gone("b")
+
+    closer = threading.Thread(target=close_b, daemon=True)
+    closer.start()
+    got = inbox.take(0.02)                      # waits for b (c's is in) until b is gone, not for 10 s
+    closer.join(5.0)
+    assert [n for n, _ in got] == ["c"] and (inbox.waits, inbox.late) == (1, 0) and "b" not in inbox.newest
+    inbox.put("b", _state("b", 40))             # back: expected again
+    assert "b" in inbox.newest
+
+
 def test_messages_after_the_last_answered_tick_wait_and_a_new_bridge_starts_afresh() -> None:
     table = PeerTable("a", ReciprocalConfig(), 0.3)
     table.inbox = PeerInbox(wait_s=0.01)
@@ -124,10 +144,12 @@ async def _sessions() -> dict[str, object]:
             b.share(VehicleState.at((1.0, 2.0, 1.0)), PeerState(0.0, (1.0, 2.0, 1.0), (0.5, 0.0, 0.0), 0.2, True))
             first = await asyncio.to_thread(inbox.take, 0.0)
             missing_a = await asyncio.to_thread(a.wait_for_peers, ("b",), 10.0)
-            return {"alone": alone, "missing_b": missing_b, "missing_a": missing_a, "first": first,
-                    "late": inbox.late}
         finally:
             b.close()
+        # b's session closed: a take waiting for b's next state ends (its token went), it does not run out
+        after_close = await asyncio.to_thread(inbox.take, 1.0)
+        return {"alone": alone, "missing_b": missing_b, "missing_a": missing_a, "first": first,
+                "late": inbox.late, "after_close": after_close, "b_expected": "b" in inbox.newest}
     finally:
         a.close()
 
@@ -137,5 +159,19 @@ def test_a_service_that_has_seen_its_peer_reaches_it_with_its_first_message() ->
     got = asyncio.run(_sessions())
     assert got["alone"] == ["b"]                                 # nobody up: b is named missing after the wait
     assert got["missing_b"] == [] and got["missing_a"] == [] and got["late"] == 0
+    assert got["after_close"] == [] and not got["b_expected"]
     first = got["first"]
     assert isinstance(first, list) and [(n, s.pos_m) for n, s in first] == [("b", (1.0, 2.0, 1.0))]
+
+
+def test_the_sitl_fleet_runner_names_a_stall_in_the_measured_flight_only(tmp_path: Path,
+                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from companion.eval.fleet_sitl import _warn_stalls
+    from companion.service.peers import STALL_WARNING
+
+    log = tmp_path / "service_v0.log"
+    log.write_text(f"x WARNING companion: {STALL_WARNING} ['v1'] for the tick at t=12.500 within 5.0 s; ...\n")
+    _warn_stalls([log], end_s=11.9)                      # at shutdown, after the last arrival: nothing to say
+    assert capsys.readouterr().err == ""
+    _warn_stalls([log], end_s=13.0)                      # during the flight: the flight may not repeat
+    assert "may differ from another run" in capsys.readouterr().err

@@ -17,8 +17,10 @@ at least two fly, and the makespan (the last arrival).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -43,6 +45,7 @@ from companion.eval.sitl import (
     _Tail,
     _write_toml,
     stop_processes,
+    terminate,
 )
 from companion.service.peers import STALL_WARNING
 from companion.vehicle.airframe import load_airframe
@@ -158,6 +161,7 @@ def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruis
     tol2 = sc.goal_tolerance_m ** 2
     engaged: list[float | None] = [None] * n
     done = [False] * n
+    done_t = 0.0                  # the simulated time the last vehicle was done: the end of what is measured
     wall0 = time.monotonic()
     try:
         while not all(done):
@@ -188,18 +192,34 @@ def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruis
                     if (contact and contact != "ground") or float(((here - goals[k]) ** 2).sum()) <= tol2 \
                             or t - e >= limit:
                         done[k] = True
+                        done_t = max(done_t, t)
             if not fresh:
                 time.sleep(TAIL_POLL_S)
     finally:
+        # the bridge first: no state goes out after it, so the services finish the ticks they are in (a tick may
+        # wait for a peer's state, companion.service.peers) instead of being stopped mid-wait for one another
+        terminate(procs[:1])
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            procs[0].wait(10)
         stop_processes(procs, logs)
     wall = time.monotonic() - wall0
-    stalled = [v.name for v in sc.vehicles
-               if STALL_WARNING in (work / f"service_{v.name}.log").read_text(errors="replace")]
-    if stalled:                   # companion.service.peers: a tick went on without a peer's state
-        print(f"companion: in this SITL fleet flight {', '.join(stalled)} went on without a peer's state (see "
-              f"{work}/service_*.log): it may differ from another run of it", file=sys.stderr)
+    _warn_stalls([work / f"service_{v.name}.log" for v in sc.vehicles], done_t)
     compute = [_service_compute_us(work / f"flight_{v.name}.jsonl") for v in sc.vehicles]
     return measure(sc, rows, [tail.header or [] for tail in tails], compute, wall, share)
+
+
+def _warn_stalls(logs: list[Path], end_s: float) -> None:
+    """Say so where a tick up to end_s (simulated) went on without a peer's state (PeerTable.sync's warning):
+    that flight may differ from another run of it. (A stall after it, at shutdown, measures nothing.)"""
+    stalls = []
+    for log in logs:
+        for ln in log.read_text(errors="replace").splitlines():
+            m = re.search(r"for the tick at t=([0-9.]+)", ln) if STALL_WARNING in ln else None
+            if m is not None and float(m.group(1)) <= end_s:
+                stalls.append(ln)
+    if stalls:
+        print(f"companion: this SITL fleet flight may differ from another run of it: {len(stalls)} tick(s) went on "
+              f"without a peer's state, the first: {stalls[0]}", file=sys.stderr)
 
 
 def measure(sc: FleetScenario, rows: list[list[list[str]]], headers: list[list[str]],

@@ -54,9 +54,9 @@ class PeerInbox:
     `take(upto_s)` returns, in arrival order, every message stamped at or before upto_s, first waiting (at
     most `wait_s` of wall time) until every expected peer has sent one stamped upto_s or later: a peer's
     messages come from one session, in order, so by then its earlier ones are in. Expected are the peers
-    named up front ([fleet] peers) and every peer heard. A peer that does not send in time (it stopped, or
-    ticks on other steps) is not waited for again until it sends again. Bounded: at most `keep` messages
-    wait (the oldest go first)."""
+    named up front ([fleet] peers) and every peer heard, until its session closes (`gone`). A peer that does
+    not send in time (it hangs, or ticks on other steps) is not waited for again until it sends again.
+    Bounded: at most `keep` messages wait (the oldest go first)."""
 
     def __init__(self, expected: Iterable[str] = (), wait_s: float = PEER_WAIT_S, keep: int = 8 * MAX_PEERS) -> None:
         self.wait_s = wait_s
@@ -79,6 +79,15 @@ class PeerInbox:
             if name not in self.newest and len(self.newest) >= MAX_PEERS:    # bounded: the longest silent goes
                 del self.newest[min(self.newest, key=lambda k: self.newest[k])]
             self.newest[name] = max(self.newest.get(name, -math.inf), state.t_s)
+            self._stalled.discard(name)
+            self._cond.notify_all()
+
+    def gone(self, name: str) -> None:
+        """The peer's Zenoh session closed (its liveliness token went): it is not waited for, from now on and
+        by a take waiting now (a fleet's services stop together; none should sit out PEER_WAIT_S for one that
+        has already stopped). Its next message, should it come back, makes it expected again."""
+        with self._cond:
+            self.newest.pop(name, None)
             self._stalled.discard(name)
             self._cond.notify_all()
 

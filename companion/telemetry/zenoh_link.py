@@ -47,6 +47,12 @@ def alive_key(vehicle: str) -> str:
     return f"companion/{vehicle}/alive"
 
 
+def _alive_name(sample: Any) -> str | None:
+    """The <vehicle> of a companion/<vehicle>/alive liveliness sample."""
+    parts = str(sample.key_expr).split("/")
+    return parts[1] if len(parts) == 3 and parts[1] else None
+
+
 @dataclass(frozen=True, slots=True)
 class TelemetryConfig:
     enabled: bool = False
@@ -144,6 +150,9 @@ class ZenohTelemetry:
         base = f"companion/{vehicle}"
         self._pub = {k: self.session.declare_publisher(f"{base}/{k}")
                      for k in ("state", "obstacles", "setpoint", "scores", "status")}
+        if peers is not None:             # lockstep: a fleet's tick waits for every state, so none may be dropped
+            self._pub["state"] = self.session.declare_publisher(f"{base}/state",
+                                                                congestion_control=zenoh.CongestionControl.BLOCK)
         self._last = -math.inf
         self.skipped = 0                  # samples with a non-finite value
         self.failed = 0                   # puts Zenoh refused (a closed session)
@@ -186,6 +195,12 @@ class ZenohTelemetry:
                       self.session.declare_subscriber(range_image_key(vehicle), image_cb)]
         if self.sharing:
             self._subs.append(self.session.declare_subscriber(STATE_KEYS, peer_cb))
+        if peers is not None:         # a peer whose session closes is not waited for (PeerInbox.gone)
+            def alive_cb(sample: Any) -> None:
+                name = _alive_name(sample)
+                if name is not None and name != vehicle and not str(sample.kind).endswith("PUT"):
+                    peers.gone(name)
+            self._subs.append(self.session.liveliness().declare_subscriber(ALIVE_KEYS, alive_cb))
         self._token = self.session.liveliness().declare_token(alive_key(vehicle))
 
     def wait_for_peers(self, names: tuple[str, ...], timeout_s: float) -> list[str]:
@@ -196,10 +211,10 @@ class ZenohTelemetry:
         cond = threading.Condition()
 
         def alive_cb(sample: Any) -> None:
-            parts = str(sample.key_expr).split("/")
-            if len(parts) == 3 and str(sample.kind).endswith("PUT"):
+            name = _alive_name(sample)
+            if name is not None and str(sample.kind).endswith("PUT"):
                 with cond:
-                    seen.add(parts[1])
+                    seen.add(name)
                     cond.notify_all()
 
         sub = self.session.liveliness().declare_subscriber(ALIVE_KEYS, alive_cb, history=True)
