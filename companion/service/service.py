@@ -19,6 +19,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -83,6 +84,7 @@ class Service:
         self.reason = Reason.NOT_ENGAGED
         self._last_tick_wall = -float("inf")
         self._last_state_tick_ms = -(10 ** 9)
+        self._record: Callable[[], None] | None = None    # the tick's recording, run once its sends are out
 
     @staticmethod
     def loop_factory(cfg: ServiceConfig) -> Callable[[], asyncio.AbstractEventLoop]:
@@ -235,9 +237,16 @@ class Service:
     # ---- the tick ---------------------------------------------------------------------------------
     def tick(self) -> None:
         """One tick; nothing raised in it ends the service: an unexpected error is a planner failsafe. What
-        it sends leaves together at its end (Link.batch)."""
+        it sends leaves together (Link.batch), and only then is the tick recorded (the flight log's line,
+        a fleet's shared state): in lockstep the bridge steps on as soon as the setpoint is in."""
         with self.link.batch():
             self._tick_safely()
+        record, self._record = self._record, None
+        if record is not None:
+            try:
+                record()
+            except Exception:
+                log.exception("recording the tick failed")
 
     def _tick_safely(self) -> None:
         try:
@@ -288,12 +297,17 @@ class Service:
             self.send_rates(sp)
         else:
             self.send_setpoint(d.pos_m, d.vel_mps, d.mode)
-        if d.planned and inputs is not None and sp is not None:   # logged once the setpoint is on its way
+        self._record = partial(self._recorded, t, d, inputs, snap)     # once the setpoint is on its way
+
+    def _recorded(self, t: float, d: Decision, inputs: PlanInputs | None, snap: Snapshot) -> None:
+        """The tick at t in the flight log, and (a fleet) where this vehicle is and means to go."""
+        sp = d.memory.prev
+        if d.planned and inputs is not None and sp is not None:
             self.recorder.planned(t, inputs, sp)
         else:
             self.recorder.held(t, d.reason, snap.state, d.pos_m, d.vel_mps, d.mode)
         peers = self.pilot.peers
-        if peers is not None:                 # the fleet hears where this vehicle is and means to go
+        if peers is not None:
             flying = d.planned and d.reason in FLYING and not (sp is not None and sp.arrived)
             intent = self.pilot.intent_mps(snap.state) if flying else np.zeros(3)
             self.recorder.share(t, snap.state, peers.to_fleet(snap.state.pos_m), intent, self.pilot.radius_m,
