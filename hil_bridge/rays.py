@@ -7,6 +7,11 @@ most of them (the upper half and whatever passes between the obstacles) hit noth
 matrix product over (rays, bodies). The spheres are padded past Bullet's own reach (physics.RAY_BOX_PAD_M),
 so the rays that are cast are exactly those that could hit, and each one's result is PyBullet's own
 (a ray's hit does not depend on the others in its batch): the scan is the same to the bit.
+
+Most of the 3-D scanner's rays that are cast reach only the ground (1225 of 1338 at 1 m in line-of-obstacles):
+a ray that meets no body's sphere can be stopped by nothing but the ground plane, so its hit is worked out here
+(`ground_fractions`) with Bullet's own arithmetic for a ray against its static plane, which gives PyBullet's
+fraction to the bit; only the rays that meet a sphere go to PyBullet.
 """
 
 from __future__ import annotations
@@ -20,10 +25,10 @@ from companion.core.state import FloatArray
 MIN_RAYS = 256
 
 
-def may_hit(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: FloatArray, centres_m: FloatArray,
-            radii_m: FloatArray, ground_m: float) -> NDArray[np.bool_]:
-    """Rays (K,) that may hit a sphere (centres (N, 3), radii (N,)) or the ground plane z = 0 (reached when the
-    segment comes within ground_m of it).
+def reach(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: FloatArray, centres_m: FloatArray,
+          radii_m: FloatArray, ground_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Which rays (K,) meet a sphere (centres (N, 3), radii (N,)), and which come within ground_m of the ground
+    plane z = 0.
 
     origin (3,), dirs (K, 3) unit, near_m and far_m (K,): ray k covers origin + dirs[k] * [near_m[k], far_m[k]].
     A sphere is met when the ray's line passes within its radius and the segment reaches within a radius of
@@ -31,12 +36,44 @@ def may_hit(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: Flo
     """
     z0 = origin[2] + dirs[:, 2] * near_m
     z1 = origin[2] + dirs[:, 2] * far_m
-    hit: NDArray[np.bool_] = np.minimum(z0, z1) <= ground_m
-    if len(centres_m):
-        rel = centres_m - origin                                    # (N, 3)
-        along = dirs @ rel.T                                        # (K, N) distance along each ray
-        off2 = np.einsum("ij,ij->i", rel, rel)[None, :] - along * along   # squared distance from the line
-        r = radii_m[None, :]
-        met = (off2 <= r * r) & (along + r >= near_m[:, None]) & (along - r <= far_m[:, None])
-        hit |= met.any(axis=1)
-    return hit
+    low: NDArray[np.bool_] = np.minimum(z0, z1) <= ground_m
+    if not len(centres_m):
+        return np.zeros(len(dirs), dtype=bool), low
+    rel = centres_m - origin                                        # (N, 3)
+    along = dirs @ rel.T                                            # (K, N) distance along each ray
+    off2 = np.einsum("ij,ij->i", rel, rel)[None, :] - along * along   # squared distance from the line
+    r = radii_m[None, :]
+    met = (off2 <= r * r) & (along + r >= near_m[:, None]) & (along - r <= far_m[:, None])
+    body: NDArray[np.bool_] = met.any(axis=1)
+    return body, low
+
+
+def may_hit(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: FloatArray, centres_m: FloatArray,
+            radii_m: FloatArray, ground_m: float) -> NDArray[np.bool_]:
+    """Rays (K,) that may hit a sphere or the ground plane (`reach`: either)."""
+    body, low = reach(origin, dirs, near_m, far_m, centres_m, radii_m, ground_m)
+    out: NDArray[np.bool_] = body | low
+    return out
+
+
+def ground_fractions(start_m: FloatArray, end_m: FloatArray) -> FloatArray:
+    """Hit fractions (K,) of segments start -> end (K, 3) against the ground plane z = 0, 1.0 where none: what
+    PyBullet's rayTestBatch reports for a ray that meets nothing else (its ground: a GEOM_PLANE at the origin).
+
+    Bullet (double precision, as PyBullet is built) tests a ray against a static plane as two triangles it
+    makes for the ray's box: a square about the box's centre projected onto the plane, of half-side the box's
+    half-diagonal r (btStaticPlaneShape::processAllTriangles); the triangle's normal is the cross product of
+    two edges, here (0, 0, n) with n = ((cx - r) - (cx + r)) ((cy + r) - (cy - r)), and the hit fraction is
+    d_a / (d_a - d_b) with d = n z at the two ends, where they differ in sign (btTriangleRaycastCallback). The
+    same operations in the same order give the same doubles.
+    """
+    lo, hi = np.minimum(start_m, end_m), np.maximum(start_m, end_m)
+    h = (hi - lo) * 0.5
+    r = np.sqrt((h[:, 0] * h[:, 0] + h[:, 1] * h[:, 1]) + h[:, 2] * h[:, 2])   # btVector3::length
+    c = (hi + lo) * 0.5
+    n = ((c[:, 0] - r) - (c[:, 0] + r)) * ((c[:, 1] + r) - (c[:, 1] - r))
+    da, db = n * start_m[:, 2], n * end_m[:, 2]
+    crosses = da * db < 0.0
+    out: FloatArray = np.ones(len(start_m))
+    out[crosses] = da[crosses] / (da[crosses] - db[crosses])
+    return out

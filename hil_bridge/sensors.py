@@ -143,8 +143,12 @@ class Sensors:
         far = np.broadcast_to(np.ravel(max_m), near.shape)
         if len(near) >= rays.MIN_RAYS:     # only the rays that can hit anything are cast (the rest: no hit)
             centres, radii, ground = self.physics.ray_targets()
-            cast = np.flatnonzero(rays.may_hit(origin, dirs_world, near, far, centres, radii, ground))
+            body, low = rays.reach(origin, dirs_world, near, far, centres, radii, ground)
             frac = np.ones(len(near))
+            only_ground = np.flatnonzero(low & ~body)          # nothing but the ground can stop these
+            if len(only_ground):
+                frac[only_ground] = rays.ground_fractions(start[only_ground], end[only_ground])
+            cast = np.flatnonzero(body)
             if len(cast):
                 frac[cast] = self.physics.ray_test(start[cast], end[cast])
         else:

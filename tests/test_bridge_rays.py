@@ -105,6 +105,29 @@ def test_rays_up_and_clear_of_everything_are_not_cast() -> None:
     assert not behind[0]                                   # the segment ends before the sphere
 
 
+coord = st.floats(-60, 60, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(segs=st.lists(st.tuples(coord, coord, st.floats(-2, 12), coord, coord, st.floats(-12, 12)), min_size=1,
+                     max_size=64))
+def test_a_ray_against_the_ground_alone_gets_pybullets_own_fraction(segs) -> None:  # type: ignore[no-untyped-def]
+    """rays.ground_fractions against PyBullet's ray test over a world of nothing but its ground plane: the same
+    doubles for every segment (down, up, level, long, short, from below), hits and misses alike."""
+    import pybullet as pb
+
+    ph = _world([], (0.0, 0.0, 50.0), False)         # the vehicle far above every segment's reach
+    try:
+        a = np.array(segs, dtype=np.float64)
+        start, end = a[:, :3], a[:, 3:]
+        res = pb.rayTestBatch(start, end, physicsClientId=ph.cid)
+        assert all(r[0] in (-1, ph.ground) for r in res)
+        bullet = np.array([r[2] if r[0] >= 0 else 1.0 for r in res])
+        assert rays.ground_fractions(start, end).tobytes() == bullet.tobytes()
+    finally:
+        ph.close()
+
+
 def _sector_loop(c: SensorConfig, img: np.ndarray) -> np.ndarray:
     """The nearest return per sector, one sector at a time (the form the sensors used before)."""
     el = np.radians(-90.0 + (np.arange(c.scan3d_el_bins) + 0.5) * 180.0 / c.scan3d_el_bins)
