@@ -39,12 +39,15 @@ def reach(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: Float
     low: NDArray[np.bool_] = np.minimum(z0, z1) <= ground_m
     if not len(centres_m):
         return np.zeros(len(dirs), dtype=bool), low
+    # (N, K): bodies along rows, rays along the contiguous axis (numpy's fast loops; a (K, N) layout with a
+    # reduction over its short axis cost twice as much)
     rel = centres_m - origin                                        # (N, 3)
-    along = dirs @ rel.T                                            # (K, N) distance along each ray
-    off2 = np.einsum("ij,ij->i", rel, rel)[None, :] - along * along   # squared distance from the line
-    r = radii_m[None, :]
-    met = (off2 <= r * r) & (along + r >= near_m[:, None]) & (along - r <= far_m[:, None])
-    body: NDArray[np.bool_] = met.any(axis=1)
+    dx, dy, dz = np.ascontiguousarray(dirs.T)                       # (K,) each
+    along = rel[:, 0:1] * dx + rel[:, 1:2] * dy + rel[:, 2:3] * dz  # (N, K) distance along each ray
+    off2 = np.einsum("ij,ij->i", rel, rel)[:, None] - along * along   # squared distance from the line
+    r = radii_m[:, None]
+    met = (off2 <= r * r) & (along + r >= near_m) & (along - r <= far_m)
+    body: NDArray[np.bool_] = np.logical_or.reduce(met, axis=0)
     return body, low
 
 
