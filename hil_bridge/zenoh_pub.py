@@ -41,7 +41,7 @@ class ZenohPublisher:
 
         self.cfg = cfg.validate()
         self.session: Any = zenoh.open(zenoh_config(list(cfg.listen), list(cfg.connect)))
-        self._gt = self.session.declare_publisher(ground_truth_key(cfg.vehicle))
+        self._gt: Any = self.session.declare_publisher(ground_truth_key(cfg.vehicle))
         # a range image is a planner's input: never dropped when the queue is full (Zenoh's default for a put),
         # the bridge waits instead; the ground-truth stream is telemetry and keeps the default
         # (typed loosely: zenoh's stubs say matching_status is a bool, it is a MatchingStatus)
@@ -49,10 +49,22 @@ class ZenohPublisher:
                                                    congestion_control=zenoh.CongestionControl.BLOCK,
                                                    reliability=zenoh.Reliability.RELIABLE)
         self._n = 0
+        # ground truth is encoded only while someone subscribes (Zenoh would drop the put): in lockstep SITL nobody
+        # does, and its JSON costs about 11 us a step; the flag follows Zenoh's matching status as it changes
+        status: Any = self._gt.matching_status
+        self._gt_matched = bool(status.matching)
+        self._gt_listener: Any = self._gt.declare_matching_listener(self._on_gt_match)
+        self.gt_skipped = 0               # steps whose ground truth had no subscriber
+
+    def _on_gt_match(self, status: Any) -> None:
+        self._gt_matched = bool(status.matching)
 
     def ground_truth(self, st: RigidState, rotor_speed: np.ndarray, mode: str, armed: bool, contact: str) -> None:
         self._n += 1
         if self._n % self.cfg.ground_truth_every:
+            return
+        if not self._gt_matched:
+            self.gt_skipped += 1
             return
         self._gt.put(encode_json({"t_s": st.t_s, "pos_m": st.pos_m.tolist(), "vel_mps": st.vel_mps.tolist(),
                                   "quat": st.quat.tolist(), "rotor_speed_rad_s": rotor_speed.tolist(),

@@ -62,6 +62,45 @@ def test_ground_truth_and_range_image_on_zenoh() -> None:
     assert down and all(0.9 < p.z < 1.1 for p in down)
 
 
+def test_ground_truth_is_encoded_only_while_someone_subscribes() -> None:
+    """Nobody subscribed: each step's ground truth is skipped before its JSON is made (Zenoh would drop it).
+    A subscriber that comes then gets every step from its match on."""
+    from hil_bridge.zenoh_pub import ZenohPublisher
+
+    class _St:
+        t_s, pos_m, vel_mps, quat = 0.0, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+
+    port = free_port()
+    pub = ZenohPublisher(ZenohConfig(enabled=True, vehicle="t2", listen=(f"tcp/127.0.0.1:{port}",)))
+    got: list[float] = []
+    heard = threading.Event()
+    try:
+        st = _St()
+        for k in range(5):
+            st.t_s = k / 240
+            pub.ground_truth(st, np.zeros(4), "POSCTL", False, "")       # type: ignore[arg-type]
+        assert pub.gt_skipped == 5
+        session = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+        try:
+            def on_gt(sample: zenoh.Sample) -> None:
+                got.append(json.loads(bytes(sample.payload.to_bytes()))["t_s"])
+                heard.set()
+
+            session.declare_subscriber(ground_truth_key("t2"), on_gt)
+            k = 5
+            while not heard.is_set():             # each step publishes once the match is in; bounded by steps
+                assert k < 240 * 60, "the subscriber never got a ground-truth sample"
+                st.t_s = k / 240
+                pub.ground_truth(st, np.zeros(4), "POSCTL", False, "")   # type: ignore[arg-type]
+                k += 1
+                heard.wait(0.005)
+        finally:
+            session.close()
+    finally:
+        pub.close()
+    assert got and got[0] >= 5 / 240 and pub.gt_skipped >= 5
+
+
 def test_zenoh_config_never_scouts_and_rejects_bad_endpoints() -> None:
     conf = zenoh_config(listen=["tcp/127.0.0.1:1"])
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
