@@ -111,6 +111,7 @@ class Body:
         self._clear_until_s = -math.inf
         self._recheck_s = -math.inf
         self._reach_m = math.hypot(af.collision_radius_m, BODY_HEIGHT_M / 2) + CONTACT_CLEAR_M
+        self.extent_m = math.hypot(af.collision_radius_m, BODY_HEIGHT_M / 2)   # its shape's farthest point
         self._accel_max = af.max_thrust_n / af.mass_kg + GRAVITY_MPS2
 
     @property
@@ -375,6 +376,10 @@ class Physics:
 
     def ray_targets(self) -> tuple[FloatArray, FloatArray, float]:
         return self.bodies[0].ray_targets()
+
+    @property
+    def extent_m(self) -> float:
+        return self.bodies[0].extent_m
 
     # ---- the world ------------------------------------------------------------------------------------
     def step_all(self, motor_cmds_n: Sequence[Sequence[float] | FloatArray],

@@ -145,9 +145,11 @@ class Sensors:
             centres, radii, ground = self.physics.ray_targets()
             body, low = rays.reach(origin, dirs_world, near, far, centres, radii, ground)
             frac = np.ones(len(near))
-            only_ground = np.flatnonzero(low & ~body)          # nothing but the ground can stop these
-            if len(only_ground):
+            if self.physics.extent_m < self.radius_m + 0.01:   # the rays start beyond the vehicle's own shape
+                only_ground = np.flatnonzero(low & ~body)       # nothing but the ground can stop these
                 frac[only_ground] = rays.ground_fractions(start[only_ground], end[only_ground])
+            else:          # PyBullet may report the vehicle's own shape first, which a scan reads as no hit
+                body = body | low
             cast = np.flatnonzero(body)
             if len(cast):
                 frac[cast] = self.physics.ray_test(start[cast], end[cast])

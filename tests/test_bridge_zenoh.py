@@ -96,9 +96,17 @@ def test_ground_truth_is_encoded_only_while_someone_subscribes() -> None:
                 heard.wait(0.005)
         finally:
             session.close()
+        skipped = pub.gt_skipped
+        assert skipped >= 5
+        while pub.gt_skipped == skipped:           # the subscriber has gone: skipped again once Zenoh says so
+            assert k < 240 * 120, "ground truth was still encoded after its subscriber left"
+            st.t_s = k / 240
+            pub.ground_truth(st, np.zeros(4), "POSCTL", False, "")       # type: ignore[arg-type]
+            k += 1
+            heard.wait(0.005)
     finally:
         pub.close()
-    assert got and got[0] >= 5 / 240 and pub.gt_skipped >= 5
+    assert got and got[0] >= 5 / 240 and np.allclose(np.diff(got), 1 / 240)   # from the match on, every step
 
 
 def test_zenoh_config_never_scouts_and_rejects_bad_endpoints() -> None:

@@ -92,7 +92,8 @@ def test_a_peer_whose_session_closes_is_not_waited_for_even_by_a_take_waiting_no
     got = inbox.take(0.02)                      # waits for b (c's is in) until b is gone, not for 10 s
     closer.join(5.0)
     assert [n for n, _ in got] == ["c"] and (inbox.waits, inbox.late) == (1, 0) and "b" not in inbox.newest
-    inbox.put("b", _state("b", 40))             # back: expected again
+    inbox.back("b")                             # its token is back: its next message makes it expected again
+    inbox.put("b", _state("b", 40))
     assert "b" in inbox.newest
 
 
@@ -106,11 +107,54 @@ def test_messages_after_the_last_answered_tick_wait_and_a_new_bridge_starts_afre
     table.answered(0.02)
     table.sync()
     assert table.heard["b"].t_s == 0.02 and table.heard["b"].state.pos_m[0] == 20.0
-    table.answered(0.0)                                         # time goes back under a second: the same bridge
-    assert table.heard
     table.answered(10.0)
-    table.answered(0.0)                                         # 10 s back: a new bridge
-    assert not table.heard and table.inbox.take(1.0) == []      # the old run's 40 ms message is gone too
+    table.restart(0.0)                                          # a new bridge: its first tick takes nothing
+    assert not table.heard
+    table.inbox.put("b", _state("b", 10_020))                   # the old run's, still on its way: dropped
+    table.inbox.put("b", _state("b", 0))                        # the new run's first
+    table.sync()
+    assert not table.heard and table.inbox.waits == 0
+    table.answered(0.0)
+    table.sync()
+    assert table.heard["b"].t_s == 0.0 and table.inbox.newest["b"] == 0.0
+
+
+def test_a_gone_peers_last_message_does_not_make_it_expected_until_its_token_is_back() -> None:
+    inbox = PeerInbox(expected=("b",), wait_s=0.01)
+    inbox.gone("b")
+    inbox.put("b", _state("b", 20))                             # sent before it stopped, delivered after
+    assert "b" not in inbox.newest and [n for n, _ in inbox.take(0.04)] == ["b"] and inbox.waits == 0
+    inbox.back("b")
+    inbox.put("b", _state("b", 60))
+    assert inbox.newest["b"] == 0.06
+
+
+async def _hold_share(tmp_path: Path) -> list[tuple[float, bool]]:
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from companion.mavlink.fake import FakeLink
+    from companion.service import Service
+
+    cfg = load_service_config(None, lockstep=True, vehicle="a", goal_m=(0.0, 5.0, 1.0), **{
+        "log.path": str(tmp_path / "a.jsonl"), "telemetry.enabled": True, "fleet.enabled": True,
+        "telemetry.listen": (f"tcp/127.0.0.1:{free_tcp_port()}",), "telemetry.connect": ()})
+    link = FakeLink()
+    svc = await Service.create(cfg, link)
+    shared: list[tuple[float, bool]] = []
+    svc.recorder.share = lambda t, st, pos, intent, r, yields: shared.append((t, yields))  # type: ignore[method-assign]
+    try:
+        enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        for ms in (20, 40):           # states before any autopilot HEARTBEAT: the ticks plan nothing
+            link.feed(M.MAVLink_local_position_ned_message(ms, 0.0, 0.0, -1.0, 0, 0, 0).pack(enc))
+        return shared
+    finally:
+        svc.close()
+
+
+def test_a_lockstep_fleet_tick_that_plans_nothing_still_shares_where_it_holds(tmp_path: Path) -> None:
+    """Its peers wait for its state of every tick: one that plans nothing (no autopilot heard yet, a failed
+    tick) shares a hold, so none of them sits out the wait."""
+    assert asyncio.run(_hold_share(tmp_path)) == [(0.02, False), (0.04, False)]
 
 
 def test_fleet_peers_are_checked_by_name() -> None:

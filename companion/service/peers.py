@@ -15,9 +15,13 @@ In lockstep (SITL) the messages do not go into the table as they arrive: Zenoh d
 clock, so which of a peer's messages a tick saw would change from run to run. They wait in a `PeerInbox`
 instead and are taken by stamp: everything from before a state is handled (its scan's frames and its
 tick) is what the peers sent at or before the last tick answered, each peer's message from that tick
-waited for. Every service of one bridge ticks on the same steps and shares at the end of each tick, so a
-tick at t sees each peer's state of the tick before t, whoever runs ahead. A SITL fleet flies the same
-every run (companion.eval.fleet_sitl).
+waited for. Every service of one bridge ticks on the same steps and shares at the end of each tick (a
+hold where it planned nothing), so a tick at t sees each peer's state of the tick before t, whoever runs
+ahead. A SITL fleet flies the same every run (companion.eval.fleet_sitl). The wait blocks the event loop's
+thread, as the tick itself does: in lockstep nothing else is due meanwhile (the bridge waits for this
+tick's answer), and a peer that stops is waited for once (PEER_WAIT_S), or not at all once its Zenoh
+session has closed (`PeerInbox.gone`). The inbox's bound (8 x MAX_PEERS messages) only matters to a flood:
+a fleet's peers are never more than a tick ahead.
 """
 
 from __future__ import annotations
@@ -64,6 +68,8 @@ class PeerInbox:
         self._queue: deque[tuple[str, PeerState]] = deque(maxlen=keep)
         self.newest: dict[str, float] = dict.fromkeys(expected, -math.inf)   # each peer's newest stamp
         self._stalled: set[str] = set()
+        self._gone: set[str] = set()      # peers whose session closed: not expected until their token is back
+        self._upto_s = -math.inf          # the last take's: a stamp more than RESTART_S past it is an old run's
         self.waits = 0                    # takes that waited for a peer (Zenoh behind the MAVLink stream)
         self.late = 0                     # takes whose wait ran out (the peers then left behind are in `stalled`)
         self.waiting = False              # a take waits now (tests: put from another thread while it does)
@@ -75,27 +81,37 @@ class PeerInbox:
 
     def put(self, name: str, state: PeerState) -> None:
         with self._cond:
+            if state.t_s > self._upto_s + RESTART_S > -math.inf:     # from a bridge's earlier run, still in flight
+                return
             self._queue.append((name, state))
-            if name not in self.newest and len(self.newest) >= MAX_PEERS:    # bounded: the longest silent goes
-                del self.newest[min(self.newest, key=lambda k: self.newest[k])]
-            self.newest[name] = max(self.newest.get(name, -math.inf), state.t_s)
-            self._stalled.discard(name)
+            if name not in self._gone:
+                if name not in self.newest and len(self.newest) >= MAX_PEERS:   # bounded: the longest silent goes
+                    del self.newest[min(self.newest, key=lambda k: self.newest[k])]
+                self.newest[name] = max(self.newest.get(name, -math.inf), state.t_s)
+                self._stalled.discard(name)
             self._cond.notify_all()
 
     def gone(self, name: str) -> None:
         """The peer's Zenoh session closed (its liveliness token went): it is not waited for, from now on and
         by a take waiting now (a fleet's services stop together; none should sit out PEER_WAIT_S for one that
-        has already stopped). Its next message, should it come back, makes it expected again."""
+        has already stopped); a message that was still on its way does not make it expected again."""
         with self._cond:
+            self._gone.add(name)
             self.newest.pop(name, None)
             self._stalled.discard(name)
             self._cond.notify_all()
+
+    def back(self, name: str) -> None:
+        """The peer's session is up again (its token is back): its next message makes it expected."""
+        with self._cond:
+            self._gone.discard(name)
 
     def _behind(self, upto_s: float) -> list[str]:
         return [n for n, t in self.newest.items() if t < upto_s - STAMP_SLACK_S and n not in self._stalled]
 
     def take(self, upto_s: float) -> list[tuple[str, PeerState]]:
         with self._cond:
+            self._upto_s = upto_s
             if self._behind(upto_s):
                 self.waits += 1
                 self.waiting = True
@@ -111,13 +127,15 @@ class PeerInbox:
                                     maxlen=self._queue.maxlen)
             return out
 
-    def restart(self) -> None:
-        """A new bridge (its clock went back): what waits is from the old one's run, and no stamp is owed."""
+    def restart(self, t_s: float) -> None:
+        """A new bridge, its run at t_s: what waits is from the old run, no stamp is owed, and a message stamped
+        more than RESTART_S past t_s that still arrives is the old run's."""
         with self._cond:
-            self._queue.clear()
+            self._queue = deque((m for m in self._queue if m[1].t_s <= t_s + RESTART_S), maxlen=self._queue.maxlen)
             for n in self.newest:
                 self.newest[n] = -math.inf
             self._stalled.clear()
+            self._upto_s = t_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,13 +160,16 @@ class PeerTable:
         self.upto_s = -math.inf                 # lockstep: the last tick answered: sync() takes what came before
 
     def answered(self, t_s: float) -> None:
-        """Lockstep: the tick at t_s is done; from now on its peers' messages count. A time going back over
-        RESTART_S is a new bridge: the table and the inbox start afresh."""
-        if t_s < self.upto_s - RESTART_S:
-            self.heard.clear()
-            if self.inbox is not None:
-                self.inbox.restart()
+        """Lockstep: the tick at t_s is done; from now on its peers' messages count."""
         self.upto_s = t_s
+
+    def restart(self, t_s: float) -> None:
+        """Lockstep: a new bridge, its first state at t_s: the table starts afresh, and the tick at t_s takes
+        nothing (as the first tick after start-up)."""
+        self.heard.clear()
+        self.upto_s = -math.inf
+        if self.inbox is not None:
+            self.inbox.restart(t_s)
 
     def sync(self) -> None:
         """Lockstep: hear every message stamped at or before the last tick answered (waiting for each peer's

@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ServiceConfig
 from companion.core.spin import SpinSelector
-from companion.core.state import FloatArray, Setpoint
+from companion.core.state import FloatArray, Setpoint, VehicleState
 from companion.core.wire import PeerState
 from companion.mavlink.link import Link, MavlinkLink
 from companion.mavlink.streams import StreamRequests
@@ -84,7 +84,8 @@ class Service:
         self.reason = Reason.NOT_ENGAGED
         self._last_tick_wall = -float("inf")
         self._last_state_tick_ms = -(10 ** 9)
-        self._record: Callable[[], None] | None = None    # the tick's recording, run once its sends are out
+        self._record: Callable[[], None] | None = None    # the tick's flight-log line, once its sends are out
+        self._share: Callable[[], None] | None = None     # a fleet's: its shared state, before that
 
     @staticmethod
     def loop_factory(cfg: ServiceConfig) -> Callable[[], asyncio.AbstractEventLoop]:
@@ -202,6 +203,8 @@ class Service:
             self.tick()
             return
         t = self.now()
+        if ms <= last - BRIDGE_RESTART_MS:
+            peers.restart(t)          # a new bridge: the fleet's states start afresh, as at start-up
         peers.sync()                  # the peers' states of the tick before (companion.service.peers)
         self.tick()
         peers.answered(t)
@@ -237,16 +240,23 @@ class Service:
     # ---- the tick ---------------------------------------------------------------------------------
     def tick(self) -> None:
         """One tick; nothing raised in it ends the service: an unexpected error is a planner failsafe. What
-        it sends leaves together (Link.batch), and only then is the tick recorded (the flight log's line,
-        a fleet's shared state): in lockstep the bridge steps on as soon as the setpoint is in."""
-        with self.link.batch():
-            self._tick_safely()
-        record, self._record = self._record, None
-        if record is not None:
-            try:
-                record()
-            except Exception:
-                log.exception("recording the tick failed")
+        it sends leaves together (Link.batch), and only then is the tick recorded: a fleet's shared state
+        first (in lockstep every tick shares, a hold where it planned nothing: the peers wait for it), then
+        the flight log's line. In lockstep the bridge steps on as soon as the setpoint is in."""
+        self._share = self._record = None
+        try:
+            with self.link.batch():
+                self._tick_safely()
+        finally:
+            share, record, self._share, self._record = self._share, self._record, None, None
+        if share is None and self.cfg.lockstep and self.pilot.peers is not None:
+            share = self._share_hold
+        for step in (share, record):
+            if step is not None:
+                try:
+                    step()
+                except Exception:
+                    log.exception("recording the tick failed")
 
     def _tick_safely(self) -> None:
         try:
@@ -298,20 +308,33 @@ class Service:
         else:
             self.send_setpoint(d.pos_m, d.vel_mps, d.mode)
         self._record = partial(self._recorded, t, d, inputs, snap)     # once the setpoint is on its way
+        if self.pilot.peers is not None:
+            self._share = partial(self._shared, t, d, snap)
 
     def _recorded(self, t: float, d: Decision, inputs: PlanInputs | None, snap: Snapshot) -> None:
-        """The tick at t in the flight log, and (a fleet) where this vehicle is and means to go."""
+        """The tick at t in the flight log."""
         sp = d.memory.prev
         if d.planned and inputs is not None and sp is not None:
             self.recorder.planned(t, inputs, sp)
         else:
             self.recorder.held(t, d.reason, snap.state, d.pos_m, d.vel_mps, d.mode)
+
+    def _shared(self, t: float, d: Decision, snap: Snapshot) -> None:
+        """A fleet hears where this vehicle is and means to go (and whether it takes its half of an avoidance)."""
+        sp = d.memory.prev
+        flying = d.planned and d.reason in FLYING and not (sp is not None and sp.arrived)
+        intent = self.pilot.intent_mps(snap.state) if flying else np.zeros(3)
+        self._share_state(t, snap.state, intent, flying)
+
+    def _share_hold(self) -> None:
+        """A lockstep tick that planned nothing (no autopilot heard yet, a failed tick): here, holding."""
+        v, t = self.view, self.now()
+        self._share_state(t, VehicleState(v.pos_m.copy(), v.vel_mps.copy(), v.yaw_rad, t), np.zeros(3), False)
+
+    def _share_state(self, t: float, state: VehicleState, intent_mps: FloatArray, flying: bool) -> None:
         peers = self.pilot.peers
-        if peers is not None:
-            flying = d.planned and d.reason in FLYING and not (sp is not None and sp.arrived)
-            intent = self.pilot.intent_mps(snap.state) if flying else np.zeros(3)
-            self.recorder.share(t, snap.state, peers.to_fleet(snap.state.pos_m), intent, self.pilot.radius_m,
-                                flying)
+        assert peers is not None
+        self.recorder.share(t, state, peers.to_fleet(state.pos_m), intent_mps, self.pilot.radius_m, flying)
 
     def _idle(self, snap: Snapshot) -> None:
         """Not engaged: nothing latched; PX4 takes OFFBOARD only while setpoints already stream, so offer

@@ -149,10 +149,10 @@ class ZenohTelemetry:
         self.session: Any = zenoh.open(session_config(self.cfg))
         base = f"companion/{vehicle}"
         self._pub = {k: self.session.declare_publisher(f"{base}/{k}")
-                     for k in ("state", "obstacles", "setpoint", "scores", "status")}
-        if peers is not None:             # lockstep: a fleet's tick waits for every state, so none may be dropped
-            self._pub["state"] = self.session.declare_publisher(f"{base}/state",
-                                                                congestion_control=zenoh.CongestionControl.BLOCK)
+                     for k in ("obstacles", "setpoint", "scores", "status")}
+        # lockstep: a fleet's tick waits for every state, so none may be dropped (the put waits on a full queue)
+        self._pub["state"] = self.session.declare_publisher(
+            f"{base}/state", congestion_control=zenoh.CongestionControl.BLOCK if peers is not None else None)
         self._last = -math.inf
         self.skipped = 0                  # samples with a non-finite value
         self.failed = 0                   # puts Zenoh refused (a closed session)
@@ -198,8 +198,11 @@ class ZenohTelemetry:
         if peers is not None:         # a peer whose session closes is not waited for (PeerInbox.gone)
             def alive_cb(sample: Any) -> None:
                 name = _alive_name(sample)
-                if name is not None and name != vehicle and not str(sample.kind).endswith("PUT"):
-                    peers.gone(name)
+                if name is not None and name != vehicle:
+                    if str(sample.kind).endswith("PUT"):
+                        peers.back(name)
+                    else:
+                        peers.gone(name)
             self._subs.append(self.session.liveliness().declare_subscriber(ALIVE_KEYS, alive_cb))
         self._token = self.session.liveliness().declare_token(alive_key(vehicle))
 
