@@ -317,7 +317,7 @@ def test_both_dialects_hold_the_engaged_heading_through_the_yaw_field(
 
 
 def test_the_request_loop_waits_for_the_autopilot_and_stops_at_once(tmp_path: Path) -> None:
-    from companion.service import Service
+    from companion.service import Service, tasks
 
     link = AnsweringLink(set(), {})
     cfg = config(tmp_path, lockstep=False)            # on a real vehicle: the loop on the wall clock
@@ -325,7 +325,7 @@ def test_the_request_loop_waits_for_the_autopilot_and_stops_at_once(tmp_path: Pa
     async def go() -> None:
         svc = await Service.create(cfg, link)
         stop = asyncio.Event()
-        task = asyncio.create_task(svc._request_streams(stop))
+        task = asyncio.create_task(tasks.request_streams(svc, stop))
         await asyncio.sleep(0)                        # the loop runs up to its first wait
         assert not link.sent                          # nothing asked of an autopilot not heard yet
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -373,7 +373,7 @@ def test_in_lockstep_the_ticks_ask_for_the_streams_one_at_a_time_on_the_vehicles
     """SITL: the requests go out from the ticks, so at simulated times the flight alone decides; the loop task
     asks nothing. Each waits for its ACK (or ACK_WAIT_S of simulated time) before the next."""
     from companion.mavlink.streams import ACK_WAIT_S
-    from companion.service import Service
+    from companion.service import Service, tasks
 
     link = FakeLink()
     cfg = config(tmp_path)
@@ -382,7 +382,7 @@ def test_in_lockstep_the_ticks_ask_for_the_streams_one_at_a_time_on_the_vehicles
     async def go() -> list[tuple[int, int]]:
         svc = await Service.create(cfg, link)
         stop = asyncio.Event()
-        task = asyncio.create_task(svc._request_streams(stop))
+        task = asyncio.create_task(tasks.request_streams(svc, stop))
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
         link.feed(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, PX4_OFFBOARD, 4, 3))
         for _ in range(20):                           # let the task run: it only waits on stop

@@ -33,6 +33,7 @@ from companion.mavlink.link import Link, MavlinkLink
 from companion.mavlink.streams import StreamRequests
 from companion.perception.tracker import Tracker
 from companion.planning.base import Planner
+from companion.service import tasks
 from companion.service.commander import Commander, thrust_field
 from companion.service.decision import (
     FAILSAFES,
@@ -58,7 +59,6 @@ from companion.service.sdnotify import Notifier
 log = logging.getLogger("companion")
 BRIDGE_RESTART_MS = 1000    # lockstep: a state stamped this much before the last answered one is a new bridge
 PEERS_START_WAIT_S = 60.0   # lockstep fleet: how long the first state waits for the named peers' sessions
-STOP_HOLD_WAIT_S = 1.0      # on a clean stop, how long to wait for the autopilot to take its hold mode
 
 
 class Service:
@@ -382,80 +382,10 @@ class Service:
         self.notifier.status(reason.value)
         self.reason = reason
 
-    # ---- tasks -------------------------------------------------------------------------------------
+    # ---- tasks (companion.service.tasks) -------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None) -> None:
-        stop = stop or asyncio.Event()
-        try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._heartbeats(stop))
-                tg.create_task(self._ticks(stop))
-                tg.create_task(self._request_streams(stop))
-                tg.create_task(self._watch_autopilot(stop))
-                await stop.wait()
-                raise _Stop
-        except* _Stop:
-            await self._hand_back()
-        finally:
-            self.close()
-
-    async def _hand_back(self) -> None:
-        """A clean stop (SIGTERM, systemctl stop) while commanding: ask the autopilot for its hold mode (PX4
-        AUTO.LOITER, ArduCopter BRAKE) and keep a hold setpoint streaming until it reports that mode, for at
-        most STOP_HOLD_WAIT_S; then go quiet. Without this PX4 takes the silence for offboard loss (RTL by
-        default). On a crash the autopilot's own failsafe remains the net."""
-        v, d = self.view, self.view.dialect
-        if d is None or not v.offboard or self.phase is Phase.RELEASED or self.cfg.lockstep:
-            return                                    # (lockstep SITL stops with its bridge)
-        name = d.custom_mode_name(d.hold_mode)
-        log.info("stopping: asking the autopilot to hold (%s)", name)
-        hold = self.memory.hold_m if self.memory.hold_m is not None else v.pos_m.copy()
-        deadline = time.monotonic() + STOP_HOLD_WAIT_S
-        while time.monotonic() < deadline:
-            with contextlib.suppress(Exception):
-                self.commander.set_mode(d, d.hold_mode)
-                self.send_setpoint(hold, np.zeros(3), POSITION)
-            await asyncio.sleep(0.1)
-            if v.custom_mode == d.hold_mode:
-                log.info("the autopilot holds in %s", name)
-                self.statustext(f"companion: stopped, vehicle in {name}")
-                return
-        log.warning("the autopilot did not take %s within %.1f s; its own offboard-loss action follows",
-                    name, STOP_HOLD_WAIT_S)
-
-    async def _heartbeats(self, stop: asyncio.Event) -> None:
-        period = 1.0 / self.cfg.mavlink.heartbeat_hz
-        while not stop.is_set():
-            self.commander.heartbeat()
-            await asyncio.sleep(period)
-
-    async def _watch_autopilot(self, stop: asyncio.Event) -> None:
-        """Say (log and systemd STATUS) every few seconds while the autopilot is not heard, once when it is."""
-        while not stop.is_set():
-            v, d = self.view, self.view.dialect
-            quiet_s = self.now() - v.autopilot_t
-            fresh = d is not None and (self.cfg.lockstep or quiet_s <= self.cfg.failsafe.link_timeout_s)
-            self.autopilot_wait.poll(fresh, d.name if d is not None else "")
-            await asyncio.sleep(1.0)
-
-    async def _request_streams(self, stop: asyncio.Event) -> None:
-        """Ask for the dialect's streams and parameters, never again for one refused, and report the input
-        dropped (companion.mavlink.streams)."""
-        if self.cfg.lockstep:       # the tick runs them on the vehicle's clock (StreamRequests.step)
-            await stop.wait()
-            return
-        await self.streams.run(stop)
-
-    async def _ticks(self, stop: asyncio.Event) -> None:
-        """Ticks run on each state message (see create); this timer ticks only when the state stream is
-        quiet for 1.5 periods, so the stale-state failsafe and the link check still run on time."""
-        period = 1.0 / self.cfg.rate_hz
-        if self.cfg.lockstep:       # the vehicle's clock stops with its messages: nothing to time out
-            await stop.wait()
-            return
-        while not stop.is_set():
-            await asyncio.sleep(period / 2)
-            if time.monotonic() - self._last_tick_wall >= 1.5 * period:
-                self.tick()
+        """Serve until `stop` is set (the background tasks under one TaskGroup), then hand back and close."""
+        await tasks.serve(self, stop or asyncio.Event())
 
     def close(self) -> None:
         self.link.close()
@@ -463,7 +393,3 @@ class Service:
         self.notifier.close()
         if self.recorder.telemetry is not None:
             self.recorder.telemetry.close()
-
-
-class _Stop(Exception):
-    pass
