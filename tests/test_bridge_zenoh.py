@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -64,7 +65,7 @@ def test_ground_truth_and_range_image_on_zenoh() -> None:
 
 def test_ground_truth_is_encoded_only_while_someone_subscribes() -> None:
     """Nobody subscribed: each step's ground truth is skipped before its JSON is made (Zenoh would drop it).
-    A subscriber that comes then gets every step from its match on."""
+    A subscriber that comes then gets every step from its match on; once it leaves, the steps are skipped again."""
     from hil_bridge.zenoh_pub import ZenohPublisher
 
     class _St:
@@ -74,11 +75,20 @@ def test_ground_truth_is_encoded_only_while_someone_subscribes() -> None:
     pub = ZenohPublisher(ZenohConfig(enabled=True, vehicle="t2", listen=(f"tcp/127.0.0.1:{port}",)))
     got: list[float] = []
     heard = threading.Event()
+    steps = [0]
+
+    def step_until(done: Callable[[], bool], why: str, limit: int = 240 * 60) -> None:
+        """Publish one step after another (simulated 1/240 s apart) until done(); Zenoh's matching comes on its
+        own thread, so each step waits a little for it, bounded by the number of steps."""
+        while not done():
+            assert steps[0] < limit, why
+            _St.t_s = steps[0] / 240
+            pub.ground_truth(_St(), np.zeros(4), "POSCTL", False, "")      # type: ignore[arg-type]
+            steps[0] += 1
+            heard.wait(0.005)
+
     try:
-        st = _St()
-        for k in range(5):
-            st.t_s = k / 240
-            pub.ground_truth(st, np.zeros(4), "POSCTL", False, "")       # type: ignore[arg-type]
+        step_until(lambda: steps[0] >= 5, "")
         assert pub.gt_skipped == 5
         session = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
         try:
@@ -87,26 +97,15 @@ def test_ground_truth_is_encoded_only_while_someone_subscribes() -> None:
                 heard.set()
 
             session.declare_subscriber(ground_truth_key("t2"), on_gt)
-            k = 5
-            while not heard.is_set():             # each step publishes once the match is in; bounded by steps
-                assert k < 240 * 60, "the subscriber never got a ground-truth sample"
-                st.t_s = k / 240
-                pub.ground_truth(st, np.zeros(4), "POSCTL", False, "")   # type: ignore[arg-type]
-                k += 1
-                heard.wait(0.005)
+            step_until(heard.is_set, "the subscriber never got a ground-truth sample")
         finally:
             session.close()
         skipped = pub.gt_skipped
-        assert skipped >= 5
-        while pub.gt_skipped == skipped:           # the subscriber has gone: skipped again once Zenoh says so
-            assert k < 240 * 120, "ground truth was still encoded after its subscriber left"
-            st.t_s = k / 240
-            pub.ground_truth(st, np.zeros(4), "POSCTL", False, "")       # type: ignore[arg-type]
-            k += 1
-            heard.wait(0.005)
+        step_until(lambda: pub.gt_skipped > skipped, "ground truth was still encoded after its subscriber left",
+                   limit=240 * 120)
     finally:
         pub.close()
-    assert got and got[0] >= 5 / 240 and np.allclose(np.diff(got), 1 / 240)   # from the match on, every step
+    assert skipped >= 5 and got and np.allclose(np.diff(got), 1 / 240)   # from the match on, every step
 
 
 def test_zenoh_config_never_scouts_and_rejects_bad_endpoints() -> None:
