@@ -72,3 +72,38 @@ def test_unique_rows_is_numpys_unique_by_rows(rows: list[list[int]], repeat: boo
     want_u, want_i = np.unique(r, axis=0, return_inverse=True)
     got_u, got_i = unique_rows(r)
     assert np.array_equal(got_u, want_u) and np.array_equal(got_i, want_i.reshape(-1))
+
+
+def _components_by_offset(keys: np.ndarray) -> np.ndarray:
+    """The 26-adjacency labels one neighbour offset at a time (the form tracker._components had before)."""
+    from companion.perception.tracker import _NEIGHBOURS
+
+    m = len(keys)
+    lo = keys.min(axis=0) - 1
+    span = keys.max(axis=0) - lo + 2
+    mult = np.array([span[1] * span[2], span[2], 1])
+    code = ((keys - lo) * mult).sum(axis=1)
+    order = np.argsort(code)
+    sorted_code = code[order]
+    label = np.arange(m)
+    for off in _NEIGHBOURS:
+        c = ((keys + off - lo) * mult).sum(axis=1)
+        j = np.searchsorted(sorted_code, c)
+        hit = (j < m) & (sorted_code[np.minimum(j, m - 1)] == c)
+        for x, y in zip(np.flatnonzero(hit), order[j[hit]], strict=True):    # union, then the smallest label
+            lx, ly = label[x], label[y]
+            if lx != ly:
+                label[label == max(lx, ly)] = min(lx, ly)
+    return label
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(st.integers(-6, 6), st.integers(-6, 6), st.integers(-3, 3)), min_size=1, max_size=120,
+                unique=True))
+def test_voxel_components_are_the_26_connected_ones(cells: list[tuple[int, int, int]]) -> None:
+    """tracker._components (all 13 neighbour offsets looked up at once, min-label propagation) labels each
+    voxel with the smallest index in its 26-connected component, as a plain union by offset does."""
+    from companion.perception.tracker import _components
+
+    keys = np.array(cells, dtype=np.int64)
+    assert _components(keys).tolist() == _components_by_offset(keys).tolist()

@@ -246,17 +246,16 @@ def _components(keys: np.ndarray) -> np.ndarray:
     m = len(keys)
     lo = keys.min(axis=0) - 1
     span = keys.max(axis=0) - lo + 2
-    code = ((keys - lo) * np.array([span[1] * span[2], span[2], 1])).sum(axis=1)
+    mult = np.array([span[1] * span[2], span[2], 1])
+    code = ((keys - lo) * mult).sum(axis=1)
     order = np.argsort(code)
     sorted_code = code[order]
-    a_list, b_list = [], []
-    for off in _NEIGHBOURS:                          # 13 offsets, each one vectorised lookup
-        c = ((keys + off - lo) * np.array([span[1] * span[2], span[2], 1])).sum(axis=1)
-        j = np.searchsorted(sorted_code, c)
-        hit = (j < m) & (sorted_code[np.minimum(j, m - 1)] == c)
-        a_list.append(np.flatnonzero(hit))
-        b_list.append(order[j[hit]])
-    a, b = np.concatenate(a_list), np.concatenate(b_list)
+    # the code is linear in the key, so a neighbour's is the voxel's plus the offset's: all 13 looked up at once,
+    # (13, M), offsets in rows (the pairs in the order one lookup per offset gives)
+    c = code[None, :] + (_NEIGHBOURS @ mult)[:, None]
+    j = np.searchsorted(sorted_code, c)
+    hit = (j < m) & (sorted_code[np.minimum(j, m - 1)] == c)
+    a, b = np.nonzero(hit)[1], order[j[hit]]
     label = np.arange(m)
     while True:                                      # min-label propagation with pointer jumping
         new = label.copy()
