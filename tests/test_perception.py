@@ -74,26 +74,22 @@ def test_unique_rows_is_numpys_unique_by_rows(rows: list[list[int]], repeat: boo
     assert np.array_equal(got_u, want_u) and np.array_equal(got_i, want_i.reshape(-1))
 
 
-def _components_by_offset(keys: np.ndarray) -> np.ndarray:
-    """The 26-adjacency labels one neighbour offset at a time (the form tracker._components had before)."""
-    from companion.perception.tracker import _NEIGHBOURS
-
-    m = len(keys)
-    lo = keys.min(axis=0) - 1
-    span = keys.max(axis=0) - lo + 2
-    mult = np.array([span[1] * span[2], span[2], 1])
-    code = ((keys - lo) * mult).sum(axis=1)
-    order = np.argsort(code)
-    sorted_code = code[order]
-    label = np.arange(m)
-    for off in _NEIGHBOURS:
-        c = ((keys + off - lo) * mult).sum(axis=1)
-        j = np.searchsorted(sorted_code, c)
-        hit = (j < m) & (sorted_code[np.minimum(j, m - 1)] == c)
-        for x, y in zip(np.flatnonzero(hit), order[j[hit]], strict=True):    # union, then the smallest label
-            lx, ly = label[x], label[y]
-            if lx != ly:
-                label[label == max(lx, ly)] = min(lx, ly)
+def _components_by_search(cells: list[tuple[int, int, int]]) -> list[int]:
+    """Each voxel's label: the smallest index in its 26-connected component, by a plain breadth-first search."""
+    index = {c: i for i, c in enumerate(cells)}
+    label = [-1] * len(cells)
+    for i, c in enumerate(cells):
+        if label[i] >= 0:
+            continue
+        todo = [c]
+        label[i] = i
+        while todo:
+            x, y, z = todo.pop()
+            for n in ((x + dx, y + dy, z + dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)):
+                j = index.get(n)
+                if j is not None and label[j] < 0:
+                    label[j] = i
+                    todo.append(n)
     return label
 
 
@@ -102,8 +98,8 @@ def _components_by_offset(keys: np.ndarray) -> np.ndarray:
                 unique=True))
 def test_voxel_components_are_the_26_connected_ones(cells: list[tuple[int, int, int]]) -> None:
     """tracker._components (all 13 neighbour offsets looked up at once, min-label propagation) labels each
-    voxel with the smallest index in its 26-connected component, as a plain union by offset does."""
+    voxel with the smallest index in its 26-connected component, as a breadth-first search does."""
     from companion.perception.tracker import _components
 
     keys = np.array(cells, dtype=np.int64)
-    assert _components(keys).tolist() == _components_by_offset(keys).tolist()
+    assert _components(keys).tolist() == _components_by_search(cells)
