@@ -51,14 +51,6 @@ def reach(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: Float
     return body, low
 
 
-def may_hit(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: FloatArray, centres_m: FloatArray,
-            radii_m: FloatArray, ground_m: float) -> NDArray[np.bool_]:
-    """Rays (K,) that may hit a sphere or the ground plane (`reach`: either)."""
-    body, low = reach(origin, dirs, near_m, far_m, centres_m, radii_m, ground_m)
-    out: NDArray[np.bool_] = body | low
-    return out
-
-
 def ground_fractions(start_m: FloatArray, end_m: FloatArray) -> FloatArray:
     """Hit fractions (K,) of segments start -> end (K, 3) against the ground plane z = 0, 1.0 where none: what
     PyBullet's rayTestBatch reports for a ray that meets nothing else (its ground: a GEOM_PLANE at the origin).

@@ -51,7 +51,7 @@ def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
 def test_rays_left_out_are_those_that_hit_nothing(obstacles, x, y, z, roll, pitch, yaw, stabilised, fleet,  # type: ignore[no-untyped-def]
                                                   steps) -> None:
     """Whatever the world (shapes, sizes, movers, another vehicle) and the vehicle's pose, casting only the rays
-    rays.may_hit keeps gives every range of the scan (level, down beam, 3-D image and sectors) that casting
+    rays.reach keeps gives every range of the scan (level, down beam, 3-D image and sectors) that casting
     all of them gives, to the bit."""
     import pybullet as pb
 
@@ -94,14 +94,15 @@ def test_rays_up_and_clear_of_everything_are_not_cast() -> None:
     dirs = np.concatenate([s._scan_flu, [[0.0, 0.0, -1.0]], s._grid_flu])
     near = np.full(len(dirs), 0.3)
     far = np.ravel(s._max_m)
-    none = rays.may_hit(origin, dirs, near, far, np.zeros((0, 3)), np.zeros(0), 0.1)
+    body, low = rays.reach(origin, dirs, near, far, np.zeros((0, 3)), np.zeros(0), 0.1)
+    none = body | low
     z_end = origin[2] + dirs[:, 2] * far
     assert np.array_equal(none, z_end <= 0.1)
     assert not none[:c.scan_bins].any() and none[c.scan_bins]
-    pole = rays.may_hit(origin, dirs, near, far, np.array([[5.0, 0.0, 2.0]]), np.array([0.5]), 0.1)
+    pole = np.logical_or(*rays.reach(origin, dirs, near, far, np.array([[5.0, 0.0, 2.0]]), np.array([0.5]), 0.1))
     assert pole[0] and not pole[c.scan_bins // 2]          # forward meets it, backward does not
-    behind = rays.may_hit(origin, dirs, near, np.full(len(dirs), 3.0), np.array([[5.0, 0.0, 2.0]]),
-                          np.array([0.5]), 0.1)
+    behind = np.logical_or(*rays.reach(origin, dirs, near, np.full(len(dirs), 3.0), np.array([[5.0, 0.0, 2.0]]),
+                                       np.array([0.5]), 0.1))
     assert not behind[0]                                   # the segment ends before the sphere
 
 

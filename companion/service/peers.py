@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from companion.core.state import FloatArray, Obstacles
 from companion.core.wire import PeerState
 from companion.planning.reciprocal import PeerStates, ReciprocalConfig, carried, shared_obstacles, steer_for
+from companion.service.fusion import STAMP_SLACK_S
 
 log = logging.getLogger("companion")
 Steer = Callable[[FloatArray], FloatArray]     # Cruise.command's steer
@@ -48,8 +49,7 @@ MAX_PEERS = 64          # bounded whatever arrives: the longest silent goes firs
 # and is ample so that a loaded machine (ten processes on two cores) never runs out of it mid-flight
 PEER_WAIT_S = 5.0
 STALL_WARNING = "lockstep: no state from peer(s)"    # logged when a wait runs out (fleet_sitl looks for it)
-STAMP_SLACK_S = 5e-4    # stamps are whole milliseconds of one clock (the bridge's)
-RESTART_S = 1.0         # lockstep: answered times going back this far is a new bridge (service.BRIDGE_RESTART_MS)
+RESTART_S = 1.0         # lockstep: a clock going back this far is a new bridge (service.BRIDGE_RESTART_MS is it)
 
 
 class PeerInbox:

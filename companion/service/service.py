@@ -51,13 +51,13 @@ from companion.service.engager import Engager, Phase
 from companion.service.flightlog import FlightLog
 from companion.service.fusion import ImageInbox, Snapshot, VehicleView
 from companion.service.journal import AutopilotWait
-from companion.service.peers import PeerInbox
+from companion.service.peers import RESTART_S, PeerInbox
 from companion.service.pilot import Pilot, PlanInputs
 from companion.service.recorder import Recorder, Stats
 from companion.service.sdnotify import Notifier
 
 log = logging.getLogger("companion")
-BRIDGE_RESTART_MS = 1000    # lockstep: a state stamped this much before the last answered one is a new bridge
+BRIDGE_RESTART_MS = round(RESTART_S * 1000)   # lockstep: a state this much before the last answered: a new bridge
 PEERS_START_WAIT_S = 60.0   # lockstep fleet: how long the first state waits for the named peers' sessions
 
 
