@@ -4,10 +4,17 @@ rotated by size; drained on close."""
 from __future__ import annotations
 
 import json
+import math
+import struct
 import time
 from pathlib import Path
 
-from companion.service.flightlog import BATCH_RECORDS, WRITE_EVERY_S, FlightLog
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.service.flightlog import BATCH_RECORDS, WRITE_EVERY_S, FlightLog, _floats, encode
 
 
 def _lines(path: Path) -> list[dict]:
@@ -62,3 +69,28 @@ def test_the_log_rotates_by_size_between_batches_and_loses_nothing_it_keeps(tmp_
     assert ks == list(range(2000))                  # every record once, in order across the rotated files
     # a file can overshoot the cap by at most one batch of records
     assert max(f.stat().st_size for f in files) <= 4000 + BATCH_RECORDS * 40
+
+
+@settings(max_examples=300, deadline=None)
+@given(xs=st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=20),
+       x32=st.floats(width=32, allow_nan=False, allow_infinity=False))
+def test_every_finite_float_reads_back_to_the_bit(xs: list[float], x32: float) -> None:
+    """The log's encoder writes each float's shortest round-trip decimal: the standard parser gets the same double
+    back, a float32 reading widened to a double included (what the replay's bit-exact check relies on)."""
+    rec = {"xs": xs, "nested": [xs[:3], [float(np.float32(x32))]], "scalar": np.float64(x32)}
+    back = json.loads(encode(rec))
+    assert [struct.pack("<d", x) for x in back["xs"]] == [struct.pack("<d", x) for x in xs]
+    assert struct.pack("<d", back["nested"][1][0]) == struct.pack("<d", float(np.float32(x32)))
+    assert struct.pack("<d", back["scalar"]) == struct.pack("<d", x32)
+
+
+def test_non_finite_numbers_are_null_and_replay_reads_them_as_nan() -> None:
+    """Standard JSON has no NaN: such a number is written as null, and the replay's reader takes it as NaN."""
+    line = encode({"a": [1.5, math.nan, math.inf], "b": -math.inf})
+    assert json.loads(line) == {"a": [1.5, None, None], "b": None}
+    assert np.isnan(_floats(json.loads(line)["a"])[1:]).all()
+
+
+def test_the_encoder_refuses_what_is_not_plain_data() -> None:
+    with pytest.raises(TypeError):
+        encode({"x": object()})

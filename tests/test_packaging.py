@@ -51,7 +51,7 @@ def test_version_on_both_commands(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_base_dependencies_are_what_run_needs_and_extras_bring_the_rest() -> None:
     deps = {re.split(r"[<>=\[ ]", d)[0] for d in PYPROJECT["project"]["dependencies"]}
-    assert deps == {"numpy", "pymavlink", "pyserial", "eclipse-zenoh", "tqdm"}
+    assert deps == {"numpy", "pymavlink", "pyserial", "eclipse-zenoh", "tqdm", "orjson"}
     extras = PYPROJECT["project"]["optional-dependencies"]
     for extra, module in EXTRA_MODULES.items():
         assert any(d.startswith(module) for d in extras[extra]), extra

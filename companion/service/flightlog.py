@@ -1,7 +1,13 @@
 """Flight log: every tick's planner inputs and outputs as one JSON line, flushed, rotated by size.
 
-JSON floats round-trip exactly, so `companion replay LOG` can rerun the planner over the logged
-inputs and compare its setpoints to the bit.
+Every float is written as its shortest round-trip decimal, so `companion replay LOG` can rerun the planner
+over the logged inputs and compare its setpoints to the bit. A non-finite number, which standard JSON has
+no literal for, is written as null and read back as NaN.
+
+The lines are encoded with orjson: a tick's record carries some 75 floats, and the standard library's
+float-to-text (Gay's dtoa, with big-number arithmetic for the 17-digit values a float32 sensor reading
+widened to a double needs) cost about 8,000 instructions each, a quarter of a lockstep tick's work in all;
+orjson's (Ryu) writes the same shortest digits for about a twentieth of that (bench/README.md).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.planning import make_planner
@@ -25,15 +32,24 @@ BATCH_RECORDS = 64        # this many formatted lines waiting wake the writer at
 WRITE_EVERY_S = 0.05      # otherwise it writes what has accumulated this often
 
 
-# json.dumps's own encoder with the cycle check off: a record is plain data built here, never cyclic, and the
-# check's bookkeeping costs about a third of encoding one (the same text, byte for byte)
-_ENCODE = json.JSONEncoder(allow_nan=True, check_circular=False).encode
+
+
+def _plain(obj: Any) -> float:
+    """A float subclass (numpy's float64 scalar among them) as the float it is; nothing else is a record's data."""
+    if isinstance(obj, float):
+        return float(obj)
+    raise TypeError(f"flight log: a {type(obj).__name__} is not plain data")
+
+
+def encode(record: dict[str, Any]) -> bytes:
+    """One record as a JSON line (no newline): shortest round-trip floats, non-finite ones as null."""
+    return orjson.dumps(record, default=_plain)
 
 
 class FlightLog:
     """Formats each record as it is written, and writes and flushes the lines on its own thread.
 
-    The caller formats (json.dumps of a record is tens of microseconds); a deque carries the lines, and the
+    The caller formats (a few microseconds a record); a deque carries the lines, and the
     writer takes what has accumulated every WRITE_EVERY_S, or at once when BATCH_RECORDS lines wait, and
     writes it with one flush. So disk I/O never delays a setpoint, and a busy tick loop (lockstep SITL: a few
     thousand records a wall second) neither wakes another thread per record nor contends with it for the
@@ -44,7 +60,7 @@ class FlightLog:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self._h = logging.handlers.RotatingFileHandler(path, maxBytes=max_bytes, backupCount=backups, delay=False)
         self._h.setFormatter(logging.Formatter("%(message)s"))
-        self._lines: deque[str] = deque()
+        self._lines: deque[bytes] = deque()
         self._wake = threading.Event()
         self._closing = False
         self._t = threading.Thread(target=self._run, daemon=True, name="flightlog")
@@ -59,14 +75,15 @@ class FlightLog:
             while lines:
                 batch = [lines.popleft() for _ in range(min(len(lines), BATCH_RECORDS))]
                 # one record of several lines: the handler rotates between batches
-                self._h.emit(logging.LogRecord("flight", logging.INFO, "", 0, "\n".join(batch), None, None))
+                text = b"\n".join(batch).decode()
+                self._h.emit(logging.LogRecord("flight", logging.INFO, "", 0, text, None, None))
                 self._h.flush()
             if closing:
                 return
 
     def write(self, record: dict[str, Any]) -> None:
         """Format a record and queue its line for the writer."""
-        self._lines.append(_ENCODE(record))
+        self._lines.append(encode(record))
         if len(self._lines) >= BATCH_RECORDS:
             self._wake.set()
 
@@ -113,9 +130,18 @@ def hold_record(t_s: float, reason: str, state: VehicleState, sent_pos_m: np.nda
                                                "vel_mps": sent_vel_mps.tolist()}}
 
 
+def _floats(v: Any) -> np.ndarray:
+    """A logged list of numbers (nested or not) as float64, a null (a non-finite number's record) as NaN."""
+    return np.array(v, dtype=np.float64)
+
+
+def _num(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
 def _cones(ob: dict[str, Any], key: str) -> np.ndarray | None:
     v = ob.get(key)
-    return None if v is None else np.array([math.nan if a is None else a for a in v], dtype=np.float64)
+    return None if v is None else _floats(v)
 
 
 def replay(path: str | Path) -> tuple[int, int]:
@@ -154,16 +180,16 @@ def replay(path: str | Path) -> tuple[int, int]:
                 continue
         st = rec["state"]
         ob = rec["obstacles"]
-        prev = None if rec["prev"] is None else Setpoint(np.zeros(3), np.zeros(3), np.array(rec["prev"]["dir"]),
+        prev = None if rec["prev"] is None else Setpoint(np.zeros(3), np.zeros(3), _floats(rec["prev"]["dir"]),
                                                          arrived=rec["prev"]["arrived"])
         pts = ob.get("points_m")
-        obstacles = Obstacles(np.array(ob["pos_m"]).reshape(-1, 3), np.array(ob["vel_mps"]).reshape(-1, 3),
-                              np.array(ob["radius_m"]), np.array(ob["half_height_m"]),
+        obstacles = Obstacles(_floats(ob["pos_m"]).reshape(-1, 3), _floats(ob["vel_mps"]).reshape(-1, 3),
+                              _floats(ob["radius_m"]), _floats(ob["half_height_m"]),
                               cone_axis_rad=_cones(ob, "cone_axis_rad"), cone_half_rad=_cones(ob, "cone_half_rad"),
-                              points_m=None if pts is None else np.array(pts, dtype=np.float64).reshape(-1, 3))
-        state = VehicleState(np.array(st["pos_m"]), np.array(st["vel_mps"]), st["yaw_rad"], st.get("t_s", 0.0),
-                             st.get("roll_rad", 0.0), st.get("pitch_rad", 0.0))
-        sp = planner.plan(state, obstacles, np.array(rec["goal_m"]), prev)
+                              points_m=None if pts is None else _floats(pts).reshape(-1, 3))
+        state = VehicleState(_floats(st["pos_m"]), _floats(st["vel_mps"]), _num(st["yaw_rad"]),
+                             _num(st.get("t_s", 0.0)), _num(st.get("roll_rad", 0.0)), _num(st.get("pitch_rad", 0.0)))
+        sp = planner.plan(state, obstacles, _floats(rec["goal_m"]), prev)
         n += 1
         want = rec["setpoint"]
         same = (sp.pos_m.tolist() == want["pos_m"] and sp.vel_mps.tolist() == want["vel_mps"]
