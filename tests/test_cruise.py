@@ -46,6 +46,31 @@ def test_nearest_offsets_reach_the_cylinder() -> None:
     np.testing.assert_allclose(dist, [1.5, 3.0])
 
 
+def _nearest_one(rel: list[float], r: float, h: float) -> list[float]:
+    """One cylinder's nearest point from the vehicle, by the textbook case split (scalars)."""
+    d = float(np.hypot(rel[0], rel[1]))
+    s = (d - r) / max(d, 1e-12) if d > r else 0.0
+    dz = abs(rel[2]) - h
+    return [rel[0] * s, rel[1] * s, math.copysign(1.0, rel[2]) * dz if dz > 0 else 0.0]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(-4, 4), st.floats(0.0, 1.0),
+                          st.floats(0.0, 2.0)), min_size=1, max_size=8),
+       st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-2, 2)))
+def test_nearest_offsets_are_the_case_split_to_the_bit(obs, pos) -> None:  # type: ignore[no-untyped-def]
+    """The vectorised offsets (one numpy call a step: z - clip(z, -h, h) along z) are the per-cylinder case split
+    exactly, the sign of every zero included (a -0.0 would change a setpoint's bytes)."""
+    o = Obstacles.build([(x, y, z) for x, y, z, _, _ in obs], [r for *_, r, _ in obs],
+                        half_height_m=[h for *_, h in obs])
+    p = np.array(pos, dtype=np.float64)
+    off, dist = nearest_offsets(p, o)
+    want = np.array([_nearest_one((o.pos_m[i] - p).tolist(), float(o.radius_m[i]), float(o.half_height_m[i]))
+                     for i in range(len(o))])
+    assert off.tobytes() == want.tobytes()
+    assert dist.tobytes() == np.sqrt(np.add.reduce(want * want, axis=1)).tobytes()
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(0.05, 0.8), st.floats(-1, 1),
                           st.floats(-1, 1)), min_size=1, max_size=8),

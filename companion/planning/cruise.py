@@ -84,14 +84,18 @@ def nearest_offsets(pos_m: FloatArray, obstacles: Obstacles) -> tuple[FloatArray
 
 
 def _nearest(rel: FloatArray, obstacles: Obstacles) -> tuple[FloatArray, FloatArray]:
-    """nearest_offsets from rel (N, 3), vehicle -> each centre."""
-    r = obstacles.radius_m
-    dxy = np.hypot(rel[:, 0], rel[:, 1])
-    scale = np.where(dxy > r, (dxy - r) / np.maximum(dxy, 1e-12), 0.0)
+    """nearest_offsets from rel (N, 3), vehicle -> each centre.
+
+    Across: the offset scaled by max(d - r, 0) / d (0 inside the radius); along z: z - clip(z, -h, h), which is
+    sign(z) (|z| - h) outside the half-height and +0 within it, exactly; a numpy call costs thousands of
+    instructions on a handful of obstacles, so each step here is one call."""
+    x, y, z = rel.T
+    dxy = np.hypot(x, y)
+    scale = np.maximum(dxy - obstacles.radius_m, 0.0) / np.maximum(dxy, 1e-12)
+    h = obstacles.half_height_m
     off = np.empty_like(rel)
     off[:, :2] = rel[:, :2] * scale[:, None]
-    dz = np.abs(rel[:, 2]) - obstacles.half_height_m
-    off[:, 2] = np.where(dz > 0, np.sign(rel[:, 2]) * dz, 0.0)
+    off[:, 2] = z - np.minimum(np.maximum(z, -h), h)
     return off, np.sqrt(np.add.reduce(off * off, axis=1))           # (np.linalg.norm's sum)
 
 
@@ -115,8 +119,11 @@ def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArra
         rel = obstacles.pos_m - state.pos_m
         off, dist = _nearest(rel, obstacles)
         outside = dist > 1e-9
-        u = off if np.count_nonzero(outside) == len(outside) else np.where(outside[:, None], off, rel)
-        u = u / np.maximum(np.sqrt(np.add.reduce(u * u, axis=1)), 1e-12)[:, None]   # (np.linalg.norm's sum)
+        if np.count_nonzero(outside) == len(outside):     # every one outside: |off| is dist, computed alike
+            u = off / np.maximum(dist, 1e-12)[:, None]
+        else:
+            u = np.where(outside[:, None], off, rel)
+            u = u / np.maximum(np.sqrt(np.add.reduce(u * u, axis=1)), 1e-12)[:, None]   # (np.linalg.norm's sum)
         away = np.add.reduce(obstacles.vel_mps * u, axis=1)          # the obstacle's own speed away from us
         rows.append(u)
         lims.append(np.maximum(stop_speed(dist - robot_radius_m, a, lat, margin) + np.minimum(away, 0.0), 0.0))
@@ -127,14 +134,16 @@ def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArra
         return vel_mps
     u_all, lim = (rows[0], lims[0]) if len(rows) == 1 else (np.concatenate(rows), np.concatenate(lims))
     v = np.array(vel_mps, dtype=np.float64)
+    uv = u_all @ v
     for _ in range(passes):
-        excess = u_all @ v - lim
-        i = int(np.argmax(excess))
+        excess = uv - lim
+        i = int(excess.argmax())
         if excess[i] <= 1e-9:
             break
         v -= excess[i] * u_all[i]
+        uv = u_all @ v
     # the passes can leave a small excess on a face met at an angle: scale what is left so none remains
-    worst = float(np.maximum.reduce((u_all @ v) / np.maximum(lim, 1e-9), initial=0.0))
+    worst = float(np.maximum.reduce(uv / np.maximum(lim, 1e-9), initial=0.0))
     return v / worst if worst > 1.0 else v
 
 
@@ -187,41 +196,50 @@ class Cruise:
         if sp.arrived:
             self.reset()
             return CruiseCommand(goal.copy(), np.zeros(3), 0.0)
+        # the vehicle's own 3-vectors as Python floats: the same IEEE operations in the same order as numpy's on
+        # (3,) arrays (a dot product of three is (x x + y y) + z z), without a numpy call's cost for each
         d = np.asarray(sp.dir, dtype=np.float64)
-        pos = state.pos_m
         planar = self.planar
-        to_goal = goal - pos
-        if planar:
-            to_goal[2] = 0.0
-        s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * norm(to_goal))), 0.0)
+        (gx, gy, gz), (px, py, pz) = goal.tolist(), state.pos_m.tolist()
+        tx, ty, tz = gx - px, gy - py, 0.0 if planar else gz - pz
+        dist_goal = math.sqrt((tx * tx + ty * ty) + tz * tz)
+        s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * dist_goal)), 0.0)
         wish = d * s if steer is None else steer(d * s)
         want = limit_velocity(state, obstacles, wish, self.radius, self.cfg, self.decel, not planar)
         # the velocity moves toward what is wanted at most `accel` per second: a planner flipping between
         # candidate directions, or a limit that tightens, never asks for a step the vehicle cannot fly
         # (braking at accel >= decel keeps the stopping distances the limit assumed)
-        base = state.vel_mps if self.vel is None else self.vel
-        step = want - base
-        n_step = norm(step)
+        wx, wy, wz = want.tolist()
+        bx, by, bz = (state.vel_mps if self.vel is None else self.vel).tolist()
+        sx, sy, sz = wx - bx, wy - by, wz - bz
+        n_step = math.sqrt((sx * sx + sy * sy) + sz * sz)
         lim = self.accel * max(dt_s, 0.0)
-        vel = want if n_step <= lim else base + step * (lim / n_step)
+        if n_step <= lim:
+            vx, vy, vz = wx, wy, wz
+        else:
+            k = lim / n_step
+            vx, vy, vz = bx + sx * k, by + sy * k, bz + sz * k
         if planar:
-            vel[2] = 0.0
-        self.vel = vel
-        speed = norm(vel)
-        along = vel / speed if speed > 1e-3 else d
+            vz = 0.0
+        vel = self.vel = np.array([vx, vy, vz])
+        speed = math.sqrt((vx * vx + vy * vy) + vz * vz)
+        ax, ay, az = (vx / speed, vy / speed, vz / speed) if speed > 1e-3 else d.tolist()
         # the anchor moved with the previous command and the vehicle as it did: keep their difference across
         # this command's direction only, bounded
-        off = self.offset - state.vel_mps * dt_s if dt_s > 0 else self.offset.copy()
-        off -= (off @ along) * along
+        ox, oy, oz = self.offset.tolist()
+        if dt_s > 0:
+            ux, uy, uz = state.vel_mps.tolist()
+            ox, oy, oz = ox - ux * dt_s, oy - uy * dt_s, oz - uz * dt_s
+        across = (ox * ax + oy * ay) + oz * az
+        ox, oy, oz = ox - across * ax, oy - across * ay, oz - across * az
         if planar:
-            off[2] = 0.0
-        n = norm(off)
+            oz = 0.0
+        n = math.sqrt((ox * ox + oy * oy) + oz * oz)
         if n > self.cfg.max_offset_m:
-            off *= self.cfg.max_offset_m / n
-        self.offset = off + vel * dt_s
-        target = pos + off
-        if planar:
-            target[2] = goal[2]
+            k = self.cfg.max_offset_m / n
+            ox, oy, oz = ox * k, oy * k, oz * k
+        self.offset = np.array([ox + vx * dt_s, oy + vy * dt_s, oz + vz * dt_s])
+        target = np.array([px + ox, py + oy, gz if planar else pz + oz])
         return CruiseCommand(target, vel, speed)
 
 
