@@ -138,6 +138,8 @@ class Tracker:
     half_height: FloatArray = field(default_factory=lambda: np.zeros(0))   # NaN: from a flat scan
     cone_axis: FloatArray = field(default_factory=lambda: np.zeros(0))     # NaN: no improved cone
     cone_half: FloatArray = field(default_factory=lambda: np.zeros(0))
+    # what obstacles() gives that does not change with time, kept from one scan to the next (_fixed)
+    _fixed: tuple[FloatArray, ...] | None = field(default=None, init=False, repr=False, compare=False)
 
     def update(self, centres: FloatArray, radii: FloatArray, t_s: float,
                half_heights: FloatArray | None = None, cones: tuple[FloatArray, FloatArray] | None = None) -> None:
@@ -149,6 +151,7 @@ class Tracker:
         flight level (cfg.half_height_m about the vehicle's altitude).
         """
         cfg = self.cfg
+        self._fixed = None                  # the tracks change now
         m, n = len(centres), len(self.pos)
         hh_new = None if half_heights is None else np.asarray(half_heights, dtype=np.float64)
         match = self._match(centres, radii, t_s) if n and m else np.full(m, -1)
@@ -214,26 +217,38 @@ class Tracker:
         match: NDArray[np.intp] = np.where(ok, best, -1)
         return match
 
+    def _fixed_parts(self) -> tuple[FloatArray, ...]:
+        """Every track's velocity (still ones zeroed), radius, half-height (a level scan's: the configured
+        one), flat-scan mask and cone, as obstacles() gives them: they change only with a scan, and a tick
+        comes two or three times a scan, so they are made once per scan, read-only (every tick's obstacles
+        share them; nothing downstream writes to its input)."""
+        if self._fixed is None:
+            vel = self.vel.copy()
+            vel[np.sqrt(np.add.reduce(vel * vel, axis=1)) < self.cfg.still_mps] = 0.0   # (np.linalg.norm's sum)
+            flat = np.isnan(self.half_height)
+            hh = self.half_height.copy()
+            hh[flat] = self.cfg.half_height_m
+            parts = (vel, self.radius.copy(), hh, flat, self.cone_axis.copy(), self.cone_half.copy())
+            for a in parts:
+                a.flags.writeable = False
+            self._fixed = parts
+        return self._fixed
+
     def obstacles(self, t_s: float, flight_z_m: float) -> Obstacles:
         """Live tracks as planner obstacles, positions extrapolated to t_s (memory included)."""
         age = t_s - self.seen_s
         keep = age <= self.cfg.memory_s
-        if np.count_nonzero(keep) == len(keep):     # every track live (copies: the tracks change with the next scan)
-            pos, vel, radius, hh = self.pos, self.vel.copy(), self.radius.copy(), self.half_height.copy()
-            axis, half = self.cone_axis, self.cone_half
-        else:
-            pos, vel, radius, hh = self.pos[keep], self.vel[keep], self.radius[keep], self.half_height[keep]
-            axis, half, age = self.cone_axis[keep], self.cone_half[keep], age[keep]
-        vel[np.sqrt(np.add.reduce(vel * vel, axis=1)) < self.cfg.still_mps] = 0.0     # (np.linalg.norm's sum)
+        vel, radius, hh, flat, axis, half = self._fixed_parts()
+        pos = self.pos
+        if np.count_nonzero(keep) != len(keep):     # some tracks past their memory
+            pos, vel, radius, hh, flat = pos[keep], vel[keep], radius[keep], hh[keep], flat[keep]
+            axis, half, age = axis[keep], half[keep], age[keep]
         pos = pos + vel * age[:, None]
-        flat = np.isnan(hh)
         if np.count_nonzero(flat) == len(flat):     # every track from a level scan
             pos[:, 2] = flight_z_m
-            hh.fill(self.cfg.half_height_m)
         else:
             pos[flat, 2] = flight_z_m
-            hh[flat] = self.cfg.half_height_m
-        cones = (axis.copy(), half.copy()) if self.cfg.improved_cone else (None, None)
+        cones = (axis, half) if self.cfg.improved_cone else (None, None)
         return Obstacles(pos, vel, radius, hh, *cones)
 
 

@@ -83,15 +83,16 @@ class Escape:
             self.best_t += t_s - self.last_t         # time not spent flying (a hold, a link outage) is no stall
         self.held = False
         self.last_t = t_s
-        to_goal = np.asarray(goal_m, dtype=np.float64) - pos_m
-        if self.planar:
-            to_goal[2] = 0.0
-        dist = float(np.linalg.norm(to_goal))
+        (gx, gy, gz), (px, py, pz) = np.asarray(goal_m, dtype=np.float64).tolist(), pos_m.tolist()
+        tz = 0.0 if self.planar else gz - pz
+        # |to_goal| in floats, as np.linalg.norm computes it (the square root of (x x + y y) + z z): every tick
+        dist = math.sqrt(((gx - px) * (gx - px) + (gy - py) * (gy - py)) + tz * tz)
         if dist < self.best_m - self.cfg.progress_m or not math.isfinite(self.best_m):
             self.best_m, self.best_t = dist, t_s
             return False
         if t_s - self.best_t < self.cfg.stall_s or dist <= 2.0 * (self.cfg.radius_m + self.clear_m):
             return False                             # near the goal a virtual obstacle would cover it
+        to_goal = np.array([gx - px, gy - py, tz])
         if not way_blocked(pos_m, pos_m + to_goal, obstacles, self.clear_m, self.planar):
             self.best_m, self.best_t = dist, t_s    # a slow approach on a free way, not a minimum
             return False
