@@ -128,6 +128,10 @@ def cluster(points: FloatArray, cfg: TrackerConfig, origin: FloatArray | None = 
     return centre, radius
 
 
+# Tracker.obstacles' time-independent parts: velocity, radius, half-height, level-scan mask, cone axis and half-angle
+_Fixed = tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, FloatArray]
+
+
 @dataclass
 class Tracker:
     cfg: TrackerConfig = field(default_factory=TrackerConfig)
@@ -139,7 +143,7 @@ class Tracker:
     cone_axis: FloatArray = field(default_factory=lambda: np.zeros(0))     # NaN: no improved cone
     cone_half: FloatArray = field(default_factory=lambda: np.zeros(0))
     # what obstacles() gives that does not change with time, kept from one scan to the next (_fixed)
-    _fixed: tuple[FloatArray, ...] | None = field(default=None, init=False, repr=False, compare=False)
+    _fixed: _Fixed | None = field(default=None, init=False, repr=False, compare=False)
 
     def update(self, centres: FloatArray, radii: FloatArray, t_s: float,
                half_heights: FloatArray | None = None, cones: tuple[FloatArray, FloatArray] | None = None) -> None:
@@ -217,7 +221,7 @@ class Tracker:
         match: NDArray[np.intp] = np.where(ok, best, -1)
         return match
 
-    def _fixed_parts(self) -> tuple[FloatArray, ...]:
+    def _fixed_parts(self) -> _Fixed:
         """Every track's velocity (still ones zeroed), radius, half-height (a level scan's: the configured
         one), flat-scan mask and cone, as obstacles() gives them: they change only with a scan, and a tick
         comes two or three times a scan, so they are made once per scan, read-only (every tick's obstacles
@@ -228,7 +232,7 @@ class Tracker:
             flat = np.isnan(self.half_height)
             hh = self.half_height.copy()
             hh[flat] = self.cfg.half_height_m
-            parts = (vel, self.radius.copy(), hh, flat, self.cone_axis.copy(), self.cone_half.copy())
+            parts: _Fixed = (vel, self.radius.copy(), hh, flat, self.cone_axis.copy(), self.cone_half.copy())
             for a in parts:
                 a.flags.writeable = False
             self._fixed = parts
