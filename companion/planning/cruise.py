@@ -119,8 +119,8 @@ def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArra
         rel = obstacles.pos_m - state.pos_m
         off, dist = _nearest(rel, obstacles)
         outside = dist > 1e-9
-        if np.count_nonzero(outside) == len(outside):     # every one outside: |off| is dist, computed alike
-            u = off / np.maximum(dist, 1e-12)[:, None]
+        if np.count_nonzero(outside) == len(outside):     # every one outside: |off| is dist (> 1e-12), computed alike
+            u = off / dist[:, None]
         else:
             u = np.where(outside[:, None], off, rel)
             u = u / np.maximum(np.sqrt(np.add.reduce(u * u, axis=1)), 1e-12)[:, None]   # (np.linalg.norm's sum)
@@ -139,6 +139,8 @@ def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArra
         excess = uv - lim
         i = int(excess.argmax())
         if excess[i] <= 1e-9:
+            if excess[i] <= 0.0:      # u.v <= lim everywhere: no ratio below can exceed 1, nothing to scale
+                return v
             break
         v -= excess[i] * u_all[i]
         uv = u_all @ v
