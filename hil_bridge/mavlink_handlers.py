@@ -192,23 +192,25 @@ def _position_target(f: MavlinkFace, link: Link, msg: Any) -> None:
         return
     mask = msg.type_mask
     frame = msg.coordinate_frame
-    # per axis, as PX4: x y z position bits 1 2 4, velocity 8 16 32; an ignored axis is NaN here
-    on = tuple(not mask & b for b in (1, 2, 4, 8, 16, 32))
-    use_pos, use_vel = on[0] or on[1] or on[2], on[3] or on[4] or on[5]
+    # per axis, as PX4: x y z position bits 1 2 4, velocity 8 16 32; an ignored axis is NaN here (straight-line
+    # scalars: this runs for every setpoint the client streams)
+    ox, oy, oz, ovx, ovy, ovz = not mask & 1, not mask & 2, not mask & 4, not mask & 8, not mask & 16, not mask & 32
+    use_pos, use_vel = ox or oy or oz, ovx or ovy or ovz
     if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) or not (use_pos or use_vel):
         f.stats.rejected += 1
         if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED) and not f.stats.frame_warned:
             f.stats.frame_warned = True
             f.statustext(M.MAV_SEVERITY_WARNING, f"offboard: frame {frame} not supported")
         return
-    # scalar checks: this runs for every setpoint the client streams
-    given = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-    if not all(math.isfinite(v) for v, used in zip(given, on, strict=True) if used):
+    x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+    fin = math.isfinite
+    if (ox and not fin(x)) or (oy and not fin(y)) or (oz and not fin(z)) or (ovx and not fin(vx)) \
+            or (ovy and not fin(vy)) or (ovz and not fin(vz)):
         f.stats.rejected += 1
         return
     nan = math.nan
-    pos_v = tuple(v if used else nan for v, used in zip(given[:3], on[:3], strict=True)) if use_pos else None
-    vel_v = tuple(v if used else nan for v, used in zip(given[3:], on[3:], strict=True)) if use_vel else None
+    pos_v = (x if ox else nan, y if oy else nan, z if oz else nan) if use_pos else None
+    vel_v = (vx if ovx else nan, vy if ovy else nan, vz if ovz else nan) if use_vel else None
     yaw = msg.yaw if not mask & YAW_IGNORE else None
     yaw_rate = msg.yaw_rate if yaw is None and not mask & YAW_RATE_IGNORE else None
     if yaw is not None and not math.isfinite(yaw):
