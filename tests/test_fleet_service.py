@@ -159,8 +159,8 @@ def test_a_sitl_fleet_sharing_swaps_without_collision_and_faster_than_scan_only(
     assert shared["min_separation_m"] >= 0.6
     assert shared["makespan_s"] <= 1.1 * 1.5 * 6.0 / 1.2
     # scan-only is worse: it collides, misses a goal or arrives later. Which depends on the machine: each repeats its
-    # own flight to the bit, but the README's machine passed 0.68 m apart where one without AVX-512 (numpy picks its
-    # float64 kernels by CPU) has two vehicles touch
+    # own flight to the bit, but the README's machine passed 0.68 m apart where one without AVX-512 has two vehicles
+    # touch (numpy picks some float64 kernels by CPU, the likely cause)
     assert (scanned["collisions"] > 0 or not scanned["all_reached"]
             or scanned["makespan_s"] > shared["makespan_s"]), scanned
     assert sorted(p.name for p in (tmp_path / "shared").glob("ground_truth*.csv")) == [
