@@ -72,11 +72,6 @@ def stop_speed(clearance_m: FloatArray, decel_mps2: float, latency_s: float, mar
     return out
 
 
-def norm(v: FloatArray) -> float:
-    """|v| of a 1-D vector exactly as np.linalg.norm computes it (sqrt of v.dot(v)), without its wrapper's cost."""
-    return math.sqrt(v.dot(v))
-
-
 def nearest_offsets(pos_m: FloatArray, obstacles: Obstacles) -> tuple[FloatArray, FloatArray]:
     """From the vehicle to each obstacle's bounding cylinder: offset to its nearest point (N, 3) and
     the distance (N,), 0 inside. Vectorised over obstacles."""

@@ -32,8 +32,6 @@ BATCH_RECORDS = 64        # this many formatted lines waiting wake the writer at
 WRITE_EVERY_S = 0.05      # otherwise it writes what has accumulated this often
 
 
-
-
 def _plain(obj: Any) -> float:
     """A float subclass (numpy's float64 scalar among them) as the float it is; nothing else is a record's data."""
     if isinstance(obj, float):
