@@ -4,11 +4,11 @@ and `companion replay` depend on it (issue 17)."""
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from companion.core.frames import norm_xyz
 from companion.perception.points import obstacle_distance_points
 from companion.perception.tracker import Tracker, TrackerConfig, cluster, cluster_runs, improved_cones
 from companion.service.decision import _distance
@@ -29,14 +29,14 @@ def _runs_reference(points: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray,
 
 
 def test_norms_are_np_linalg_norm_to_the_bit() -> None:
-    """The cruise governor's and the escape's |v| in floats, sqrt((x x + y y) + z z), and the failsafes' distance are
-    np.linalg.norm's (a dot product of three summed in that order)."""
+    """The cruise governor's and the escape's |v| in floats (frames.norm_xyz) and the failsafes' distance are
+    np.linalg.norm's."""
     rng = np.random.default_rng(3)
     v = rng.normal(size=(5000, 3)) * rng.uniform(1e-3, 1e3, size=(5000, 1))
     for a, b in itertools.pairwise(v):
         x, y, z = a.tolist()
-        assert math.sqrt((x * x + y * y) + z * z) == float(np.linalg.norm(a))
-        assert math.sqrt((x * x + y * y) + 0.0 * 0.0) == float(np.linalg.norm(np.array([x, y, 0.0])))   # planar
+        assert norm_xyz(x, y, z) == float(np.linalg.norm(a))
+        assert norm_xyz(x, y, 0.0) == float(np.linalg.norm(np.array([x, y, 0.0])))   # planar
         assert _distance(a, b) == float(np.linalg.norm(a - b))
 
 

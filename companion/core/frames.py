@@ -44,6 +44,12 @@ def enu_to_ned_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
 ned_to_enu_xyz = enu_to_ned_xyz
 
 
+def norm_xyz(x: float, y: float, z: float) -> float:
+    """|(x, y, z)| exactly as np.linalg.norm computes it for a (3,) array (the square root of its dot product with
+    itself, summed (x x + y y) + z z), on floats: the per-tick vectors of the cruise governor and the escape."""
+    return math.sqrt((x * x + y * y) + z * z)
+
+
 def flu_to_frd_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
     """flu_to_frd for three floats; its own inverse."""
     return x, -y, -z

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.frames import norm_xyz
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning.base import Planner, RatePlanner, Shaped
 from companion.planning.escape import Escape, EscapeConfig
@@ -194,12 +195,12 @@ class Cruise:
             self.reset()
             return CruiseCommand(goal.copy(), np.zeros(3), 0.0)
         # the vehicle's own 3-vectors as Python floats: the same IEEE operations in the same order as numpy's on
-        # (3,) arrays (a dot product of three is (x x + y y) + z z), without a numpy call's cost for each
+        # (3,) arrays (frames.norm_xyz for their norms), without a numpy call's cost for each
         d = np.asarray(sp.dir, dtype=np.float64)
         planar = self.planar
         (gx, gy, gz), (px, py, pz) = goal.tolist(), state.pos_m.tolist()
         tx, ty, tz = gx - px, gy - py, 0.0 if planar else gz - pz
-        dist_goal = math.sqrt((tx * tx + ty * ty) + tz * tz)
+        dist_goal = norm_xyz(tx, ty, tz)
         s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * dist_goal)), 0.0)
         wish = d * s if steer is None else steer(d * s)
         want = limit_velocity(state, obstacles, wish, self.radius, self.cfg, self.decel, not planar)
@@ -209,7 +210,7 @@ class Cruise:
         wx, wy, wz = want.tolist()
         bx, by, bz = (state.vel_mps if self.vel is None else self.vel).tolist()
         sx, sy, sz = wx - bx, wy - by, wz - bz
-        n_step = math.sqrt((sx * sx + sy * sy) + sz * sz)
+        n_step = norm_xyz(sx, sy, sz)
         lim = self.accel * max(dt_s, 0.0)
         if n_step <= lim:
             vx, vy, vz = wx, wy, wz
@@ -219,7 +220,7 @@ class Cruise:
         if planar:
             vz = 0.0
         vel = self.vel = np.array([vx, vy, vz])
-        speed = math.sqrt((vx * vx + vy * vy) + vz * vz)
+        speed = norm_xyz(vx, vy, vz)
         ax, ay, az = (vx / speed, vy / speed, vz / speed) if speed > 1e-3 else d.tolist()
         # the anchor moved with the previous command and the vehicle as it did: keep their difference across
         # this command's direction only, bounded
@@ -231,7 +232,7 @@ class Cruise:
         ox, oy, oz = ox - across * ax, oy - across * ay, oz - across * az
         if planar:
             oz = 0.0
-        n = math.sqrt((ox * ox + oy * oy) + oz * oz)
+        n = norm_xyz(ox, oy, oz)
         if n > self.cfg.max_offset_m:
             k = self.cfg.max_offset_m / n
             ox, oy, oz = ox * k, oy * k, oz * k

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.frames import norm_xyz
 from companion.core.state import FloatArray, Obstacles
 
 GAP_S = 0.5     # updates further apart than this: the time between is not counted as stalling
@@ -85,8 +86,7 @@ class Escape:
         self.last_t = t_s
         (gx, gy, gz), (px, py, pz) = np.asarray(goal_m, dtype=np.float64).tolist(), pos_m.tolist()
         tz = 0.0 if self.planar else gz - pz
-        # |to_goal| in floats, as np.linalg.norm computes it (the square root of (x x + y y) + z z): every tick
-        dist = math.sqrt(((gx - px) * (gx - px) + (gy - py) * (gy - py)) + tz * tz)
+        dist = norm_xyz(gx - px, gy - py, tz)       # |to_goal| as np.linalg.norm computes it, in floats: every tick
         if dist < self.best_m - self.cfg.progress_m or not math.isfinite(self.best_m):
             self.best_m, self.best_t = dist, t_s
             return False
