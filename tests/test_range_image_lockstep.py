@@ -16,7 +16,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core.wire import RangeImage
 from companion.perception.tracker import Tracker, TrackerConfig
-from companion.service.fusion import ImageInbox, VehicleView
+from companion.service.fusion import VehicleView
+from companion.service.inbox import ImageInbox
 
 STATE_MS, SCAN_MS, END_MS = 20, 50, 300
 _MAV = M.MAVLink(None, srcSystem=1, srcComponent=1)

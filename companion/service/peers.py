@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from companion.core.state import FloatArray, Obstacles
 from companion.core.wire import PeerState
 from companion.planning.reciprocal import PeerStates, ReciprocalConfig, carried, shared_obstacles, steer_for
-from companion.service.fusion import STAMP_SLACK_S
+from companion.service.inbox import STAMP_SLACK_S
 
 log = logging.getLogger("companion")
 Steer = Callable[[FloatArray], FloatArray]     # Cruise.command's steer

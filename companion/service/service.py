@@ -49,7 +49,8 @@ from companion.service.decision import (
 )
 from companion.service.engager import Engager, Phase
 from companion.service.flightlog import FlightLog
-from companion.service.fusion import ImageInbox, Snapshot, VehicleView
+from companion.service.fusion import Snapshot, VehicleView
+from companion.service.inbox import ImageInbox
 from companion.service.journal import AutopilotWait
 from companion.service.peers import RESTART_S, PeerInbox
 from companion.service.pilot import Pilot, PlanInputs

@@ -37,7 +37,7 @@ from companion.core.wire import (
 )
 
 if TYPE_CHECKING:
-    from companion.service.fusion import ImageInbox
+    from companion.service.inbox import ImageInbox
     from companion.service.peers import PeerInbox
 
 ALIVE_KEYS = "companion/*/alive"
@@ -141,7 +141,7 @@ class ZenohTelemetry:
                  on_bad: Callable[[str], None], on_peer: Callable[[str, PeerState], None] | None = None,
                  images: ImageInbox | None = None, peers: PeerInbox | None = None) -> None:
         """`images` given (lockstep), a range image goes there from Zenoh's thread, not to `on_range_image`:
-        the MAVLink stream says when it is folded in (companion.service.fusion.ImageInbox); `peers` given
+        the MAVLink stream says when it is folded in (companion.service.inbox.ImageInbox); `peers` given
         (lockstep), so do the peers' states (companion.service.peers.PeerInbox), not to `on_peer`."""
         import zenoh
 
