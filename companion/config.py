@@ -13,7 +13,7 @@ from typing import Any
 
 from companion.core.signing import load_key
 from companion.core.tomlio import dataclass_from_table, read_toml
-from companion.mavlink.link import parse_address, parse_url
+from companion.mavlink.address import parse_address, parse_url
 from companion.perception.dvz_grid import parse_grid
 from companion.perception.tracker import TrackerConfig
 from companion.planning import all_param_names, all_planner_names

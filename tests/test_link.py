@@ -15,7 +15,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion import cli
-from companion.mavlink.link import MavlinkLink, PortInUseError, bind_udp, parse_url
+from companion.mavlink.address import PortInUseError, bind_udp, parse_url
+from companion.mavlink.link import MavlinkLink
 from tests.bridge_helpers import free_port
 from tests.fuzz_helpers import drain, loopback_udp
 

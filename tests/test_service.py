@@ -14,9 +14,9 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ConfigError, ServiceConfig, load_service_config
 from companion.core import frames
+from companion.mavlink.address import parse_url
 from companion.mavlink.dialect import ARDUPILOT, PX4
 from companion.mavlink.fake import FakeLink
-from companion.mavlink.link import parse_url
 from companion.service import Phase, Reason, Service
 from companion.service.flightlog import replay
 from companion.vehicle.airframe import load_airframe

@@ -5,21 +5,21 @@ writes go through a writer thread, so neither a slow port nor a full socket ever
 
 UDP is our own socket under pymavlink's parser, not pymavlink's udpin mode: that mode answers every
 address that ever sent a datagram, for good, and binds with SO_REUSEADDR so a second instance shares
-the port silently. Here the socket binds exclusively (a port in use is a `PortInUseError` naming it)
+the port silently. Here the socket binds exclusively (a port in use is an address.PortInUseError naming it)
 and the link talks to one peer: the configured address, or the sender of the first valid HEARTBEAT
 of a flight controller (from the configured autopilot system/component: `from_config`). Datagrams
 from anyone else are counted and dropped unparsed; another address takes over only once the peer
 has been silent for `takeover_after_s` (and, with signing on, only with a verified signed
 HEARTBEAT). State stays bounded whatever arrives.
 
-`FakeLink` feeds pymavlink-encoded bytes for tests, through the same decoding path, with no sockets.
+`companion.mavlink.fake.FakeLink` feeds pymavlink-encoded bytes for tests, through the same decoding path,
+with no sockets. The URL, address and exclusive-bind helpers are in companion.mavlink.address.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import math
 import os
 import queue
@@ -35,11 +35,11 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import signing
 from companion.core.mavfast import datagrams
+from companion.mavlink.address import Address, bind_udp, parse_address, parse_url
 
 MAX_DATAGRAM = 65535
 MAX_BATCH = 1400          # a batch of frames stays within one Ethernet MTU
 DRAIN_DATAGRAMS = 64           # per readable event: a flood cannot starve the loop's other callbacks
-Address = tuple[str, int]
 
 
 class LinkSettings(Protocol):
@@ -76,55 +76,6 @@ class Link(Protocol):
 
 
 RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "OBSTACLE_DISTANCE_3D"})
-
-
-class PortInUseError(OSError):
-    """A UDP port another process (or another instance) holds; the message names the port."""
-
-
-def bind_udp(host: str, port: int, what: str) -> socket.socket:
-    """A UDP socket bound to host:port, exclusively (no SO_REUSEADDR): a held port raises PortInUseError.
-
-    `what` names the setting the port came from (it becomes the error's filename, e.g. mavlink.url=...).
-    """
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind((host, port))
-    except OSError as e:
-        sock.close()
-        if e.errno == errno.EADDRINUSE:
-            raise PortInUseError(errno.EADDRINUSE, f"UDP port {port} on {host} is already in use "
-                                 "(is another instance running?)", what) from None
-        raise OSError(e.errno, f"cannot bind UDP {host}:{port}: {e.strerror or e}", what) from None
-    return sock
-
-
-def parse_url(url: str) -> tuple[str, int | None]:
-    """pymavlink device string and baud for a URL: udpin:HOST:PORT, udpout:, tcp:, /dev/ttyX:BAUD."""
-    if url.startswith(("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")):
-        host_port = url.split(":", 1)[1]
-        if ":" not in host_port or not host_port.rsplit(":", 1)[1].isdigit():
-            raise ValueError(f"mavlink.url={url!r}: expected {url.split(':')[0]}:HOST:PORT")
-        if not 1 <= int(host_port.rsplit(":", 1)[1]) <= 65535:
-            raise ValueError(f"mavlink.url={url!r}: the port must be 1-65535")
-        return url, None
-    if url.startswith("/dev/") or url.startswith("COM"):
-        dev, _, baud = url.partition(":")
-        if not baud.isdigit():
-            raise ValueError(f"mavlink.url={url!r}: a serial device needs a baud rate, e.g. /dev/ttyAMA0:921600")
-        return dev, int(baud)
-    raise ValueError(f"mavlink.url={url!r}: use udpin:, udpout:, tcp: or a serial device with :BAUD")
-
-
-def parse_address(text: str, field_name: str) -> Address:
-    """HOST:PORT as an IPv4 (address, port); raises ValueError naming the field."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise ValueError(f"{field_name}={text!r}: expected HOST:PORT with a port 1-65535")
-    try:
-        return socket.gethostbyname(host), int(port)
-    except OSError:
-        raise ValueError(f"{field_name}={text!r}: {host!r} is not an IPv4 address or a known host name") from None
 
 
 @dataclass
