@@ -44,6 +44,7 @@ class _Spec:
         "msgid",
         "size",
         "unpacker",
+        "wire",
         "wire_args",
     )
 
@@ -62,6 +63,9 @@ class _Spec:
         self.ctor = tuple((starts[o], lengths[o] if cls.array_lengths[o] else 0) for o in cls.orders)
         # wire field k is the constructor's argument wire_args[k]
         self.wire_args = tuple(sorted(range(len(cls.orders)), key=lambda i: cls.orders[i]))
+        # the constructor's arguments in wire order, picked in C (itemgetter of one index gives a value, not a tuple)
+        self.wire = operator.itemgetter(*self.wire_args) if len(self.wire_args) > 1 else \
+            (lambda a, _k=self.wire_args[0]: (a[_k],))
         self.defaults = tuple(cls.__init__.__defaults__ or ())          # the extension fields' defaults
 
     def payload(self, msg: Any) -> bytes:
@@ -76,7 +80,9 @@ class _Spec:
             if missing > len(self.defaults):
                 raise TypeError(f"{self.cls.__name__} has {len(self.wire_args)} fields, {len(args)} given")
             args = args + self.defaults[len(self.defaults) - missing:]
-        return self._pack([args[i] for i in self.wire_args])
+        if not self.arrays:
+            return bytes(self.unpacker.pack(*self.wire(args)))
+        return self._pack(self.wire(args))
 
     def _pack(self, vals: Sequence[Any]) -> bytes:
         """The fields in wire order packed, an array's first `length` elements in its place."""
@@ -133,9 +139,7 @@ class FastMAVLink(M.MAVLink):  # type: ignore[misc]
 
     def _frame(self, spec: _Spec, payload: bytes) -> bytes:
         """An unsigned MAVLink 2 frame of `payload`, written out; returns it."""
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:        # MAVLink 2 drops the payload's trailing zeros
-            n -= 1
+        n = len(payload.rstrip(b"\0")) or 1          # MAVLink 2 drops the payload's trailing zeros (keeps one byte)
         mid, seq = spec.msgid, self.seq
         body = _HEADER.pack(_V2, n, 0, 0, seq, self.srcSystem, self.srcComponent, mid & 0xFFFF, mid >> 16) \
             + payload[:n]
