@@ -158,14 +158,16 @@ def service_toml(work: Path, scenario: str, planner: str, port: int) -> Path:
     return path
 
 
-def lockstep_service(seconds: float, planner: str = "apf-cc", scenario: str = "line-of-obstacles") -> dict[str, float]:
+def lockstep_service(seconds: float, planner: str = "apf-cc", scenario: str = "line-of-obstacles",
+                     ports: tuple[int, int] | None = None) -> dict[str, float]:
     """Lockstep with the real service (`companion run`, another process) flying the scenario's goal with the
     default planner: auto-engagement (arm, takeoff, offboard), the cruise command, then holding at the goal.
-    Timed from the service's first message (and, beside it, from the bridge's start)."""
+    Timed from the service's first message (and, beside it, from the bridge's start). `ports`: the service's
+    port and the bridge's offboard port (each GCS link takes the port after); default 37540 and 37580."""
     from companion.world.scenario import load_scenario
 
     sc = load_scenario(scenario)
-    remote, local = 37540, 37580
+    remote, local = ports or (37540, 37580)
     takeoff = (("MIS_TAKEOFF_ALT", sc.start_m[2]),)
     cfg = replace(BridgeConfig(scenario=scenario, ground_truth="/tmp/bench_gt.csv", lockstep=True,
                                duration_s=seconds, motion_start="offboard", params=takeoff),

@@ -26,6 +26,24 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def free_run(n: int) -> int:
+    """A base port with n consecutive free UDP ports above it (loopback)."""
+    for base in range(42000, 60000, 97):
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port run")
+
+
 def free_tcp_port() -> int:
     """A loopback TCP port free now (Zenoh endpoints in tests)."""
     with socket.socket() as s:

@@ -3,12 +3,12 @@ each one's rangefinders seeing the others, lockstep paced by every vehicle's cli
 
 from __future__ import annotations
 
-import socket
 import threading
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from bridge_helpers import free_run
 from pymavlink import mavutil
 
 from companion.vehicle.airframe import load_airframe
@@ -21,27 +21,11 @@ from hil_bridge.physics import Physics
 AF = load_airframe("ardrone2-indoor")
 
 
-def _free_run(n: int) -> int:
-    """A base port with n consecutive free UDP ports above it (loopback)."""
-    for base in range(42000, 60000, 97):
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port run")
 
 
 def _fleet_bridge(scenario: str, n: int, tmp_path, **kw) -> tuple[Bridge, int]:
-    local, remote = _free_run(n), _free_run(n) + 5000
-    remote = _free_run(n) if remote > 65000 else remote
+    local, remote = free_run(n), free_run(n) + 5000
+    remote = free_run(n) if remote > 65000 else remote
     links = (LinkConfig("offboard", local, remote, lockstep_client=True),)
     cfg = replace(BridgeConfig(scenario=scenario, spawn="start", ground_truth=str(tmp_path / "gt.csv"), **kw),
                   links=links)
@@ -109,7 +93,7 @@ def test_two_vehicles_touching_report_each_other_by_name() -> None:
 
 
 def test_a_fleet_above_the_instance_port_range_is_refused(tmp_path) -> None:
-    links = (LinkConfig("offboard", _free_run(1), _free_run(1) + 100, lockstep_client=True),)
+    links = (LinkConfig("offboard", free_run(1), free_run(1) + 100, lockstep_client=True),)
     cfg = replace(BridgeConfig(scenario="circle-swap-11", ground_truth=None), links=links)
     with pytest.raises(ConfigError, match="11 vehicles"):
         Bridge.create(cfg)
