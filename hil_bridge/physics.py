@@ -30,6 +30,7 @@ from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
 from companion.vehicle.loops import Mixer
 from companion.world.scenario import Scenario
 from companion.world.shapes import Shape, World
+from hil_bridge import rays
 
 try:
     import pybullet as pb
@@ -262,15 +263,7 @@ class Body:
         inside = pb.getOverlappingObjects(lo_p, hi_p, physicsClientId=cid) or ()
         if any(b not in (self.id, ph.ground) for b, _ in inside):
             return np.full(len(dirs), near_m)
-        # per ray and axis, the distance to the box's face ahead (inf along an axis the ray does not move on); one
-        # axis at a time on contiguous columns (a masked divide and a reduction over a (K, 3) array's short axis
-        # cost numpy several times as much; the quotients and their minimum are the same doubles)
-        ahead = np.full(len(dirs), np.inf)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            for j, d in enumerate(np.ascontiguousarray(dirs.T)):
-                tj = np.where(d > 0, (hi_p[j] - origin[j]) / d, np.where(d < 0, (lo_p[j] - origin[j]) / d, np.inf))
-                np.minimum(ahead, tj, out=ahead)
-        out: FloatArray = np.maximum(ahead, near_m)
+        out: FloatArray = np.maximum(rays.box_exit_m(origin, dirs, lo_p, hi_p), near_m)
         return out
 
     def start_motion(self) -> None:

@@ -16,6 +16,8 @@ fraction to the bit; only the rays that meet a sphere go to PyBullet.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -49,6 +51,22 @@ def reach(origin: FloatArray, dirs: FloatArray, near_m: FloatArray, far_m: Float
     met = (off2 <= r * r) & (along + r >= near_m) & (along - r <= far_m)
     body: NDArray[np.bool_] = np.logical_or.reduce(met, axis=0)
     return body, low
+
+
+def box_exit_m(origin: FloatArray, dirs: FloatArray, lo_m: Sequence[float], hi_m: Sequence[float]) -> FloatArray:
+    """How far rays from `origin` (3,) along `dirs` (K, 3) go before they leave the box lo_m..hi_m (K,), which holds
+    the origin: per ray, the nearest of its three faces ahead, an axis the ray does not move along never.
+
+    Axes along rows and rays along the contiguous axis ((3, K)); the divide skips the axes a ray does not move
+    along (no division by zero to silence).
+    """
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).T)
+    hi, lo = np.array(hi_m, dtype=np.float64) - o, np.array(lo_m, dtype=np.float64) - o
+    gap = np.where(d > 0, hi[:, None], lo[:, None])
+    with np.errstate(over="ignore"):        # a component near the smallest double: that face is inf away
+        out: FloatArray = np.divide(gap, d, out=np.full(d.shape, np.inf), where=(d > 0) | (d < 0)).min(axis=0)
+    return out
 
 
 def ground_fractions(start_m: FloatArray, end_m: FloatArray) -> FloatArray:

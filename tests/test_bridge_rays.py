@@ -109,6 +109,35 @@ def test_rays_up_and_clear_of_everything_are_not_cast() -> None:
 coord = st.floats(-60, 60, allow_nan=False)
 
 
+def _exit_per_axis(origin: np.ndarray, dirs: np.ndarray, lo: list[float], hi: list[float]) -> np.ndarray:
+    """The box exit one axis at a time, as the bridge first worked it out: per axis, (hi - o) / d moving up,
+    (lo - o) / d moving down, inf along an axis the ray does not move on; the running minimum over the axes."""
+    ahead = np.full(len(dirs), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for j, d in enumerate(np.ascontiguousarray(dirs.T)):
+            tj = np.where(d > 0, (hi[j] - origin[j]) / d, np.where(d < 0, (lo[j] - origin[j]) / d, np.inf))
+            np.minimum(ahead, tj, out=ahead)
+    return ahead
+
+
+axis = st.one_of(st.floats(-1, 1, allow_nan=False), st.sampled_from([0.0, -0.0, 1e-12, -1e-12]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(o=st.tuples(coord, coord, st.floats(0, 12)), half=st.tuples(*[st.floats(0.0, 3.0)] * 3),
+       dirs=st.lists(st.tuples(axis, axis, axis), min_size=1, max_size=80))
+def test_box_exit_is_the_per_axis_case_split_to_the_bit(o, half, dirs) -> None:  # type: ignore[no-untyped-def]
+    """rays.box_exit_m (where the bridge's rays may start: Body.ray_starts) against the case split one ray and one
+    axis at a time: the same doubles, axis-aligned rays (zero components of either sign) and nearly aligned ones included."""
+    origin = np.array(o, dtype=np.float64)
+    lo = [o[j] - half[j] for j in range(3)]
+    hi = [o[j] + half[j] for j in range(3)]
+    d = np.array(dirs, dtype=np.float64)
+    with np.errstate(over="ignore"):          # (the case split's) a component near the smallest double: inf
+        reference = _exit_per_axis(origin, d, lo, hi)
+    assert rays.box_exit_m(origin, d, lo, hi).tobytes() == reference.tobytes()
+
+
 @settings(max_examples=60, deadline=None)
 @given(segs=st.lists(st.tuples(coord, coord, st.floats(-2, 12), coord, coord, st.floats(-12, 12)), min_size=1,
                      max_size=64))
