@@ -127,8 +127,8 @@ axis = st.one_of(st.floats(-1, 1, allow_nan=False), st.sampled_from([0.0, -0.0, 
 @given(o=st.tuples(coord, coord, st.floats(0, 12)), half=st.tuples(*[st.floats(0.0, 3.0)] * 3),
        dirs=st.lists(st.tuples(axis, axis, axis), min_size=1, max_size=80))
 def test_box_exit_is_the_per_axis_case_split_to_the_bit(o, half, dirs) -> None:  # type: ignore[no-untyped-def]
-    """rays.box_exit_m (where the bridge's rays may start: Body.ray_starts) against the case split one ray and one
-    axis at a time: the same doubles, axis-aligned rays (zero components of either sign) and nearly aligned ones included."""
+    """rays.box_exit_m (where the bridge's rays may start: Body.ray_starts) against the per-axis form it replaced:
+    the same doubles, axis-aligned rays (zero components of either sign) and nearly aligned ones included."""
     origin = np.array(o, dtype=np.float64)
     lo = [o[j] - half[j] for j in range(3)]
     hi = [o[j] + half[j] for j in range(3)]
