@@ -12,6 +12,9 @@ Most of the 3-D scanner's rays that are cast reach only the ground (1225 of 1338
 a ray that meets no body's sphere can be stopped by nothing but the ground plane, so its hit is worked out here
 (`ground_fractions`) with Bullet's own arithmetic for a ray against its static plane, which gives PyBullet's
 fraction to the bit; only the rays that meet a sphere go to PyBullet.
+
+Where the rays start (`box_exit_m`): outside the vehicle's own broadphase box when nothing else reaches into it
+(physics.Body.ray_starts), since PyBullet tests a ray that starts in a body's box against that body.
 """
 
 from __future__ import annotations
