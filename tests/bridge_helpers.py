@@ -26,9 +26,9 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def free_run(n: int) -> int:
-    """A base port with n consecutive free UDP ports above it (loopback)."""
-    for base in range(42000, 60000, 97):
+def free_run(n: int, start: int = 42000) -> int:
+    """A base port with n consecutive free UDP ports above it (loopback), the first such base from `start` on."""
+    for base in range(start, 65000 - n, 97):
         socks = []
         try:
             for i in range(n):

@@ -12,7 +12,7 @@ def test_the_parts_account_for_the_wall_and_the_timers_are_removed_after() -> No
     sp = bench_module("step_parts")
     originals = {(cls, name): cls.__dict__[name] for cls, name, _ in sp.PARTS}
     wait = sp.bridge_mod.wait_readable
-    r = sp.measure(4.0, ports=(free_run(2), free_run(2) + 1000))
+    r = sp.measure(4.0, ports=(free_run(2), free_run(2, start=52000)))     # the service's pair, the bridge's
     assert r["steps"] == 4 * 240                                   # every step of the flight, timed once
     parts = r["parts_us_per_step"]
     inside = sum(v for k, v in parts.items() if k not in ("step", "answer reads", "wait"))
