@@ -21,11 +21,9 @@ from hil_bridge.physics import Physics
 AF = load_airframe("ardrone2-indoor")
 
 
-
-
 def _fleet_bridge(scenario: str, n: int, tmp_path, **kw) -> tuple[Bridge, int]:
-    local, remote = free_run(n), free_run(n) + 5000
-    remote = free_run(n) if remote > 65000 else remote
+    local = free_run(n)
+    remote = free_run(n, start=local + 5000)
     links = (LinkConfig("offboard", local, remote, lockstep_client=True),)
     cfg = replace(BridgeConfig(scenario=scenario, spawn="start", ground_truth=str(tmp_path / "gt.csv"), **kw),
                   links=links)
@@ -93,7 +91,8 @@ def test_two_vehicles_touching_report_each_other_by_name() -> None:
 
 
 def test_a_fleet_above_the_instance_port_range_is_refused(tmp_path) -> None:
-    links = (LinkConfig("offboard", free_run(1), free_run(1) + 100, lockstep_client=True),)
+    local = free_run(1)
+    links = (LinkConfig("offboard", local, free_run(1, start=local + 100), lockstep_client=True),)
     cfg = replace(BridgeConfig(scenario="circle-swap-11", ground_truth=None), links=links)
     with pytest.raises(ConfigError, match="11 vehicles"):
         Bridge.create(cfg)
