@@ -36,6 +36,7 @@ from companion.config import FleetConfig, ServiceConfig
 from companion.core.extras import require
 from companion.core.state import FloatArray
 from companion.eval.fleet import FleetResult, retire, separation
+from companion.eval.launch import start, stop_processes, terminate
 from companion.eval.metrics import compute_metrics
 from companion.eval.sitl import (
     GT_COLUMNS,
@@ -44,8 +45,6 @@ from companion.eval.sitl import (
     _service_compute_us,
     _Tail,
     _write_toml,
-    stop_processes,
-    terminate,
 )
 from companion.service.peers import STALL_WARNING
 from companion.vehicle.airframe import load_airframe
@@ -106,7 +105,8 @@ def fly_fleet_sitl(scenario_name: str, planner: str, *, share: bool = True, crui
 
 def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruise_speed_mps: float,
              work: Path) -> tuple[list[list[str]], list[Path]]:
-    """Write the bridge's and every service's config; the commands to start them and the ground-truth paths."""
+    """Write the bridge's and every service's config; the commands to start them (`python -m` arguments,
+    companion.eval.launch) and the ground-truth paths."""
     n = len(sc.vehicles)
     bridge_base, client_base = _free_runs(n, 2, socket.SOCK_DGRAM)
     zen_base = _free_runs(n, 1, socket.SOCK_STREAM)[0] if share else 0
@@ -124,7 +124,7 @@ def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, c
                 {"params": {"MIS_TAKEOFF_ALT": alt}},
                 {"link": [{"name": "offboard", "local_port": bridge_base, "remote_port": client_base,
                            "lockstep_client": True}]})
-    cmds = [[sys.executable, "-m", "hil_bridge", "--config", str(work / "bridge.toml")]]
+    cmds = [["hil_bridge", "--config", str(work / "bridge.toml")]]
     for i, v in enumerate(sc.vehicles):
         tables: dict[str, dict[str, Any]] = {
             "mavlink": {"url": f"udpin:127.0.0.1:{client_base + i}", "autopilot_system": i + 1},
@@ -142,7 +142,7 @@ def _configs(scenario_name: str, sc: FleetScenario, planner: str, share: bool, c
         _write_toml(work / f"service_{v.name}.toml",
                     {"vehicle": v.name, "lockstep": True, "lockstep_spin_ms": spin, "goal_m": goal,
                      "goal_tolerance_m": sc.goal_tolerance_m, "cruise_speed_mps": cruise_speed_mps}, tables, {})
-        cmds.append([sys.executable, "-m", "companion", "run", "--config", str(work / f"service_{v.name}.toml")])
+        cmds.append(["companion", "run", "--config", str(work / f"service_{v.name}.toml")])
     return cmds, gts
 
 
@@ -153,7 +153,7 @@ def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruis
     cmds, gts = _configs(scenario_name, sc, planner, share, cruise_speed_mps, work)
     names = ["bridge"] + [f"service_{v.name}" for v in sc.vehicles]
     logs = [(work / f"{name}.log").open("w") for name in names]
-    procs = [subprocess.Popen(c, stdout=f, stderr=subprocess.STDOUT) for c, f in zip(cmds, logs, strict=True)]
+    procs = [start(c, f) for c, f in zip(cmds, logs, strict=True)]
     tails = [_Tail(p) for p in gts]
     rows: list[list[list[str]]] = [[] for _ in range(n)]
     limit = max_time_s or sc.max_time_s

@@ -12,9 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import shutil
-import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,6 +26,7 @@ import numpy as np
 from companion.core.extras import require
 from companion.core.state import FloatArray
 from companion.eval.harness import FlightRecord
+from companion.eval.launch import Method, start, stop_processes, terminate
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.world.scenario import Scenario, load_scenario
 
@@ -92,25 +91,6 @@ class _Tail:
         return rows
 
 
-def terminate(procs: list[subprocess.Popen[bytes]]) -> None:
-    """SIGTERM every process still running (the bridge and services stop cleanly on it)."""
-    for p in procs:
-        with contextlib.suppress(ProcessLookupError):
-            p.send_signal(signal.SIGTERM)
-
-
-def stop_processes(procs: list[subprocess.Popen[bytes]], logs: list[Any]) -> None:
-    """SIGTERM every process, at most 10 s each to exit, then kill; then close their log files."""
-    terminate(procs)
-    for p in procs:
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-    for f in logs:
-        f.close()
-
-
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -145,21 +125,24 @@ def _write_toml(path: Path, top: dict[str, Any], tables: dict[str, dict[str, Any
 def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, preset: str | None = None,
              overrides: dict[str, float] | None = None, max_time_s: float | None = None,
              workdir: str | Path | None = None, wall_timeout_s: float = 900.0, model: str | None = None,
-             grid: str | None = None, progress: Callable[[float], None] | None = None) -> SitlResult:
+             grid: str | None = None, progress: Callable[[float], None] | None = None,
+             launch: Method | None = None) -> SitlResult:
     """Fly one scenario in SITL and measure it from the bridge's ground truth.
 
     Without `workdir` the configs, logs and ground truth go to a temporary folder that is removed once
     the flight is measured (or interrupted with Ctrl-C) and kept, its path printed, when anything fails.
-    `progress` is told the simulated seconds flown since OFFBOARD took effect."""
+    `progress` is told the simulated seconds flown since OFFBOARD took effect. `launch`: how the bridge and the
+    service start (companion.eval.launch: forked from a preloaded fork server by default, "exec" for a fresh
+    interpreter each)."""
     require("evaluate --sim sitl (hil-bridge)", "sim")
     scenario = load_scenario(scenario_name, seed)
     if workdir is not None:
         return _fly(scenario_name, scenario, planner, Path(workdir), seed, preset, overrides, max_time_s,
-                    wall_timeout_s, model, grid, progress)
+                    wall_timeout_s, model, grid, progress, launch)
     work = Path(tempfile.mkdtemp(prefix="companion-sitl-"))
     try:
         res = _fly(scenario_name, scenario, planner, work, seed, preset, overrides, max_time_s, wall_timeout_s,
-                   model, grid, progress)
+                   model, grid, progress, launch)
     except KeyboardInterrupt:
         shutil.rmtree(work, ignore_errors=True)        # the user stopped it: nothing to look into
         raise
@@ -173,7 +156,7 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
 
 def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed: int | None, preset: str | None,
          overrides: dict[str, float] | None, max_time_s: float | None, wall_timeout_s: float, model: str | None,
-         grid: str | None, progress: Callable[[float], None] | None) -> SitlResult:
+         grid: str | None, progress: Callable[[float], None] | None, launch: Method | None) -> SitlResult:
     work.mkdir(parents=True, exist_ok=True)
     bridge_port, client_port = _free_port(), _free_port()
     gt = work / "ground_truth.csv"
@@ -204,10 +187,8 @@ def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed:
                  "engage": {"auto": True, "takeoff_alt_m": scenario.start_m[2]},
                  "log": {"path": str(flight)}, **service_tables}, {})
     logs = [(work / "bridge.log").open("w"), (work / "service.log").open("w")]
-    procs = [subprocess.Popen([sys.executable, "-m", "hil_bridge", "--config", str(work / "bridge.toml")],
-                              stdout=logs[0], stderr=subprocess.STDOUT),
-             subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(work / "service.toml")],
-                              stdout=logs[1], stderr=subprocess.STDOUT)]
+    procs = [start(["hil_bridge", "--config", str(work / "bridge.toml")], logs[0], launch),
+             start(["companion", "run", "--config", str(work / "service.toml")], logs[1], launch)]
     limit = max_time_s or scenario.max_time_s
     tail = _Tail(gt)
     rows: list[list[str]] = []
