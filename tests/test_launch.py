@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.eval.launch import Launcher, Method, stop_processes
+from companion.eval.launch import LOST_STATUS, Launcher, Method, stop_processes
 from companion.eval.preload import quietly
 
 
@@ -97,6 +97,20 @@ def test_a_dead_server_is_replaced(launcher: Launcher, tmp_path: Path) -> None:
     assert not server.alive
     assert _run(launcher, "forkserver", ["launch_probe", "--exit", "3"], tmp_path / "2.log")[0] == 3
     assert launcher.server() is not server
+
+
+def test_children_that_outlive_their_server_are_still_stopped(launcher: Launcher, tmp_path: Path) -> None:
+    """No exit is reported once the server has gone: the child is looked at directly, and stopping it ends."""
+    log = (tmp_path / "w.log").open("w")
+    child = launcher.start(["launch_probe", "--wait"], log, "forkserver")
+    _log_says(tmp_path / "w.log", "waiting")
+    server = launcher.server()
+    os.kill(server._proc.pid, signal.SIGKILL)
+    server._proc.wait(30)
+    assert child.poll() is None and server.gone                 # it runs on without its server
+    stop_processes([child], [log])                              # SIGTERM, then its end is seen in /proc
+    assert child.returncode == LOST_STATUS
+    assert _run(launcher, "forkserver", ["launch_probe"], tmp_path / "after.log")[0] == 0
 
 
 def test_the_bridge_and_service_commands_run_forked(launcher: Launcher, tmp_path: Path) -> None:

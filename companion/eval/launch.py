@@ -33,6 +33,7 @@ from typing import IO, Any, Literal, Protocol
 
 Method = Literal["forkserver", "exec"]
 SERVER_START_S = 60.0          # the fork server's imports, on a slow board
+LOST_STATUS = 255              # a child that outlived its fork server and has gone: its status cannot be read
 
 
 class Proc(Protocol):
@@ -62,6 +63,7 @@ class ForkServer:
         self._pending = b""
         self._lock = threading.Lock()
         self.exits: dict[int, int] = {}
+        self.gone = False              # the server has exited (its output ended): no exit is reported after
 
     @classmethod
     def start(cls) -> ForkServer:
@@ -95,15 +97,17 @@ class ForkServer:
             self._read(timeout_s, once=True)
 
     def _read(self, timeout_s: float, once: bool = False) -> list[dict[str, Any]]:
-        """The replies that arrive within timeout_s (exits are noted as they come); [] on a timeout."""
-        ready, _, _ = select.select([self._out], [], [], timeout_s)
-        if not ready:
+        """The replies that arrive within timeout_s (exits are noted as they come); [] on a timeout, or when
+        the server has gone and `once` (collect's), where spawn's read raises."""
+        ready = [] if self.gone else select.select([self._out], [], [], timeout_s)[0]
+        chunk = os.read(self._out, 65536) if ready else b""
+        if ready and not chunk:
+            self.gone = True
+        if not chunk:
             if once:
                 return []
-            raise RuntimeError(f"the SITL fork server did not answer in {timeout_s} s")
-        chunk = os.read(self._out, 65536)
-        if not chunk:
-            raise RuntimeError(f"the SITL fork server exited (status {self._proc.wait()})")
+            raise RuntimeError(f"the SITL fork server exited (status {self._proc.wait()})" if self.gone
+                               else f"the SITL fork server did not answer in {timeout_s} s")
         self._pending += chunk
         *lines, self._pending = self._pending.split(b"\n")
         msgs = [json.loads(ln) for ln in lines if ln.strip()]
@@ -137,17 +141,23 @@ class Child:
         return self._server.exits.get(self.pid)
 
     def poll(self) -> int | None:
-        if self.pid not in self._server.exits:
-            self._server.collect()
+        server = self._server
+        if self.pid not in server.exits:
+            server.collect()
+            if server.gone and self.pid not in server.exits and not _running(self.pid):
+                server.exits[self.pid] = LOST_STATUS
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
         deadline = None if timeout is None else time.monotonic() + timeout
-        while self.pid not in self._server.exits:
+        while self.poll() is None:
             left = 1.0 if deadline is None else deadline - time.monotonic()
             if left <= 0:
                 raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout or 0.0)
-            self._server.collect(min(left, 1.0))
+            if self._server.gone:             # no report will come: look at the process itself now and then
+                time.sleep(min(left, 0.01))
+            else:
+                self._server.collect(min(left, 1.0))
         return self._server.exits[self.pid]
 
     def send_signal(self, sig: int) -> None:
@@ -157,6 +167,22 @@ class Child:
 
     def kill(self) -> None:
         self.send_signal(signal.SIGKILL)
+
+
+def _running(pid: int) -> bool:
+    """Whether a process that is no longer the fork server's child still runs (a zombie does not: in a
+    container whose init does not reap, one may stay)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+    except OSError:                            # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
 
 
 class Launcher:
