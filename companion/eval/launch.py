@@ -190,20 +190,23 @@ class Launcher:
 
     def __init__(self) -> None:
         self._server: ForkServer | None = None
+        self._owner = os.getpid()
         self._lock = threading.Lock()
 
     def server(self) -> ForkServer:
+        """The fork server, started if there is none, it has died, or this is a fork of the process that
+        started it (whose pipes the copy must not share)."""
         with self._lock:
-            if self._server is None or not self._server.alive:
-                self._server = ForkServer.start()
+            if self._server is None or not self._server.alive or self._owner != os.getpid():
+                self._server, self._owner = ForkServer.start(), os.getpid()
             return self._server
 
     def close(self) -> None:
         """End the fork server, if one is running (a later start begins another)."""
         with self._lock:
-            if self._server is not None:
+            if self._server is not None and self._owner == os.getpid():   # a fork's copy only lets go
                 self._server.close()
-                self._server = None
+            self._server = None
 
     def start(self, argv: Sequence[str], log: IO[Any], method: Method | None = None) -> Proc:
         """Run `python -m argv[0] argv[1:]`, its output (stdout and stderr) appended to the open file `log`.
