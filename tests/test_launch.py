@@ -99,6 +99,27 @@ def test_a_dead_server_is_replaced(launcher: Launcher, tmp_path: Path) -> None:
     assert launcher.server() is not server
 
 
+def test_a_fork_of_the_owner_starts_its_own_server(launcher: Launcher, tmp_path: Path) -> None:
+    """A forked copy of this process must not share the owner's pipes: it starts a server of its own, and
+    letting go of it leaves the owner's running."""
+    assert _run(launcher, "forkserver", ["launch_probe"], tmp_path / "1.log")[0] == 0
+    mine = launcher.server()
+    pid = os.fork()
+    if pid == 0:                                   # the copy: 0 if it got another server whose child ran
+        code = 1
+        try:
+            other = launcher.server()
+            ok = other is not mine and _run(launcher, "forkserver", ["launch_probe", "--exit", "4"],
+                                            tmp_path / "copy.log")[0] == 4
+            launcher.close()
+            code = 0 if ok else 1
+        finally:
+            os._exit(code)
+    assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
+    assert launcher.server() is mine and mine.alive
+    assert _run(launcher, "forkserver", ["launch_probe", "--exit", "5"], tmp_path / "2.log")[0] == 5
+
+
 def test_children_that_outlive_their_server_are_still_stopped(launcher: Launcher, tmp_path: Path) -> None:
     """No exit is reported once the server has gone: the child is looked at directly, and stopping it ends."""
     log = (tmp_path / "w.log").open("w")
