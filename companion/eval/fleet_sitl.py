@@ -203,6 +203,11 @@ def _fly(scenario_name: str, sc: FleetScenario, planner: str, share: bool, cruis
             procs[0].wait(10)
         stop_processes(procs, logs)
     wall = time.monotonic() - wall0
+    # the loop read each vehicle's file at its own moment, so one vehicle's rows could end before another's
+    # arrival, and the measure (which takes the steps every vehicle has) missed it: now the bridge has stopped
+    # and flushed, every file is read to its last step
+    for k, tail in enumerate(tails):
+        rows[k] += tail.read()
     _warn_stalls([work / f"service_{v.name}.log" for v in sc.vehicles], done_t)
     compute = [_service_compute_us(work / f"flight_{v.name}.jsonl") for v in sc.vehicles]
     return measure(sc, rows, [tail.header or [] for tail in tails], compute, wall, share)
