@@ -97,6 +97,8 @@ def test_a_dead_server_is_replaced(launcher: Launcher, tmp_path: Path) -> None:
     assert not server.alive
     assert _run(launcher, "forkserver", ["launch_probe", "--exit", "3"], tmp_path / "2.log")[0] == 3
     assert launcher.server() is not server
+    with pytest.raises(RuntimeError, match="fork server exited"):     # asked directly, the dead one says so
+        server.spawn(["launch_probe"], str(tmp_path / "3.log"))
 
 
 def test_a_fork_of_the_owner_starts_its_own_server(launcher: Launcher, tmp_path: Path) -> None:

@@ -82,8 +82,12 @@ class ForkServer:
         req = {"argv": list(argv), "log": log, "cwd": os.getcwd(), "env": dict(os.environ)}
         with self._lock:
             assert self._proc.stdin is not None
-            self._proc.stdin.write(json.dumps(req).encode() + b"\n")
-            self._proc.stdin.flush()
+            try:
+                self._proc.stdin.write(json.dumps(req).encode() + b"\n")
+                self._proc.stdin.flush()
+            except BrokenPipeError:            # it died since it was last seen alive
+                self.gone = True
+                raise RuntimeError(f"the SITL fork server exited (status {self._proc.wait()})") from None
             while True:
                 for msg in self._read(SERVER_START_S):
                     if "pid" in msg:
