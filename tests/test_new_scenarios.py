@@ -70,3 +70,22 @@ def test_forest_fast_is_random_dense_at_twice_the_density_over_15_m() -> None:
         c = w.centres(0.0)
         assert w.surface_distance(sc.start, c).min() > 1.0 - 1e-9
         assert w.surface_distance(sc.goal, c).min() > 1.0 - 1e-9
+
+
+def test_wall_behind_goal_puts_wall_9s_wall_just_beyond_the_goal() -> None:
+    sc = load_scenario("wall-behind-goal")
+    b = _bounds("wall-behind-goal")
+    assert len(b) == 9 and np.ptp(b[:, 2]) == 0
+    assert b[:, 0].min() < sc.goal_m[0] < b[:, 1].max()                    # across the line, beyond the goal
+    assert 0.5 < b[0, 2] - sc.goal_m[1] < 1.5 and sc.start_m[1] < sc.goal_m[1]
+
+
+@pytest.mark.parametrize("planner", ["apf-cc", "apf-cc-3d"])
+def test_the_defaults_reach_a_goal_with_a_wall_just_beyond_it(planner: str) -> None:
+    """The wall's cones cover every direction to the goal; the default cuts cones at the goal's distance, so the
+    vehicle flies straight there instead of being held off (apf-cc's earlier default, cone_cut 0, never arrived)."""
+    from companion.eval.evaluate import evaluate
+
+    m = evaluate(planner, "wall-behind-goal").result.metrics
+    assert m.reached_goal and not m.collided
+    assert m.path_length_m < 6.0                                            # 5 m straight, no detour

@@ -31,9 +31,9 @@ GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
 }
 SCENARIOS: dict[str, tuple[str, ...]] = {
     "apf-cc": ("single-static", "head-on", "line-of-obstacles", "moving-head-on", "gap-1m", "behind-goal",
-               "wall-9", "u-trap"),
+               "wall-behind-goal", "wall-9", "u-trap"),
     "apf-cc-3d": ("single-static", "head-on", "line-of-obstacles", "moving-head-on", "gap-1m", "behind-goal",
-                  "over-line-3d", "under-tall-3d", "wall-9", "u-trap", "forest-fast"),
+                  "wall-behind-goal", "over-line-3d", "under-tall-3d", "wall-9", "u-trap", "forest-fast"),
 }
 RANDOM_SEEDS: dict[str, int] = {"apf-cc": 0, "apf-cc-3d": 10}
 CLEAR_M = 0.3          # clearance (centre to surface) below which a flight counts as a near miss
