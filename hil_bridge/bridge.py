@@ -15,6 +15,7 @@ from companion.world.scenario import is_fleet, load_fleet, load_scenario
 from hil_bridge.autopilot import Autopilot
 from hil_bridge.clock import SimClock
 from hil_bridge.config import BridgeConfig, ConfigError
+from hil_bridge.depth import DepthCamera
 from hil_bridge.groundtruth import GroundTruthLog
 from hil_bridge.mavlink_face import M, MavlinkFace
 from hil_bridge.mavlink_link import Link, LinkConfig
@@ -22,6 +23,7 @@ from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
 from hil_bridge.physics import Body, Physics, RigidState
 from hil_bridge.ports import MAX_REMOTE_SHIFT, bind_error, with_ports
+from hil_bridge.ros2_pub import DepthPublisher
 from hil_bridge.sensors import Scan, Sensors
 from hil_bridge.streaming import DEFAULT_INTERVALS
 from hil_bridge.zenoh_pub import ZenohPublisher
@@ -129,9 +131,13 @@ class Bridge:
     units: list[Unit]
     zenoh: ZenohPublisher | None = None
     steps: int = 0
+    # the first vehicle's depth camera and its ROS 2 publishers on the Zenoh session ([depth] enabled)
+    camera: DepthCamera | None = None
+    camera_pub: DepthPublisher | None = None
 
     def __post_init__(self) -> None:
         self._sensor_every = max(1, round(self.cfg.physics_hz / self.cfg.sensors.rate_hz))
+        self._camera_every = max(1, round(self.cfg.physics_hz / self.cfg.depth.rate_hz))
 
     # the first vehicle's parts (a single-vehicle bridge has only it)
     @property
@@ -177,7 +183,11 @@ class Bridge:
                 raise
             raise ConfigError(f"bridge config: ground_truth={cfg.ground_truth!r}: {e.strerror or e}") from None
         zen = ZenohPublisher(cfg.zenoh) if cfg.zenoh.enabled else None
-        return cls(cfg, physics, units, zen)
+        camera = pub = None
+        if cfg.depth.enabled and zen is not None:     # validate(): a camera needs Zenoh
+            camera = DepthCamera(cfg.depth, physics.cid)
+            pub = DepthPublisher(zen.session, cfg.depth, camera.intr, cfg.zenoh.vehicle)
+        return cls(cfg, physics, units, zen, camera=camera, camera_pub=pub)
 
     def step(self) -> None:
         """One physics step: every vehicle publishes what is due at t and runs its autopilot; the world then
@@ -207,6 +217,8 @@ class Bridge:
                 zenoh.ground_truth(st, body.rotor_speed_rad_s, mode.value, ap.armed, contact)
                 if scan is not None and scan.image3d_m is not None and scan.image3d_quat is not None:
                     zenoh.range_image(st, scan.image3d_m, scan.image3d_quat)
+                if self.camera is not None and self.camera_pub is not None and self.steps % self._camera_every == 0:
+                    self.camera_pub.publish(self.camera.capture(st))
         self.physics.step_all(motors, states)
         for u in self.units:
             u.clock.advance()
@@ -264,6 +276,8 @@ class Bridge:
     def close(self) -> None:
         for u in self.units:
             u.close()
+        if self.camera_pub is not None:
+            self.camera_pub.close()
         if self.zenoh is not None:
             self.zenoh.close()
         self.physics.close()

@@ -37,6 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, dest="duration_s", help="stop after this much simulated time (s)")
     ap.add_argument("--ground-truth-max-mb", type=float, help="the ground-truth CSV's size cap (MB, default 50): "
                     "at the cap it is renamed FILE.1 (replacing the previous one) and a new FILE begins")
+    ap.add_argument("--depth-camera", action="store_true", default=None,
+                    help="fly the forward depth camera ([depth] enabled): ROS 2 Image and CameraInfo on Zenoh as "
+                         "rmw_zenoh carries them (the ros2 extra); turns Zenoh on ([zenoh] enabled)")
+    ap.add_argument("--depth-hz", type=float, metavar="HZ", help="the depth camera's frame rate (default 30; "
+                    "[depth] rate_hz)")
     add_port_options(ap)
     return ap
 
@@ -52,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:                                        # --help and --version work without the [sim] extra
         require("hil-bridge", "sim")
+        if args.depth_camera:
+            require("hil-bridge --depth-camera", "ros2")
     except MissingExtra as e:
         print(f"hil-bridge: error: {e}", file=sys.stderr)
         return 2
@@ -61,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         from hil_bridge.bridge import Bridge
 
         bridge = Bridge.create(cfg)
-    except (ConfigError, ScenarioError, ValueError) as e:
+    except (ConfigError, ScenarioError, ValueError, MissingExtra) as e:
         print(f"hil-bridge: error: {e}", file=sys.stderr)
         return 2
     stop = threading.Event()

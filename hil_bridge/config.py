@@ -13,6 +13,7 @@ from companion.core.signing import load_key
 from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.vehicle.estimator import EstimatorConfig
 from companion.vehicle.profile import AutopilotProfile, ProfileError, load_profile
+from hil_bridge.depth import DepthConfig
 from hil_bridge.mavlink_link import LinkConfig
 from hil_bridge.sensors import SensorConfig
 from hil_bridge.zenoh_pub import ZenohConfig
@@ -101,6 +102,7 @@ class BridgeConfig:
     links: tuple[LinkConfig, ...] = DEFAULT_LINKS
     sensors: SensorConfig = field(default_factory=SensorConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
     params: tuple[tuple[str, float], ...] = ()
     signing_key_file: str = ""       # MAVLink 2 signing for every link that names no key of its own
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
@@ -144,8 +146,11 @@ class BridgeConfig:
                     raise ConfigError(f"bridge config: links.{lk.name}.host is empty")
             self.sensors.validate()
             self.zenoh.validate()
+            self.depth.validate()
         except ValueError as e:
             raise ConfigError(f"bridge config: {e}") from None
+        if self.depth.enabled and not self.zenoh.enabled:
+            raise ConfigError("bridge config: depth.enabled = true publishes on Zenoh: it needs zenoh.enabled = true")
         if not isinstance(self.autopilot, AutopilotConfig):
             raise ConfigError("bridge config: [autopilot] must be a table")
         self.autopilot.validate()
@@ -159,8 +164,8 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
     if path is not None:
         where = str(path)
         data = read_toml(path, ConfigError, "bridge config file")
-    tables = {"link", "sensors", "params", "zenoh", "autopilot"}
-    top = {f.name for f in fields(BridgeConfig)} - {"links", "sensors", "params", "zenoh", "autopilot"}
+    tables = {"link", "sensors", "params", "zenoh", "autopilot", "depth"}
+    top = {f.name for f in fields(BridgeConfig)} - {"links", "sensors", "params", "zenoh", "autopilot", "depth"}
     unknown = sorted(set(data) - top - tables)
     if unknown:
         raise ConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(top | tables)}")
@@ -178,7 +183,8 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
             kw["links"] = tuple(LinkConfig(**lk) for lk in data["link"])
         except TypeError as e:
             raise ConfigError(f"{where}: [[link]]: {e}") from None
-    for name, cls in (("sensors", SensorConfig), ("zenoh", ZenohConfig), ("autopilot", AutopilotConfig)):
+    for name, cls in (("sensors", SensorConfig), ("zenoh", ZenohConfig), ("autopilot", AutopilotConfig),
+                      ("depth", DepthConfig)):
         kw[name] = dataclass_from_table(data.get(name, {}), cls, where, name, ConfigError)
     params = data.get("params", {})
     if not isinstance(params, dict) or not all(isinstance(v, int | float) for v in params.values()):
@@ -187,6 +193,12 @@ def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:
     profile = overrides.pop("autopilot_profile", None)        # the command line's --autopilot-profile
     if profile is not None:
         kw["autopilot"] = replace(kw["autopilot"], profile=profile)
+    if overrides.pop("depth_camera", None):                  # --depth-camera: the camera, and Zenoh it needs
+        kw["depth"] = replace(kw["depth"], enabled=True)
+        kw["zenoh"] = replace(kw["zenoh"], enabled=True)
+    depth_hz = overrides.pop("depth_hz", None)
+    if depth_hz is not None:
+        kw["depth"] = replace(kw["depth"], rate_hz=depth_hz)
     kw.update({k: v for k, v in overrides.items() if v is not None})
     try:
         cfg = BridgeConfig(**kw)

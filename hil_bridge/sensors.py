@@ -134,25 +134,8 @@ class Sensors:
         max_m is one range or one per ray (K, 1).
         """
         near = self.physics.ray_starts(origin, dirs_world, self.radius_m + 0.01)     # (K,)
-        start = origin + dirs_world * near[:, None]
-        end = origin + dirs_world * max_m
         far = np.broadcast_to(np.ravel(max_m), near.shape)
-        if len(near) >= rays.MIN_RAYS:     # only the rays that can hit anything are cast (the rest: no hit)
-            centres, radii, ground = self.physics.ray_targets()
-            body, low = rays.reach(origin, dirs_world, near, far, centres, radii, ground)
-            frac = np.ones(len(near))
-            if self.physics.extent_m < self.radius_m + 0.01:   # the rays start beyond the vehicle's own shape
-                only_ground = np.flatnonzero(low & ~body)       # nothing but the ground can stop these
-                frac[only_ground] = rays.ground_fractions(start[only_ground], end[only_ground])
-            else:          # PyBullet may report the vehicle's own shape first, which a scan reads as no hit
-                body = body | low
-            cast = np.flatnonzero(body)
-            if len(cast):
-                frac[cast] = self.physics.ray_test(start[cast], end[cast])
-        else:
-            frac = self.physics.ray_test(start, end)
-        rng = near + frac * (far - near)
-        out = np.where(frac < 1.0, rng, np.nan)
+        out = cast(self.physics, origin, dirs_world, near, far, self.physics.extent_m < self.radius_m + 0.01)
         if self.cfg.noise_std_m > 0:
             out = out + self.rng.normal(0.0, self.cfg.noise_std_m, out.shape)
         if self.cfg.dropout > 0:
@@ -203,3 +186,32 @@ class Sensors:
         out[sec] = np.stack([d * t.cos_el[cell] * t.cos_az[cell], d * t.cos_el[cell] * t.sin_az[cell],
                              -d * t.sin_el[cell]], axis=1)
         return out
+
+
+def cast(physics: Physics | Body, origin: FloatArray, dirs_world: FloatArray, near: FloatArray, far: FloatArray,
+         clear_of_body: bool) -> FloatArray:
+    """Ranges (K,) along unit directions (K, 3) from `origin`, each ray from near[k] to far[k] (m); NaN: no hit.
+
+    Only the rays that can hit anything are cast (hil_bridge.rays). clear_of_body: the rays start beyond the
+    vehicle's own shape, so a ray that can reach nothing but the ground is worked out here with Bullet's own
+    arithmetic; otherwise PyBullet may report the vehicle's own shape first, which reads as no hit, and every
+    ray that can hit is cast.
+    """
+    start = origin + dirs_world * near[:, None]
+    end = origin + dirs_world * far[:, None]
+    if len(near) >= rays.MIN_RAYS:     # only the rays that can hit anything are cast (the rest: no hit)
+        centres, radii, ground = physics.ray_targets()
+        body, low = rays.reach(origin, dirs_world, near, far, centres, radii, ground)
+        frac = np.ones(len(near))
+        if clear_of_body:
+            only_ground = np.flatnonzero(low & ~body)       # nothing but the ground can stop these
+            frac[only_ground] = rays.ground_fractions(start[only_ground], end[only_ground])
+        else:
+            body = body | low
+        hit = np.flatnonzero(body)
+        if len(hit):
+            frac[hit] = physics.ray_test(start[hit], end[hit])
+    else:
+        frac = physics.ray_test(start, end)
+    out: FloatArray = np.where(frac < 1.0, near + frac * (far - near), np.nan)
+    return out

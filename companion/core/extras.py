@@ -12,7 +12,8 @@ import importlib.util
 DIST = "companion-avoid"        # `pip install companion-avoid`: "companion" on the index is another project
 
 # the module that each extra brings, as it is imported
-EXTRA_MODULES = {"plot": "matplotlib", "sim": "pybullet", "gnn": "torch", "ray": "ray", "review": "foxglove"}
+EXTRA_MODULES = {"plot": "matplotlib", "sim": "pybullet", "gnn": "torch", "ray": "ray", "review": "foxglove",
+                 "ros2": "rosbags"}
 
 
 class MissingExtra(RuntimeError):
