@@ -18,6 +18,7 @@ from companion.core.fields import bounded, check_bounds  # the one ConfigError, 
 from companion.core.signing import load_key
 from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.mavlink.address import parse_address, parse_url
+from companion.perception.depth import DepthInputConfig
 from companion.perception.dvz_grid import parse_grid
 from companion.perception.tracker import TrackerConfig
 from companion.planning import AUTO, all_param_names, planner_choices
@@ -240,6 +241,8 @@ class ServiceConfig:
              "must be distinct vehicle names without '/' or '*', not this vehicle's own")
         need(not fl.enabled or self.telemetry.enabled, "fleet.enabled", fl.enabled,
              "needs telemetry.enabled = true (the fleet's states travel on Zenoh)")
+        need(not self.perception.depth.enabled or self.telemetry.enabled, "perception.depth.enabled", True,
+             "needs telemetry.enabled = true (the camera's images travel on Zenoh)")
         return self
 
 
@@ -276,6 +279,8 @@ def check_for_run(cfg: ServiceConfig) -> None:
             session_config(cfg.telemetry)
         if cfg.log.mcap or cfg.log.foxglove_port:
             require("log.mcap and log.foxglove_port", "review")
+        if cfg.perception.depth.enabled:
+            require("perception.depth", "ros2")
     except ValueError as e:
         raise ConfigError(f"service config: {e}") from None
 
@@ -362,10 +367,15 @@ def load_service_config(path: str | Path | None, **overrides: Any) -> ServiceCon
     sources = table.pop("sensor_sources", None) if isinstance(table, dict) else None
     tel = data.get("telemetry", {})
     box = tel.pop("goal_box_m", None) if isinstance(tel, dict) else None
+    perc = data.get("perception", {})
+    depth = perc.pop("depth", None) if isinstance(perc, dict) else None
     for name, cls in sections.items():
         kw[name] = dataclass_from_table(data.get(name, {}), cls, where, name, ConfigError)
     if sources is not None:
         kw["mavlink"] = replace(kw["mavlink"], sensor_sources=_sensor_sources(sources, where))
+    if depth is not None:
+        kw["perception"] = replace(kw["perception"], depth=dataclass_from_table(
+            depth, DepthInputConfig, where, "perception.depth", ConfigError))
     if box is not None:
         try:
             kw["telemetry"] = replace(kw["telemetry"], goal_box_m=box_from_toml(box, where))

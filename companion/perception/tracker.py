@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from companion.core.fields import bounded, check_bounds
 from companion.core.state import FloatArray, Obstacles
+from companion.perception.depth import DepthInputConfig
 
 # Readings from one source within this of a frame's first are that frame (companion.service.inbox.Bursts):
 # ArduPilot's eight proximity sectors come back to back about 1 ms apart, at 10 Hz, so a frame never spans
@@ -71,9 +72,11 @@ class TrackerConfig:
     min_velocity_dt_s: float = bounded(0.04, BURST_S, 10, unit="s", lo_open=True)   # above a burst's span
     # faster than what moves near a small multirotor: a clustering artefact
     max_obstacle_speed_mps: float = bounded(3.0, 0, 100, unit="m/s", lo_open=True)
+    depth: DepthInputConfig = field(default_factory=DepthInputConfig)     # [perception.depth]
 
     def validate(self) -> TrackerConfig:
         check_bounds(self, "perception")
+        self.depth.validate()
         return self
 
 

@@ -21,7 +21,7 @@ to back; a 3-D scan's OBSTACLE_DISTANCE_3D points) are one frame (companion.serv
 message folds the frame so far into the tracker in place of its previous fold (Tracker.update's frame),
 so the tracker holds the frame as far as it has come, folded once, and so does a tick between two of its
 messages. A sector's reading is the arc it covers (perception.points.distance_sensor_arc), clustered as
-a scan. Every source's latest points are in `points` (scan, sector, 3d, range_image): the GNN's input.
+a scan. Every source's latest points are in `points` (scan, sector, 3d, range_image, depth_image): the GNN's input.
 
 Attitude: each attitude message is turned into roll, pitch and yaw once, on arrival; a tick reads them.
 
@@ -68,11 +68,13 @@ from companion.core.messages import (
     StatusText,
     SysStatus,
 )
+from companion.core.ros2 import DepthFrame
 from companion.core.state import FloatArray, VehicleState
 from companion.core.wire import RangeImage
 from companion.mavlink.dialect import ARMED, PROXIMITY, Dialect, dialect_for
 from companion.mavlink.link import RANGE_TYPES, unknown_header
 from companion.perception.tracker import Tracker
+from companion.service.depth import DepthInput, fold_depth
 from companion.service.inbox import Bursts, ImageInbox
 from companion.service.ranges import RANGE_HANDLERS, fold_image
 
@@ -150,6 +152,8 @@ class VehicleView:
     not_peers: Callable[[FloatArray, float], NDArray[np.bool_]] | None = None
     # lockstep: range images wait here for the scan they were taken with (see the module's docstring)
     images: ImageInbox | None = None
+    # a depth camera ([perception.depth] enabled): its intrinsics and the poses its frames are placed with
+    depth: DepthInput | None = None
     bursts: Bursts = field(default_factory=Bursts)     # the range frames now arriving (module's docstring)
 
     def _off_peers(self, pts: FloatArray, t_s: float) -> NDArray[np.bool_] | None:
@@ -211,6 +215,11 @@ class VehicleView:
                 log.debug("the autopilot sends message id %d, which the dialect does not know: counted, not read",
                           msg_id)
             self.unknown_ids[msg_id] += 1
+
+    def depth_image(self, frame: DepthFrame) -> None:
+        """A depth camera's frame (Zenoh) folded in with the pose at its stamp: companion.service.depth."""
+        if self.depth is not None:
+            fold_depth(self, self.depth, frame)
 
     def range_image(self, img: RangeImage, t_s: float | None = None) -> None:
         """A dense range image (Zenoh) folded in, seen at t_s (default: now on the service's clock):
@@ -300,6 +309,8 @@ def _local_position(v: VehicleView, m: LocalPositionNed) -> bool:
     v.vel_mps = np.array(frames.ned_to_enu_xyz(m.vx, m.vy, m.vz), dtype=np.float64)
     v.state_ms = int(m.time_boot_ms)
     v.state_t = v.clock()
+    if v.depth is not None:
+        v.depth.poses.add(v.state_t, v.pos_m, v.quat)
     if v.on_state is not None:
         v.on_state()
     return True
@@ -357,4 +368,4 @@ _HANDLERS: dict[str, Callable[[VehicleView, Any], bool]] = {
     **RANGE_HANDLERS,
 }
 # what `received` can count: the handled message types and the Zenoh range image (bounded whatever arrives)
-COUNTED_TYPES = frozenset(_HANDLERS) | {"range_image"}
+COUNTED_TYPES = frozenset(_HANDLERS) | {"range_image", "depth_image"}

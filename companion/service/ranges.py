@@ -180,16 +180,22 @@ def fold_image(v: VehicleView, img: RangeImage, t_s: float | None = None) -> Non
     d = np.stack([np.cos(el) * np.cos(az), -np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
     pts_body = d[ok] * r[ok][:, None]
     pts = img.pos_m + pts_body @ frames.quat_to_matrix(img.quat).T
+    fold_points(v, pts, v.clock() if t_s is None else t_s, "range_image")
+
+
+def fold_points(v: VehicleView, pts: FloatArray, t: float, source: str) -> None:
+    """A dense 3-D frame's world points (a range image's, a depth camera's), seen at t: the ground's left out
+    (at or below ground_clear_m), the rest voxel-clustered into 3-D obstacles with heights and folded into the
+    tracker; kept as the source's latest points (the GNN's) and counted in `received[source]`."""
     pts = pts[pts[:, 2] > v.tracker.cfg.ground_clear_m]
-    t = v.clock() if t_s is None else t_s
     keep = v._off_peers(pts, t)
     if keep is not None:
         pts = pts[keep]
     centres, radii, half = voxel_cluster(pts, v.tracker.cfg.gap_m, v.tracker.cfg.max_width_m)
-    v.points["range_image"] = (pts, t)
+    v.points[source] = (pts, t)
     v.tracker.update(centres, radii, t, half)
     v.range_t = max(v.range_t, t)
-    v.received["range_image"] += 1
+    v.received[source] += 1
 
 
 RANGE_HANDLERS: dict[str, Callable[[VehicleView, Any], bool]] = {

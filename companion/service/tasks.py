@@ -14,11 +14,13 @@ import numpy as np
 
 from companion.core.compat import TaskGroup
 from companion.service.decision import POSITION
+from companion.service.depth import DepthInput
 from companion.service.engager import Phase
 from companion.service.inbox import ImageInbox
 from companion.service.peers import PeerInbox
 
 if TYPE_CHECKING:
+    from companion.core.camera import Intrinsics
     from companion.service.service import Service
 
 log = logging.getLogger("companion")
@@ -43,9 +45,19 @@ async def open_telemetry(svc: Service) -> None:
         svc.view.images = ImageInbox()
         if peers is not None:
             peers.inbox = PeerInbox(cfg.fleet.peers)
+    depth = cfg.perception.depth
+    if depth.enabled:             # the camera's frames are placed with the poses kept from now on
+        svc.view.depth = DepthInput(depth)
+    camera = svc.view.depth
+
+    def camera_info(intr: Intrinsics) -> None:
+        if camera is not None:
+            camera.intr = intr
+
     tel = await asyncio.to_thread(ZenohTelemetry, cfg.telemetry, cfg.vehicle, loop, svc.set_goal,
                                   svc.view.range_image, svc.bad_input, on_peer, svc.view.images,
-                                  peers.inbox if peers is not None else None)
+                                  peers.inbox if peers is not None else None, depth, svc.view.depth_image,
+                                  camera_info)
     svc.recorder.telemetry = tel
     if cfg.lockstep and peers is not None and cfg.fleet.peers:   # a SITL fleet starts together
         missing = await asyncio.to_thread(tel.wait_for_peers, cfg.fleet.peers, PEERS_START_WAIT_S)

@@ -7,7 +7,8 @@ tick with the vehicle's intent (companion.core.wire.PeerState's fields added), a
 `companion/*/state` is read and handed to `on_peer`. Subscribes to `companion/<vehicle>/goal` (JSON
 `{"goal_m": [x, y, z]}`, ENU, three numbers (true/false are not), finite, refused beyond `goal_max_dist_m`
 from home or outside the optional `goal_box_m`; the service then holds it to min_altitude_m too) and
-`companion/<vehicle>/range_image` (companion.core.wire.RangeImage). A liveliness token
+`companion/<vehicle>/range_image` (companion.core.wire.RangeImage), and with `[perception.depth]` enabled a depth
+camera's ROS 2 Image and CameraInfo topics on rmw_zenoh's keys (companion.core.ros2). A liveliness token
 `companion/<vehicle>/alive`, declared after the subscribers, says the session is up and hears them: a peer
 that sees it knows its own messages reach this service (`wait_for_peers`).
 Zenoh's callbacks run on its own threads; they only hand data to the event loop. Sessions get an
@@ -27,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from companion.core import ros2
 from companion.core.fields import bounded, check_bounds
 from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.core.wire import (
@@ -40,6 +42,9 @@ from companion.core.wire import (
 )
 
 if TYPE_CHECKING:
+    from companion.core.camera import Intrinsics
+    from companion.core.ros2 import DepthFrame
+    from companion.perception.depth import DepthInputConfig
     from companion.service.inbox import ImageInbox
     from companion.service.peers import PeerInbox
 
@@ -175,10 +180,15 @@ class ZenohTelemetry:
     def __init__(self, cfg: TelemetryConfig, vehicle: str, loop: asyncio.AbstractEventLoop,
                  on_goal: Callable[[np.ndarray], None], on_range_image: Callable[[RangeImage], None],
                  on_bad: Callable[[str], None], on_peer: Callable[[str, PeerState], None] | None = None,
-                 images: ImageInbox | None = None, peers: PeerInbox | None = None) -> None:
+                 images: ImageInbox | None = None, peers: PeerInbox | None = None,
+                 depth: DepthInputConfig | None = None, on_depth: Callable[[DepthFrame], None] | None = None,
+                 on_camera_info: Callable[[Intrinsics], None] | None = None) -> None:
         """`images` given (lockstep), a range image goes there from Zenoh's thread, not to `on_range_image`:
         the MAVLink stream says when it is folded in (companion.service.inbox.ImageInbox); `peers` given
-        (lockstep), so do the peers' states (companion.service.peers.PeerInbox), not to `on_peer`."""
+        (lockstep), so do the peers' states (companion.service.peers.PeerInbox), not to `on_peer`. `depth`
+        given (enabled), its ROS 2 topics are subscribed to on rmw_zenoh's keys (any type hash): each image,
+        decoded on Zenoh's thread, goes to `on_depth` on the loop, each CameraInfo to `on_camera_info` at once
+        (it only replaces the intrinsics)."""
         import zenoh
 
         self.cfg = cfg.validate()
@@ -227,11 +237,35 @@ class ZenohTelemetry:
             else:
                 loop.call_soon_threadsafe(on_peer, name, st)
 
+        def depth_cb(sample: Any) -> None:
+            try:
+                frame = ros2.decode_depth_image(bytes(sample.payload.to_bytes()))
+            except ValueError as e:
+                loop.call_soon_threadsafe(on_bad, f"depth image: {e}")
+                return
+            if on_depth is not None:
+                loop.call_soon_threadsafe(on_depth, frame)
+
+        def info_cb(sample: Any) -> None:
+            try:
+                intr = ros2.decode_camera_info(bytes(sample.payload.to_bytes()))
+            except ValueError as e:
+                loop.call_soon_threadsafe(on_bad, f"camera info: {e}")
+                return
+            if on_camera_info is not None:
+                on_camera_info(intr)
+
         self.sharing = on_peer is not None
         self._subs = [self.session.declare_subscriber(f"{base}/goal", goal_cb),
                       self.session.declare_subscriber(range_image_key(vehicle), image_cb)]
         if self.sharing:
             self._subs.append(self.session.declare_subscriber(STATE_KEYS, peer_cb))
+        if depth is not None and depth.enabled:
+            ros2.typestore()              # the ros2 extra, named now if it is missing
+            self.depth_keys = (ros2.topic_key(depth.domain_id, depth.image_topic, ros2.IMAGE, "*"),
+                               ros2.topic_key(depth.domain_id, depth.info_topic, ros2.CAMERA_INFO, "*"))
+            self._subs += [self.session.declare_subscriber(self.depth_keys[0], depth_cb),
+                           self.session.declare_subscriber(self.depth_keys[1], info_cb)]
         if peers is not None:         # a peer whose session closes is not waited for (PeerInbox.gone)
             def alive_cb(sample: Any) -> None:
                 name = _alive_name(sample)

@@ -1,0 +1,97 @@
+"""A depth camera's frames into the tracker: each ROS 2 depth image (companion.core.ros2, from Zenoh) placed with
+the vehicle's pose at the image's stamp, deprojected with the latest CameraInfo (companion.perception.depth) and
+folded in as a range image's points are (companion.service.ranges.fold_points: ground left out, voxel-clustered
+3-D obstacles with heights, the DVZ's points).
+
+Time matching (`[perception.depth] stamp_clock`): a frame's stamp is read on the clock its publisher stamped with,
+"system" (the wall clock: ROS 2 drivers stamp with it) or "autopilot" (the autopilot's boot time, as the service
+last heard it), and turned into the service's clock; the pose is the one the vehicle reported nearest that time,
+from the last POSE_HISTORY states. A frame older than `max_age_s`, stamped in the future (by more than
+FUTURE_SLACK_S), from before the oldest pose kept, or without a CameraInfo yet is dropped and counted
+(`dropped["depth_image"]`). "arrival" places every frame with the pose on arrival.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from companion.core import frames
+from companion.core.camera import Intrinsics
+from companion.core.ros2 import DepthFrame
+from companion.core.state import FloatArray
+from companion.perception.depth import DepthInputConfig, body_points
+from companion.service.ranges import fold_points
+
+if TYPE_CHECKING:
+    from companion.service.fusion import VehicleView
+
+POSE_HISTORY = 64            # states kept for matching (1.3 s at 50 Hz)
+FUTURE_SLACK_S = 0.05        # a stamp this far ahead of now is clock skew, not a frame from the future
+
+
+@dataclass
+class PoseHistory:
+    """The vehicle's last POSE_HISTORY poses (service clock time, position ENU, attitude quaternion), in a ring."""
+
+    t_s: FloatArray = field(default_factory=lambda: np.full(POSE_HISTORY, -math.inf))
+    pos_m: FloatArray = field(default_factory=lambda: np.zeros((POSE_HISTORY, 3)))
+    quat: FloatArray = field(default_factory=lambda: np.tile([1.0, 0.0, 0.0, 0.0], (POSE_HISTORY, 1)))
+    n: int = 0
+
+    def add(self, t_s: float, pos_m: FloatArray, quat: FloatArray) -> None:
+        i = self.n % POSE_HISTORY
+        self.t_s[i] = t_s
+        self.pos_m[i] = pos_m
+        self.quat[i] = quat
+        self.n += 1
+
+    def at(self, t_s: float) -> tuple[FloatArray, FloatArray] | None:
+        """The pose nearest t_s; None when t_s lies before the oldest pose kept (or none is)."""
+        if self.n == 0 or t_s < float(np.min(self.t_s)) - 1e-3:
+            return None
+        i = int(np.argmin(np.abs(self.t_s - t_s)))
+        return self.pos_m[i].copy(), self.quat[i].copy()
+
+
+@dataclass
+class DepthInput:
+    """The camera's config, its latest intrinsics (set from Zenoh's thread: one reference, replaced whole) and
+    the vehicle's recent poses."""
+
+    cfg: DepthInputConfig
+    wall: Callable[[], float] = time.time
+    intr: Intrinsics | None = None
+    poses: PoseHistory = field(default_factory=PoseHistory)
+
+    def capture_t(self, v: VehicleView, stamp_s: float) -> float:
+        """When a frame stamped stamp_s was taken, on the service's clock."""
+        now = v.clock()
+        clock = self.cfg.stamp_clock
+        if clock == "arrival":
+            return now
+        ref = self.wall() if clock == "system" else v.sim_ms / 1000.0
+        return now - (ref - stamp_s)
+
+
+def fold_depth(v: VehicleView, d: DepthInput, frame: DepthFrame) -> None:
+    """One depth frame into the tracker, or dropped and counted (the module's docstring says when)."""
+    intr = d.intr
+    t = d.capture_t(v, frame.stamp_s)
+    age = v.clock() - t
+    pose = d.poses.at(t) if d.cfg.stamp_clock != "arrival" else (v.pos_m.copy(), v.quat.copy())
+    if intr is None or not math.isfinite(t) or age > d.cfg.max_age_s or age < -FUTURE_SLACK_S or pose is None:
+        v.dropped["depth_image"] += 1
+        return
+    try:
+        body = body_points(d.cfg, frame.depth_m, intr)
+    except ValueError:                      # an image whose size is not its camera info's
+        v.dropped["depth_image"] += 1
+        return
+    pos, quat = pose
+    fold_points(v, pos + body @ frames.quat_to_matrix(quat).T, t, "depth_image")
