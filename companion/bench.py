@@ -1,4 +1,5 @@
-"""`companion bench planner`: per-tick planner timings and the fast harness's real-time factor.
+"""`companion bench planner`: per-tick planner timings and the fast harness's real-time factor; `companion bench
+depth`: one depth-camera frame from Zenoh's bytes to tracked obstacles.
 
 Timings are wall-clock per plan() call over a seeded, fixed set of states and obstacle fields, so
 two runs on one machine compare like for like; report them side by side, not against a constant.
@@ -12,7 +13,9 @@ import time
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from companion.core.camera import Intrinsics
 from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.eval.harness import fly
 from companion.planning import make_planner
@@ -99,3 +102,77 @@ def format_planner_bench(data: dict[str, Any]) -> str:
     lines.append(f"harness real-time factor, slowest planner: "
                  f"{c['harness real-time factor (min over planners)']:.1f}x (target >= 30x)")
     return "\n".join(lines)
+
+
+DEPTH_FRAMES_HZ = 30.0
+
+
+def _depth_scene(intr: Intrinsics, rng: np.random.Generator) -> NDArray[np.uint16]:
+    """A level camera 1 m up: the ground below the horizon, a wall 3 m ahead across the left third, a post
+    5 m ahead right of centre; D435-like noise (0.004 z^2) and 2 % dropouts; 16UC1 in mm."""
+    rays = intr.rays()
+    z = np.full(rays.shape[:2], np.nan)
+    down = rays[..., 1] > 1e-6                   # optical y points down: these rays meet the ground
+    z[down] = 1.0 / rays[..., 1][down]
+    z[:, : intr.width_px // 3] = np.fmin(z[:, : intr.width_px // 3], 3.0)
+    post = slice(intr.width_px // 2 + 8, intr.width_px // 2 + 14)
+    z[:, post] = np.fmin(z[:, post], 5.0)
+    z = z + rng.normal(0.0, 1.0, z.shape) * 0.004 * z * z
+    bad = ~(z <= 10.0) | (rng.uniform(size=z.shape) < 0.02)
+    return np.where(bad, 0, np.rint(np.nan_to_num(z) * 1000.0)).astype(np.uint16)
+
+
+def bench_depth(frames: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """One depth frame at the default working size (a D435's 848 x 480 decimated to 106 x 60), from the bytes
+    Zenoh hands over (sensor_msgs/msg/Image, 16UC1) to tracked obstacles: decoded, placed with the pose at its
+    stamp, deprojected, the ground left out, voxel-clustered and folded into the tracker
+    (companion.service.depth.fold_depth), at 30 frames a second of simulated time."""
+    from companion.core import ros2
+    from companion.perception.depth import DepthInputConfig
+    from companion.perception.tracker import Tracker
+    from companion.service.depth import DepthInput, fold_depth
+    from companion.service.fusion import VehicleView
+
+    rng = np.random.default_rng(seed)
+    intr = Intrinsics.from_fov(848, 480, 87.0, 58.0).decimated(8)
+    now = [0.0]
+    view = VehicleView(1, 1, Tracker(), lambda: now[0])
+    view.pos_m = np.array([0.0, 0.0, 1.0])
+    cam = DepthInput(DepthInputConfig(enabled=True, stamp_clock="autopilot"), intr=intr)
+    view.depth = cam
+    payloads = [ros2.encode_depth_image(0, "camera_depth_optical_frame", _depth_scene(intr, rng)) for _ in range(16)]
+    samples = np.empty(frames)
+    points = np.empty(frames)
+    tracks = np.empty(frames)
+    clock = time.perf_counter_ns
+    for i in range(-50, frames):                 # 50 frames of warm-up
+        t = (i + 50) / DEPTH_FRAMES_HZ
+        now[0] = t
+        view.sim_ms = round(t * 1000)
+        cam.poses.add(t, view.pos_m, view.quat)
+        data = payloads[i % len(payloads)]
+        t0 = clock()
+        frame = ros2.decode_depth_image(data)
+        frame = ros2.DepthFrame(t, frame.frame_id, frame.depth_m)     # stamped now (the payloads are reused)
+        fold_depth(view, cam, frame)
+        dt = clock() - t0
+        if i >= 0:
+            samples[i] = dt / 1000.0
+            points[i] = len(view.points["depth_image"][0])
+            tracks[i] = len(view.tracker.pos)
+    return {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
+                        "processor": platform.processor() or platform.machine()},
+            "size_px": [intr.width_px, intr.height_px], "frames": frames, "rate_hz": DEPTH_FRAMES_HZ,
+            "frame_us": {"p50": float(np.percentile(samples, 50)), "p99": float(np.percentile(samples, 99)),
+                         "mean": float(samples.mean())},
+            "points_per_frame": float(points.mean()), "tracks": float(tracks.mean()),
+            "dropped": int(view.dropped["depth_image"])}
+
+
+def format_depth_bench(data: dict[str, Any]) -> str:
+    w, h = data["size_px"]
+    f = data["frame_us"]
+    return (f"depth frame {w} x {h}, Zenoh bytes -> tracked obstacles, {data['frames']} frames: "
+            f"p50 {f['p50']:.0f} us, p99 {f['p99']:.0f} us, mean {f['mean']:.0f} us\n"
+            f"{data['points_per_frame']:.0f} points a frame above the ground, {data['tracks']:.0f} tracks, "
+            f"{data['dropped']} frames dropped")

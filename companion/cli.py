@@ -196,6 +196,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         data = bench_planner(ticks=args.ticks, seed=args.seed, flights=args.flights)
         text = format_planner_bench(data)
+    elif args.what == "depth":
+        require("bench depth", "ros2")
+        from companion.bench import bench_depth, format_depth_bench
+
+        data = bench_depth(frames=args.ticks, seed=args.seed)
+        text = format_depth_bench(data)
     else:
         require("bench gnn", "gnn", "sim")     # the network, and PyBullet for the training-speed comparison
         from companion.learning.bench import bench_gnn, format_gnn_bench
@@ -395,11 +401,12 @@ def _add_train(sub: Any) -> None:
 
 
 def _add_bench(sub: Any) -> None:
-    be = sub.add_parser("bench", help="benchmarks: planner, gnn")
-    be.add_argument("what", choices=["planner", "gnn"], help="planner: every planner's tick and harness speed; "
-                    "gnn: the GNN's inference and the training simulator")
+    be = sub.add_parser("bench", help="benchmarks: planner, gnn, depth")
+    be.add_argument("what", choices=["planner", "gnn", "depth"], help="planner: every planner's tick and harness "
+                    "speed; gnn: the GNN's inference and the training simulator; depth: one depth-camera frame from "
+                    "Zenoh's bytes to tracked obstacles")
     be.add_argument("--json", metavar="FILE|-", help="write the figures as JSON to FILE, or to stdout with -")
-    be.add_argument("--ticks", type=int, default=2000, help="timed ticks per case")
+    be.add_argument("--ticks", type=int, default=2000, help="timed ticks per case (depth: frames)")
     be.add_argument("--flights", type=int, default=5,
                     help="planner: harness flights per planner; the figure is their median")
     be.add_argument("--seed", type=int, default=0, help="seed of the benchmark's worlds (default 0)")
@@ -437,7 +444,8 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
                "companion replay out/flight.jsonl --mcap out/flight.mcap     # then open it in Foxglove"),
     "tune": ("companion tune --planner apf-cc --seeds 3 --out out/tune",),
     "train": ("companion train --config models/train-72x36.toml --out out/train --generations 5",),
-    "bench": ("companion bench planner --json bench/planner.json", "companion bench gnn"),
+    "bench": ("companion bench planner --json bench/planner.json", "companion bench gnn",
+              "companion bench depth --json bench/depth-latest.json"),
 }
 
 

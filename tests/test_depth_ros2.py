@@ -271,3 +271,15 @@ def test_bridge_frames_are_rmw_zenoh_samples_the_independent_library_reads() -> 
     assert list(k) == list(bridge.camera.intr.k)
     cloud = _dec(CLOUD, CLOUD_DEF)(points[0])
     assert cloud.width == len(bytes(cloud.data)) // 12 > 0
+
+
+def test_bench_depth_folds_every_frame_into_tracks() -> None:
+    """`companion bench depth`'s frames are all placed (none dropped), the wall and the post above the ground
+    become tracks, and each frame's time is measured."""
+    from companion.bench import bench_depth, format_depth_bench
+
+    data = bench_depth(frames=30)
+    assert data["dropped"] == 0 and data["size_px"] == [106, 60]
+    assert data["points_per_frame"] > 500 and data["tracks"] >= 2
+    assert 0 < data["frame_us"]["p50"] <= data["frame_us"]["p99"]
+    assert "106 x 60" in format_depth_bench(data)
