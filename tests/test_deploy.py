@@ -66,6 +66,12 @@ def test_example_config_lists_every_field_with_its_default() -> None:
                 if key == "mavlink.sensor_sources":   # None in code: the companion's system with 158 and 196
                     assert {tuple(p) for p in got} == set(base.mavlink.range_sources())
                     continue
+                if is_dataclass(want):                # a table within the table: [perception.depth]
+                    for h in fields(want):
+                        w = getattr(want, h.name)
+                        assert h.name in got, f"deploy/companion.toml lacks {key}.{h.name}"
+                        assert (tuple(got[h.name]) if isinstance(w, tuple) else got[h.name]) == w, f"{key}.{h.name}"
+                    continue
                 if isinstance(want, tuple):
                     got = tuple(tuple(x) if isinstance(x, list) else x for x in got) if isinstance(got, list) \
                         else tuple(got.items())
