@@ -22,7 +22,7 @@ _INTEGRATION = ("test_autopilot_conventions.py", "test_bridge_rays.py", "test_co
                 "test_fleet_lockstep.py", "test_fuzz.py", "test_gnn.py", "test_gnn_model.py", "test_harness.py",
                 "test_improved_cone.py", "test_learning_dynamics.py", "test_link.py", "test_link_sensors.py",
                 "test_metrics.py", "test_one_guidance.py", "test_peers.py", "test_preflight.py", "test_raycast.py",
-                "test_service.py", "test_telemetry.py", "test_train.py")
+                "test_service.py", "test_telemetry.py", "test_train.py", "test_why_slower.py")
 TIERS = {**dict.fromkeys(_QUALITY, "quality"), **dict.fromkeys(_SITL, "sitl"),
          **dict.fromkeys(_INTEGRATION, "integration")}
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.core.fields import bounded, check_bounds
-from companion.core.state import FloatArray, Obstacles, Setpoint
+from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.guidance.guidance import RATES, Command, Failed, Guidance, GuidanceConfig
 from companion.perception.tracker import TrackerConfig
@@ -38,6 +38,9 @@ _TRACK: dict[str, Callable[[Command], tuple[FloatArray | None, FloatArray | None
 }
 assert tuple(_TRACK) == SETPOINT_MODES
 _BATCH = 48  # physics steps per vectorised collision test
+# told every planner tick (its time, the state, the obstacles given to guidance, what guidance returned, and the
+# guidance itself, whose cruise, escape and guard may be read but not changed): to measure a flight from within
+TickObserver = Callable[[float, VehicleState, Obstacles, Command | Failed, Guidance], None]
 
 
 def contacts(world: World, pos: FloatArray, centres: FloatArray, radius: float) -> NDArray[np.bool_]:
@@ -149,10 +152,12 @@ class FlightResult(FlightRecord):
 
 
 def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = None,
-        airframe: Airframe | None = None, progress: Callable[[float], None] | None = None) -> FlightResult:
+        airframe: Airframe | None = None, progress: Callable[[float], None] | None = None,
+        observe: TickObserver | None = None) -> FlightResult:
     """Fly `scenario` with `planner` until the goal, a collision or the time limit.
 
-    `progress`, when given, is told the simulated time at each planner tick (a progress bar)."""
+    `progress`, when given, is told the simulated time at each planner tick (a progress bar); `observe` is
+    told each tick's inputs and outputs (it reads them only: the flight is the same with it or without)."""
     cfg = (config or HarnessConfig()).validate()
     af = airframe or load_airframe(cfg.airframe)
     world = scenario.world()
@@ -224,6 +229,8 @@ def fly(scenario: Scenario, planner: Planner, config: HarnessConfig | None = Non
                 obstacles = Obstacles()
             out = guidance.step(t_tick, state, obstacles, goal, sp)
             compute.append(out.compute_us)
+            if observe is not None:
+                observe(t_tick, state, obstacles, out, guidance)
             if isinstance(out, Failed):
                 if out.error is not None:            # a planner bug surfaces here (the service logs and holds)
                     raise out.error
