@@ -23,6 +23,14 @@ and never faster than the command asked or the vehicle flies (giving way aside).
 has no velocity of its own to keep: it is replaced by a brake to a hover (giving way where it must), not by
 the vehicle's own velocity less its motion toward the obstacle, which held at the ground's margin would fly
 on for good.
+
+With a limited field of view (a depth camera: `view`, companion.perception.view) unknown space counts as an
+obstacle at the edge of what was seen, as PX4's collision prevention treats a direction without data: the
+command that would go out (or its replacement) is checked once more along its own direction d, with the room
+the seen region leaves along d (less the radius and margin) as one more constraint under the same bound; a
+command faster than that bound is cut to it along d (a velocity command; a rate planner's brakes to a hover).
+A direction outside the view, as it was pointed at the last frame, leaves no room: the vehicle does not move
+that way until it has looked.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ import numpy as np
 
 from companion.core.state import FloatArray, Obstacles, VehicleState
 from companion.guidance.response import Response
+from companion.perception.view import SeenView
 from companion.planning.cruise import project_below, stop_speed, toward
 
 _DOWN = np.array([[0.0, 0.0, -1.0]])
@@ -79,34 +88,34 @@ class ClearanceGuard:
         self._sent.clear()
 
     def check(self, t_s: float, state: VehicleState, obstacles: Obstacles, pos_m: FloatArray | None,
-              vel_mps: FloatArray | None, response: Response, tick_s: float) -> Guarded:
+              vel_mps: FloatArray | None, response: Response, tick_s: float, view: SeenView | None = None) -> Guarded:
         """The command to send at t_s for the wanted position target and velocity (either None where the
-        command has none; both None: a rate planner's command, judged by the vehicle's own velocity)."""
+        command has none; both None: a rate planner's command, judged by the vehicle's own velocity). view: what
+        a limited field of view has seen (None: a sensor that sees all around, no bound on unseen space)."""
         demanded = _demanded(state, pos_m, vel_mps, response.pos_gain_per_s)
         u, room, closing = self._constraints(state, obstacles)
         if not len(u):
+            if view is not None:
+                capped = self._unseen(t_s, state, demanded, view, response, tick_s, pos_m is None and vel_mps is None)
+                if capped is not None:
+                    self._remember(t_s, capped, response.latency_s + tick_s)
+                    return Guarded(None, capped, True, math.inf, capped)
             self._remember(t_s, demanded, response.latency_s + tick_s)
             return Guarded(pos_m, vel_mps, False, math.inf, demanded)
         tau, a = response.latency_s, response.decel_mps2
         # what the vehicle flies until this command acts: its own velocity and the commands still in flight
         # (the one being followed now was sent up to a tick before the latency: the vehicle may still be
         # speeding up toward it)
-        w = u @ state.vel_mps
         ahead = tau + tick_s
-        for t_sent, v_sent in self._sent:
-            if t_s - t_sent <= ahead:
-                w = np.maximum(w, u @ v_sent)
-        w = np.maximum(w, 0.0)
-        # (an obstacle closing in gains on the vehicle during the latency, and while the vehicle speeds up to
-        # give way at its pace: closing^2 / 2a)
-        left = room - w * tau - closing * (tau + tick_s) - closing * closing / (2.0 * a)
-        # an obstacle closing in must be kept off: the bound falls below 0 by its closing speed (the vehicle
-        # gives way), and where the vehicle could not stop in the room left it may not approach at all
-        bound = np.maximum(stop_speed(left, a, max(tick_s, 0.0), 0.0), 0.0) - closing
-        bound = np.where(w * w > 2.0 * a * np.maximum(left, 0.0), np.minimum(bound, 0.0), bound)
-        bound = np.maximum(bound, -GIVE_WAY_MPS)
+        w = self._in_flight(t_s, state, u, ahead)
+        left, bound = _bounds(room, w, closing, tau, a, tick_s)
         least = float(left.min())
         if float((u @ demanded - bound).max()) <= 1e-9:
+            if view is not None:
+                capped = self._unseen(t_s, state, demanded, view, response, tick_s, pos_m is None and vel_mps is None)
+                if capped is not None:
+                    self._remember(t_s, capped, ahead)
+                    return Guarded(None, capped, True, least, capped)
             self._remember(t_s, demanded, ahead)
             return Guarded(pos_m, vel_mps, False, least, demanded)
         if pos_m is None and vel_mps is None:          # a rate planner's: brake to a hover (module docstring)
@@ -119,8 +128,40 @@ class ClearanceGuard:
         speed = _norm(safe)
         if speed > limit:
             safe = safe * (limit / speed)
+        if view is not None:
+            capped = self._unseen(t_s, state, safe, view, response, tick_s, pos_m is None and vel_mps is None)
+            safe = safe if capped is None else capped
         self._remember(t_s, safe, ahead)
         return Guarded(None, safe, True, least, safe)
+
+    def _in_flight(self, t_s: float, state: VehicleState, u: FloatArray, ahead_s: float) -> FloatArray:
+        """The most the vehicle flies toward each u (N,) until a command sent now acts (>= 0): its own
+        velocity and the commands sent within ahead_s."""
+        w = u @ state.vel_mps
+        for t_sent, v_sent in self._sent:
+            if t_s - t_sent <= ahead_s:
+                w = np.maximum(w, u @ v_sent)
+        out: FloatArray = np.maximum(w, 0.0)
+        return out
+
+    def _unseen(self, t_s: float, state: VehicleState, vel_mps: FloatArray, view: SeenView, response: Response,
+                tick_s: float, rates: bool) -> FloatArray | None:
+        """vel_mps cut to the stop speed for the space seen along its own direction, the edge of the seen region
+        taken as an obstacle's surface (None: it is within that already). A rate planner's command brakes to a
+        hover instead."""
+        speed = _norm(vel_mps)
+        if speed <= 1e-9:
+            return None
+        d = vel_mps / speed
+        room = np.array([view.seen_m(state.pos_m, d) - self.radius_m - self.margin_m])
+        u = d[None, :]
+        w = self._in_flight(t_s, state, u, response.latency_s + tick_s)
+        _, bound = _bounds(room, w, np.zeros(1), response.latency_s, response.decel_mps2, tick_s)
+        top = max(float(bound[0]), 0.0)
+        if speed <= top + 1e-9:
+            return None
+        out: FloatArray = np.zeros(3) if rates else d * top
+        return out
 
     def _constraints(self, state: VehicleState, obstacles: Obstacles) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Unit vectors (N, 3) toward each obstacle (and the ground), the room (N,) from the hull to each less
@@ -148,6 +189,21 @@ class ClearanceGuard:
         while sent and t_s - sent[0][0] > keep_s:
             sent.popleft()
         sent.append((t_s, demanded.copy()))
+
+
+def _bounds(room: FloatArray, w: FloatArray, closing: FloatArray, tau: float, a: float,
+            tick_s: float) -> tuple[FloatArray, FloatArray]:
+    """The room left (N,) once the command acts, and the bound (N,) on the command's velocity toward each
+    constraint (the module's docstring)."""
+    # (an obstacle closing in gains on the vehicle during the latency, and while the vehicle speeds up to
+    # give way at its pace: closing^2 / 2a)
+    left = room - w * tau - closing * (tau + tick_s) - closing * closing / (2.0 * a)
+    # an obstacle closing in must be kept off: the bound falls below 0 by its closing speed (the vehicle
+    # gives way), and where the vehicle could not stop in the room left it may not approach at all
+    bound = np.maximum(stop_speed(left, a, max(tick_s, 0.0), 0.0), 0.0) - closing
+    bound = np.where(w * w > 2.0 * a * np.maximum(left, 0.0), np.minimum(bound, 0.0), bound)
+    bound = np.maximum(bound, -GIVE_WAY_MPS)
+    return left, bound
 
 
 def _steady(safe: FloatArray, vel: FloatArray, u: FloatArray, bound: FloatArray, demanded: FloatArray) -> FloatArray:

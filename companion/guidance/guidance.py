@@ -3,7 +3,8 @@
     escape (virtual obstacles where progress stalled)
       -> planner (the direction, or a rate planner's body rates)
       -> cruise (how fast along it, anchored on the path)             [setpoint_mode "cruise"]
-      -> clearance guard (stoppable short of every obstacle, given the vehicle's measured response)
+      -> clearance guard (stoppable short of every obstacle, given the vehicle's measured response, and,
+         with a limited field of view, short of the edge of what was seen)
 
 The service (`companion run`), the fast harness, the fleet harness and so every SITL flight and every
 comparison fly this one object, so what is measured is what flies. It holds the planner's memory, the
@@ -26,6 +27,7 @@ import numpy as np
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState, concat_obstacles
 from companion.guidance.guard import ClearanceGuard
 from companion.guidance.response import Response, conservative
+from companion.perception.view import SeenView
 from companion.planning.base import Planner, PlannerInputError, RatePlanner, Shaped
 from companion.planning.cruise import BRAKE_TILT_FRACTION, CRUISE, Cruise, CruiseConfig
 from companion.planning.escape import Escape, EscapeConfig
@@ -202,10 +204,12 @@ class Guidance:
 
     # ---- one tick ----------------------------------------------------------------------------------------
     def step(self, t_s: float, state: VehicleState, world: Obstacles, goal_m: FloatArray, prev: Setpoint | None,
-             points_m: FloatArray | None = None, peers: PeerView | None = None) -> Command | Failed:
+             points_m: FloatArray | None = None, peers: PeerView | None = None,
+             view: SeenView | None = None) -> Command | Failed:
         """This tick's command from the vehicle's state, the tracked obstacles (`world`), the goal and the
         planner's previous setpoint. points_m (K, 3): the sensed points a rate planner's DVZ is cast on (None:
-        it is cast on the obstacles, as a harness's perfect knowledge has them)."""
+        it is cast on the obstacles, as a harness's perfect knowledge has them). view: what a limited field of
+        view has seen, for the guard (None: the sensors see all around)."""
         limits = guarded = world
         planned = world
         if self.escape is not None:              # a stall behind a fleet's peer is a wait: the world alone
@@ -246,7 +250,7 @@ class Guidance:
             return Command(sp, pos, vel, mode, False, math.inf, vel, planned, (time.perf_counter_ns() - c0) / 1000.0)
         send_pos, send_vel = _SENDS[mode]
         g = self.guard.check(t_s, state, guarded, pos if send_pos else None, vel if send_vel else None,
-                             self.response, self.cfg.tick_s)
+                             self.response, self.cfg.tick_s, view)
         if g.cut:
             assert g.vel_mps is not None
             if self.cruise is not None:
