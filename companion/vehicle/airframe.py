@@ -103,6 +103,8 @@ def parse_airframe(data: dict[str, Any], where: str) -> Airframe:
                             f"{af.thrust_to_weight:.2f} <= 1; the vehicle could not hover")
     if not 0 < af.max_tilt_rad < math.pi / 2:
         raise AirframeError(f"{where}.max_tilt_rad must lie in (0, pi/2)")
+    if not af.max_yaw_rate_rad_s > 0:        # the heading setpoint turns at it (companion.guidance.look)
+        raise AirframeError(f"{where}.max_yaw_rate_rad_s must be > 0, got {af.max_yaw_rate_rad_s!r}")
     return af
 
 
