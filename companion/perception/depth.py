@@ -43,6 +43,10 @@ class DepthInputConfig:
     max_pixels: int = bounded(8000, 100, 1_000_000)  # a frame's pixels after the stride, at most
     min_range_m: float = bounded(0.2, 0, 100, unit="m")
     max_range_m: float = bounded(10.0, 0, 100, unit="m", lo_open=True)
+    # the view is limited: the guard bounds the speed into space the last frame did not see (companion.perception.view)
+    limit_unseen: bool = True
+    # the heading setpoint turns toward the planner's direction, at most at the airframe's yaw rate
+    yaw_to_look: bool = True
 
     def validate(self, where: str = "perception.depth") -> DepthInputConfig:
         check_bounds(self, where)

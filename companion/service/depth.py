@@ -1,7 +1,8 @@
 """A depth camera's frames into the tracker: each ROS 2 depth image (companion.core.ros2, from Zenoh) placed with
 the vehicle's pose at the image's stamp, deprojected with the latest CameraInfo (companion.perception.depth) and
 folded in as a range image's points are (companion.service.ranges.fold_points: ground left out, voxel-clustered
-3-D obstacles with heights, the DVZ's points).
+3-D obstacles with heights, the DVZ's points). The region each placed frame saw is kept (`seen`,
+companion.perception.view) for the clearance guard's bound on unseen space.
 
 Time matching (`[perception.depth] stamp_clock`): a frame's stamp is read on the clock its publisher stamped with,
 "system" (the wall clock: ROS 2 drivers stamp with it) or "autopilot" (the autopilot's boot time, as the service
@@ -25,7 +26,8 @@ from companion.core import frames
 from companion.core.camera import Intrinsics
 from companion.core.ros2 import DepthFrame
 from companion.core.state import FloatArray
-from companion.perception.depth import DepthInputConfig, body_points
+from companion.perception.depth import DepthInputConfig, body_points, stride_for
+from companion.perception.view import SeenView
 from companion.service.ranges import fold_points
 
 if TYPE_CHECKING:
@@ -68,6 +70,7 @@ class DepthInput:
     wall: Callable[[], float] = time.time
     intr: Intrinsics | None = None
     poses: PoseHistory = field(default_factory=PoseHistory)
+    seen: SeenView = field(default_factory=SeenView.nothing)     # what the last frame placed saw
 
     def capture_t(self, v: VehicleView, stamp_s: float) -> float:
         """When a frame stamped stamp_s was taken, on the service's clock."""
@@ -94,4 +97,9 @@ def fold_depth(v: VehicleView, d: DepthInput, frame: DepthFrame) -> None:
         v.dropped["depth_image"] += 1
         return
     pos, quat = pose
-    fold_points(v, pos + body @ frames.quat_to_matrix(quat).T, t, "depth_image")
+    rot = frames.quat_to_matrix(quat)
+    c = d.cfg
+    h, w = frame.depth_m.shape
+    d.seen = SeenView.of_frame(frame.depth_m, intr, stride_for(c, w, h), pos, rot, c.mount_m, c.mount_rpy_deg,
+                               c.max_range_m)
+    fold_points(v, pos + body @ rot.T, t, "depth_image")

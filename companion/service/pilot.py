@@ -7,6 +7,10 @@ parameters imply (read by the stream requests) and the one measured in flight (a
 flying tick with the velocity sent and the one the autopilot reported: the position targets' pull is the
 autopilot's business, its gain not known until read); the most conservative is flown, and a change of it is
 logged. A planner that raises or gives non-finite output is a Reason, never an exception out of the tick.
+
+With a depth camera ([perception.depth] enabled) the guard is given what the camera has seen
+(`limit_unseen`: nothing at all before its first frame) and the heading held turns toward the planner's
+direction at the airframe's yaw rate (`yaw_to_look`, companion.guidance.look).
 """
 
 from __future__ import annotations
@@ -18,8 +22,10 @@ from typing import Any
 from companion.config import ServiceConfig
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.guidance.guidance import Command, Failed, Guidance, GuidanceConfig, PeerView
+from companion.guidance.look import Look
 from companion.guidance.response import Response, ResponseMeter, from_limits
 from companion.mavlink.dialect import Dialect
+from companion.perception.view import SeenView
 from companion.planning import AUTO, BY_DATA, make_planner, resolve_planner
 from companion.planning.base import CollectiveThrust, Planner, StatefulPlanner
 from companion.service.decision import Planned, Reason
@@ -63,7 +69,12 @@ class Pilot:
         # the flight log's planner (each tick record carries it, so replay follows a switch); changed in place
         self.spec = {"name": name, "preset": p.preset, "params": dict(p.params), "model": p.model, "grid": p.grid}
         planner = make_planner(name, p.preset or None, dict(p.params) or None, p.model or None, p.grid or None)
-        self.guidance = Guidance(planner, load_airframe(cfg.airframe), guidance_config(cfg))
+        af = load_airframe(cfg.airframe)
+        self.guidance = Guidance(planner, af, guidance_config(cfg))
+        # a depth camera's limited view: the guard bounds unseen space, the heading looks where the path goes
+        depth = cfg.perception.depth
+        self.limit_unseen = depth.enabled and depth.limit_unseen
+        self.look = Look(af.max_yaw_rate_rad_s, 1.0 / cfg.rate_hz) if depth.enabled and depth.yaw_to_look else None
         self.planner = planner
         self.rates = self.guidance.rates             # GNN: SET_ATTITUDE_TARGET
         self.name = name
@@ -167,6 +178,19 @@ class Pilot:
             log.log(logging.INFO if loud else logging.DEBUG, "braking model: %s", now.describe())
 
     # ---- one tick ------------------------------------------------------------------------------------------
+    def _seen(self, view: VehicleView) -> SeenView | None:
+        """What the depth camera has seen, where the guard bounds unseen space (None: it does not)."""
+        if not self.limit_unseen:
+            return None
+        return view.depth.seen if view.depth is not None else SeenView.nothing()
+
+    def heading(self, t_s: float, yaw_rad: float, cmd: Command | None) -> float:
+        """The heading (ENU, rad) to hold after a tick that flew cmd: turned toward the planner's direction
+        when the heading looks where the vehicle goes (companion.guidance.look), else yaw_rad as it was."""
+        if self.look is None or cmd is None or cmd.rates:
+            return yaw_rad
+        return self.look.yaw(t_s, yaw_rad, cmd.sp.dir)
+
     def fly(self, snap: Snapshot, view: VehicleView, goal_m: FloatArray, prev: Setpoint | None,
             quiet: bool) -> tuple[Planned | Reason, PlanInputs | None]:
         """Plan this tick: the command, or why there is none (quiet: a planner error already said)."""
@@ -184,7 +208,8 @@ class Pilot:
             snap_state, self._snap_t = self.stateful.snapshot(), t                 # logged: replay starts here
         esc = self.guidance.escape
         virtual = len(esc.centres) if esc is not None else 0
-        out = self.guidance.step(t, state, world, goal_m, prev, points, peers)
+        seen = self._seen(view)
+        out = self.guidance.step(t, state, world, goal_m, prev, points, peers, seen)
         if esc is not None and len(esc.centres) != virtual and len(esc.centres):
             log.info("no progress toward the goal for %.1f s: virtual obstacle %d placed", esc.cfg.stall_s,
                      len(esc.centres))

@@ -49,6 +49,7 @@ from companion.service.decision import (
     check,
     decide,
 )
+from companion.service.depth import DepthInput
 from companion.service.engager import Engager, Phase
 from companion.service.flightlog import FlightLog, guard_record, sent_record
 from companion.service.fusion import Snapshot, VehicleView
@@ -83,6 +84,8 @@ class Service:
         m = cfg.mavlink
         self.view = VehicleView(m.autopilot_system, m.autopilot_component, Tracker(cfg.perception), self.now,
                                 sensor_sources=m.range_sources(), outage_s=cfg.failsafe.link_timeout_s)
+        if cfg.perception.depth.enabled:      # a depth camera: its frames are placed with the poses kept from now on
+            self.view.depth = DepthInput(cfg.perception.depth)
         self.pilot = Pilot(cfg)
         self.policy = Policy.from_config(cfg)
         self.commander = Commander(link, m.autopilot_system, m.autopilot_component)
@@ -338,6 +341,9 @@ class Service:
             self.pilot.autopilot_limits(v.dialect, v.params)
         d, inputs = self._decide(snap, commanding)
         self.memory = d.memory
+        yaw = self.memory.yaw_hold_rad
+        if self.pilot.look is not None and d.command is not None and yaw is not None:   # looks where it goes
+            self.memory = replace(self.memory, yaw_hold_rad=self.pilot.heading(t, yaw, d.command))
         self.pilot.after(d.reason in FLYING)
         waits = d.reason is Reason.NOT_ENGAGED
         self.announcer.set(self.announcer.waiting(v, t) if waits else d.reason, t)

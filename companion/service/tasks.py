@@ -14,7 +14,6 @@ import numpy as np
 
 from companion.core.compat import TaskGroup
 from companion.service.decision import POSITION
-from companion.service.depth import DepthInput
 from companion.service.engager import Phase
 from companion.service.inbox import ImageInbox
 from companion.service.peers import PeerInbox
@@ -46,9 +45,7 @@ async def open_telemetry(svc: Service) -> None:
         if peers is not None:
             peers.inbox = PeerInbox(cfg.fleet.peers)
     depth = cfg.perception.depth
-    if depth.enabled:             # the camera's frames are placed with the poses kept from now on
-        svc.view.depth = DepthInput(depth)
-    camera = svc.view.depth
+    camera = svc.view.depth       # (Service made it: its frames are placed with the poses kept since)
 
     def camera_info(intr: Intrinsics) -> None:
         if camera is not None:
