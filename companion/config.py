@@ -159,6 +159,13 @@ class ServiceConfig:
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
 
+    def range_sources(self) -> frozenset[tuple[int, int]]:
+        """mavlink.range_sources(), less the service's own (system_id, component_id) while it forwards its depth
+        camera to the autopilot (companion.service.forward): it must not hear its own OBSTACLE_DISTANCE."""
+        m = self.mavlink
+        own = {(m.system_id, m.component_id)} if self.perception.depth.forward_to_autopilot else set()
+        return m.range_sources() - own
+
     def validate(self) -> ServiceConfig:
         def need(ok: bool, name: str, value: object, why: str) -> None:
             if not ok:
@@ -188,6 +195,9 @@ class ServiceConfig:
         for pair in m.sensor_sources or ():
             need(len(pair) == 2 and 1 <= pair[0] <= 255 and 1 <= pair[1] <= 255, "mavlink.sensor_sources", pair,
                  "must be [system, component], each 1-255")
+            need(not self.perception.depth.forward_to_autopilot or tuple(pair) != (m.system_id, m.component_id),
+                 "mavlink.sensor_sources", pair, "is the service's own id, which perception.depth."
+                 "forward_to_autopilot sends the camera's OBSTACLE_DISTANCE from: it would hear itself")
         try:
             if m.signing_key_file:
                 load_key(m.signing_key_file, "mavlink.signing_key_file", warn=False)

@@ -229,11 +229,14 @@ class MavlinkLink:
     _loop: asyncio.AbstractEventLoop | None = field(init=False, default=None)
 
     @classmethod
-    def from_config(cls, m: LinkSettings, link_timeout_s: float = 1.5) -> MavlinkLink:
-        """The link the service's [mavlink] config asks for (key loaded, peer pinned as configured)."""
+    def from_config(cls, m: LinkSettings, link_timeout_s: float = 1.5,
+                    sensor_sources: frozenset[tuple[int, int]] | None = None) -> MavlinkLink:
+        """The link the service's [mavlink] config asks for (key loaded, peer pinned as configured); its sensor
+        sources are m.range_sources() unless given."""
         key = signing.load_key(m.signing_key_file, "mavlink.signing_key_file") if m.signing_key_file else None
         return cls(m.url, m.system_id, m.component_id, m.autopilot_system, m.autopilot_component, key,
-                   m.autopilot_address, link_timeout_s, sensor_sources=m.range_sources())
+                   m.autopilot_address, link_timeout_s,
+                   sensor_sources=m.range_sources() if sensor_sources is None else sensor_sources)
 
     def __post_init__(self) -> None:
         device, baud = parse_url(self.url)

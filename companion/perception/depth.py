@@ -47,6 +47,9 @@ class DepthInputConfig:
     limit_unseen: bool = True
     # the heading setpoint turns toward the planner's direction, at most at the airframe's yaw rate
     yaw_to_look: bool = True
+    # each frame folded in also goes to the autopilot: OBSTACLE_DISTANCE and OBSTACLE_DISTANCE_3D
+    # (companion.service.forward), for its own collision prevention
+    forward_to_autopilot: bool = False
 
     def validate(self, where: str = "perception.depth") -> DepthInputConfig:
         check_bounds(self, where)
@@ -61,6 +64,9 @@ class DepthInputConfig:
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(x) and abs(x) <= 360 for x in v):
                 raise ConfigError(f"{where}.{name}={v!r} must be 3 finite numbers (at most 360 each)")
+        if self.forward_to_autopilot and not self.enabled:
+            raise ConfigError(f"{where}.forward_to_autopilot=true needs {where}.enabled = true (no camera, "
+                              "nothing to forward)")
         if self.stamp_clock not in STAMP_CLOCKS:
             raise ConfigError(f"{where}.stamp_clock={self.stamp_clock!r} must be one of {', '.join(STAMP_CLOCKS)}")
         return self

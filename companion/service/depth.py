@@ -2,7 +2,8 @@
 the vehicle's pose at the image's stamp, deprojected with the latest CameraInfo (companion.perception.depth) and
 folded in as a range image's points are (companion.service.ranges.fold_points: ground left out, voxel-clustered
 3-D obstacles with heights, the DVZ's points). The region each placed frame saw is kept (`seen`,
-companion.perception.view) for the clearance guard's bound on unseen space.
+companion.perception.view) for the clearance guard's bound on unseen space, and each frame folded in is handed
+to `forward` when it is set (companion.service.forward: the frame to the autopilot as MAVLink).
 
 Time matching (`[perception.depth] stamp_clock`): a frame's stamp is read on the clock its publisher stamped with,
 "system" (the wall clock: ROS 2 drivers stamp with it) or "autopilot" (the autopilot's boot time, as the service
@@ -61,6 +62,22 @@ class PoseHistory:
         return self.pos_m[i].copy(), self.quat[i].copy()
 
 
+@dataclass(frozen=True, slots=True)
+class DepthFold:
+    """A frame as it was folded in: when it was taken (service clock, s), the pose it was placed with, its
+    returns within range in the body frame (K, 3; FLU, from the vehicle's centre), the camera's intrinsics, and
+    the obstacles it gave the tracker (world: centres (M, 3), radii (M,), half-heights (M,))."""
+
+    t_s: float
+    pos_m: FloatArray
+    body_to_world: FloatArray
+    body_m: FloatArray
+    intr: Intrinsics
+    centres_m: FloatArray
+    radii_m: FloatArray
+    half_height_m: FloatArray
+
+
 @dataclass
 class DepthInput:
     """The camera's config, its latest intrinsics (set from Zenoh's thread: one reference, replaced whole) and
@@ -71,6 +88,7 @@ class DepthInput:
     intr: Intrinsics | None = None
     poses: PoseHistory = field(default_factory=PoseHistory)
     seen: SeenView = field(default_factory=SeenView.nothing)     # what the last frame placed saw
+    forward: Callable[[DepthFold], None] | None = None          # told of each frame folded in
 
     def capture_t(self, v: VehicleView, stamp_s: float) -> float:
         """When a frame stamped stamp_s was taken, on the service's clock."""
@@ -102,4 +120,6 @@ def fold_depth(v: VehicleView, d: DepthInput, frame: DepthFrame) -> None:
     h, w = frame.depth_m.shape
     d.seen = SeenView.of_frame(frame.depth_m, intr, stride_for(c, w, h), pos, rot, c.mount_m, c.mount_rpy_deg,
                                c.max_range_m)
-    fold_points(v, pos + body @ rot.T, t, "depth_image")
+    centres, radii, half = fold_points(v, pos + body @ rot.T, t, "depth_image")
+    if d.forward is not None:
+        d.forward(DepthFold(t, pos, rot, body, intr, centres, radii, half))

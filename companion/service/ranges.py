@@ -183,10 +183,11 @@ def fold_image(v: VehicleView, img: RangeImage, t_s: float | None = None) -> Non
     fold_points(v, pts, v.clock() if t_s is None else t_s, "range_image")
 
 
-def fold_points(v: VehicleView, pts: FloatArray, t: float, source: str) -> None:
+def fold_points(v: VehicleView, pts: FloatArray, t: float, source: str) -> tuple[FloatArray, FloatArray, FloatArray]:
     """A dense 3-D frame's world points (a range image's, a depth camera's), seen at t: the ground's left out
     (at or below ground_clear_m), the rest voxel-clustered into 3-D obstacles with heights and folded into the
-    tracker; kept as the source's latest points (the GNN's) and counted in `received[source]`."""
+    tracker; kept as the source's latest points (the GNN's) and counted in `received[source]`. Returns the
+    obstacles folded in: centres (M, 3), radii (M,), half-heights (M,)."""
     pts = pts[pts[:, 2] > v.tracker.cfg.ground_clear_m]
     keep = v._off_peers(pts, t)
     if keep is not None:
@@ -196,6 +197,7 @@ def fold_points(v: VehicleView, pts: FloatArray, t: float, source: str) -> None:
     v.tracker.update(centres, radii, t, half)
     v.range_t = max(v.range_t, t)
     v.received[source] += 1
+    return centres, radii, half
 
 
 RANGE_HANDLERS: dict[str, Callable[[VehicleView, Any], bool]] = {

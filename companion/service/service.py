@@ -52,6 +52,7 @@ from companion.service.decision import (
 from companion.service.depth import DepthInput
 from companion.service.engager import Engager, Phase
 from companion.service.flightlog import FlightLog, guard_record, sent_record
+from companion.service.forward import Forwarder
 from companion.service.fusion import Snapshot, VehicleView
 from companion.service.goal import Goal
 from companion.service.journal import AutopilotWait
@@ -83,9 +84,12 @@ class Service:
         self._t0 = time.monotonic()
         m = cfg.mavlink
         self.view = VehicleView(m.autopilot_system, m.autopilot_component, Tracker(cfg.perception), self.now,
-                                sensor_sources=m.range_sources(), outage_s=cfg.failsafe.link_timeout_s)
-        if cfg.perception.depth.enabled:      # a depth camera: its frames are placed with the poses kept from now on
-            self.view.depth = DepthInput(cfg.perception.depth)
+                                sensor_sources=cfg.range_sources(), outage_s=cfg.failsafe.link_timeout_s)
+        depth = cfg.perception.depth
+        if depth.enabled:      # a depth camera: its frames are placed with the poses kept from now on
+            self.view.depth = DepthInput(depth)
+            if depth.forward_to_autopilot:    # ... and each one folded in goes to the autopilot too
+                self.view.depth.forward = Forwarder(link, depth, cfg.perception, self.view)
         self.pilot = Pilot(cfg)
         self.policy = Policy.from_config(cfg)
         self.commander = Commander(link, m.autopilot_system, m.autopilot_component)
@@ -121,7 +125,8 @@ class Service:
         # 5 ms switch interval a state message can wait that long for the tick; 0.5 ms keeps it short
         sys.setswitchinterval(0.0005)
         if link is None:
-            link = await asyncio.to_thread(MavlinkLink.from_config, cfg.mavlink, cfg.failsafe.link_timeout_s)
+            link = await asyncio.to_thread(MavlinkLink.from_config, cfg.mavlink, cfg.failsafe.link_timeout_s,
+                                           cfg.range_sources())
         svc = cls(cfg, link)
         # Zenoh first: its range images are subscribed to before the first state is answered (however long
         # Zenoh takes to open, no tick runs before), and nothing is awaited between the link's start and
