@@ -72,7 +72,7 @@ def _unit(cfg: BridgeConfig, af: Airframe, physics: Physics, index: int, name: s
     links = _bind(with_ports(cfg.links, index) if n > 1 else cfg.links, sysid=index + 1)
     face = MavlinkFace(links, autopilot, params, clock, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
                        sensor_period_s=1.0 / cfg.sensors.rate_hz,
-                       scan_range_m=(cfg.sensors.scan_min_m, cfg.sensors.scan_range_m),
+                       scan_range_m=(cfg.sensors.scan_min_m, cfg.sensors.scan_range_m), scan=cfg.sensors.scan,
                        down_range_m=cfg.sensors.down_range_m, beam_range_m=cfg.sensors.beam_range_m)
     try:
         log = GroundTruthLog(ground_truth_path(cfg.ground_truth, index), cfg.ground_truth_flush_rows,

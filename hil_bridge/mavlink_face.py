@@ -67,6 +67,7 @@ class MavlinkFace:
 
     sensor_period_s: float = 0.05             # the sensors' own rate: sensor messages stream at most this often
     scan_range_m: tuple[float, float] = (0.1, 40.0)     # the scanner's min and max, as OBSTACLE_DISTANCE says
+    scan: bool = True                         # the scanner's OBSTACLE_DISTANCE is sent ([sensors] scan)
     down_range_m: float = 8.0
     beam_range_m: float = 8.0
 
@@ -274,14 +275,15 @@ class MavlinkFace:
             cm = UINT16_MAX if not math.isfinite(value) or value < 0 else min(round(value * 100), UINT16_MAX)
             out.append((M.MAVLINK_MSG_ID_DISTANCE_SENSOR, M.MAVLink_distance_sensor_message,
                         (ms, 5, top_cm, cm, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, 0)))
-        min_cm = max(round(self.scan_range_m[0] * 100), 1)
-        max_cm = min(round(self.scan_range_m[1] * 100), UINT16_MAX - 2)
-        d = [UINT16_MAX if v < 0 else max_cm + 1 if v != v else min(max(round(v * 100), min_cm), max_cm + 1)
-             for v in scan.scan_m.tolist()]
-        d += [UINT16_MAX] * (72 - len(d))
-        out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, M.MAVLink_obstacle_distance_message,
-                    (self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d, int(scan.increment_deg), min_cm, max_cm,
-                     scan.increment_deg, 0.0, M.MAV_FRAME_BODY_FRD)))
+        if self.scan:
+            min_cm = max(round(self.scan_range_m[0] * 100), 1)
+            max_cm = min(round(self.scan_range_m[1] * 100), UINT16_MAX - 2)
+            d = [UINT16_MAX if v < 0 else max_cm + 1 if v != v else min(max(round(v * 100), min_cm), max_cm + 1)
+                 for v in scan.scan_m.tolist()]
+            d += [UINT16_MAX] * (72 - len(d))
+            out.append((M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, M.MAVLink_obstacle_distance_message,
+                        (self.clock.time_usec, M.MAV_DISTANCE_SENSOR_LASER, d, int(scan.increment_deg), min_cm,
+                         max_cm, scan.increment_deg, 0.0, M.MAV_FRAME_BODY_FRD)))
         if scan.points3d_frd is not None:
             for i, p in enumerate(scan.points3d_frd.tolist()):
                 if all(math.isfinite(c) for c in p):

@@ -31,6 +31,7 @@ if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config
 @dataclass(frozen=True, slots=True)
 class SensorConfig:
     rate_hz: float = bounded(20.0, 0, 1000, unit="Hz", lo_open=True)
+    scan: bool = True            # the 360-degree scanner's OBSTACLE_DISTANCE is sent (false: a camera alone)
     scan_bins: int = bounded(72, 1, 72)
     scan_range_m: float = bounded(40.0, 0, 655, unit="m", lo_open=True)
     scan_min_m: float = bounded(0.1, 0, 655, unit="m")

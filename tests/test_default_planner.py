@@ -70,3 +70,11 @@ def test_the_shipped_config_flies_the_default(tmp_path) -> None:
 
     text = (Path(__file__).resolve().parents[1] / "deploy" / "companion.toml").read_text()
     assert tomllib.loads(text)["planner"]["name"] == PlannerConfig().name
+
+
+def test_a_depth_cameras_frames_switch_auto_to_3d(caplog: pytest.LogCaptureFixture) -> None:
+    pilot = Pilot(ServiceConfig())
+    with caplog.at_level(logging.INFO, logger="companion"):
+        pilot.three_d_heard(SimpleNamespace(points={"depth_image": POINTS}))              # type: ignore[arg-type]
+    assert pilot.name == "apf-cc-3d" and pilot.planner.spec.dims == 3                     # type: ignore[attr-defined]
+    assert [r.getMessage() for r in caplog.records] == ["3-D range data heard (a depth camera): planner apf-cc-3d"]

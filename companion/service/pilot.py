@@ -33,6 +33,8 @@ from companion.service.fusion import Snapshot, VehicleView
 from companion.service.peers import PeerTable
 from companion.vehicle.airframe import load_airframe
 
+# the points' sources that are 3-D data (VehicleView.points), with how the log names them
+THREE_D_SOURCES = (("depth_image", "a depth camera"), ("range_image", "a range image"), ("3d", "OBSTACLE_DISTANCE_3D"))
 log = logging.getLogger("companion")
 SNAPSHOT_EVERY_S = 1.0      # a planner with memory logs its state this often: a rotated log replays from there
 MEASURE_EVERY_S = 1.0       # the measured response is worked out again this often
@@ -108,12 +110,13 @@ class Pilot:
         self.stateful: StatefulPlanner | None = planner if isinstance(planner, StatefulPlanner) else None
 
     def three_d_heard(self, view: VehicleView) -> None:
-        """With planner auto, the first 3-D range data (OBSTACLE_DISTANCE_3D or a range image) switches the
-        planner from apf-cc to apf-cc-3d for the rest of the run (said once); both are memoryless, so the
-        path goes on from the next tick."""
-        if not self.auto or self.name == BY_DATA[3] or not ("3d" in view.points or "range_image" in view.points):
+        """With planner auto, the first 3-D range data (OBSTACLE_DISTANCE_3D, a range image or a depth camera's
+        frame) switches the planner from apf-cc to apf-cc-3d for the rest of the run (said once); both are
+        memoryless, so the path goes on from the next tick."""
+        heard = [name for key, name in THREE_D_SOURCES if key in view.points]
+        if not self.auto or self.name == BY_DATA[3] or not heard:
             return
-        source = "a range image" if "range_image" in view.points else "OBSTACLE_DISTANCE_3D"
+        source = heard[0]
         self.name = self.spec["name"] = BY_DATA[3]
         self.planner = make_planner(self.name, self._preset or None, self._params or None)
         log.info("3-D range data heard (%s): planner %s", source, self.name)

@@ -31,7 +31,7 @@ from companion.core.spin import SpinSelector
 from companion.core.state import FloatArray, Setpoint, VehicleState
 from companion.core.wire import PeerState
 from companion.guidance.guidance import RATES
-from companion.mavlink.link import Link, MavlinkLink
+from companion.mavlink.link import RANGE_TYPES, Link, MavlinkLink
 from companion.mavlink.streams import StreamRequests
 from companion.perception.tracker import Tracker
 from companion.planning.base import Planner
@@ -62,6 +62,7 @@ from companion.service.recorder import Recorder, Stats
 from companion.service.sdnotify import Notifier
 
 log = logging.getLogger("companion")
+RANGE_KINDS = RANGE_TYPES | {"range_image", "depth_image"}     # the range input counted in VehicleView.received
 BRIDGE_RESTART_MS = round(RESTART_S * 1000)   # lockstep: a state this much before the last answered: a new bridge
 
 
@@ -438,7 +439,11 @@ class Service:
 
     def close(self) -> None:
         """Close the link, telemetry and the flight log; a flight log that lost records raises its
-        FlightLogError (naming the file) once everything else is closed."""
+        FlightLogError (naming the file) once everything else is closed. What range input was folded in, and
+        what was dropped, is logged first."""
+        v = self.view
+        heard = {k: n for k, n in sorted(v.received.items()) if k in RANGE_KINDS}
+        log.info("range input folded in: %s; dropped: %s", heard or "none", dict(sorted(v.dropped.items())) or "none")
         self.link.close()
         self.notifier.close()
         if self.recorder.telemetry is not None:
