@@ -93,7 +93,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     with autopilot_profile(args.autopilot_profile), \
             flight_bar(limit_s, f"{args.planner} on {args.scenario} ({args.sim})", args.quiet) as seen:
         ev = evaluate(args.planner, args.scenario, sim=args.sim, seed=args.seed, preset=args.preset,
-                      overrides=overrides, harness=harness, model=args.model, grid=args.grid, progress=seen)
+                      overrides=overrides, harness=harness, model=args.model, grid=args.grid, progress=seen,
+                      sensors=args.sensors)
     out = ev.as_json()
     if args.plot:
         from companion.eval.plot import plot_flight
@@ -259,7 +260,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     planners = tuple(args.planners or DEFAULT_PLANNERS) + (("gnn",) if args.gnn else ())
     cfg = CompareConfig(sim=args.sim, seeds=args.seeds, planners=planners, scenarios=tuple(args.scenarios or ()),
                         densities=tuple(args.densities), jobs=args.jobs or CompareConfig().jobs,
-                        max_time_s=args.max_time, quiet=args.quiet, ray_address=args.ray_address)
+                        max_time_s=args.max_time, quiet=args.quiet, ray_address=args.ray_address,
+                        sensors=args.sensors)
     result = compare(cfg)
     paths = write_report(result, args.out, _compare_command(args))
     print(f"{result['flights_flown']} flights in {result['wall_s']:.0f} s; wrote {paths[0]}, {paths[1]} "
@@ -270,6 +272,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _compare_command(args: argparse.Namespace) -> str:
     """The command line that regenerates this comparison (written into the markdown)."""
     parts = ["companion compare", f"--sim {args.sim}", f"--seeds {args.seeds}"]
+    parts += [f"--sensors {args.sensors}"] if args.sensors != "scan" else []
     parts += [f"--planners {' '.join(args.planners)}"] if args.planners else []
     parts += ["--gnn"] if args.gnn else []
     parts += [f"--scenarios {' '.join(args.scenarios)}"] if args.scenarios else []
@@ -281,12 +284,16 @@ def _compare_command(args: argparse.Namespace) -> str:
 
 def _add_compare(sub: Any) -> None:
     from companion.eval.compare import DEFAULT_DENSITIES, DEFAULT_PLANNERS
+    from companion.eval.sitl import SENSORS
 
     co = sub.add_parser("compare", help="every planner x every scenario x seeds: docs/comparison.md",
                         description="Fly every planner on every scenario (generated ones over --seeds seeds) and "
                                     "write the comparison (markdown, JSON, figures).")
     co.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"],
                     help="kinematic: the fast harness (default); sitl: hil-bridge and the service in lockstep")
+    co.add_argument("--sensors", default="scan", choices=list(SENSORS),
+                    help="--sim sitl: what each vehicle carries: scan, the bridge's 360-degree scanner (default); "
+                         "depth, its forward depth camera alone; depth+scan, both")
     co.add_argument("--seeds", type=int, default=10, help="seeds of random-dense and forest-fast (default 10)")
     co.add_argument("--planners", nargs="+", metavar="NAME[:PRESET]",
                     help=f"default: {' '.join(DEFAULT_PLANNERS)}")
@@ -308,6 +315,7 @@ def _add_evaluate(sub: Any) -> None:
                         description="Fly one scenario (or a k x eta sweep): a short summary, or design.md's "
                                     "JSON with --json FILE|-.")
     from companion.config import PlannerConfig
+    from companion.eval.sitl import SENSORS
 
     ev.add_argument("--planner", default=PlannerConfig().name, choices=planner_choices(),
                     help=f"the planner (default {PlannerConfig().name}, the service's: apf-cc, or apf-cc-3d in a "
@@ -317,6 +325,9 @@ def _add_evaluate(sub: Any) -> None:
     ev.add_argument("--scenario", help=f"one of {', '.join(scenario_names())}, or a .toml path")
     ev.add_argument("--sim", default="kinematic", choices=["kinematic", "sitl"],
                     help="kinematic: the fast harness (default); sitl: hil-bridge and the service in lockstep")
+    ev.add_argument("--sensors", default="scan", choices=list(SENSORS),
+                    help="--sim sitl: what the vehicle carries: scan, the bridge's 360-degree scanner (default); "
+                         "depth, its forward depth camera alone (ROS 2 images on Zenoh); depth+scan, both")
     ev.add_argument("--seed", type=int, default=None, help="seed for generated scenarios (random-dense)")
     ev.add_argument("--preset", choices=all_preset_names(),
                     help="a named parameter set (the thesis's; 'indoor' for bendyruler and px4-cp)")

@@ -74,3 +74,17 @@ def test_sitl_pairs_flown_at_once_do_not_interfere(tmp_path: Path) -> None:
     for r in together:
         assert r.metrics.reached_goal and not r.metrics.collided
         assert r.pos_m.shape == alone.pos_m.shape and (r.pos_m == alone.pos_m).all()
+
+
+def test_the_depth_camera_alone_flies_single_static(tmp_path: Path) -> None:
+    """`--sensors depth`: the bridge flies its forward camera and no scanner; the service hears only its ROS 2
+    frames on Zenoh and flies the 3-D planner on them."""
+    r = fly_sitl("single-static", "apf-cc-3d", workdir=tmp_path, sensors="depth")
+    m = r.metrics
+    assert m.reached_goal and not m.collided, (m, r.failsafes)
+    assert m.closest_approach_m is not None and m.closest_approach_m > 0.2
+    said = [ln for ln in (tmp_path / "service.log").read_text().splitlines() if "range input folded in" in ln]
+    assert len(said) == 1
+    folded = json.loads(said[0].split("folded in: ", 1)[1].split("; dropped", 1)[0].replace("'", '"'))
+    assert folded.get("depth_image", 0) > 100                         # the camera's frames, folded
+    assert "OBSTACLE_DISTANCE" not in folded and "OBSTACLE_DISTANCE_3D" not in folded     # no scanner

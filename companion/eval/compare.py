@@ -27,6 +27,7 @@ from companion.core.compat import tomllib
 from companion.core.fields import bounded, check_bounds
 from companion.core.tomlio import write_toml
 from companion.eval.dispatch import run_all
+from companion.eval.sitl import SENSORS
 from companion.planning import BASELINES, all_planner_names
 from companion.world.scenario import load_scenario, scenario_names
 
@@ -53,6 +54,7 @@ class Job:
     density: float | None = None       # density sweep: the random-dense multiple this flight belongs to
     max_time_s: float | None = None
     scenario_toml: str = ""            # a generated scenario's file itself: the job flies on any machine (Ray)
+    sensors: str = "scan"              # SITL: what the vehicle carries (companion.eval.sitl.SENSORS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,10 +68,16 @@ class CompareConfig:
     max_time_s: float | None = bounded(None, 0, 1e6, lo_open=True, unit="s", name="--max-time", optional=True)
     quiet: bool = False
     ray_address: str = ""                            # fly on a Ray cluster's workers (the ray extra)
+    sensors: str = "scan"                            # SITL: what the vehicle carries (companion.eval.sitl.SENSORS)
 
     def validate(self) -> CompareConfig:
         if self.sim not in ("kinematic", "sitl"):
             raise CompareError(f"--sim {self.sim!r} must be kinematic or sitl")
+        if self.sensors not in SENSORS:
+            raise CompareError(f"--sensors {self.sensors!r} must be one of {', '.join(SENSORS)}")
+        if self.sensors != "scan" and self.sim != "sitl":
+            raise CompareError(f"--sensors {self.sensors} needs --sim sitl: the kinematic harness has no sensors "
+                               "(it knows every obstacle exactly)")
         check_bounds(self, "", CompareError)          # --seeds, --jobs, --max-time: their bounds above
         if not self.planners:
             raise CompareError("--planners needs at least one planner")
@@ -129,13 +137,14 @@ def plan_jobs(cfg: CompareConfig, workdir: Path) -> list[Job]:
         for sc in scenarios:
             seeds: Iterable[int | None] = range(cfg.seeds) if sc in SEEDED else (None,)
             for s in seeds:
-                jobs.append(Job(spec, sc, sc, s, cfg.sim, keep_trajectory=s in (None, 0), max_time_s=cfg.max_time_s))
+                jobs.append(Job(spec, sc, sc, s, cfg.sim, keep_trajectory=s in (None, 0), max_time_s=cfg.max_time_s,
+                                sensors=cfg.sensors))
         for d in cfg.densities:
             if d == 1.0 and "random-dense" in scenarios:
                 continue                      # the same flights as random-dense itself: reused, not flown twice
             path = density_file(d, workdir)
             jobs += [Job(spec, str(path), f"random-dense-x{d:g}", s, cfg.sim, False, d, cfg.max_time_s,
-                         path.read_text())
+                         path.read_text(), cfg.sensors)
                      for s in range(cfg.seeds)]
     return jobs
 
@@ -153,13 +162,13 @@ def fly_job(job: Job) -> dict[str, Any]:
         if job.scenario_toml:                  # written where this worker can read it
             scenario = str(Path(tmp) / Path(job.scenario).name)
             Path(scenario).write_text(job.scenario_toml)
-        ev = evaluate(name, scenario, sim=job.sim, seed=job.seed, preset=preset, harness=harness)
+        ev = evaluate(name, scenario, sim=job.sim, seed=job.seed, preset=preset, harness=harness, sensors=job.sensors)
     res = ev.result
     m = res.metrics
     straight = float(np.linalg.norm(ev.scenario.goal - ev.scenario.start))
     t = m.path_time_s
     out: dict[str, Any] = {
-        "planner": job.planner, "scenario": job.label, "seed": job.seed, "density": job.density,
+        "planner": job.planner, "scenario": job.label, "seed": job.seed, "density": job.density, "sensors": job.sensors,
         "reached_goal": m.reached_goal, "collided": m.collided, "success": m.reached_goal and not m.collided,
         "time_s": t, "path_length_m": m.path_length_m, "straight_m": straight,
         "mean_speed_mps": m.path_length_m / t if t else None, "closest_approach_m": m.closest_approach_m,

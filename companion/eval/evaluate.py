@@ -23,11 +23,12 @@ class Evaluation:
     sim: str
     params: dict[str, float]
     result: FlightResult | SitlResult
+    sensors: str = "scan"
 
     def as_json(self, with_trajectory: bool = True) -> dict[str, Any]:
         out: dict[str, Any] = {
             "planner": self.planner, "scenario": self.scenario.name, "sim": self.sim,
-            "seed": self.scenario.seed, "params": self.params,
+            "seed": self.scenario.seed, "params": self.params, "sensors": self.sensors,
         }
         out.update(self.result.metrics.as_dict())
         out["real_time_factor"] = _finite(self.result.real_time_factor)
@@ -50,19 +51,25 @@ def trajectory_digest(result: FlightResult | SitlResult) -> str:
 def evaluate(planner: str, scenario: str, *, sim: str = "kinematic", seed: int | None = None,
              preset: str | None = None, overrides: dict[str, float] | None = None,
              harness: HarnessConfig | None = None, model: str | None = None,
-             grid: str | None = None, progress: Callable[[float], None] | None = None) -> Evaluation:
+             grid: str | None = None, progress: Callable[[float], None] | None = None,
+             sensors: str = "scan") -> Evaluation:
     """Fly one scenario; `progress` (a progress bar) is told the simulated seconds flown. Planner `auto` flies
-    the default for the scenario's range data (apf-cc in 2-D, apf-cc-3d in 3-D), as the service would."""
+    the default for the scenario's range data (apf-cc in 2-D, apf-cc-3d in 3-D or with a depth camera), as the
+    service would. `sensors` (SITL only; companion.eval.sitl.SENSORS): what the vehicle carries; the kinematic
+    harness knows the world exactly and flies "scan" only."""
+    if sim == "kinematic" and sensors != "scan":
+        raise ValueError(f"--sensors {sensors} needs --sim sitl: the kinematic harness has no sensors (it knows "
+                         "every obstacle exactly), so only --sensors scan means anything there")
     if planner == AUTO:
-        planner = resolve_planner(planner, load_scenario(scenario, seed).dims)
+        planner = resolve_planner(planner, 3 if "depth" in sensors else load_scenario(scenario, seed).dims)
     if sim == "sitl":
         from companion.eval.sitl import fly_sitl
 
         res = fly_sitl(scenario, planner, seed=seed, preset=preset, overrides=overrides,
                        max_time_s=harness.max_time_s if harness else None, model=model, grid=grid,
-                       progress=progress)
+                       progress=progress, sensors=sensors)
         pl = make_planner(planner, preset, overrides, model, grid)
-        return Evaluation(planner, res.scenario, sim, planner_params(pl), res)
+        return Evaluation(planner, res.scenario, sim, planner_params(pl), res, sensors)
     if sim != "kinematic":
         raise ValueError(f"--sim {sim!r} must be kinematic or sitl")
     sc = load_scenario(scenario, seed)

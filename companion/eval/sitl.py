@@ -11,6 +11,11 @@ bridge's own AR.Drone-style cascade). The px4 and ardupilot profiles fly a drift
 as real autopilots do: the goal is a point in the vehicle's local frame, so it is reached when the
 autopilot's estimate (the ground truth's est_* columns, what the service also sees) is within tolerance of it;
 clearance and collisions are the truth's.
+
+What the vehicle carries (`sensors`, SENSORS): "scan", the bridge's 360-degree scanner (and its 3-D scanner on
+Zenoh for a 3-D planner); "depth", the bridge's forward depth camera alone ([depth] on, [sensors] scan off),
+heard by the service as ROS 2 images on Zenoh ([perception.depth] on, loopback TCP); "depth+scan", both. The
+camera stamps its frames with the simulation's clock and the service reads them on the autopilot's.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from companion.world.scenario import Scenario, load_scenario
 GT_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s")
 EST_COLUMNS = ("est_x_m", "est_y_m", "est_z_m")      # the autopilot's position estimate (the truth without errors)
 DEFAULT_AUTOPILOT_PROFILE = "px4"
+SENSORS = ("scan", "depth", "depth+scan")
 _profile_in_force: ContextVar[str] = ContextVar("autopilot_profile", default=DEFAULT_AUTOPILOT_PROFILE)
 
 
@@ -124,25 +130,30 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
              overrides: dict[str, float] | None = None, max_time_s: float | None = None,
              workdir: str | Path | None = None, wall_timeout_s: float = 900.0, model: str | None = None,
              grid: str | None = None, progress: Callable[[float], None] | None = None,
-             launch: Method | None = None, autopilot_profile: str | None = None) -> SitlResult:
+             launch: Method | None = None, autopilot_profile: str | None = None, sensors: str = "scan") -> SitlResult:
     """Fly one scenario in SITL and measure it from the bridge's ground truth.
 
     Without `workdir` the configs, logs and ground truth go to a temporary folder that is removed once
     the flight is measured (or interrupted with Ctrl-C) and kept, its path printed, when anything fails.
     `progress` is told the simulated seconds flown since OFFBOARD took effect. `launch`: how the bridge and the
     service start (companion.eval.launch: forked from a preloaded fork server by default, "exec" for a fresh
-    interpreter each). `autopilot_profile`: the bridge's (None: px4, or what `autopilot_profile()` set)."""
+    interpreter each). `autopilot_profile`: the bridge's (None: px4, or what `autopilot_profile()` set).
+    `sensors`: what the vehicle carries (the module's docstring)."""
     require("evaluate --sim sitl (hil-bridge)", "sim")
+    if sensors not in SENSORS:
+        raise ValueError(f"--sensors {sensors!r} must be one of {', '.join(SENSORS)}")
+    if "depth" in sensors:
+        require(f"evaluate --sim sitl --sensors {sensors}", "ros2")
     scenario = load_scenario(scenario_name, seed)
     profile = autopilot_profile or _profile_in_force.get()
     load_profile(profile)                    # fail before starting anything
     if workdir is not None:
         return _fly(scenario_name, scenario, planner, Path(workdir), seed, preset, overrides, max_time_s,
-                    wall_timeout_s, model, grid, progress, launch, profile)
+                    wall_timeout_s, model, grid, progress, launch, profile, sensors)
     work = Path(tempfile.mkdtemp(prefix="companion-sitl-"))
     try:
         res = _fly(scenario_name, scenario, planner, work, seed, preset, overrides, max_time_s, wall_timeout_s,
-                   model, grid, progress, launch, profile)
+                   model, grid, progress, launch, profile, sensors)
     except KeyboardInterrupt:
         shutil.rmtree(work, ignore_errors=True)        # the user stopped it: nothing to look into
         raise
@@ -157,7 +168,7 @@ def fly_sitl(scenario_name: str, planner: str, *, seed: int | None = None, prese
 def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed: int | None, preset: str | None,
          overrides: dict[str, float] | None, max_time_s: float | None, wall_timeout_s: float, model: str | None,
          grid: str | None, progress: Callable[[float], None] | None, launch: Method | None,
-         profile: str = DEFAULT_AUTOPILOT_PROFILE) -> SitlResult:
+         profile: str = DEFAULT_AUTOPILOT_PROFILE, sensors: str = "scan") -> SitlResult:
     work.mkdir(parents=True, exist_ok=True)
     bridge_port, client_port = _free_port(), _free_port()
     gt = work / "ground_truth.csv"
@@ -167,15 +178,22 @@ def _fly(scenario_name: str, scenario: Scenario, planner: str, work: Path, seed:
     scen_ref = scenario_name if not Path(scenario_name).exists() else str(Path(scenario_name).resolve())
     # 3-D planners (and the GNN's spherical DVZ) need 3-D sensing: the bridge's scanner on Zenoh
     three_d = planner.endswith("3d") or planner == "gnn"
-    zport = _free_port_tcp() if three_d else 0
+    camera = "depth" in sensors
+    zport = _free_port_tcp() if three_d or camera else 0
     vehicle = f"sitl{bridge_port}"
     bridge_tables: dict[str, dict[str, Any]] = {"params": {"MIS_TAKEOFF_ALT": scenario.start_m[2]},
                                                 "autopilot": {"profile": profile}}
     service_tables: dict[str, dict[str, Any]] = {}
-    if three_d:
+    if sensors == "depth":                   # the camera alone: no scanner of any kind
+        bridge_tables["sensors"] = {"scan": False}
+    elif three_d:
         bridge_tables["sensors"] = {"scan3d": True}
+    if zport:
         bridge_tables["zenoh"] = {"enabled": True, "vehicle": vehicle, "listen": [f"tcp/127.0.0.1:{zport}"]}
         service_tables["telemetry"] = {"enabled": True, "connect": [f"tcp/127.0.0.1:{zport}"]}
+    if camera:
+        bridge_tables["depth"] = {"enabled": True, "stamp_clock": "sim"}
+        service_tables["perception"] = {"depth": {"enabled": True, "stamp_clock": "autopilot"}}
     write_toml(work / "bridge.toml", {"scenario": scen_ref, "seed": seed, "lockstep": True, "ground_truth": str(gt),
                                        "motion_start": "offboard"},
                 bridge_tables,
