@@ -192,6 +192,20 @@ def test_scan_messages_state_the_configured_ranges() -> None:
         b.close()
 
 
+def test_without_the_scanner_no_obstacle_distance_is_sent() -> None:
+    from hil_bridge.sensors import SensorConfig
+
+    links = (LinkConfig("offboard", free_port(), free_port()),)
+    cfg = replace(BridgeConfig(ground_truth=None, spawn="start"), links=links,
+                  sensors=SensorConfig(scan=False)).validate()
+    b = Bridge.create(cfg)
+    try:
+        ids = [mid for mid, _, _ in b.face._encode_scan(b.sensors.scan(b.physics.state()))]
+        assert M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE not in ids and M.MAVLINK_MSG_ID_DISTANCE_SENSOR in ids
+    finally:
+        b.close()
+
+
 @pytest.mark.parametrize("text,field", [('physics_hz = "240"', "physics_hz"), ('lockstep = "yes"', "lockstep"),
                                         ('seed = "abc"', "seed"), ("scenario = 5", "scenario"),
                                         ("home_alt_m = nan", "home_alt_m"), ("link = []", r"\[\[link\]\]"),
