@@ -148,7 +148,8 @@ def test_look_holds_the_heading_for_a_climb_and_turns_at_the_rate() -> None:
 # ---- the service: it looks before it goes ------------------------------------------------------------------
 def _cfg(tmp_path: Path, **depth: object) -> ServiceConfig:
     return load_service_config(None, vehicle="cam", **{
-        "log.path": str(tmp_path / "f.jsonl"), "lockstep": True, "goal_m": (6.0, 0.0, 1.0),
+        # apf-cc named: auto would switch to apf-cc-3d on the first frame; this is the look rule's test
+        "log.path": str(tmp_path / "f.jsonl"), "lockstep": True, "goal_m": (6.0, 0.0, 1.0), "planner.name": "apf-cc",
         "telemetry.enabled": True, "perception.depth": DepthInputConfig(enabled=True, stamp_clock="arrival",
                                                                         **depth)})  # type: ignore[arg-type]
 
