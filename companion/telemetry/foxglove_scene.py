@@ -47,7 +47,7 @@ def turn_onto(d: list[float]) -> tuple[float, float, float, float] | None:
     x, y, z = (v / n for v in d)
     # 1 + x without cancellation where d is nearly -x: (1 - x^2) / (1 - x) = (y^2 + z^2) / (1 - x)
     w, qy, qz = (1.0 + x) if x >= 0 else (y * y + z * z) / (1.0 - x), -z, y
-    m = math.sqrt(w * w + qy * qy + qz * qz)
+    m = math.hypot(w, qy, qz)           # scaled: squares of a near -x direction's tiny parts underflow
     if m == 0.0:
         return 0.0, 0.0, 1.0, 0.0
     return 0.0, qy / m, qz / m, w / m
