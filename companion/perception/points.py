@@ -170,15 +170,21 @@ def distance_sensor_arc(msg: DistanceSensor, pos_m: FloatArray, quat_enu_flu: Fl
     return pts, np.full(n, float(half))
 
 
-def obstacle_3d_point(msg: ObstacleDistance3d, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:
-    """The ENU point of an OBSTACLE_DISTANCE_3D, or None for a broken message (non-finite, unknown frame,
-    a body-frame point beyond any rangefinder)."""
+def obstacle_3d_usable(msg: ObstacleDistance3d) -> bool:
+    """Whether an OBSTACLE_DISTANCE_3D can be placed: finite, in a known frame, and a body-frame point within
+    any rangefinder's reach (wherever the vehicle is)."""
     p = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
     if not np.all(np.isfinite(p)) or msg.frame not in (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_LOCAL_NED):
+        return False
+    return msg.frame != M.MAV_FRAME_BODY_FRD or float(np.linalg.norm(p)) <= MAX_RANGE_M
+
+
+def obstacle_3d_point(msg: ObstacleDistance3d, pos_m: FloatArray, quat_enu_flu: FloatArray) -> FloatArray | None:
+    """The ENU point of an OBSTACLE_DISTANCE_3D, or None for a broken message (obstacle_3d_usable)."""
+    if not obstacle_3d_usable(msg):
         return None
+    p = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
     if msg.frame == M.MAV_FRAME_BODY_FRD:
-        if float(np.linalg.norm(p)) > MAX_RANGE_M:
-            return None
         out: FloatArray = pos_m + frames.quat_to_matrix(quat_enu_flu) @ frames.frd_to_flu(p)
         return out
     return frames.ned_to_enu(p)
