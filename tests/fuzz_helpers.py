@@ -184,12 +184,12 @@ def fuzz_service(n: int, seed: int, tmp: Path) -> FuzzResult:
                 for msg in (M.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3),
                             M.MAVLink_local_position_ned_message(ms, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)):
                     for m in decoder.accept_datagram(msg.pack(enc), peer, ms / 1000):
-                        svc.view.handle(m)
+                        svc.receive(m)
             data = next(gen)
             out.frames += 1
             try:
                 for m in decoder.accept_datagram(data, peer, ms / 1000):
-                    svc.view.handle(m)
+                    svc.receive(m)
             except Exception as e:  # what the fuzz looks for
                 out.crashes += 1
                 out.first_crash = out.first_crash or f"{type(e).__name__}: {e}"

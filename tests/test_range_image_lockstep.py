@@ -51,12 +51,21 @@ def _images() -> list[RangeImage]:
     return out
 
 
+Seen = list[tuple[int, list[list[float]], list[float]]]
+
+
+def _handle(view: VehicleView, msgs: list[M.MAVLink_message], seen: Seen | None = None) -> None:
+    """Each message handled; on each state what a tick sees of the tracker is kept."""
+    for m in msgs:
+        if view.handle(m) and seen is not None:
+            seen.append((view.state_ms, view.tracker.pos.tolist(), view.tracker.seen_s.tolist()))
+
+
 def _fly(late: bool) -> list[tuple[int, list[list[float]], list[float]]]:
     """What each tick saw of the tracker: (state stamp, track positions, when each track was seen)."""
-    seen: list[tuple[int, list[list[float]], list[float]]] = []
+    seen: Seen = []
     inbox = ImageInbox(wait_s=10.0)
     view = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: view.sim_ms / 1000.0, images=inbox)
-    view.on_state = lambda: seen.append((view.state_ms, view.tracker.pos.tolist(), view.tracker.seen_s.tolist()))
     images = _images()
     feeder = None
     if late:      # Zenoh behind the MAVLink stream: each image only once its scan waits for it
@@ -73,8 +82,7 @@ def _fly(late: bool) -> list[tuple[int, list[list[float]], list[float]]]:
     else:         # Zenoh ahead of it: every image in before the first state
         for img in images:
             inbox.put(img)
-    for m in _stream():
-        view.handle(m)
+    _handle(view, _stream(), seen)
     if feeder is not None:
         feeder.join(5.0)
         assert not feeder.is_alive()

@@ -159,7 +159,7 @@ def replay(stream: list[tuple[float, bytes]], upto: int, scenario: str, planner:
         asyncio.get_running_loop().remove_reader(link._sock.fileno())
         catch = _Catch()
         link._sink.sock = catch
-        handle, accept = svc.view.handle, link.accept_datagram
+        handle, accept = svc.receive, link.accept_datagram
         t0 = time.perf_counter()
         for _, data in stream[:upto]:
             for msg in accept(data, ("127.0.0.1", LOCAL), time.monotonic()):   # (its first heartbeat adopts it)

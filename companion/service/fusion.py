@@ -2,8 +2,9 @@
 converted once to ENU at this boundary; rangefinder messages folded into the obstacle tracker.
 `snapshot(t)` is what one tick sees of it (the state with its attitude, and how old state and range are).
 
-Message handling is a table by type. Values that are non-finite or out of range are dropped and
-counted per message type (`dropped`), never passed on.
+Message handling is a table by type (`handle` says when a message was a new state: the service ticks on
+it). Values that are non-finite or out of range are dropped and counted per message type (`dropped`),
+never passed on.
 
 Sources: everything is read from the autopilot's system/component; range messages (RANGE_TYPES) also
 from the configured sensor sources (a depth camera or lidar driver on the companion sends from its
@@ -142,7 +143,6 @@ class VehicleView:
     waiting: Counter[str] = field(default_factory=Counter)       # range messages before the first position
     texts: list[str] = field(default_factory=list)
     acks: dict[int, int] = field(default_factory=dict)
-    on_state: Callable[[], None] | None = None
     on_first_heartbeat: Callable[[], None] | None = None    # the autopilot heard for the first time
     points: dict[str, tuple[FloatArray, float]] = field(default_factory=dict)   # raw returns per source
     # a fleet: which returns are not on another vehicle of it (companion.service.peers: those are planned
@@ -163,7 +163,8 @@ class VehicleView:
         fresh = [p for p, seen in self.points.values() if t_s - seen <= max_age_s]
         return np.concatenate(fresh) if fresh else np.zeros((0, 3))
 
-    def handle(self, msg: Any) -> None:
+    def handle(self, msg: Any) -> bool:
+        """Take in what msg says; True when it was a new vehicle state (the tick runs on those)."""
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = msg.get_type()
         unknown = mtype.startswith("UNKNOWN_") or mtype == "BAD_DATA"
@@ -175,7 +176,7 @@ class VehicleView:
             self.ignored_source += 1
             if len(self.foreign_sources) < MAX_FOREIGN_KEPT:
                 self.foreign_sources.add(src)
-            return
+            return False
         fn = _HANDLERS.get(mtype)
         if autopilot:                     # a sensor's own clock is not the vehicle's (lockstep) clock
             stamp = getattr(msg, "time_boot_ms", None)
@@ -186,14 +187,14 @@ class VehicleView:
             if mtype == "OBSTACLE_DISTANCE" and self.images is not None and isinstance(msg.time_usec, int):
                 for img in self.images.take(msg.time_usec / 1e6):   # the images taken with this scan
                     self.range_image(img, int(img.t_s * 1000.0) / 1000.0)
-            t = self.clock()              # before the handler: the tick a state message runs sees a live link
+            t = self.clock()              # before the handler: the tick on a state message sees a live link
             if t - self.autopilot_t >= self.outage_s and math.isfinite(self.autopilot_t):
                 self.resumed_t = t
             self.autopilot_t = t
         if fn is None:
             if head is not None:
                 self._unknown(head[2])
-            return
+            return False
         self.received[mtype] += 1
         try:
             ok = fn(self, msg)
@@ -201,6 +202,7 @@ class VehicleView:
             ok = False
         if not ok:
             self.dropped[mtype] += 1
+        return ok and fn is _local_position
 
     def _unknown(self, msg_id: int) -> None:
         """The autopilot sent a message id this dialect does not know: it was heard (handle), and it is
@@ -300,8 +302,6 @@ def _local_position(v: VehicleView, m: LocalPositionNed) -> bool:
     v.vel_mps = np.array(frames.ned_to_enu_xyz(m.vx, m.vy, m.vz), dtype=np.float64)
     v.state_ms = int(m.time_boot_ms)
     v.state_t = v.clock()
-    if v.on_state is not None:
-        v.on_state()
     return True
 
 

@@ -1,10 +1,11 @@
 """The companion service: snapshot -> perceive -> plan -> send, every tick, with failsafes.
 
 `Service.create` opens the link (no I/O in __init__); `run` keeps heartbeat, tick, stream-request and
-autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. The tick runs as each state
-message is handled: at most at `rate_hz`, or in lockstep (SITL) on every one, stamping setpoints with that
-state's time_boot_ms so the bridge stays deterministic; a timer ticks only when the state stream has gone
-quiet, so the stale-state failsafe still runs. The Service only wires and keeps the clock: fusion
+autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. Each message the link delivers
+is taken in by fusion (`receive`); the tick runs on each state message once it is stored: at most at
+`rate_hz`, or in lockstep (SITL) on every one, stamping setpoints with that state's time_boot_ms so the
+bridge stays deterministic; a timer ticks only when the state stream has gone quiet, so the stale-state
+failsafe still runs. The Service only wires and keeps the clock: fusion
 (the vehicle view), decision (the failsafe policy), pilot (planner, cruise, escape), commander (MAVLink
 per dialect), engager (auto-engagement) and recorder (flight log, counters, telemetry) do the work; in a
 fleet ([fleet] enabled) peers keeps the other vehicles' shared states and every tick shares this one's.
@@ -125,13 +126,10 @@ class Service:
         # run()'s tasks, as without Zenoh
         if cfg.telemetry.enabled:
             await tasks.open_telemetry(svc)
-        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
-        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
-        svc.view.on_state = svc._on_state
         # answer the autopilot's first HEARTBEAT at once: a udpin link can only send once it has heard where
         # the autopilot is, and a lockstep bridge takes its first step once its client has spoken
         svc.view.on_first_heartbeat = svc.commander.heartbeat
-        link.start(svc.view.handle)
+        link.start(svc.receive)
         svc.notifier.ready()
         return svc
 
@@ -201,6 +199,13 @@ class Service:
         """Another vehicle of the fleet spoke (on the loop, from Zenoh's thread)."""
         if self.pilot.peers is not None:
             self.pilot.peers.hear(name, state, self.now())
+
+    def receive(self, msg: Any) -> None:
+        """A message from the link: fusion takes it in; a new state is ticked on at once, so a setpoint leaves
+        as soon as the state that asks for it arrives, and the tick sees exactly the messages before it in the
+        stream (SITL repeats)."""
+        if self.view.handle(msg):
+            self._on_state()
 
     def _on_state(self) -> None:
         """A state message: tick now (lockstep: every new one; otherwise at most at rate_hz by the autopilot's
