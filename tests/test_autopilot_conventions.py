@@ -36,6 +36,8 @@ def _ardupilot(tmp_path: Path, **kw: Any) -> Autopilot:
 
 
 def _tracked(ap: Autopilot) -> Any:
+    """The obstacles as the next tick sees them (what arrived folded in)."""
+    ap.view.fuse(ap.svc.now())
     return ap.view.tracker.obstacles(ap.svc.now(), float(ap.view.pos_m[2]))
 
 

@@ -183,7 +183,7 @@ def test_range_returns_off_a_fresh_peer_never_reach_the_tracker() -> None:
 
     def tracked(view_now: float) -> list[list[float]]:
         now[0] = view_now
-        v = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: now[0], not_peers=table.not_peers)
+        v = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: now[0], peers_at=table.mask_at)
         state = M.MAVLink_local_position_ned_message(20, 0.0, 0.0, -1.0, 0, 0, 0)
         state.pack(enc)                   # (packing sets the message's source: the autopilot's)
         v.handle(state)
@@ -194,6 +194,7 @@ def test_range_returns_off_a_fresh_peer_never_reach_the_tracker() -> None:
         msg = M.MAVLink_obstacle_distance_message(20_000, 0, dist, 5, 10, 4000, 5.0, 0.0, M.MAV_FRAME_BODY_FRD)
         msg.pack(enc)
         v.handle(msg)
+        v.fuse(now[0])
         return v.tracker.obstacles(now[0], 1.0).pos_m.tolist()
 
     fresh, stale = tracked(0.1), tracked(2.0)

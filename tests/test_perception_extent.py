@@ -124,6 +124,7 @@ def test_closing_in_on_a_pole_in_a_scan_it_keeps_its_extent_and_its_front() -> N
         link.feed(M.MAVLink_obstacle_distance_message(ms * 1000, 0, _scan_cm(np.array([0.0, north]), centre, r,
                                                                              4000), 5, 30, 4000, 5.0, 0.0,
                                                       M.MAV_FRAME_BODY_FRD))
+        v.fuse(clock[0])                          # as the next tick: the scan into the tracker
         obs = v.tracker.obstacles(clock[0], 1.0)
         on = np.hypot(*(obs.pos_m[:, :2] - centre).T) < r + 0.2
         assert on.any(), k

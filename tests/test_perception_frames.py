@@ -22,7 +22,8 @@ FACING_NORTH = M.MAVLink_attitude_quaternion_message(0, 1.0, 0.0, 0.0, 0.0, 0, 0
 
 
 class View:
-    """A VehicleView on a FakeLink (the autopilot at 1/1), on a clock the test sets (seconds)."""
+    """A VehicleView on a FakeLink (the autopilot at 1/1), on a clock the test sets (seconds); after each
+    message the view is fused as a tick does, so the tracker is what a tick right after it sees."""
 
     def __init__(self, cfg: TrackerConfig | None = None) -> None:
         self.t = 0.0
@@ -32,6 +33,7 @@ class View:
 
     def feed(self, msg: Any, src: tuple[int, int] = (1, 1)) -> None:
         self.link.feed(msg, *src)
+        self.v.fuse(self.t)
 
     def state(self, ms: int, north_m: float = 0.0, east_m: float = 0.0) -> None:
         self.t = ms / 1000.0

@@ -55,10 +55,12 @@ Seen = list[tuple[int, list[list[float]], list[float]]]
 
 
 def _handle(view: VehicleView, msgs: list[M.MAVLink_message], seen: Seen | None = None) -> None:
-    """Each message handled; on each state what a tick sees of the tracker is kept."""
+    """Each message handled; on each state the view is fused as the service's tick does (what it saw kept)."""
     for m in msgs:
-        if view.handle(m) and seen is not None:
-            seen.append((view.state_ms, view.tracker.pos.tolist(), view.tracker.seen_s.tolist()))
+        if view.handle(m):
+            view.fuse(view.sim_ms / 1000.0)
+            if seen is not None:
+                seen.append((view.state_ms, view.tracker.pos.tolist(), view.tracker.seen_s.tolist()))
 
 
 def _fly(late: bool) -> list[tuple[int, list[list[float]], list[float]]]:
@@ -105,8 +107,7 @@ def test_a_scan_whose_image_never_comes_waits_once_and_then_goes_on_without_it()
     inbox = ImageInbox(wait_s=0.01)
     view = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: view.sim_ms / 1000.0, images=inbox)
     inbox.put(_images()[0])                        # the images stop after the first
-    for m in _stream():
-        view.handle(m)
+    _handle(view, _stream())
     assert (inbox.waits, inbox.late) == (1, 1)     # the scan at 50 ms waited in vain; later ones did not wait
     assert view.received["range_image"] == 1
     late = _images()[2]                            # the publisher is back: scans wait for their images again
@@ -130,8 +131,7 @@ def test_the_first_scan_waits_for_its_image_too() -> None:
 
     feeder = threading.Thread(target=feed, daemon=True)
     feeder.start()
-    for m in _stream()[:3]:                        # the state at 0 ms, the scan at 0 ms, the state at 20 ms
-        view.handle(m)
+    _handle(view, _stream()[:3])                   # the state at 0 ms, the scan at 0 ms, the state at 20 ms
     feeder.join(5.0)
     assert (inbox.waits, inbox.late, view.received["range_image"]) == (1, 0, 1)
     assert view.tracker.seen_s.tolist() == [0.0]           # folded in at its scan, 0 ms

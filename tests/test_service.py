@@ -116,6 +116,7 @@ def test_consumed_messages_become_enu_state_and_obstacles(tmp_path: Path) -> Non
     d = [65535] * 72
     d[0], d[18], d[30] = 200, 150, 0
     rig.scan(d)
+    v.fuse(rig.svc.now())                                       # as the tick does: what arrived, into the tracker
     obs = v.tracker.obstacles(rig.svc.now(), 1.5)
     assert len(obs) == 2
     near = obs.pos_m[np.argmin(np.linalg.norm(obs.pos_m[:, :2] - [1.0, 4.0], axis=1))]
@@ -129,6 +130,7 @@ def test_consumed_messages_become_enu_state_and_obstacles(tmp_path: Path) -> Non
     rig.feed(M.MAVLink_command_ack_message(400, 0))
     assert v.acks[400] == 0
     rig.feed(M.MAVLink_obstacle_distance_3d_message(0, 0, M.MAV_FRAME_BODY_FRD, 1, 3.0, 0.0, -0.5, 0.1, 20))
+    v.fuse(rig.svc.now())
     assert len(v.tracker.obstacles(rig.svc.now(), 1.5)) == 3
 
 
@@ -402,6 +404,7 @@ def test_every_sensor_rotation_is_understood_and_garbage_dropped(tmp_path: Path)
     v = rig.svc.view
     # ROLL_180 (8) still looks forward: an obstacle 3 m ahead of a vehicle heading east (ENU yaw 0)
     rig.feed(M.MAVLink_distance_sensor_message(0, 5, 800, 300, 0, 2, M.MAV_SENSOR_ROTATION_ROLL_180, 0))
+    v.fuse(rig.svc.now())
     obs = v.tracker.obstacles(rig.svc.now(), 1.0)
     assert len(obs) and float(np.min(np.abs(obs.pos_m[:, 0] - 3.0))) < 0.3
     rig.feed(M.MAVLink_distance_sensor_message(0, 5, 800, 300, 0, 3, M.MAV_SENSOR_ROTATION_CUSTOM, 0))

@@ -68,6 +68,7 @@ async def _scenario(tmp_path: Path) -> dict[str, object]:
         link.feed(M.MAVLink_obstacle_distance_message(ms * 1000, 0, [4001] * 72, 5, 10, 4000, 5.0, 0.0,
                                                       M.MAV_FRAME_BODY_FRD).pack(enc))
         await until(lambda: svc.view.received["range_image"] == 1)
+        svc.view.fuse(svc.now())                  # as the next tick: the image and its scan into the tracker
         obs = svc.view.tracker.obstacles(svc.now(), 1.0)
         return {"n_state": len(got), "t": [g["t_s"] for g in got], "goal": svc.goal.tolist(),
                 "obstacles": obs.pos_m.tolist()}

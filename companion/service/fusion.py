@@ -1,10 +1,11 @@
 """Fusion: what the service knows of the vehicle: the latest state messages, each with its receive time,
-converted once to ENU at this boundary; rangefinder messages folded into the obstacle tracker.
-`snapshot(t)` is what one tick sees of it (the state with its attitude, and how old state and range are).
+converted once to ENU at this boundary, and the range messages that arrived, stored for the tick.
+`fuse(t)` is what one tick sees of it: the stored range messages folded into the obstacle tracker, then the
+snapshot (the state with its attitude, and how old state and range are).
 
-Message handling is a table by type (`handle` says when a message was a new state: the service ticks on
-it). Values that are non-finite or out of range are dropped and counted per message type (`dropped`),
-never passed on.
+Message handling is a table by type; a handler only stores what arrived (`handle` says when that was a new
+state: the service ticks on it). Values that are non-finite or out of range are dropped and counted per
+message type (`dropped`), never passed on.
 
 Sources: everything is read from the autopilot's system/component; range messages (RANGE_TYPES) also
 from the configured sensor sources (a depth camera or lidar driver on the companion sends from its
@@ -17,12 +18,15 @@ Range messages that come before the first position (every flight starts so: the 
 the state does) have nowhere to be placed from: they are counted in `waiting` and said at DEBUG, not
 reported as dropped input.
 
-Range frames: readings from one source that arrive together (ArduPilot's eight proximity sectors back
-to back; a 3-D scan's OBSTACLE_DISTANCE_3D points) are one frame (companion.service.inbox.Bursts): each
-message folds the frame so far into the tracker in place of its previous fold (Tracker.update's frame),
-so the tracker holds the frame as far as it has come, folded once, and so does a tick between two of its
-messages. A sector's reading is the arc it covers (perception.points.distance_sensor_arc), clustered as
-a scan. Every source's latest points are in `points` (scan, sector, 3d, range_image): the GNN's input.
+Range messages are stored as they arrive (`pending`, bounded: a flood drops the oldest, counted in
+`dropped`), each with the service clock's time and the vehicle's pose then, and folded in by the tick,
+oldest first, as they would have been on arrival (companion.service.ranges). Range frames: readings from
+one source that arrive together (ArduPilot's eight proximity sectors back to back; a 3-D scan's
+OBSTACLE_DISTANCE_3D points) are one frame (companion.service.inbox.Bursts): each message folds the frame so
+far into the tracker in place of its previous fold (Tracker.update's frame), so the tracker holds the frame
+as far as it has come, folded once, and so does a tick between two of its messages. A sector's reading is
+the arc it covers (perception.points.distance_sensor_arc), clustered as a scan. Every source's latest points
+are in `points` (scan, sector, 3d, range_image): the GNN's input.
 
 Attitude: each attitude message is turned into roll, pitch and yaw once, on arrival; a tick reads them.
 
@@ -36,11 +40,11 @@ No proximity bit, or an unhealthy one, means no sensor: range_t ages and the ser
 
 Range images (Zenoh) come on another transport than the MAVLink stream, so when one arrives says
 nothing about which tick it belongs to. In lockstep they wait in an `ImageInbox` (filled on Zenoh's
-thread) and are folded in where the MAVLink stream says the scan was taken: at the OBSTACLE_DISTANCE
+thread) and are stored where the MAVLink stream says the scan was taken: at the OBSTACLE_DISTANCE
 the simulator sends from the same scan (the same stamp), each with its own stamp as its time. That
 scan's MAVLink frames always reach the service before the next state it answers, so every tick sees the
 images taken before its state and none after, however late Zenoh delivers them. Elsewhere an image is
-folded in on arrival, on the service's clock.
+stored on arrival, on the service's clock.
 """
 
 from __future__ import annotations
@@ -53,7 +57,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import frames
@@ -74,8 +77,8 @@ from companion.core.wire import RangeImage
 from companion.mavlink.dialect import ARMED, PROXIMITY, Dialect, dialect_for
 from companion.mavlink.link import RANGE_TYPES, unknown_header
 from companion.perception.tracker import Tracker
-from companion.service.inbox import Bursts, ImageInbox
-from companion.service.ranges import RANGE_HANDLERS, fold_image
+from companion.service.inbox import Bursts, ImageInbox, PeerMask, Pending
+from companion.service.ranges import RANGE_HANDLERS, fold_arrived, store_image
 
 MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage
 MAX_ACKS_KEPT = 64                 # commands whose last ACK is kept (the service sends a handful)
@@ -145,18 +148,13 @@ class VehicleView:
     acks: dict[int, int] = field(default_factory=dict)
     on_first_heartbeat: Callable[[], None] | None = None    # the autopilot heard for the first time
     points: dict[str, tuple[FloatArray, float]] = field(default_factory=dict)   # raw returns per source
-    # a fleet: which returns are not on another vehicle of it (companion.service.peers: those are planned
-    # around from their own messages); None keeps every return
-    not_peers: Callable[[FloatArray, float], NDArray[np.bool_]] | None = None
+    # a fleet: where its other vehicles are at a time, for dropping the returns off them (companion.service.peers:
+    # those are planned around from their own messages); None keeps every return
+    peers_at: Callable[[float], PeerMask | None] | None = None
     # lockstep: range images wait here for the scan they were taken with (see the module's docstring)
     images: ImageInbox | None = None
     bursts: Bursts = field(default_factory=Bursts)     # the range frames now arriving (module's docstring)
-
-    def _off_peers(self, pts: FloatArray, t_s: float) -> NDArray[np.bool_] | None:
-        """The keep mask (K,) for returns `pts` (K, 3), None when nothing is to be dropped."""
-        if self.not_peers is None or not len(pts):
-            return None
-        return self.not_peers(pts, t_s)
+    pending: Pending = field(default_factory=Pending)  # range messages stored for the tick (module's docstring)
 
     def sensed_points(self, t_s: float, max_age_s: float) -> FloatArray:
         """World points (K, 3) of every source's latest scan no older than max_age_s (the GNN's input)."""
@@ -164,7 +162,7 @@ class VehicleView:
         return np.concatenate(fresh) if fresh else np.zeros((0, 3))
 
     def handle(self, msg: Any) -> bool:
-        """Take in what msg says; True when it was a new vehicle state (the tick runs on those)."""
+        """Store what msg says; True when it was a new vehicle state (the tick runs on those)."""
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = msg.get_type()
         unknown = mtype.startswith("UNKNOWN_") or mtype == "BAD_DATA"
@@ -215,9 +213,9 @@ class VehicleView:
             self.unknown_ids[msg_id] += 1
 
     def range_image(self, img: RangeImage, t_s: float | None = None) -> None:
-        """A dense range image (Zenoh) folded in, seen at t_s (default: now on the service's clock):
-        companion.service.ranges.fold_image."""
-        fold_image(self, img, t_s)
+        """A dense range image (Zenoh), seen at t_s (default: now on the service's clock), stored for the tick:
+        companion.service.ranges.store_image."""
+        store_image(self, img, t_s)
 
     def home_z_m(self) -> float:
         """Home's height in the local frame (both autopilots take off relative to home, whose local z varies):
@@ -235,6 +233,13 @@ class VehicleView:
     def state(self) -> VehicleState:
         return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t, self.roll_rad,
                             self.pitch_rad)
+
+    def fuse(self, t_s: float) -> Snapshot:
+        """What the tick at t_s sees: the range messages stored since the last tick folded into the tracker,
+        in the order they arrived, each placed and stamped as it arrived (companion.service.ranges), then the
+        snapshot."""
+        fold_arrived(self)
+        return self.snapshot(t_s)
 
     def snapshot(self, t_s: float) -> Snapshot:
         """The view as the tick at t_s sees it (copies: later messages do not change it)."""

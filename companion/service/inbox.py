@@ -1,8 +1,13 @@
-"""Range input on its way into the tracker: range images from Zenoh's thread, handed to the tick's thread by
-stamp (lockstep SITL), and the range readings that arrive together, gathered into one frame (Bursts).
+"""Range input on its way into the tracker: the range messages stored as they arrive for the tick to fold in
+(`Pending`), range images from Zenoh's thread, handed to the tick's thread by stamp (lockstep SITL), and the
+range readings that arrive together, gathered into one frame (Bursts).
+
+A range message is stored with what places it (`Arrival`: the service clock's time and the vehicle's pose
+when it arrived, and a fleet's peers as they were then), so that folding it in at the tick gives the tracker
+it would have had folded in on arrival; the tick folds everything stored, oldest first.
 
 Zenoh and the MAVLink stream are two transports, so when an image arrives says nothing about which tick it
-belongs to; fusion (companion.service.fusion) folds each one in at the scan the MAVLink stream says it came
+belongs to; fusion (companion.service.fusion) stores each one at the scan the MAVLink stream says it came
 with, and the peers' states (companion.service.peers) are matched to ticks by stamp the same way.
 
 A burst: ArduPilot's proximity library sends its boundary as eight DISTANCE_SENSOR messages, one per
@@ -23,7 +28,9 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
+from companion.core.messages import DistanceSensor, ObstacleDistance, ObstacleDistance3d
 from companion.core.state import FloatArray
 from companion.core.wire import RangeImage
 from companion.perception.tracker import BURST_S
@@ -32,6 +39,68 @@ IMAGE_WAIT_S = 1.0                 # lockstep: how long a scan waits (wall time)
 MAX_IMAGES_KEPT = 64               # lockstep: range images waiting for their scan (the oldest go first)
 STAMP_SLACK_S = 5e-4               # a range image's stamp (simulated seconds) against its scan's (whole us/ms)
 CARRY_S = 0.25                     # a frame's readings stand in the next frame if it begins within this
+MAX_PENDING = 1024                 # range messages stored for the tick at most (a flood: the oldest go first)
+
+RangeInput = ObstacleDistance | DistanceSensor | ObstacleDistance3d | RangeImage
+
+
+@dataclass(frozen=True, slots=True)
+class PeerMask:
+    """A fleet's fresh peers at one moment: their positions (P, 3) and how near a range return must be to be
+    one (P,), m: a return within that of a peer horizontally, and as much + 0.5 m vertically, is the peer."""
+
+    pos_m: FloatArray
+    reach_m: FloatArray
+
+    def keep(self, points_m: FloatArray) -> NDArray[np.bool_]:
+        """Which of the returns (K, 3) are not on a peer: (K,) bool (True: keep it)."""
+        gap = points_m[:, None, :] - self.pos_m[None, :, :]                 # (K, P, 3)
+        reach = self.reach_m[None, :]
+        on = (np.hypot(gap[..., 0], gap[..., 1]) <= reach) & (np.abs(gap[..., 2]) <= reach + 0.5)
+        keep: NDArray[np.bool_] = np.ones(len(points_m), dtype=bool)
+        keep &= ~on.any(axis=1)
+        return keep
+
+
+@dataclass(frozen=True, slots=True)
+class Arrival:
+    """A range message (or a range image) as it arrived, stored for the tick to fold in: its kind (scan,
+    sector, 3d, range_image: the view's `points` keys), what it said, when (the service's clock), and the
+    pose that places it: the vehicle's position (3,), ENU heading and ENU/FLU attitude (4,) then (a range image
+    carries its own). `peers`: which returns are not on a fleet's peer, as the peers were then (None: all)."""
+
+    kind: str
+    msg: RangeInput
+    t_s: float
+    pos_m: FloatArray
+    yaw_rad: float
+    quat: FloatArray
+    peers: PeerMask | None = None
+
+
+class Pending:
+    """The range messages stored since the tick last folded them in, oldest first. Bounded: at most `keep`
+    wait, and a flood drops the oldest (counted in `shed`), so memory never grows with what arrives."""
+
+    def __init__(self, keep: int = MAX_PENDING) -> None:
+        self._q: deque[Arrival] = deque(maxlen=keep)
+        self.shed = 0                     # stored messages dropped unfolded, ever
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    def put(self, a: Arrival) -> bool:
+        """Store a; False when that dropped the oldest waiting (the store was full)."""
+        full = len(self._q) == self._q.maxlen
+        self.shed += full
+        self._q.append(a)
+        return not full
+
+    def take(self) -> list[Arrival]:
+        """Everything stored, oldest first; the store is empty after."""
+        out = list(self._q)
+        self._q.clear()
+        return out
 
 
 class ImageInbox:

@@ -7,9 +7,10 @@ shared frame: each vehicle's local frame lies at its `origin_m` in it ([fleet] o
 `peer_timeout_s` drops out of sharing; the scan still sees it, as any obstacle. While a peer is fresh, a
 sensed obstacle within its hull (+ margin + match_m) is that peer seen by the rangefinder: it is left out,
 so the peer counts once, at its broadcast velocity rather than one estimated from scans; the rangefinders'
-returns off a fresh peer are dropped before tracking too (`not_peers`), or the tracker's memory of them
-would linger behind the peer as a ghost that moves on the scans' estimate. The cruise takes this vehicle's
-share of each conflict the planner left it in (`planes`, reciprocal.take_share).
+returns off a fresh peer are dropped before tracking too (`mask_at`: the peers where they were when the
+returns arrived), or the tracker's memory of them would linger behind the peer as a ghost that moves on the
+scans' estimate. The cruise takes this vehicle's share of each conflict the planner left it in (`planes`,
+reciprocal.take_share).
 
 In lockstep (SITL) the messages do not go into the table as they arrive: Zenoh delivers them on the wall
 clock, so which of a peer's messages a tick saw would change from run to run. They wait in a `PeerInbox`
@@ -34,12 +35,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from companion.core.state import FloatArray, Obstacles
 from companion.core.wire import PeerState
 from companion.planning.reciprocal import PeerStates, ReciprocalConfig, carried, shared_obstacles, steer_for
-from companion.service.inbox import STAMP_SLACK_S
+from companion.service.inbox import STAMP_SLACK_S, PeerMask
 
 log = logging.getLogger("companion")
 Steer = Callable[[FloatArray], FloatArray]     # Cruise.command's steer
@@ -207,20 +207,15 @@ class PeerTable:
                           np.array([h.state.intent_mps for h in hs]), np.array([h.state.radius_m for h in hs]),
                           np.array([h.state.yields for h in hs], dtype=bool))
 
-    def not_peers(self, points_m: FloatArray, now_s: float) -> NDArray[np.bool_]:
-        """Which of the range returns (K, 3) are not on a fresh peer: (K,) bool (True: keep it). A return
-        within a peer's radius + margin + match_m horizontally (and as much + 0.5 m vertically) is the peer."""
+    def mask_at(self, now_s: float) -> PeerMask | None:
+        """Where the fresh peers are at now_s, for telling the range returns of that moment that are a peer
+        (None: no peer heard, every return is kept). Taken as a range message arrives, so that its returns,
+        placed when the tick folds them in, are held to the peers as they were then."""
         self.sync()
-        keep: NDArray[np.bool_] = np.ones(len(points_m), dtype=bool)
-        if not self.heard or not len(points_m):
-            return keep
+        if not self.heard:
+            return None
         sel, pos, _ = carried(self.states(), now_s, self.cfg)
-        rad = sel.radius_m + self.cfg.margin_m
-        gap = points_m[:, None, :] - pos[None, :, :]                       # (K, P, 3)
-        reach = (rad + self.match_m)[None, :]
-        on = (np.hypot(gap[..., 0], gap[..., 1]) <= reach) & (np.abs(gap[..., 2]) <= reach + 0.5)
-        keep &= ~on.any(axis=1)
-        return keep
+        return PeerMask(pos, sel.radius_m + self.cfg.margin_m + self.match_m)
 
     def split(self, sensed: Obstacles, pos_m: FloatArray, intent_mps: FloatArray, radius_m: float,
               now_s: float) -> tuple[Obstacles, Obstacles, Obstacles, Steer | None]:

@@ -1,8 +1,8 @@
-"""The companion service: snapshot -> perceive -> plan -> send, every tick, with failsafes.
+"""The companion service: fusion -> checks -> guidance -> decision -> commands, every tick, with failsafes.
 
 `Service.create` opens the link (no I/O in __init__); `run` keeps heartbeat, tick, stream-request and
 autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. Each message the link delivers
-is taken in by fusion (`receive`); the tick runs on each state message once it is stored: at most at
+is stored by fusion (`receive`); the tick runs on each state message once it is stored: at most at
 `rate_hz`, or in lockstep (SITL) on every one, stamping setpoints with that state's time_boot_ms so the
 bridge stays deterministic; a timer ticks only when the state stream has gone quiet, so the stale-state
 failsafe still runs. The Service only wires and keeps the clock: fusion
@@ -93,7 +93,7 @@ class Service:
         self.notifier = Notifier()
         self.autopilot_wait = AutopilotWait(m.autopilot_system, m.autopilot_component, m.url, self.notifier)
         if self.pilot.peers is not None:      # a fleet's vehicles: their messages, not the rangefinders' returns
-            self.view.not_peers = self.pilot.peers.not_peers
+            self.view.peers_at = self.pilot.peers.mask_at
         self.goals = Goal(cfg, self.view)         # as given (cfg.goal_frame) and as flown (goal_local)
         self._params_seen = -1                    # parameters seen when the limits were last read
         self.memory = Memory()
@@ -201,7 +201,7 @@ class Service:
             self.pilot.peers.hear(name, state, self.now())
 
     def receive(self, msg: Any) -> None:
-        """A message from the link: fusion takes it in; a new state is ticked on at once, so a setpoint leaves
+        """A message from the link: fusion stores it; a new state is ticked on at once, so a setpoint leaves
         as soon as the state that asks for it arrives, and the tick sees exactly the messages before it in the
         stream (SITL repeats)."""
         if self.view.handle(msg):
@@ -300,9 +300,10 @@ class Service:
             return None
 
     def _tick(self) -> Sent | None:
-        """snapshot -> checks -> guidance -> decision -> commands; what was decided and sent, if anything."""
+        """fusion -> checks -> guidance -> decision -> commands; what was decided and sent, if anything."""
         t = self.now()
         v = self.view
+        snap = v.fuse(t)                     # the range messages stored since the last tick, into the tracker
         self.stats.ticks += 1
         self._last_tick_wall = time.monotonic()
         self.notifier.watchdog()             # systemd restarts us if the tick loop ever stalls
@@ -317,7 +318,7 @@ class Service:
         if t - v.autopilot_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
             self.announcer.set(Reason.LINK_LOST, t)   # the autopilot's own offboard-loss failsafe takes over
             self.pilot.restart_path()
-            self.recorder.beacon(t, v.state(), Reason.LINK_LOST)
+            self.recorder.beacon(t, snap.state, Reason.LINK_LOST)
             return None
         if self.stopping:                     # a clean stop: brake here, nothing planned
             if v.offboard:
@@ -334,7 +335,6 @@ class Service:
         flying = self.engager.flying()
         commanding = v.offboard and flying and phase is not Phase.RELEASED and (not auto or phase is Phase.ENGAGED)
         streaming = auto and flying and phase in (Phase.STREAM, Phase.SWITCH)
-        snap = v.snapshot(t)
         if not (commanding or streaming or self.cfg.lockstep):
             self._idle(snap)
             return None
