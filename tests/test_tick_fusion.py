@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.perception.tracker import Tracker, TrackerConfig
 from companion.service.fusion import VehicleView
-from companion.service.inbox import MAX_PENDING, Pending
+from companion.service.inbox import MAX_PENDING
 from companion.service.ranges import BACKLOG
 from tests.autopilot_helpers import PX4_OFFBOARD, Autopilot, config
 
@@ -112,14 +113,14 @@ def test_folding_at_the_tick_gives_the_tracker_folding_on_arrival_gave() -> None
 
 def test_the_store_is_bounded_and_a_flood_drops_the_oldest_counted(caplog: pytest.LogCaptureFixture) -> None:
     clock = [0.02]
-    v = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: clock[0], pending=Pending(keep=4))
+    v = VehicleView(1, 1, Tracker(TrackerConfig()), lambda: clock[0], pending=deque(maxlen=4))
     state = _MAV.decode(bytearray(M.MAVLink_local_position_ned_message(20, 0.0, 0.0, -1.0, 0, 0, 0).pack(_MAV)))
     v.handle(state)
     with caplog.at_level(logging.WARNING, logger="companion"):
         for k in range(10):                                # ten scans, no tick: the oldest six go
             clock[0] = 0.02 + 0.01 * k
             v.handle(_MAV.decode(bytearray(_scan(20 + 10 * k, {0: 200}).pack(_MAV))))
-    assert len(v.pending) == 4 and v.pending.shed == 6 and v.dropped[BACKLOG] == 6
+    assert len(v.pending) == 4 and v.dropped[BACKLOG] == 6
     assert sum("faster than the tick" in r.getMessage() for r in caplog.records) == 1     # said once, counted
     v.fuse(clock[0])
     assert len(v.pending) == 0 and v.tracker.seen_s.tolist() == [clock[0]]     # the newest folded in

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -77,7 +77,7 @@ from companion.core.wire import RangeImage
 from companion.mavlink.dialect import ARMED, PROXIMITY, Dialect, dialect_for
 from companion.mavlink.link import RANGE_TYPES, unknown_header
 from companion.perception.tracker import Tracker
-from companion.service.inbox import Bursts, ImageInbox, PeerMask, Pending
+from companion.service.inbox import MAX_PENDING, Arrival, Bursts, ImageInbox, PeerMask
 from companion.service.ranges import RANGE_HANDLERS, fold_arrived, store_image
 
 MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage
@@ -154,7 +154,8 @@ class VehicleView:
     # lockstep: range images wait here for the scan they were taken with (see the module's docstring)
     images: ImageInbox | None = None
     bursts: Bursts = field(default_factory=Bursts)     # the range frames now arriving (module's docstring)
-    pending: Pending = field(default_factory=Pending)  # range messages stored for the tick (module's docstring)
+    # range messages stored for the tick, oldest first (module's docstring); bounded: a flood drops the oldest
+    pending: deque[Arrival] = field(default_factory=lambda: deque(maxlen=MAX_PENDING))
 
     def sensed_points(self, t_s: float, max_age_s: float) -> FloatArray:
         """World points (K, 3) of every source's latest scan no older than max_age_s (the GNN's input)."""

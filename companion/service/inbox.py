@@ -1,5 +1,5 @@
 """Range input on its way into the tracker: the range messages stored as they arrive for the tick to fold in
-(`Pending`), range images from Zenoh's thread, handed to the tick's thread by stamp (lockstep SITL), and the
+(`Arrival`), range images from Zenoh's thread, handed to the tick's thread by stamp (lockstep SITL), and the
 range readings that arrive together, gathered into one frame (Bursts).
 
 A range message is stored with what places it (`Arrival`: the service clock's time and the vehicle's pose
@@ -76,31 +76,6 @@ class Arrival:
     yaw_rad: float
     quat: FloatArray
     peers: PeerMask | None = None
-
-
-class Pending:
-    """The range messages stored since the tick last folded them in, oldest first. Bounded: at most `keep`
-    wait, and a flood drops the oldest (counted in `shed`), so memory never grows with what arrives."""
-
-    def __init__(self, keep: int = MAX_PENDING) -> None:
-        self._q: deque[Arrival] = deque(maxlen=keep)
-        self.shed = 0                     # stored messages dropped unfolded, ever
-
-    def __len__(self) -> int:
-        return len(self._q)
-
-    def put(self, a: Arrival) -> bool:
-        """Store a; False when that dropped the oldest waiting (the store was full)."""
-        full = len(self._q) == self._q.maxlen
-        self.shed += full
-        self._q.append(a)
-        return not full
-
-    def take(self) -> list[Arrival]:
-        """Everything stored, oldest first; the store is empty after."""
-        out = list(self._q)
-        self._q.clear()
-        return out
 
 
 class ImageInbox:

@@ -39,7 +39,7 @@ from companion.perception.points import (
 )
 from companion.perception.tracker import cluster, cluster_runs, improved_cones, sighting, wall_pieces
 from companion.perception.voxels import voxel_cluster
-from companion.service.inbox import MAX_PENDING, Arrival, RangeInput
+from companion.service.inbox import Arrival, RangeInput
 
 if TYPE_CHECKING:
     from companion.service.fusion import VehicleView
@@ -64,11 +64,13 @@ def _store(v: VehicleView, kind: str, msg: RangeInput, t: float) -> None:
     """Keep what arrived at t for the tick, with the pose that places it and a fleet's peers as they are now
     (the view replaces its pose arrays on each message, never writes into them, so they are kept as they are)."""
     peers = None if v.peers_at is None else v.peers_at(t)
-    if not v.pending.put(Arrival(kind, msg, t, v.pos_m, v.yaw_rad, v.quat, peers)):
+    q = v.pending
+    if len(q) == q.maxlen:                # full: appending drops the oldest, unfolded
         v.dropped[BACKLOG] += 1
-        if v.pending.shed == 1:
+        if v.dropped[BACKLOG] == 1:
             log.warning("range messages arrive faster than the tick folds them in: the oldest of %d stored "
-                        "dropped (counted in dropped[%r])", MAX_PENDING, BACKLOG)
+                        "dropped (counted in dropped[%r])", q.maxlen, BACKLOG)
+    q.append(Arrival(kind, msg, t, v.pos_m, v.yaw_rad, v.quat, peers))
 
 
 def _obstacle_distance(v: VehicleView, m: ObstacleDistance) -> bool:
@@ -139,7 +141,9 @@ def store_image(v: VehicleView, img: RangeImage, t_s: float | None = None) -> No
 def fold_arrived(v: VehicleView) -> None:
     """Fold every range message stored since the last tick into the tracker, oldest first, each placed and
     stamped as it arrived; one that cannot be placed is counted in `dropped` under its type."""
-    for a in v.pending.take():
+    q = v.pending
+    while q:
+        a = q.popleft()
         fold, mtype = _FOLDS[a.kind]
         try:
             ok = fold(v, a)
