@@ -2,14 +2,15 @@
 
 `Service.create` opens the link (no I/O in __init__); `run` keeps heartbeat, tick, stream-request and
 autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. Each message the link delivers
-is stored by fusion (`receive`); the tick runs on each state message once it is stored: at most at
-`rate_hz`, or in lockstep (SITL) on every one, stamping setpoints with that state's time_boot_ms so the
-bridge stays deterministic; a timer ticks only when the state stream has gone quiet, so the stale-state
-failsafe still runs. The Service only wires and keeps the clock: fusion
-(the vehicle view), decision (the failsafe policy), pilot (planner, cruise, escape), commander (MAVLink
-per dialect), engager (auto-engagement) and recorder (flight log, counters, telemetry) do the work; in a
-fleet ([fleet] enabled) peers keeps the other vehicles' shared states and every tick shares this one's.
-Each failsafe has a reason, a STATUSTEXT (on change) and a log line.
+is stored by fusion (`receive`); the tick runs on each state message once it is stored: on those at least
+0.9 of a `rate_hz` period after the last ticked (the autopilot's time_boot_ms), or in lockstep (SITL) on
+every one, stamping setpoints with that state's time_boot_ms so the bridge stays deterministic; a timer
+ticks only when the state stream has been quiet for 1.5 periods, so the stale-state failsafe still runs.
+The Service only wires and keeps the clock: fusion (the vehicle view), decision (the failsafe policy),
+pilot (planner, cruise, escape), commander (MAVLink per dialect), engager (auto-engagement) and recorder
+(flight log, counters, telemetry) do the work; in a fleet ([fleet] enabled) peers keeps the other
+vehicles' shared states and every tick shares this one's. Each failsafe has a reason, a STATUSTEXT (on
+change) and a log line.
 """
 
 from __future__ import annotations
@@ -208,8 +209,9 @@ class Service:
             self._on_state()
 
     def _on_state(self) -> None:
-        """A state message: tick now (lockstep: every new one; otherwise at most at rate_hz by the autopilot's
-        own time_boot_ms, so a fast state stream never drives setpoints faster than configured).
+        """A state message: tick now (lockstep: every new one; otherwise one at least 0.9 of a rate_hz period
+        after the last ticked, by the autopilot's own time_boot_ms, so a fast state stream drives setpoints
+        no faster than about rate_hz, and a stream at rate_hz with some jitter still ticks on every state).
 
         In lockstep a state stamped as the one last answered is the bridge repeating it (it waited for the
         answer in vain): the answer goes out again, and the tick is not run twice on one state, so a slow

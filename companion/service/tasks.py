@@ -158,7 +158,7 @@ async def request_streams(svc: Service, stop: asyncio.Event) -> None:
 
 
 async def ticks(svc: Service, stop: asyncio.Event) -> None:
-    """Ticks run on each state message (see create); this timer ticks only when the state stream is
+    """Ticks run on each state message (Service.receive); this timer ticks only when the state stream is
     quiet for 1.5 periods, so the stale-state failsafe and the link check still run on time."""
     period = 1.0 / svc.cfg.rate_hz
     if svc.cfg.lockstep:       # the vehicle's clock stops with its messages: nothing to time out
