@@ -59,6 +59,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 port, until = int(sys.argv[1]), float(sys.argv[2])
 c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=196,
                                dialect="ardupilotmega")
+c.wait_heartbeat(timeout=30)       # a lockstep bridge steps once its client has spoken; until then it beats
+c.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 sent = 0
 entered = False
 while True:
