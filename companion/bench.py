@@ -126,12 +126,13 @@ def bench_depth(frames: int = 2000, seed: int = 0) -> dict[str, Any]:
     """One depth frame at the default working size (a D435's 848 x 480 decimated to 106 x 60), from the bytes
     Zenoh hands over (sensor_msgs/msg/Image, 16UC1) to tracked obstacles: decoded, placed with the pose at its
     stamp, deprojected, the ground left out, voxel-clustered and folded into the tracker
-    (companion.service.depth.fold_depth), at 30 frames a second of simulated time."""
+    (companion.service.depth: stored, then folded as the tick does), at 30 frames a second of simulated time."""
     from companion.core import ros2
     from companion.perception.depth import DepthInputConfig
     from companion.perception.tracker import Tracker
-    from companion.service.depth import DepthInput, fold_depth
+    from companion.service.depth import DepthInput, store_depth
     from companion.service.fusion import VehicleView
+    from companion.service.ranges import fold_arrived
 
     rng = np.random.default_rng(seed)
     intr = Intrinsics.from_fov(848, 480, 87.0, 58.0).decimated(8)
@@ -154,7 +155,8 @@ def bench_depth(frames: int = 2000, seed: int = 0) -> dict[str, Any]:
         t0 = clock()
         frame = ros2.decode_depth_image(data)
         frame = ros2.DepthFrame(t, frame.frame_id, frame.depth_m)     # stamped now (the payloads are reused)
-        fold_depth(view, cam, frame)
+        store_depth(view, cam, frame)           # as on arrival, then as the next tick folds it
+        fold_arrived(view)
         dt = clock() - t0
         if i >= 0:
             samples[i] = dt / 1000.0

@@ -145,10 +145,16 @@ async def _service_reads(tmp_path: Path) -> dict[str, Any]:
     driver = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))     # a ROS 2 node's session, as it were
     loop = asyncio.get_running_loop()
 
-    async def until(cond: Any, timeout: float = 10.0) -> None:
+    boot_ms = [400]
+
+    async def until(cond: Any, timeout: float = 10.0, tick: bool = False) -> None:
+        """Wait for cond; with tick, a state now and then, since the tick is what folds stored frames in."""
         end = loop.time() + timeout
         while not cond():
             assert loop.time() < end
+            if tick:
+                boot_ms[0] += 20
+                link.feed(M.MAVLink_local_position_ned_message(boot_ms[0], 0.0, 0.0, -1.0, 0, 0, 0).pack(enc))
             await asyncio.sleep(0.01)
 
     try:
@@ -169,7 +175,7 @@ async def _service_reads(tmp_path: Path) -> dict[str, Any]:
         assert svc.view.depth is not None
         await until(lambda: svc.view.depth is not None and svc.view.depth.intr == CAM)
         driver.put(image_key, _their_image(now, depth), attachment=_their_attachment(1, now, gid))
-        await until(lambda: svc.view.received["depth_image"] == 1)
+        await until(lambda: svc.view.received["depth_image"] == 1, tick=True)
         stale = now - 2 * 10**9                    # two seconds old: past max_age_s, dropped and counted
         driver.put(image_key, _their_image(stale, depth), attachment=_their_attachment(2, stale, gid))
         await until(lambda: svc.view.dropped["depth_image"] == 1)

@@ -1,9 +1,11 @@
 """A depth camera's frames into the tracker: each ROS 2 depth image (companion.core.ros2, from Zenoh) placed with
 the vehicle's pose at the image's stamp, deprojected with the latest CameraInfo (companion.perception.depth) and
-folded in as a range image's points are (companion.service.ranges.fold_points: ground left out, voxel-clustered
-3-D obstacles with heights, the DVZ's points). The region each placed frame saw is kept (`seen`,
-companion.perception.view) for the clearance guard's bound on unseen space, and each frame folded in is handed
-to `forward` when it is set (companion.service.forward: the frame to the autopilot as MAVLink).
+folded in as a range image's points are (companion.service.dense.fold_points: ground left out, voxel-clustered
+3-D obstacles with heights, the DVZ's points). A frame is checked and stored on arrival (store_depth) and folded
+in by the tick (fold_depth), as all range input is (companion.service.ranges). The region each placed frame saw
+is kept (`seen`, companion.perception.view) for the clearance guard's bound on unseen space, and each frame
+folded in is handed to `forward` when it is set (companion.service.forward: the frame to the autopilot as
+MAVLink).
 
 Time matching (`[perception.depth] stamp_clock`): a frame's stamp is read on the clock its publisher stamped with,
 "system" (the wall clock: ROS 2 drivers stamp with it) or "autopilot" (the autopilot's boot time, as the service
@@ -19,7 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -29,7 +31,8 @@ from companion.core.ros2 import DepthFrame
 from companion.core.state import FloatArray
 from companion.perception.depth import DepthInputConfig, body_points, stride_for
 from companion.perception.view import SeenView
-from companion.service.ranges import fold_points
+from companion.service.dense import fold_points
+from companion.service.inbox import Arrival, DepthTaken, store
 
 if TYPE_CHECKING:
     from companion.service.fusion import VehicleView
@@ -100,26 +103,40 @@ class DepthInput:
         return now - (ref - stamp_s)
 
 
-def fold_depth(v: VehicleView, d: DepthInput, frame: DepthFrame) -> None:
-    """One depth frame into the tracker, or dropped and counted (the module's docstring says when)."""
-    intr = d.intr
+def store_depth(v: VehicleView, d: DepthInput, frame: DepthFrame) -> None:
+    """On arrival: when the frame was taken, on the service's clock; one too old, from the future or with no
+    time is dropped and counted, the rest stored for the tick with the pose then (what "arrival" places it with)."""
+    now = v.clock()
     t = d.capture_t(v, frame.stamp_s)
-    age = v.clock() - t
-    pose = d.poses.at(t) if d.cfg.stamp_clock != "arrival" else (v.pos_m.copy(), v.quat.copy())
-    if intr is None or not math.isfinite(t) or age > d.cfg.max_age_s or age < -FUTURE_SLACK_S or pose is None:
+    age = now - t
+    if not math.isfinite(t) or age > d.cfg.max_age_s or age < -FUTURE_SLACK_S:
         v.dropped["depth_image"] += 1
         return
-    try:
-        body = body_points(d.cfg, frame.depth_m, intr)
-    except ValueError:                      # an image whose size is not its camera info's
-        v.dropped["depth_image"] += 1
-        return
+    store(v, "depth_image", DepthTaken(frame, t), now)
+
+
+def fold_depth(v: VehicleView, a: Arrival) -> bool:
+    """At the tick: a stored frame placed with the pose nearest when it was taken (or on arrival), deprojected
+    and folded into the tracker, its view kept and handed to `forward`; False (counted as dropped) where there is
+    no camera info yet, no pose that near, or an image whose size is not its camera info's."""
+    d = v.depth
+    if d is None:
+        return False
+    taken = cast(DepthTaken, a.msg)
+    frame, t, intr = taken.frame, taken.taken_s, d.intr
+    pose = d.poses.at(t) if d.cfg.stamp_clock != "arrival" else (a.pos_m.copy(), a.quat.copy())
+    if intr is None or pose is None:
+        return False
+    body = body_points(d.cfg, frame.depth_m, intr)        # ValueError on a size mismatch: fold_arrived counts it
     pos, quat = pose
     rot = frames.quat_to_matrix(quat)
     c = d.cfg
     h, w = frame.depth_m.shape
     d.seen = SeenView.of_frame(frame.depth_m, intr, stride_for(c, w, h), pos, rot, c.mount_m, c.mount_rpy_deg,
                                c.max_range_m)
-    centres, radii, half = fold_points(v, pos + body @ rot.T, t, "depth_image")
+    centres, radii, half = fold_points(v, pos + body @ rot.T, t, "depth_image", a.peers)
+    v.range_t = max(v.range_t, t)
+    v.received["depth_image"] += 1
     if d.forward is not None:
         d.forward(DepthFold(t, pos, rot, body, intr, centres, radii, half))
+    return True
