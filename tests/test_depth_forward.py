@@ -94,7 +94,7 @@ def _cfg(tmp_path: Path, forward: bool, **more: Any) -> ServiceConfig:
 def _service(cfg: ServiceConfig) -> tuple[Service, FakeLink]:
     link = FakeLink()
     svc = Service(cfg, link)            # no Zenoh: frames are handed to the view as its subscriber would
-    link.start(svc.view.handle)
+    link.start(svc.receive)
     assert svc.view.depth is not None
     svc.view.depth.intr = INTR
     base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -105,10 +105,16 @@ def _service(cfg: ServiceConfig) -> tuple[Service, FakeLink]:
     return svc, link
 
 
+def _frame(svc: Service, depth: Any) -> None:
+    """A frame as the camera's subscriber hands it over, then folded in as the next tick does."""
+    svc.view.depth_image(DepthFrame(0.0, "cam", depth))
+    svc.view.fuse(svc.now())
+
+
 def test_each_frame_goes_to_the_autopilot_from_the_services_ids_when_enabled(tmp_path: Path) -> None:
     svc, link = _service(_cfg(tmp_path, True))
-    svc.view.depth_image(DepthFrame(0.0, "cam", _wall(3.0)))
-    svc.view.depth_image(DepthFrame(0.0, "cam", _wall(3.0)))
+    _frame(svc, _wall(3.0))
+    _frame(svc, _wall(3.0))
     assert svc.view.received["depth_image"] == 2
     od = link.sent_of("OBSTACLE_DISTANCE")
     assert len(od) == 2
@@ -130,7 +136,7 @@ def test_each_frame_goes_to_the_autopilot_from_the_services_ids_when_enabled(tmp
 
 def test_nothing_goes_to_the_autopilot_when_disabled(tmp_path: Path) -> None:
     svc, link = _service(_cfg(tmp_path, False))
-    svc.view.depth_image(DepthFrame(0.0, "cam", _wall(3.0)))
+    _frame(svc, _wall(3.0))
     assert svc.view.received["depth_image"] == 1
     assert not link.sent_of("OBSTACLE_DISTANCE") and not link.sent_of("OBSTACLE_DISTANCE_3D")
 
@@ -143,7 +149,7 @@ def _echo(svc: Service, link: FakeLink) -> None:
 
 def test_the_service_does_not_hear_its_own_forwarded_scan(tmp_path: Path) -> None:
     svc, link = _service(_cfg(tmp_path, True))
-    svc.view.depth_image(DepthFrame(0.0, "cam", _wall(3.0)))
+    _frame(svc, _wall(3.0))
     link.feed(link.sent_of("OBSTACLE_DISTANCE")[-1], src_system=1, src_component=196)
     _echo(svc, link)
     assert svc.view.received["OBSTACLE_DISTANCE"] == 0 and (1, 196) in svc.view.foreign_sources

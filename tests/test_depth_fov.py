@@ -159,8 +159,7 @@ def _fly(cfg: ServiceConfig, ticks: int) -> tuple[list[float], list[float]]:
     range; the goal lies east. Each tick's yaw setpoint (ENU) and east velocity."""
     link = FakeLink()
     svc = Service(cfg, link)            # no Zenoh: frames are handed to the view as its subscriber would
-    link.start(svc.view.handle)
-    svc.view.on_state = svc._on_state
+    link.start(svc.receive)
     assert svc.view.depth is not None
     svc.view.depth.intr = INTR
     base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED

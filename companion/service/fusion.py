@@ -1,9 +1,11 @@
 """Fusion: what the service knows of the vehicle: the latest state messages, each with its receive time,
-converted once to ENU at this boundary; rangefinder messages folded into the obstacle tracker.
-`snapshot(t)` is what one tick sees of it (the state with its attitude, and how old state and range are).
+converted once to ENU at this boundary, and the range messages that arrived, stored for the tick.
+`fuse(t)` is what one tick sees of it: the stored range messages folded into the obstacle tracker, then the
+snapshot (the state with its attitude, and how old state and range are).
 
-Message handling is a table by type. Values that are non-finite or out of range are dropped and
-counted per message type (`dropped`), never passed on.
+Message handling is a table by type; a handler only stores what arrived (`handle` says when that was a new
+state: the service ticks on it). Values that are non-finite or out of range are dropped and counted per
+message type (`dropped`), never passed on.
 
 Sources: everything is read from the autopilot's system/component; range messages (RANGE_TYPES) also
 from the configured sensor sources (a depth camera or lidar driver on the companion sends from its
@@ -16,12 +18,15 @@ Range messages that come before the first position (every flight starts so: the 
 the state does) have nowhere to be placed from: they are counted in `waiting` and said at DEBUG, not
 reported as dropped input.
 
-Range frames: readings from one source that arrive together (ArduPilot's eight proximity sectors back
-to back; a 3-D scan's OBSTACLE_DISTANCE_3D points) are one frame (companion.service.inbox.Bursts): each
-message folds the frame so far into the tracker in place of its previous fold (Tracker.update's frame),
-so the tracker holds the frame as far as it has come, folded once, and so does a tick between two of its
-messages. A sector's reading is the arc it covers (perception.points.distance_sensor_arc), clustered as
-a scan. Every source's latest points are in `points` (scan, sector, 3d, range_image, depth_image): the GNN's input.
+Range messages are stored as they arrive (`pending`, bounded: a flood drops the oldest, counted in
+`dropped`), each with the service clock's time and the vehicle's pose then, and folded in by the tick,
+oldest first, as they would have been on arrival (companion.service.ranges). Range frames: readings from
+one source that arrive together (ArduPilot's eight proximity sectors back to back; a 3-D scan's
+OBSTACLE_DISTANCE_3D points) are one frame (companion.service.inbox.Bursts): each message folds the frame so
+far into the tracker in place of its previous fold (Tracker.update's frame), so the tracker holds the frame
+as far as it has come, folded once, and so does a tick between two of its messages. A sector's reading is
+the arc it covers (perception.points.distance_sensor_arc), clustered as a scan. Every source's latest points
+are in `points` (scan, sector, 3d, range_image, depth_image): the GNN's input.
 
 Attitude: each attitude message is turned into roll, pitch and yaw once, on arrival; a tick reads them.
 
@@ -35,24 +40,23 @@ No proximity bit, or an unhealthy one, means no sensor: range_t ages and the ser
 
 Range images (Zenoh) come on another transport than the MAVLink stream, so when one arrives says
 nothing about which tick it belongs to. In lockstep they wait in an `ImageInbox` (filled on Zenoh's
-thread) and are folded in where the MAVLink stream says the scan was taken: at the OBSTACLE_DISTANCE
+thread) and are stored where the MAVLink stream says the scan was taken: at the OBSTACLE_DISTANCE
 the simulator sends from the same scan (the same stamp), each with its own stamp as its time. That
 scan's MAVLink frames always reach the service before the next state it answers, so every tick sees the
 images taken before its state and none after, however late Zenoh delivers them. Elsewhere an image is
-folded in on arrival, on the service's clock.
+stored on arrival, on the service's clock.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import frames
@@ -74,9 +78,9 @@ from companion.core.wire import RangeImage
 from companion.mavlink.dialect import ARMED, PROXIMITY, Dialect, dialect_for
 from companion.mavlink.link import RANGE_TYPES, unknown_header
 from companion.perception.tracker import Tracker
-from companion.service.depth import DepthInput, fold_depth
-from companion.service.inbox import Bursts, ImageInbox
-from companion.service.ranges import RANGE_HANDLERS, fold_image
+from companion.service.depth import DepthInput, store_depth
+from companion.service.inbox import MAX_PENDING, Arrival, Bursts, ImageInbox, PeerMask
+from companion.service.ranges import RANGE_HANDLERS, fold_arrived, store_image
 
 MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage
 MAX_ACKS_KEPT = 64                 # commands whose last ACK is kept (the service sends a handful)
@@ -144,30 +148,26 @@ class VehicleView:
     waiting: Counter[str] = field(default_factory=Counter)       # range messages before the first position
     texts: list[str] = field(default_factory=list)
     acks: dict[int, int] = field(default_factory=dict)
-    on_state: Callable[[], None] | None = None
     on_first_heartbeat: Callable[[], None] | None = None    # the autopilot heard for the first time
     points: dict[str, tuple[FloatArray, float]] = field(default_factory=dict)   # raw returns per source
-    # a fleet: which returns are not on another vehicle of it (companion.service.peers: those are planned
-    # around from their own messages); None keeps every return
-    not_peers: Callable[[FloatArray, float], NDArray[np.bool_]] | None = None
+    # a fleet: where its other vehicles are at a time, for dropping the returns off them (companion.service.peers:
+    # those are planned around from their own messages); None keeps every return
+    peers_at: Callable[[float], PeerMask | None] | None = None
     # lockstep: range images wait here for the scan they were taken with (see the module's docstring)
     images: ImageInbox | None = None
     # a depth camera ([perception.depth] enabled): its intrinsics and the poses its frames are placed with
     depth: DepthInput | None = None
     bursts: Bursts = field(default_factory=Bursts)     # the range frames now arriving (module's docstring)
-
-    def _off_peers(self, pts: FloatArray, t_s: float) -> NDArray[np.bool_] | None:
-        """The keep mask (K,) for returns `pts` (K, 3), None when nothing is to be dropped."""
-        if self.not_peers is None or not len(pts):
-            return None
-        return self.not_peers(pts, t_s)
+    # range messages stored for the tick, oldest first (module's docstring); bounded: a flood drops the oldest
+    pending: deque[Arrival] = field(default_factory=lambda: deque(maxlen=MAX_PENDING))
 
     def sensed_points(self, t_s: float, max_age_s: float) -> FloatArray:
         """World points (K, 3) of every source's latest scan no older than max_age_s (the GNN's input)."""
         fresh = [p for p, seen in self.points.values() if t_s - seen <= max_age_s]
         return np.concatenate(fresh) if fresh else np.zeros((0, 3))
 
-    def handle(self, msg: Any) -> None:
+    def handle(self, msg: Any) -> bool:
+        """Store what msg says; True when it was a new vehicle state (the tick runs on those)."""
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = msg.get_type()
         unknown = mtype.startswith("UNKNOWN_") or mtype == "BAD_DATA"
@@ -179,7 +179,7 @@ class VehicleView:
             self.ignored_source += 1
             if len(self.foreign_sources) < MAX_FOREIGN_KEPT:
                 self.foreign_sources.add(src)
-            return
+            return False
         fn = _HANDLERS.get(mtype)
         if autopilot:                     # a sensor's own clock is not the vehicle's (lockstep) clock
             stamp = getattr(msg, "time_boot_ms", None)
@@ -190,14 +190,14 @@ class VehicleView:
             if mtype == "OBSTACLE_DISTANCE" and self.images is not None and isinstance(msg.time_usec, int):
                 for img in self.images.take(msg.time_usec / 1e6):   # the images taken with this scan
                     self.range_image(img, int(img.t_s * 1000.0) / 1000.0)
-            t = self.clock()              # before the handler: the tick a state message runs sees a live link
+            t = self.clock()              # before the handler: the tick on a state message sees a live link
             if t - self.autopilot_t >= self.outage_s and math.isfinite(self.autopilot_t):
                 self.resumed_t = t
             self.autopilot_t = t
         if fn is None:
             if head is not None:
                 self._unknown(head[2])
-            return
+            return False
         self.received[mtype] += 1
         try:
             ok = fn(self, msg)
@@ -205,6 +205,7 @@ class VehicleView:
             ok = False
         if not ok:
             self.dropped[mtype] += 1
+        return ok and fn is _local_position
 
     def _unknown(self, msg_id: int) -> None:
         """The autopilot sent a message id this dialect does not know: it was heard (handle), and it is
@@ -217,14 +218,15 @@ class VehicleView:
             self.unknown_ids[msg_id] += 1
 
     def depth_image(self, frame: DepthFrame) -> None:
-        """A depth camera's frame (Zenoh) folded in with the pose at its stamp: companion.service.depth."""
+        """A depth camera's frame (Zenoh), checked and stored for the tick, which places it with the pose at its
+        stamp: companion.service.depth."""
         if self.depth is not None:
-            fold_depth(self, self.depth, frame)
+            store_depth(self, self.depth, frame)
 
     def range_image(self, img: RangeImage, t_s: float | None = None) -> None:
-        """A dense range image (Zenoh) folded in, seen at t_s (default: now on the service's clock):
-        companion.service.ranges.fold_image."""
-        fold_image(self, img, t_s)
+        """A dense range image (Zenoh), seen at t_s (default: now on the service's clock), stored for the tick:
+        companion.service.ranges.store_image."""
+        store_image(self, img, t_s)
 
     def home_z_m(self) -> float:
         """Home's height in the local frame (both autopilots take off relative to home, whose local z varies):
@@ -242,6 +244,13 @@ class VehicleView:
     def state(self) -> VehicleState:
         return VehicleState(self.pos_m.copy(), self.vel_mps.copy(), self.yaw_rad, self.state_t, self.roll_rad,
                             self.pitch_rad)
+
+    def fuse(self, t_s: float) -> Snapshot:
+        """What the tick at t_s sees: the range messages stored since the last tick folded into the tracker,
+        in the order they arrived, each placed and stamped as it arrived (companion.service.ranges), then the
+        snapshot."""
+        fold_arrived(self)
+        return self.snapshot(t_s)
 
     def snapshot(self, t_s: float) -> Snapshot:
         """The view as the tick at t_s sees it (copies: later messages do not change it)."""
@@ -311,8 +320,6 @@ def _local_position(v: VehicleView, m: LocalPositionNed) -> bool:
     v.state_t = v.clock()
     if v.depth is not None:
         v.depth.poses.add(v.state_t, v.pos_m, v.quat)
-    if v.on_state is not None:
-        v.on_state()
     return True
 
 

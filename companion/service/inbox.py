@@ -1,8 +1,13 @@
-"""Range input on its way into the tracker: range images from Zenoh's thread, handed to the tick's thread by
-stamp (lockstep SITL), and the range readings that arrive together, gathered into one frame (Bursts).
+"""Range input on its way into the tracker: the range messages stored as they arrive for the tick to fold in
+(`Arrival`), range images from Zenoh's thread, handed to the tick's thread by stamp (lockstep SITL), and the
+range readings that arrive together, gathered into one frame (Bursts).
+
+A range message is stored with what places it (`Arrival`: the service clock's time and the vehicle's pose
+when it arrived, and a fleet's peers as they were then), so that folding it in at the tick gives the tracker
+it would have had folded in on arrival; the tick folds everything stored, oldest first.
 
 Zenoh and the MAVLink stream are two transports, so when an image arrives says nothing about which tick it
-belongs to; fusion (companion.service.fusion) folds each one in at the scan the MAVLink stream says it came
+belongs to; fusion (companion.service.fusion) stores each one at the scan the MAVLink stream says it came
 with, and the peers' states (companion.service.peers) are matched to ticks by stamp the same way.
 
 A burst: ArduPilot's proximity library sends its boundary as eight DISTANCE_SENSOR messages, one per
@@ -17,21 +22,92 @@ eight-sector frame is whole however its messages come: a tick between two of the
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
+from companion.core.messages import DistanceSensor, ObstacleDistance, ObstacleDistance3d
+from companion.core.ros2 import DepthFrame
 from companion.core.state import FloatArray
 from companion.core.wire import RangeImage
 from companion.perception.tracker import BURST_S
+
+if TYPE_CHECKING:
+    from companion.service.fusion import VehicleView
+
+log = logging.getLogger("companion")
 
 IMAGE_WAIT_S = 1.0                 # lockstep: how long a scan waits (wall time) for its range image on Zenoh
 MAX_IMAGES_KEPT = 64               # lockstep: range images waiting for their scan (the oldest go first)
 STAMP_SLACK_S = 5e-4               # a range image's stamp (simulated seconds) against its scan's (whole us/ms)
 CARRY_S = 0.25                     # a frame's readings stand in the next frame if it begins within this
+MAX_PENDING = 1024                 # range messages stored for the tick at most (a flood: the oldest go first)
+BACKLOG = "range_backlog"          # `dropped`'s count of stored range messages a flood pushed out unfolded
+
+
+
+@dataclass(frozen=True, slots=True)
+class DepthTaken:
+    """A depth camera's frame as stored for the tick, with when it was taken on the service's clock."""
+
+    frame: DepthFrame
+    taken_s: float
+
+
+RangeInput = ObstacleDistance | DistanceSensor | ObstacleDistance3d | RangeImage | DepthTaken
+
+
+@dataclass(frozen=True, slots=True)
+class PeerMask:
+    """A fleet's fresh peers at one moment: their positions (P, 3) and how near a range return must be to be
+    one (P,), m: a return within that of a peer horizontally, and as much + 0.5 m vertically, is the peer."""
+
+    pos_m: FloatArray
+    reach_m: FloatArray
+
+    def keep(self, points_m: FloatArray) -> NDArray[np.bool_]:
+        """Which of the returns (K, 3) are not on a peer: (K,) bool (True: keep it)."""
+        gap = points_m[:, None, :] - self.pos_m[None, :, :]                 # (K, P, 3)
+        reach = self.reach_m[None, :]
+        on = (np.hypot(gap[..., 0], gap[..., 1]) <= reach) & (np.abs(gap[..., 2]) <= reach + 0.5)
+        keep: NDArray[np.bool_] = np.ones(len(points_m), dtype=bool)
+        keep &= ~on.any(axis=1)
+        return keep
+
+
+@dataclass(frozen=True, slots=True)
+class Arrival:
+    """A range message (or a range image) as it arrived, stored for the tick to fold in: its kind (scan,
+    sector, 3d, range_image: the view's `points` keys), what it said, when (the service's clock), and the
+    pose that places it: the vehicle's position (3,), ENU heading and ENU/FLU attitude (4,) then (a range image
+    carries its own). `peers`: which returns are not on a fleet's peer, as the peers were then (None: all)."""
+
+    kind: str
+    msg: RangeInput
+    t_s: float
+    pos_m: FloatArray
+    yaw_rad: float
+    quat: FloatArray
+    peers: PeerMask | None = None
+
+
+def store(v: VehicleView, kind: str, msg: RangeInput, t: float) -> None:
+    """Keep what arrived at t for the tick, with the pose that places it and a fleet's peers as they are now
+    (the view replaces its pose arrays on each message, never writes into them, so they are kept as they are)."""
+    peers = None if v.peers_at is None else v.peers_at(t)
+    q = v.pending
+    if len(q) == q.maxlen:                # full: appending drops the oldest, unfolded
+        v.dropped[BACKLOG] += 1
+        if v.dropped[BACKLOG] == 1:
+            log.warning("range messages arrive faster than the tick folds them in: the oldest of %d stored "
+                        "dropped (counted in dropped[%r])", q.maxlen, BACKLOG)
+    q.append(Arrival(kind, msg, t, v.pos_m, v.yaw_rad, v.quat, peers))
 
 
 class ImageInbox:

@@ -1,14 +1,16 @@
-"""The companion service: snapshot -> perceive -> plan -> send, every tick, with failsafes.
+"""The companion service: fusion -> checks -> guidance -> decision -> commands, every tick, with failsafes.
 
 `Service.create` opens the link (no I/O in __init__); `run` keeps heartbeat, tick, stream-request and
-autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. The tick runs as each state
-message is handled: at most at `rate_hz`, or in lockstep (SITL) on every one, stamping setpoints with that
-state's time_boot_ms so the bridge stays deterministic; a timer ticks only when the state stream has gone
-quiet, so the stale-state failsafe still runs. The Service only wires and keeps the clock: fusion
-(the vehicle view), decision (the failsafe policy), pilot (planner, cruise, escape), commander (MAVLink
-per dialect), engager (auto-engagement) and recorder (flight log, counters, telemetry) do the work; in a
-fleet ([fleet] enabled) peers keeps the other vehicles' shared states and every tick shares this one's.
-Each failsafe has a reason, a STATUSTEXT (on change) and a log line.
+autopilot-watch tasks in one TaskGroup and shuts down cleanly on cancellation. Each message the link delivers
+is stored by fusion (`receive`); the tick runs on each state message once it is stored: on those at least
+0.9 of a `rate_hz` period after the last ticked (the autopilot's time_boot_ms), or in lockstep (SITL) on
+every one, stamping setpoints with that state's time_boot_ms so the bridge stays deterministic; a timer
+ticks only when the state stream has been quiet for 1.5 periods, so the stale-state failsafe still runs.
+The Service only wires and keeps the clock: fusion (the vehicle view), decision (the failsafe policy),
+pilot (planner, cruise, escape), commander (MAVLink per dialect), engager (auto-engagement) and recorder
+(flight log, counters, telemetry) do the work; in a fleet ([fleet] enabled) peers keeps the other
+vehicles' shared states and every tick shares this one's. Each failsafe has a reason, a STATUSTEXT (on
+change) and a log line.
 """
 
 from __future__ import annotations
@@ -100,7 +102,7 @@ class Service:
         self.notifier = Notifier()
         self.autopilot_wait = AutopilotWait(m.autopilot_system, m.autopilot_component, m.url, self.notifier)
         if self.pilot.peers is not None:      # a fleet's vehicles: their messages, not the rangefinders' returns
-            self.view.not_peers = self.pilot.peers.not_peers
+            self.view.peers_at = self.pilot.peers.mask_at
         self.goals = Goal(cfg, self.view)         # as given (cfg.goal_frame) and as flown (goal_local)
         self._params_seen = -1                    # parameters seen when the limits were last read
         self.memory = Memory()
@@ -134,13 +136,10 @@ class Service:
         # run()'s tasks, as without Zenoh
         if cfg.telemetry.enabled:
             await tasks.open_telemetry(svc)
-        # tick inside each state message's handling: a setpoint leaves as soon as the state that asks for
-        # it arrives, and the tick sees exactly the messages before it in the stream (SITL repeats)
-        svc.view.on_state = svc._on_state
         # answer the autopilot's first HEARTBEAT at once: a udpin link can only send once it has heard where
         # the autopilot is, and a lockstep bridge takes its first step once its client has spoken
         svc.view.on_first_heartbeat = svc.commander.heartbeat
-        link.start(svc.view.handle)
+        link.start(svc.receive)
         svc.notifier.ready()
         return svc
 
@@ -211,9 +210,17 @@ class Service:
         if self.pilot.peers is not None:
             self.pilot.peers.hear(name, state, self.now())
 
+    def receive(self, msg: Any) -> None:
+        """A message from the link: fusion stores it; a new state is ticked on at once, so a setpoint leaves
+        as soon as the state that asks for it arrives, and the tick sees exactly the messages before it in the
+        stream (SITL repeats)."""
+        if self.view.handle(msg):
+            self._on_state()
+
     def _on_state(self) -> None:
-        """A state message: tick now (lockstep: every new one; otherwise at most at rate_hz by the autopilot's
-        own time_boot_ms, so a fast state stream never drives setpoints faster than configured).
+        """A state message: tick now (lockstep: every new one; otherwise one at least 0.9 of a rate_hz period
+        after the last ticked, by the autopilot's own time_boot_ms, so a fast state stream drives setpoints
+        no faster than about rate_hz, and a stream at rate_hz with some jitter still ticks on every state).
 
         In lockstep a state stamped as the one last answered is the bridge repeating it (it waited for the
         answer in vain): the answer goes out again, and the tick is not run twice on one state, so a slow
@@ -304,9 +311,10 @@ class Service:
             return None
 
     def _tick(self) -> Sent | None:
-        """snapshot -> checks -> guidance -> decision -> commands; what was decided and sent, if anything."""
+        """fusion -> checks -> guidance -> decision -> commands; what was decided and sent, if anything."""
         t = self.now()
         v = self.view
+        snap = v.fuse(t)                     # the range messages stored since the last tick, into the tracker
         self.stats.ticks += 1
         self._last_tick_wall = time.monotonic()
         self.notifier.watchdog()             # systemd restarts us if the tick loop ever stalls
@@ -321,7 +329,7 @@ class Service:
         if t - v.autopilot_t > self.cfg.failsafe.link_timeout_s and not self.cfg.lockstep:
             self.announcer.set(Reason.LINK_LOST, t)   # the autopilot's own offboard-loss failsafe takes over
             self.pilot.restart_path()
-            self.recorder.beacon(t, v.state(), Reason.LINK_LOST)
+            self.recorder.beacon(t, snap.state, Reason.LINK_LOST)
             return None
         if self.stopping:                     # a clean stop: brake here, nothing planned
             if v.offboard:
@@ -338,7 +346,6 @@ class Service:
         flying = self.engager.flying()
         commanding = v.offboard and flying and phase is not Phase.RELEASED and (not auto or phase is Phase.ENGAGED)
         streaming = auto and flying and phase in (Phase.STREAM, Phase.SWITCH)
-        snap = v.snapshot(t)
         if not (commanding or streaming or self.cfg.lockstep):
             self._idle(snap)
             return None
