@@ -75,6 +75,9 @@ def test_nearest_offsets_are_the_case_split_to_the_bit(obs, pos) -> None:  # typ
 @given(st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(0.05, 0.8), st.floats(-1, 1),
                           st.floats(-1, 1)), min_size=1, max_size=8),
        st.floats(-math.pi, math.pi), st.floats(0.0, 3.0))
+# six copies of one face and a pole closing in on it, with a second face at an angle: three passes leave the
+# closing pole's bound of 0 broken, which no scaling meets
+@example([(0.0, 1.0, 0.5, 0.0, 0.0)] * 6 + [(0.0, 1.0, 0.5, 0.0, -1.0), (0.5, -0.5, 0.25, 0.0, 0.0)], 0.0, 1.0)
 def test_limit_velocity_never_closes_faster_than_it_can_stop(obs, heading, speed) -> None:  # type: ignore[no-untyped-def]
     pos = np.array([[x, y, 1.0] for x, y, *_ in obs])
     far = np.hypot(pos[:, 0], pos[:, 1]) > np.array([r for *_, r, _, _ in obs]) + 0.25

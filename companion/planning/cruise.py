@@ -136,7 +136,7 @@ def limit_velocity(state: VehicleState, obstacles: Obstacles, vel_mps: FloatArra
 def project_below(vel_mps: FloatArray, u: FloatArray, lim: FloatArray, passes: int = 3) -> FloatArray:
     """vel_mps (3,) moved as little as the passes find so that u_i . v <= lim_i for every row u_i of u (N, 3):
     each pass removes the excess of the worst-violated constraint (one pass per face met at once), then what
-    is left is scaled down until none remains (lim (N,) >= 0)."""
+    is left is scaled down until none remains (lim (N,) >= 0); a bound of 0 still broken then gives 0."""
     v = np.array(vel_mps, dtype=np.float64)
     uv = u @ v
     for _ in range(passes):
@@ -152,7 +152,13 @@ def project_below(vel_mps: FloatArray, u: FloatArray, lim: FloatArray, passes: i
     # negative bound, an obstacle to give way to, is left to the passes: no scaling meets it)
     pos = lim > 0.0
     worst = float(np.maximum.reduce(np.where(pos, uv / np.where(pos, lim, 1.0), 0.0), initial=0.0))
-    return v / worst if worst > 1.0 else v
+    out = v / worst if worst > 1.0 else v
+    # a bound of 0 (an obstacle too near to approach at all, or one closing in) that the passes left broken
+    # cannot be met by scaling: stand still rather than close on it
+    zero = lim == 0.0
+    if zero.any() and float((u[zero] @ out).max()) > 1e-9:
+        return np.zeros_like(out)
+    return out
 
 
 @dataclass(frozen=True, slots=True)
