@@ -23,6 +23,7 @@ from companion.mavlink.link import MavlinkLink
 from companion.perception.depth import DepthInputConfig, body_points
 from companion.perception.sectors import SECTORS, UINT16_MAX, sector_distances_cm, view_edges_deg
 from companion.service import Service
+from tests.camera_helpers import camera_service
 
 INTR = Intrinsics.from_fov(106, 60, 87.0, 58.0)
 LEVEL = DepthInputConfig(enabled=True, mount_m=(0.0, 0.0, 0.0), stamp_clock="arrival")
@@ -92,13 +93,7 @@ def _cfg(tmp_path: Path, forward: bool, **more: Any) -> ServiceConfig:
 
 
 def _service(cfg: ServiceConfig) -> tuple[Service, FakeLink]:
-    link = FakeLink()
-    svc = Service(cfg, link)            # no Zenoh: frames are handed to the view as its subscriber would
-    link.start(svc.receive)
-    assert svc.view.depth is not None
-    svc.view.depth.intr = INTR
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
-    link.feed(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, 6 << 16, 4, 3))
+    svc, link = camera_service(cfg, INTR)
     q = frames.euler_to_quat(0.0, 0.0, frames.yaw_enu_to_ned(math.pi / 2))    # heading north
     link.feed(M.MAVLink_attitude_quaternion_message(2000, *q.tolist(), 0, 0, 0))
     link.feed(M.MAVLink_local_position_ned_message(2000, 0.0, 0.0, -1.5, 0.0, 0.0, 0.0))

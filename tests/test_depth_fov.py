@@ -21,12 +21,11 @@ from companion.core.state import Obstacles, VehicleState
 from companion.guidance.guard import ClearanceGuard
 from companion.guidance.look import Look, turn_toward, wrap_pi
 from companion.guidance.response import Response
-from companion.mavlink.fake import FakeLink
 from companion.perception.depth import DepthInputConfig
 from companion.perception.view import RAY_STEP_M, SeenView
 from companion.planning.cruise import stop_speed
-from companion.service import Service
 from companion.vehicle.airframe import load_airframe
+from tests.camera_helpers import camera_service
 
 INTR = Intrinsics.from_fov(106, 60, 87.0, 58.0)
 RESP = Response(0.2, 2.0, 1.0)
@@ -157,13 +156,7 @@ def _cfg(tmp_path: Path, **depth: object) -> ServiceConfig:
 def _fly(cfg: ServiceConfig, ticks: int) -> tuple[list[float], list[float]]:
     """A vehicle heading north that follows its heading setpoint exactly, its camera seeing nothing within
     range; the goal lies east. Each tick's yaw setpoint (ENU) and east velocity."""
-    link = FakeLink()
-    svc = Service(cfg, link)            # no Zenoh: frames are handed to the view as its subscriber would
-    link.start(svc.receive)
-    assert svc.view.depth is not None
-    svc.view.depth.intr = INTR
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
-    link.feed(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, 6 << 16, 4, 3))
+    svc, link = camera_service(cfg, INTR)
     yaw_enu, yaws, east = math.pi / 2, [], []
     for k in range(1, ticks + 1):
         q = frames.euler_to_quat(0.0, 0.0, frames.yaw_enu_to_ned(yaw_enu))

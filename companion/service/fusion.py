@@ -79,7 +79,7 @@ from companion.mavlink.dialect import ARMED, PROXIMITY, Dialect, dialect_for
 from companion.mavlink.link import RANGE_TYPES, unknown_header
 from companion.perception.tracker import Tracker
 from companion.service.depth import DepthInput, store_depth
-from companion.service.inbox import MAX_PENDING, Arrival, Bursts, ImageInbox, PeerMask
+from companion.service.inbox import MAX_PENDING, Arrival, Bursts, ImageInbox, PeerMask, counted
 from companion.service.ranges import RANGE_HANDLERS, fold_arrived, store_image
 
 MAX_SPEED_MPS = 100.0              # a multirotor reporting more is reporting garbage
@@ -199,13 +199,7 @@ class VehicleView:
                 self._unknown(head[2])
             return False
         self.received[mtype] += 1
-        try:
-            ok = fn(self, msg)
-        except (ValueError, TypeError, OverflowError):
-            ok = False
-        if not ok:
-            self.dropped[mtype] += 1
-        return ok and fn is _local_position
+        return counted(self.dropped, mtype, fn, self, msg) and fn is _local_position
 
     def _unknown(self, msg_id: int) -> None:
         """The autopilot sent a message id this dialect does not know: it was heard (handle), and it is

@@ -25,9 +25,10 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections import deque
+from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -95,6 +96,18 @@ class Arrival:
     yaw_rad: float
     quat: FloatArray
     peers: PeerMask | None = None
+
+
+def counted(dropped: Counter[str], mtype: str, fn: Callable[..., bool], *args: Any) -> bool:
+    """fn(*args), a handler or a fold; False (bad input, never an exception out of the tick) counted in
+    `dropped[mtype]`."""
+    try:
+        ok = fn(*args)
+    except (ValueError, TypeError, OverflowError):
+        ok = False
+    if not ok:
+        dropped[mtype] += 1
+    return ok
 
 
 def store(v: VehicleView, kind: str, msg: RangeInput, t: float) -> None:

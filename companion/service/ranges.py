@@ -40,7 +40,7 @@ from companion.perception.points import (
 from companion.perception.tracker import cluster, cluster_runs, improved_cones, sighting, wall_pieces
 from companion.service.dense import fold_points
 from companion.service.depth import fold_depth
-from companion.service.inbox import Arrival, store
+from companion.service.inbox import Arrival, counted, store
 
 if TYPE_CHECKING:
     from companion.service.fusion import VehicleView
@@ -132,12 +132,7 @@ def fold_arrived(v: VehicleView) -> None:
     while q:
         a = q.popleft()
         fold, mtype = _FOLDS[a.kind]
-        try:
-            ok = fold(v, a)
-        except (ValueError, TypeError, OverflowError):
-            ok = False
-        if not ok:
-            v.dropped[mtype] += 1
+        counted(v.dropped, mtype, fold, v, a)
 
 
 def _fold_scan(v: VehicleView, a: Arrival) -> bool:

@@ -237,23 +237,22 @@ class ZenohTelemetry:
             else:
                 loop.call_soon_threadsafe(on_peer, name, st)
 
-        def depth_cb(sample: Any) -> None:
-            try:
-                frame = ros2.decode_depth_image(bytes(sample.payload.to_bytes()))
-            except ValueError as e:
-                loop.call_soon_threadsafe(on_bad, f"depth image: {e}")
-                return
-            if on_depth is not None:
-                loop.call_soon_threadsafe(on_depth, frame)
+        def decoded(decode: Callable[[bytes], Any], what: str, deliver: Callable[[Any], object] | None) -> Any:
+            """A subscriber callback: the sample decoded and delivered, or one line for on_bad."""
+            def cb(sample: Any) -> None:
+                try:
+                    value = decode(bytes(sample.payload.to_bytes()))
+                except ValueError as e:
+                    loop.call_soon_threadsafe(on_bad, f"{what}: {e}")
+                    return
+                if deliver is not None:
+                    deliver(value)
+            return cb
 
-        def info_cb(sample: Any) -> None:
-            try:
-                intr = ros2.decode_camera_info(bytes(sample.payload.to_bytes()))
-            except ValueError as e:
-                loop.call_soon_threadsafe(on_bad, f"camera info: {e}")
-                return
-            if on_camera_info is not None:
-                on_camera_info(intr)
+        # frames go to the loop; a CameraInfo replaces the intrinsics at once (one reference, replaced whole)
+        depth_cb = decoded(ros2.decode_depth_image, "depth image",
+                           None if on_depth is None else lambda f: loop.call_soon_threadsafe(on_depth, f))
+        info_cb = decoded(ros2.decode_camera_info, "camera info", on_camera_info)
 
         self.sharing = on_peer is not None
         self._subs = [self.session.declare_subscriber(f"{base}/goal", goal_cb),
