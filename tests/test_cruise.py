@@ -126,6 +126,27 @@ def test_cruise_ramps_to_speed_and_slows_for_the_goal() -> None:
     assert held.speed_mps == 0.0
 
 
+@pytest.mark.parametrize("latency_s", [0.0, 0.2, 0.6, 0.9])
+def test_a_vehicle_that_lags_its_commands_arrives_without_overshooting(latency_s: float) -> None:
+    """The vehicle flies each command latency_s late (PX4 measured 0.9 s): the approach slows in time, so it is
+    at the goal and slow (the service's 0.3 m and 0.3 m/s) before it passes it by the tolerance, and the hold
+    then stops it within the tolerance too."""
+    c = Cruise.for_airframe(AF, 0.2, planar=True, cfg=CruiseConfig(latency_s=latency_s))
+    goal, dt = np.array([0.0, 6.0, 1.0]), 0.02
+    late = [0.0] * round(latency_s / dt)               # the commands still on their way
+    y, v, t = 0.0, 0.0, 0.0
+    while not (abs(6.0 - y) <= 0.3 and abs(v) <= 0.3):
+        assert t < 30.0, f"no arrival: {6.0 - y:.2f} m to go at {v:.2f} m/s"
+        cmd = c.command(VehicleState.at([0.0, y, 1.0], [0.0, v, 0.0]), Obstacles(), goal,
+                        _sp((0, math.copysign(1.0, 6.0 - y), 0)), dt)
+        late.append(float(cmd.vel_mps[1]))
+        v = late.pop(0)
+        y, t = y + v * dt, t + dt
+        assert y - 6.0 <= 0.3
+    # then the hold: the last speed flown for the latency, braking at the planned deceleration, within 0.3 m
+    assert y - 6.0 + abs(v) * latency_s + v * v / (2 * c.decel) <= 0.3
+
+
 def test_cruise_anchor_pulls_a_drifting_vehicle_back_to_its_line() -> None:
     c = Cruise.for_airframe(AF, 0.2, planar=True)
     goal = np.array([0.0, 20.0, 1.0])

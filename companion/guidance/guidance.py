@@ -261,6 +261,7 @@ class Guidance:
                 speed = float(np.sqrt(v @ v))
                 self.cruise.vel = v * (self.cruise.speed / speed) if speed > self.cruise.speed else v.copy()
                 self.cruise.anchor = None
+                self.cruise.sent_instead(v)
             pos, vel, mode = state.pos_m.copy(), g.vel_mps, GUARDED    # (pos_m: where it was, for the record)
         return Command(sp, pos, vel, mode, g.cut, g.room_m, g.demanded_mps, planned,
                        (time.perf_counter_ns() - c0) / 1000.0)

@@ -6,7 +6,9 @@ emulated autopilot and 0.2 m/s on ArduCopter. Here the speed is a setting with a
 
     v = s d,  s = min(cruise, cap_planner, v_goal),  then  v . u_o <= v_stop(c_o)  for every obstacle o
 
-- v_goal = sqrt(2 a dist_goal) arrives at rest.
+- v_goal = sqrt(2 a dist_ahead) arrives at rest, dist_ahead measured from where the commands already sent
+  will have taken the vehicle when this one starts to act (latency t_lat later): a vehicle that flies its
+  commands late then slows in time instead of passing the goal and coming back.
 - v_stop(c) solves v t_lat + v^2 / (2 a) = c - margin: after the latency t_lat (perception, link,
   the autopilot's response) the vehicle can still brake at a before it comes within `margin` of the
   obstacle's surface; c is the clearance (hull to the obstacle's bounding cylinder), u_o the unit
@@ -28,6 +30,7 @@ vehicle now is.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -173,7 +176,7 @@ class CruiseCommand:
 class Cruise:
     """Turns a planner's setpoint into a cruise command; keeps the path's anchor between ticks."""
 
-    __slots__ = ("accel", "anchor", "cfg", "decel", "planar", "radius", "speed", "vel")
+    __slots__ = ("accel", "anchor", "cfg", "decel", "inflight", "inflight_sum", "planar", "radius", "speed", "vel")
 
     def __init__(self, cfg: CruiseConfig, speed_mps: float, decel_mps2: float, robot_radius_m: float,
                  planar: bool) -> None:
@@ -187,6 +190,8 @@ class Cruise:
         self.radius = float(robot_radius_m)
         self.planar = planar                 # a planar planner flies at the goal's altitude; 3-D ones mind the ground
         self.anchor: FloatArray | None = None    # the path's anchor point (local frame), None: a new path
+        self.inflight: deque[tuple[float, float, float, float]] = deque()   # (dt, v dt): commands still to act
+        self.inflight_sum = [0.0, 0.0, 0.0, 0.0]                           # their sums: time and displacement
 
     @classmethod
     def for_airframe(cls, af: Airframe, robot_radius_m: float, planar: bool, speed_mps: float | None = None,
@@ -201,6 +206,8 @@ class Cruise:
         """Start a new path from where the vehicle is (engagement, a new goal, after a hold)."""
         self.anchor = None
         self.vel = None
+        self.inflight.clear()
+        self.inflight_sum = [0.0, 0.0, 0.0, 0.0]
 
     def command(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray, sp: Setpoint,
                 dt_s: float, steer: Callable[[FloatArray], FloatArray] | None = None) -> CruiseCommand:
@@ -215,7 +222,11 @@ class Cruise:
         d = np.asarray(sp.dir, dtype=np.float64)
         planar = self.planar
         (gx, gy, gz), (px, py, pz) = goal.tolist(), state.pos_m.tolist()
-        tx, ty, tz = gx - px, gy - py, 0.0 if planar else gz - pz
+        # the distance to the goal from where the commands still in flight will take the vehicle
+        _, ix, iy, iz = self.inflight_sum
+        tx, ty, tz = gx - px - ix, gy - py - iy, 0.0 if planar else gz - pz - iz
+        if tx * (gx - px) + ty * (gy - py) + tz * (0.0 if planar else gz - pz) < 0.0:
+            tx = ty = tz = 0.0           # what is in flight already reaches the goal: ask for nothing more
         dist_goal = norm_xyz(tx, ty, tz)
         s = max(min(self.speed, sp.speed_cap_mps, math.sqrt(2.0 * self.decel * dist_goal)), 0.0)
         wish = d * s if steer is None else steer(d * s)
@@ -236,6 +247,7 @@ class Cruise:
         if planar:
             vz = 0.0
         vel = self.vel = np.array([vx, vy, vz])
+        self._sent(max(dt_s, 0.0), vx, vy, vz)
         speed = norm_xyz(vx, vy, vz)
         ax, ay, az = (vx / speed, vy / speed, vz / speed) if speed > 1e-3 else d.tolist()
         # the anchor is a point in the local frame, moved along each command: the vehicle's offset from it
@@ -259,3 +271,25 @@ class Cruise:
         self.anchor = np.array([px + ox + vx * dt, py + oy + vy * dt, pz + oz + vz * dt])
         target = np.array([px + ox, py + oy, gz if planar else pz + oz])
         return CruiseCommand(target, vel, speed)
+
+    def sent_instead(self, vel_mps: FloatArray) -> None:
+        """What was sent in place of this tick's command (a guard's cut): that velocity is the one in flight."""
+        if self.inflight:
+            o, s = self.inflight.pop(), self.inflight_sum
+            s[0], s[1], s[2], s[3] = s[0] - o[0], s[1] - o[1], s[2] - o[2], s[3] - o[3]
+            dt = o[0]
+            vx, vy, vz = vel_mps.tolist()
+            self._sent(dt, vx, vy, vz)
+
+    def _sent(self, dt_s: float, vx: float, vy: float, vz: float) -> None:
+        """Keep the commands of the last latency_s: the vehicle is still to fly them (a pure-delay model of its
+        response, the conservative reading of the measured latency)."""
+        q, s = self.inflight, self.inflight_sum
+        e = (dt_s, vx * dt_s, vy * dt_s, vz * dt_s)
+        q.append(e)
+        s[0], s[1], s[2], s[3] = s[0] + e[0], s[1] + e[1], s[2] + e[2], s[3] + e[3]
+        while q and s[0] - q[0][0] >= self.cfg.latency_s:
+            o = q.popleft()
+            s[0], s[1], s[2], s[3] = s[0] - o[0], s[1] - o[1], s[2] - o[2], s[3] - o[3]
+        if not q:
+            s[0] = s[1] = s[2] = s[3] = 0.0
