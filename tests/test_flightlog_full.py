@@ -26,12 +26,13 @@ def test_a_full_disk_warns_and_the_vehicle_flies_on(tmp_path: Path, caplog: pyte
         assert ap.svc.flightlog.failed.wait(5.0)
         for _ in range(5):
             ap.step()
-    assert ap.svc.reason is Reason.OK and ap.svc.flightlog.dropped >= 64
+    assert ap.svc.reason is Reason.OK and ap.svc.flightlog.dropped >= 1    # (however the writer's batches fell)
     assert "flight log /dev/full cannot be written (No space left on device)" in caplog.text
     assert [m for m in ap.sent("STATUSTEXT") if "flight log write failed" in m.text]
     assert len(ap.sent("SET_POSITION_TARGET_LOCAL_NED")) >= 75
     with pytest.raises(FlightLogError, match=r"flight log /dev/full: .* not written .*No space left on device"):
         ap.svc.close()
+    assert ap.svc.flightlog.dropped >= 75           # at the close nothing was written: every tick's record counted
 
 
 @needs_dev_full
