@@ -69,6 +69,34 @@ def test_a_vehicle_that_only_drifts_slower_now_and_then_still_shows_how_hard_it_
     assert measured.decel_mps2 == pytest.approx(BRAKE_FRACTION * 3.0, rel=0.2)
 
 
+def test_a_brake_called_off_before_the_vehicle_answered_shows_nothing() -> None:
+    """At 1.5 m/s, asked again and again to ease off by 0.7 m/s for 0.4 s: a vehicle 0.5 s late never begins
+    (ArduCopter's jerk-limited loop in GUIDED, flown by the cruise near a wall). Those asks say nothing of its
+    deceleration, which stays unmeasured; two real stops at 2 m/s^2 then are what it reports."""
+    meter, t, dt = ResponseMeter(), 0.0, 0.02
+    rng = np.random.default_rng(5)
+    for _ in range(12):
+        for k in range(75):                                    # 1.1 s at speed, then 0.4 s asked 0.7 m/s less
+            cmd = 0.8 if k >= 55 else 1.5
+            meter.add(t, np.array([cmd, 0, 0]), np.array([1.5 + rng.normal(0, 0.03), 0, 0]))
+            t += dt
+    measured = meter.measure()
+    assert measured is None or measured.decel_from == "none"
+    for _ in range(2):
+        v = 1.5
+        for _ in range(100):
+            meter.add(t, np.zeros(3), np.array([v, 0, 0]))
+            v = max(0.0, v - 2.0 * dt)
+            t += dt
+        for _ in range(60):
+            meter.add(t, np.array([1.5, 0, 0]), np.array([v, 0, 0]))
+            v = min(1.5, v + 2.0 * dt)
+            t += dt
+    measured = meter.measure()
+    assert measured is not None and measured.decel_from == "measured"
+    assert measured.decel_mps2 == pytest.approx(BRAKE_FRACTION * 2.0, rel=0.15)
+
+
 def test_the_meter_says_nothing_without_motion() -> None:
     meter = ResponseMeter()
     for i in range(200):

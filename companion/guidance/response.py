@@ -92,11 +92,12 @@ class ResponseMeter:
     - deceleration: what the vehicle showed it can do. A brake is a run of ticks on which it was asked to be
       at least `brake_gap_mps` slower than it was (a proportional velocity loop answers a small step slowly,
       which is the latency's part, not a limit of the vehicle); each brake's deceleration is the best average
-      it held over BRAKE_WINDOW_S, a fitted slope (one tick's velocity difference is mostly the estimate's noise, and
-      the brake's first ticks are the latency's). Once `min_brakes` brakes were seen, the 95th percentile of
-      theirs, halved (BRAKE_FRACTION) as every source is, so that braking leaves the other half for turning:
-      a vehicle asked to slow down that merely drifts slower (a position target it approaches at its own
-      pace) says little about how hard it can brake.
+      it held over BRAKE_WINDOW_S, a fitted slope (one tick's velocity difference is mostly the estimate's noise,
+      and the brake's first ticks are the latency's), counted only where the vehicle shed at least
+      `brake_gap_mps` in it (asked to ease off for half a second, a jerk-limited autopilot has not yet begun).
+      Once `min_brakes` brakes were seen, the 95th percentile of theirs, halved (BRAKE_FRACTION) as every
+      source is, so that braking leaves the other half for turning: a vehicle asked to slow down that merely
+      drifts slower (a position target it approaches at its own pace) says little about how hard it can brake.
     Either is None until the window has enough motion to say (commands varying by at least `min_spread_mps`).
     Bounded: the window keeps `window` ticks.
     """
@@ -150,10 +151,14 @@ class ResponseMeter:
 
     def _end_brake(self) -> None:
         """The brake just over: its steepest deceleration, a least-squares slope of speed over time across any
-        BRAKE_WINDOW_S of it (so one noisy tick moves it little), if it lasted that long."""
+        BRAKE_WINDOW_S of it (so one noisy tick moves it little), if it lasted that long and the vehicle shed at
+        least brake_gap_mps in it: a brake the command called off before the vehicle had begun to answer (a
+        jerk-limited autopilot asked to ease off for half a second) shows nothing of how hard it can brake."""
         t = np.array([b[0] for b in self._brake])
         v = np.array([b[1] for b in self._brake])
         self._brake = []
+        if float(v[0] - v.min()) < self.brake_gap_mps:
+            return
         t = t - t[0]
         end = np.searchsorted(t, t + BRAKE_WINDOW_S - 1e-9)                        # (K,): each window's last + 1
         starts = np.flatnonzero(end < len(t))
