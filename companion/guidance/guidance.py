@@ -5,6 +5,7 @@
       -> cruise (how fast along it, anchored on the path)             [setpoint_mode "cruise"]
       -> clearance guard (stoppable short of every obstacle, given the vehicle's measured response, and,
          with a limited field of view, short of the edge of what was seen)
+      -> the velocity sent corrected for a bias in the autopilot's velocity estimate (guidance/bias.py)
 
 The service (`companion run`), the fast harness, the fleet harness and so every SITL flight and every
 comparison fly this one object, so what is measured is what flies. It holds the planner's memory, the
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState, concat_obstacles
+from companion.guidance.bias import VelocityBias
 from companion.guidance.guard import ClearanceGuard
 from companion.guidance.response import Response, conservative
 from companion.perception.view import SeenView
@@ -153,6 +155,7 @@ class Guidance:
         esc = Escape(c.escape, radius, planar) if cruising else None
         self.escape = esc if esc is not None and esc.enabled else None
         self.guard = ClearanceGuard(radius, c.cruise.stop_margin_m, ground=not planar)
+        self.bias = VelocityBias(c.cruise.bias_window_s, c.cruise.bias_deadband_mps, c.cruise.bias_max_mps)
         self._last_t: float | None = None
 
     # ---- what the vehicle is known to do -------------------------------------------------------------------
@@ -210,6 +213,7 @@ class Guidance:
         planner's previous setpoint. points_m (K, 3): the sensed points a rate planner's DVZ is cast on (None:
         it is cast on the obstacles, as a harness's perfect knowledge has them). view: what a limited field of
         view has seen, for the guard (None: the sensors see all around)."""
+        self.bias.update(t_s, state)
         limits = guarded = world
         planned = world
         if self.escape is not None:              # a stall behind a fleet's peer is a wait: the world alone
@@ -248,6 +252,7 @@ class Guidance:
             pos, vel = sp.pos_m, sp.vel_mps
         if not self.cfg.guard:
             return Command(sp, pos, vel, mode, False, math.inf, vel, planned, (time.perf_counter_ns() - c0) / 1000.0)
+        # the guard judges the motion meant (what the vehicle flies once the bias is corrected for)
         send_pos, send_vel = _SENDS[mode]
         g = self.guard.check(t_s, state, guarded, pos if send_pos else None, vel if send_vel else None,
                              self.response, self.cfg.tick_s, view)
@@ -263,5 +268,8 @@ class Guidance:
                 self.cruise.anchor = None
                 self.cruise.sent_instead(v)
             pos, vel, mode = state.pos_m.copy(), g.vel_mps, GUARDED    # (pos_m: where it was, for the record)
+        corr = self.bias.correction() if _SENDS[mode][1] else None
+        if corr is not None:
+            vel = vel + corr
         return Command(sp, pos, vel, mode, g.cut, g.room_m, g.demanded_mps, planned,
                        (time.perf_counter_ns() - c0) / 1000.0)
