@@ -1,12 +1,18 @@
-"""SITL flights on the bridge's autopilot profiles side by side: every seed scenario and random-dense seeds,
-each flown with the px4 profile (the default) and the ardrone one in the same run, with the defaults.
+"""SITL flights side by side: the bridge's autopilot profiles and what the vehicle carries, over seed scenarios
+and random-dense seeds, each flight flown in every variant in turn in one run, with the defaults.
 
     .venv/bin/python bench/benchmarks/profile_sweep.py [--profiles px4 ardrone] [--planners apf-cc apf-cc-3d]
-                                            [--seeds 20] [--json bench/profile-sweep-latest.json]
+                                            [--sensors scan] [--scenarios NAME ... | all] [--seeds 20]
+                                            [--json bench/profile-sweep-latest.json]
 
-Prints one row per flight and a summary per (profile, planner): flights, reached, contacts, and the least
-hull clearance (closest approach to an obstacle's surface less the vehicle's 0.2 m hull) over all flights.
-Writes the rows to the JSON file and a markdown table beside it.
+    # the camera against the scanner: every shipped scenario, random-dense 0-19, three planners
+    .venv/bin/python bench/benchmarks/profile_sweep.py --profiles px4 --sensors scan depth --scenarios all \
+        --planners apf-cc-3d gnn bendyruler --json bench/camera-sweep-latest.json
+
+A planner is NAME or NAME:PRESET. Prints one row per flight and a summary per (profile, sensors, planner):
+flights, reached, contacts, mean time over the flights every variant of that planner reached, and the least
+hull clearance (closest approach to an obstacle's surface less the vehicle's 0.2 m hull). Writes the rows to
+the JSON file and a markdown table beside it.
 """
 
 from __future__ import annotations
@@ -18,51 +24,74 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.eval.compare import SEEDED
 from companion.eval.evaluate import evaluate
-from companion.eval.sitl import autopilot_profile
+from companion.eval.sitl import SENSORS, autopilot_profile
 from companion.vehicle.airframe import load_airframe
+from companion.world.scenario import scenario_names
 
 SEED_SCENARIOS = ("single-static", "head-on", "line-of-obstacles", "moving-head-on", "gap-1m", "behind-goal",
                   "over-line-3d", "under-tall-3d")
 
 
-def flights(seeds: int) -> list[tuple[str, int | None]]:
-    return [(s, None) for s in SEED_SCENARIOS] + [("random-dense", k) for k in range(seeds)]
+def flights(scenarios: list[str], seeds: int) -> list[tuple[str, int | None]]:
+    """(scenario, seed): the fixed ones once, random-dense over `seeds` seeds (forest-fast where named)."""
+    out: list[tuple[str, int | None]] = []
+    for s in scenarios:
+        out += [(s, k) for k in range(seeds)] if s in SEEDED else [(s, None)]
+    return out
 
 
-def fly_one(profile: str, planner: str, scenario: str, seed: int | None, hull_m: float) -> dict[str, Any]:
+def fly_one(profile: str, sensors: str, planner: str, scenario: str, seed: int | None,
+            hull_m: float) -> dict[str, Any]:
+    name, _, preset = planner.partition(":")
     t0 = time.perf_counter()
     with autopilot_profile(profile):
-        ev = evaluate(planner, scenario, sim="sitl", seed=seed)
+        ev = evaluate(name, scenario, sim="sitl", seed=seed, preset=preset or None, sensors=sensors)
     m = ev.result.metrics
-    return {"profile": profile, "planner": planner, "scenario": scenario, "seed": seed,
+    return {"profile": profile, "sensors": sensors, "planner": planner, "scenario": scenario, "seed": seed,
             "reached": m.reached_goal, "collided": m.collided, "time_s": m.path_time_s,
             "closest_m": m.closest_approach_m, "hull_clearance_m": m.closest_approach_m - hull_m,
             "wall_s": time.perf_counter() - t0}
 
 
 def summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (profile, sensors, planner); the mean time over the flights that every variant of the planner
+    reached, so the variants' times are over the same courses."""
     out = []
-    for key in sorted({(r["profile"], r["planner"]) for r in rows}):
-        group = [r for r in rows if (r["profile"], r["planner"]) == key]
-        out.append({"profile": key[0], "planner": key[1], "flights": len(group),
+    for key in sorted({(r["profile"], r["sensors"], r["planner"]) for r in rows}):
+        group = [r for r in rows if (r["profile"], r["sensors"], r["planner"]) == key]
+        same = [r for r in rows if r["planner"] == key[2]]
+        courses = {(r["scenario"], r["seed"]) for r in same}
+        common = {c for c in courses if all(r["reached"] for r in same if (r["scenario"], r["seed"]) == c)}
+        times = [r["time_s"] for r in group if (r["scenario"], r["seed"]) in common]
+        out.append({"profile": key[0], "sensors": key[1], "planner": key[2], "flights": len(group),
                     "reached": sum(r["reached"] for r in group), "contacts": sum(r["collided"] for r in group),
+                    "random_dense_contact_free": sum(not r["collided"] for r in group
+                                                     if r["scenario"] == "random-dense"),
+                    "random_dense": sum(r["scenario"] == "random-dense" for r in group),
+                    "common_reached": len(common),
+                    "mean_time_common_s": sum(times) / len(times) if times else None,
                     "least_hull_clearance_m": min(r["hull_clearance_m"] for r in group)})
     return out
 
 
 def markdown(rows: list[dict[str, Any]], summ: list[dict[str, Any]], command: str) -> str:
     lines = [f"Command: `{command}`", "",
-             "| profile | planner | flights | reached | contacts | least hull clearance m |",
-             "|---|---|---|---|---|---|"]
-    lines += [f"| {s['profile']} | {s['planner']} | {s['flights']} | {s['reached']} | {s['contacts']} | "
-              f"{s['least_hull_clearance_m']:.3f} |" for s in summ]
-    lines += ["", "| profile | planner | scenario | seed | reached | contact | time s | hull clearance m |",
-              "|---|---|---|---|---|---|---|---|"]
+             "| profile | sensors | planner | flights | reached | contacts | random-dense contact-free | "
+             "mean time s (courses all variants reached) | least hull clearance m |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for s in summ:
+        t = "-" if s["mean_time_common_s"] is None else f"{s['mean_time_common_s']:.2f} ({s['common_reached']})"
+        lines.append(f"| {s['profile']} | {s['sensors']} | {s['planner']} | {s['flights']} | {s['reached']} | "
+                     f"{s['contacts']} | {s['random_dense_contact_free']}/{s['random_dense']} | {t} | "
+                     f"{s['least_hull_clearance_m']:.3f} |")
+    lines += ["", "| profile | sensors | planner | scenario | seed | reached | contact | time s | hull clearance m |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         t = "-" if r["time_s"] is None else f"{r['time_s']:.2f}"
         seed = "" if r["seed"] is None else r["seed"]
-        lines.append(f"| {r['profile']} | {r['planner']} | {r['scenario']} | {seed} | "
+        lines.append(f"| {r['profile']} | {r['sensors']} | {r['planner']} | {r['scenario']} | {seed} | "
                      f"{r['reached']} | {r['collided']} | {t} | {r['hull_clearance_m']:.3f} |")
     return "\n".join(lines) + "\n"
 
@@ -71,19 +100,26 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profiles", nargs="+", default=["px4", "ardrone"])
     ap.add_argument("--planners", nargs="+", default=["apf-cc", "apf-cc-3d"])
+    ap.add_argument("--sensors", nargs="+", default=["scan"], choices=SENSORS)
+    ap.add_argument("--scenarios", nargs="+", default=[*SEED_SCENARIOS, "random-dense"],
+                    help="scenario names, or `all`: every shipped one (forest-fast aside)")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--json", default="bench/profile-sweep-latest.json")
     args = ap.parse_args(argv)
+    scenarios = ([s for s in scenario_names() if s != "forest-fast"] if args.scenarios == ["all"]
+                 else args.scenarios)
     hull = load_airframe().collision_radius_m
     rows = []
-    for scenario, seed in flights(args.seeds):        # the profiles side by side, flight by flight
+    for scenario, seed in flights(scenarios, args.seeds):   # the variants side by side, flight by flight
         for planner in args.planners:
             for profile in args.profiles:
-                r = fly_one(profile, planner, scenario, seed, hull)
-                rows.append(r)
-                print(f"{profile:8s} {planner:10s} {scenario:18s} {'' if seed is None else seed!s:>3s} "
-                      f"reached={r['reached']!s:5s} contact={r['collided']!s:5s} "
-                      f"clearance={r['hull_clearance_m']:.3f}", flush=True)
+                for sensors in args.sensors:
+                    r = fly_one(profile, sensors, planner, scenario, seed, hull)
+                    rows.append(r)
+                    print(f"{profile:8s} {sensors:10s} {planner:10s} {scenario:18s} "
+                          f"{'' if seed is None else seed!s:>3s} reached={r['reached']!s:5s} "
+                          f"contact={r['collided']!s:5s} time={r['time_s'] or 0:6.2f} "
+                          f"clearance={r['hull_clearance_m']:.3f} wall={r['wall_s']:.1f}s", flush=True)
     summ = summary(rows)
     for s in summ:
         print(s)
