@@ -149,7 +149,7 @@ def test_a_vehicle_that_lags_its_commands_arrives_without_overshooting(latency_s
 
 def test_cruise_anchor_pulls_a_drifting_vehicle_back_to_its_line() -> None:
     c = Cruise.for_airframe(AF, 0.2, planar=True)
-    goal = np.array([0.0, 20.0, 1.0])
+    goal = np.array([-8.0, 20.0, 1.0])          # more than STRAIGHT_RAD off north: the planner's north is flown
     x = 0.0
     for _ in range(50):                 # flying north while something pushes the vehicle east at 0.2 m/s
         s = VehicleState.at([x, 0.0, 1.0], [0.2, 1.0, 0.0])
@@ -164,7 +164,7 @@ def test_cruise_anchor_pulls_back_an_estimate_that_drifts_while_its_velocity_rea
     """As PX4's estimate was seen to: the position drifting east at 0.3 m/s while the estimated east velocity
     reads 0. The anchor lives in the local frame, so the target stays on the line instead of following."""
     c = Cruise.for_airframe(AF, 0.2, planar=True)
-    goal = np.array([0.0, 20.0, 1.0])
+    goal = np.array([-8.0, 20.0, 1.0])
     x = y = 0.0
     for _ in range(100):
         s = VehicleState.at([x, y, 1.0], [0.0, 1.0, 0.0])
@@ -173,6 +173,25 @@ def test_cruise_anchor_pulls_back_an_estimate_that_drifts_while_its_velocity_rea
         y += 1.0 * 0.02
     assert x > 0.55
     assert cmd.pos_m[0] == pytest.approx(max(x - CruiseConfig().max_offset_m, 0.0) + 0.3 * 0.02, abs=0.01)
+
+
+def test_a_candidate_near_the_goals_direction_flies_the_goals_own_when_the_way_is_clear() -> None:
+    """0.65 m east of the line, 10 m short of the goal: the planner's nearest candidate is north (3.7 degrees
+    off). The cruise flies straight at the goal instead, unless something stands near that way, or the
+    planner's direction is further off than STRAIGHT_RAD (it is going round something)."""
+    here, goal = VehicleState.at([0.65, 0.0, 1.0]), np.array([0.0, 10.0, 1.0])      # (at rest: the first step)
+    u = (goal - here.pos_m) / np.linalg.norm(goal - here.pos_m)
+    c = Cruise.for_airframe(AF, 0.2, planar=True)
+    v = c.command(here, Obstacles(), goal, _sp((0, 1, 0)), 0.02).vel_mps
+    assert v[0] < 0 and abs(v[0] / v[1] - u[0] / u[1]) < 1e-9               # along the goal's direction
+    c.reset()
+    pole = Obstacles.build([[0.3, 3.0, 1.0]], [0.1])                         # 0.3 m from that way
+    v = c.command(here, pole, goal, _sp((0, 1, 0)), 0.02).vel_mps
+    assert v[0] == 0.0 and v[1] > 0                                          # the planner's north
+    c.reset()
+    d = (math.sin(-0.3), math.cos(-0.3), 0.0)                                # 17 degrees west of north
+    v = c.command(here, Obstacles(), goal, _sp(d), 0.02).vel_mps
+    assert abs(v[0] / v[1] - d[0] / d[1]) < 1e-9
 
 
 def test_escape_places_virtual_obstacles_only_where_progress_stalls() -> None:

@@ -61,6 +61,7 @@ class PeerView:
 RATES = "rates"                 # Command.mode of a rate planner's tick: SET_ATTITUDE_TARGET with its body rates
 GUARDED = "velocity"            # what the guard sends when it steps in: a velocity alone
 HOLD = "position"               # at the goal: the goal, no feed-forward
+HOLD_CORRECTED = "position+velocity"   # ... with a velocity estimate's bias corrected for (guidance/bias.py)
 # which parts of (position target, velocity) each mode sends: what the autopilot flies, and the guard checks
 _SENDS = {CRUISE: (True, True), "position+velocity": (True, True), "position": (True, False),
           "velocity": (False, True), RATES: (False, False)}
@@ -245,7 +246,7 @@ class Guidance:
             mode, pos, vel = HOLD, np.array(goal_m, dtype=np.float64), np.zeros(3)
         elif self.cruise is not None:
             mode = self.cfg.setpoint_mode
-            cmd = self.cruise.command(state, limits, goal_m, sp, dt, steer)
+            cmd = self.cruise.command(state, limits, goal_m, sp, dt, steer, planned)
             pos, vel = cmd.pos_m, cmd.vel_mps
         else:
             mode = RATES if self.rates and sp.rates_rad_s is not None else self.cfg.setpoint_mode
@@ -268,8 +269,10 @@ class Guidance:
                 self.cruise.anchor = None
                 self.cruise.sent_instead(v)
             pos, vel, mode = state.pos_m.copy(), g.vel_mps, GUARDED    # (pos_m: where it was, for the record)
-        corr = self.bias.correction() if _SENDS[mode][1] else None
-        if corr is not None:
+        corr = self.bias.correction() if _SENDS[mode][1] or sp.arrived else None
+        if corr is not None:                     # (the hold too: it is flown on the same biased estimate)
             vel = vel + corr
+            if sp.arrived:
+                mode = HOLD_CORRECTED
         return Command(sp, pos, vel, mode, g.cut, g.room_m, g.demanded_mps, planned,
                        (time.perf_counter_ns() - c0) / 1000.0)

@@ -39,6 +39,7 @@ import numpy as np
 from companion.core.fields import bounded, check_bounds
 from companion.core.frames import norm_xyz
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
+from companion.planning.escape import way_blocked
 from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
 
 CRUISE = "cruise"
@@ -46,6 +47,12 @@ CRUISE = "cruise"
 # candidate point (position), with the planner's velocity as a feed-forward, or that velocity alone
 SETPOINT_MODES = (CRUISE, "position", "position+velocity", "velocity")
 BRAKE_TILT_FRACTION = 0.5     # plan braking at half the tilt-limited deceleration: the rest is the controller's
+# a planner's direction this close to the goal's (half the thesis's extra candidates' angle), with the way there
+# clear, is flown as the goal's own (Cruise._straight)
+STRAIGHT_RAD = math.pi / 16
+STRAIGHT_COS = math.cos(STRAIGHT_RAD)
+STRAIGHT_LOOK_M = 5.0
+STRAIGHT_CLEAR_M = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,9 +221,12 @@ class Cruise:
         self.inflight_sum = [0.0, 0.0, 0.0, 0.0]
 
     def command(self, state: VehicleState, obstacles: Obstacles, goal_m: FloatArray, sp: Setpoint,
-                dt_s: float, steer: Callable[[FloatArray], FloatArray] | None = None) -> CruiseCommand:
+                dt_s: float, steer: Callable[[FloatArray], FloatArray] | None = None,
+                way: Obstacles | None = None) -> CruiseCommand:
         """The command for this tick; dt_s is the time since the previous command. steer, where given, changes
-        the wanted velocity before the speed limit (a fleet: this vehicle's share, reciprocal.take_share)."""
+        the wanted velocity before the speed limit (a fleet: this vehicle's share, reciprocal.take_share). way:
+        what the straight way to the goal must be clear of before the goal's own direction is flown in place of
+        a candidate's near it (default: obstacles; guidance gives what the planner saw, escape's included)."""
         goal = np.asarray(goal_m, dtype=np.float64)
         if sp.arrived:
             self.reset()
@@ -226,6 +236,8 @@ class Cruise:
         d = np.asarray(sp.dir, dtype=np.float64)
         planar = self.planar
         (gx, gy, gz), (px, py, pz) = goal.tolist(), state.pos_m.tolist()
+        d = self._straight(d, state.pos_m, gx - px, gy - py, 0.0 if planar else gz - pz,
+                           obstacles if way is None else way)
         # the distance to the goal from where the commands still in flight will take the vehicle
         _, ix, iy, iz = self.inflight_sum
         tx, ty, tz = gx - px - ix, gy - py - iy, 0.0 if planar else gz - pz - iz
@@ -275,6 +287,25 @@ class Cruise:
         self.anchor = np.array([px + ox + vx * dt, py + oy + vy * dt, pz + oz + vz * dt])
         target = np.array([px + ox, py + oy, gz if planar else pz + oz])
         return CruiseCommand(target, vel, speed)
+
+    def _straight(self, d: FloatArray, pos_m: FloatArray, tx: float, ty: float, tz: float,
+                  way: Obstacles) -> FloatArray:
+        """The goal's own direction where the planner's is within STRAIGHT_RAD of it and the way there (up to
+        STRAIGHT_LOOK_M ahead) passes STRAIGHT_CLEAR_M beyond the hull of everything: a candidate heading is
+        a step of a discrete set (the thesis's 8 + 2), and flying the nearest one to a goal a few degrees
+        aside drifts the path off the line by up to a fifth of the distance."""
+        dist = norm_xyz(tx, ty, tz)
+        if dist < 1e-6:
+            return d
+        ux, uy, uz = tx / dist, ty / dist, tz / dist
+        dx, dy, dz = d.tolist()
+        if (dx * ux + dy * uy) + dz * uz < STRAIGHT_COS:
+            return d
+        u = np.array([ux, uy, uz])
+        ahead = pos_m + u * min(dist, STRAIGHT_LOOK_M)
+        if way_blocked(pos_m, ahead, way, self.radius + STRAIGHT_CLEAR_M, self.planar):
+            return d
+        return u
 
     def sent_instead(self, vel_mps: FloatArray) -> None:
         """What was sent in place of this tick's command (a guard's cut): that velocity is the one in flight."""
