@@ -2,12 +2,12 @@
 and random-dense seeds, each flight flown in every variant in turn in one run, with the defaults.
 
     .venv/bin/python bench/benchmarks/profile_sweep.py [--profiles px4 ardrone] [--planners apf-cc apf-cc-3d]
-                                            [--sensors scan] [--scenarios NAME ... | all] [--seeds 20]
+                                            [--sensors scan] [--scenarios NAME ... | all] [--seeds 20] [--jobs 1]
                                             [--json bench/profile-sweep-latest.json]
 
     # the camera against the scanner: every shipped scenario, random-dense 0-19, three planners
     .venv/bin/python bench/benchmarks/profile_sweep.py --profiles px4 --sensors scan depth --scenarios all \
-        --planners apf-cc-3d gnn bendyruler --json bench/camera-sweep-latest.json
+        --planners apf-cc-3d gnn bendyruler --jobs 2 --json bench/camera-sweep-latest.json
 
 A planner is NAME or NAME:PRESET. Prints one row per flight and a summary per (profile, sensors, planner):
 flights, reached, contacts, mean time over the flights every variant of that planner reached, and the least
@@ -21,6 +21,7 @@ import argparse
 import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -34,11 +35,12 @@ SEED_SCENARIOS = ("single-static", "head-on", "line-of-obstacles", "moving-head-
                   "over-line-3d", "under-tall-3d")
 
 
-def flights(scenarios: list[str], seeds: int) -> list[tuple[str, int | None]]:
-    """(scenario, seed): the fixed ones once, random-dense over `seeds` seeds (forest-fast where named)."""
+def flights(scenarios: list[str], seeds: int, first_seed: int = 0) -> list[tuple[str, int | None]]:
+    """(scenario, seed): the fixed ones once, random-dense over `seeds` seeds from first_seed (forest-fast
+    where named)."""
     out: list[tuple[str, int | None]] = []
     for s in scenarios:
-        out += [(s, k) for k in range(seeds)] if s in SEEDED else [(s, None)]
+        out += [(s, k) for k in range(first_seed, first_seed + seeds)] if s in SEEDED else [(s, None)]
     return out
 
 
@@ -53,6 +55,10 @@ def fly_one(profile: str, sensors: str, planner: str, scenario: str, seed: int |
             "reached": m.reached_goal, "collided": m.collided, "time_s": m.path_time_s,
             "closest_m": m.closest_approach_m, "hull_clearance_m": m.closest_approach_m - hull_m,
             "wall_s": time.perf_counter() - t0}
+
+
+def _fly_job(job: tuple[str, str, str, str, int | None, float]) -> dict[str, Any]:
+    return fly_one(*job)
 
 
 def summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -104,22 +110,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", nargs="+", default=[*SEED_SCENARIOS, "random-dense"],
                     help="scenario names, or `all`: every shipped one (forest-fast aside)")
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--jobs", type=int, default=1, help="flights at once (worker processes)")
+    ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--json", default="bench/profile-sweep-latest.json")
     args = ap.parse_args(argv)
     scenarios = ([s for s in scenario_names() if s != "forest-fast"] if args.scenarios == ["all"]
                  else args.scenarios)
     hull = load_airframe().collision_radius_m
+    jobs = [(profile, sensors, planner, scenario, seed, hull)
+            # the variants side by side, flight by flight
+            for scenario, seed in flights(scenarios, args.seeds, args.first_seed)
+            for planner in args.planners for profile in args.profiles for sensors in args.sensors]
     rows = []
-    for scenario, seed in flights(scenarios, args.seeds):   # the variants side by side, flight by flight
-        for planner in args.planners:
-            for profile in args.profiles:
-                for sensors in args.sensors:
-                    r = fly_one(profile, sensors, planner, scenario, seed, hull)
-                    rows.append(r)
-                    print(f"{profile:8s} {sensors:10s} {planner:10s} {scenario:18s} "
-                          f"{'' if seed is None else seed!s:>3s} reached={r['reached']!s:5s} "
-                          f"contact={r['collided']!s:5s} time={r['time_s'] or 0:6.2f} "
-                          f"clearance={r['hull_clearance_m']:.3f} wall={r['wall_s']:.1f}s", flush=True)
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        for r in pool.map(_fly_job, jobs):
+            rows.append(r)
+            print(f"{r['profile']:8s} {r['sensors']:10s} {r['planner']:10s} {r['scenario']:18s} "
+                  f"{'' if r['seed'] is None else r['seed']!s:>3s} reached={r['reached']!s:5s} "
+                  f"contact={r['collided']!s:5s} time={r['time_s'] or 0:6.2f} "
+                  f"clearance={r['hull_clearance_m']:.3f} wall={r['wall_s']:.1f}s", flush=True)
     summ = summary(rows)
     for s in summ:
         print(s)
