@@ -1,4 +1,5 @@
-"""`companion fleet`: fly a fleet scenario in the fast harness or in SITL and report (wired by companion.cli)."""
+"""`companion fleet`: fly a fleet scenario in the fast harness or in SITL and report (wired by
+companion.commands.campaigns)."""
 
 from __future__ import annotations
 

@@ -132,7 +132,7 @@ def write(planner: str, sim: str, rows: list[dict[str, Any]], out_dir: str | Pat
 
 
 def add_subcommand(sub: Any) -> None:
-    """`companion tune` on the command line (wired by companion.cli)."""
+    """`companion tune` on the command line (wired by companion.commands.campaigns)."""
     tu = sub.add_parser("tune", help="the search that picks a planner's default parameters (docs/defaults/)",
                         description="Fly every combination of the planner's parameter grid over its scenario "
                                     "set in the fast harness (or only the best --top in SITL) and rank them.")
