@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.service.decision import FLYING, Reason
-from companion.service.service import Sent
+from companion.service.outcome import Sent
 from tests.autopilot_helpers import PX4_OFFBOARD, PX4_POSCTL, Autopilot, config
 
 

@@ -7,10 +7,10 @@ is stored by fusion (`receive`); the tick runs on each state message once it is 
 every one, stamping setpoints with that state's time_boot_ms so the bridge stays deterministic; a timer
 ticks only when the state stream has been quiet for 1.5 periods, so the stale-state failsafe still runs.
 The Service only wires and keeps the clock: fusion (the vehicle view), decision (the failsafe policy),
-pilot (planner, cruise, escape), commander (MAVLink per dialect), engager (auto-engagement) and recorder
-(flight log, counters, telemetry) do the work; in a fleet ([fleet] enabled) peers keeps the other
-vehicles' shared states and every tick shares this one's. Each failsafe has a reason, a STATUSTEXT (on
-change) and a log line.
+pilot (planner, cruise, escape), commander (MAVLink per dialect), engager (auto-engagement), outcome (the
+tick's records from what it sent) and recorder (flight log, counters, telemetry) do the work; in a fleet
+([fleet] enabled) peers keeps the other vehicles' shared states and every tick shares this one's. Each
+failsafe has a reason, a STATUSTEXT (on change) and a log line.
 """
 
 from __future__ import annotations
@@ -21,8 +21,7 @@ import logging
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
-from functools import partial
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -30,7 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.config import ServiceConfig
 from companion.core.spin import SpinSelector
-from companion.core.state import FloatArray, Setpoint, VehicleState
+from companion.core.state import FloatArray, Setpoint
 from companion.core.wire import PeerState
 from companion.guidance.guidance import RATES
 from companion.mavlink.link import RANGE_TYPES, Link, MavlinkLink
@@ -40,24 +39,15 @@ from companion.planning.base import Planner
 from companion.service import tasks
 from companion.service.announce import Announcer
 from companion.service.commander import Commander, thrust_field
-from companion.service.decision import (
-    FLYING,
-    POSITION,
-    VELOCITY,
-    Decision,
-    Memory,
-    Policy,
-    Reason,
-    check,
-    decide,
-)
+from companion.service.decision import FLYING, POSITION, VELOCITY, Decision, Memory, Policy, Reason, check, decide
 from companion.service.depth import DepthInput
 from companion.service.engager import Engager, Phase
-from companion.service.flightlog import FlightLog, guard_record, sent_record
+from companion.service.flightlog import FlightLog
 from companion.service.forward import Forwarder
 from companion.service.fusion import Snapshot, VehicleView
 from companion.service.goal import Goal
 from companion.service.journal import AutopilotWait
+from companion.service.outcome import Outcome, Sent
 from companion.service.peers import RESTART_S
 from companion.service.pilot import Pilot, PlanInputs
 from companion.service.recorder import Recorder, Stats
@@ -66,18 +56,6 @@ from companion.service.sdnotify import Notifier
 log = logging.getLogger("companion")
 RANGE_KINDS = RANGE_TYPES | {"range_image", "depth_image"}     # the range input counted in VehicleView.received
 BRIDGE_RESTART_MS = round(RESTART_S * 1000)   # lockstep: a state this much before the last answered: a new bridge
-
-
-@dataclass(frozen=True, slots=True)
-class Sent:
-    """What a tick that decided sent, and why: the decision (reason, setpoint, mode, the guidance command),
-    what the planner was given, and the snapshot it saw. The flight log's line and a fleet's shared state
-    are made from it once the sends are out (Service.tick)."""
-
-    t_s: float
-    decision: Decision
-    inputs: PlanInputs | None
-    snap: Snapshot
 
 
 class Service:
@@ -99,6 +77,7 @@ class Service:
         self.engager = Engager(self.view, self.commander, cfg.engage, cfg.failsafe.require_range_source)
         self.streams = StreamRequests(self.view, link, m, self.now)
         self.recorder = Recorder(cfg, self.pilot.spec)
+        self.outcome = Outcome(self.view, self.pilot, self.recorder, cfg.lockstep, self.now)   # the tick's records
         self.notifier = Notifier()
         self.autopilot_wait = AutopilotWait(m.autopilot_system, m.autopilot_component, m.url, self.notifier)
         if self.pilot.peers is not None:      # a fleet's vehicles: their messages, not the rangefinders' returns
@@ -277,22 +256,13 @@ class Service:
     # ---- the tick ---------------------------------------------------------------------------------
     def tick(self) -> Sent | None:
         """One tick; nothing raised in it ends the service: an unexpected error is a planner failsafe. What
-        it sends leaves together (Link.batch), and only then is the tick recorded from what it returned: a
-        fleet's shared state first (in lockstep every tick shares, a hold where it decided nothing: the peers
-        wait for it), then the flight log's line. In lockstep the bridge steps on as soon as the setpoint is
-        in. Returns what was sent and why (None: nothing was decided: idle, a lost link, a failed tick)."""
+        it sends leaves together (Link.batch), and only then is the tick recorded from what it returned
+        (Outcome.record: a fleet's shared state, then the flight log's line). In lockstep the bridge steps on as
+        soon as the setpoint is in. Returns what was sent and why (None: nothing was decided: idle, a lost
+        link, a failed tick)."""
         with self.link.batch():
             sent = self._tick_safely()
-        steps: list[Callable[[], None]] = []
-        if self.pilot.peers is not None and (sent is not None or self.cfg.lockstep):
-            steps.append(self._share_hold if sent is None else partial(self._shared, sent))
-        if sent is not None:
-            steps.append(partial(self._recorded, sent))
-        for step in steps:
-            try:
-                step()
-            except Exception:
-                log.exception("recording the tick failed")
+        self.outcome.record(sent)
         return sent
 
     def _tick_safely(self) -> Sent | None:
@@ -368,36 +338,6 @@ class Service:
         if d.command is not None and commanding:    # the meter measures how the vehicle follows what it flies
             self.pilot.sent(t, d.command, snap.state)
         return Sent(t, d, inputs, snap)
-
-    def _recorded(self, sent: Sent) -> None:
-        """The tick in the flight log."""
-        t, d, inputs, snap = sent.t_s, sent.decision, sent.inputs, sent.snap
-        sp = d.memory.prev
-        if d.planned and inputs is not None and sp is not None:
-            v = self.view
-            mask = None if d.mode == RATES or v.dialect is None else v.dialect.setpoint_mask(d.mode)
-            guard = None if d.command is None else guard_record(d.command, self.pilot.guidance.response)
-            self.recorder.planned(t, inputs, sp, sent_record(d.mode, d.pos_m, d.vel_mps, mask), guard)
-        else:
-            self.recorder.held(t, d.reason, snap.state, d.pos_m, d.vel_mps, d.mode)
-
-    def _shared(self, sent: Sent) -> None:
-        """A fleet hears where this vehicle is and means to go (and whether it takes its half of an avoidance)."""
-        t, d, snap = sent.t_s, sent.decision, sent.snap
-        sp = d.memory.prev
-        flying = d.planned and d.reason in FLYING and not (sp is not None and sp.arrived)
-        intent = self.pilot.intent_mps(snap.state) if flying else np.zeros(3)
-        self._share_state(t, snap.state, intent, flying)
-
-    def _share_hold(self) -> None:
-        """A lockstep tick that planned nothing (no autopilot heard yet, a failed tick): here, holding."""
-        v, t = self.view, self.now()
-        self._share_state(t, VehicleState(v.pos_m.copy(), v.vel_mps.copy(), v.yaw_rad, t), np.zeros(3), False)
-
-    def _share_state(self, t: float, state: VehicleState, intent_mps: FloatArray, flying: bool) -> None:
-        peers = self.pilot.peers
-        assert peers is not None
-        self.recorder.share(t, state, peers.to_fleet(state.pos_m), intent_mps, self.pilot.radius_m, flying)
 
     def _idle(self, snap: Snapshot) -> None:
         """Not engaged: nothing latched; PX4 takes OFFBOARD only while setpoints already stream, so offer
