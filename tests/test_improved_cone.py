@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from companion.core.state import Obstacles, VehicleState
-from companion.perception.tracker import TrackerConfig, cluster_runs, improved_cones
+from companion.perception.clusters import cluster_runs, improved_cones
+from companion.perception.tracker import TrackerConfig
 from companion.planning import make_planner
 
 

@@ -9,8 +9,9 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core.frames import norm_xyz
+from companion.perception.clusters import cluster, cluster_runs, improved_cones
 from companion.perception.points import obstacle_distance_points
-from companion.perception.tracker import Tracker, TrackerConfig, cluster, cluster_runs, improved_cones
+from companion.perception.tracker import Tracker, TrackerConfig
 from companion.service.decision import _distance
 
 

@@ -9,7 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.mavlink.fake import FakeLink
-from companion.perception.tracker import EXTENT_HOLD_S, Sighting, Tracker, TrackerConfig
+from companion.perception.sighting import Sighting
+from companion.perception.tracker import EXTENT_HOLD_S, Tracker, TrackerConfig
 from companion.service.fusion import VehicleView
 
 ORIGIN = np.zeros(3)
@@ -141,7 +142,8 @@ def test_pieces_of_a_wall_are_still_whatever_their_cut_does() -> None:
     """A 2 m wall seen from a vehicle flying along it: the cut into max_width_m pieces falls elsewhere each
     scan (it starts where the visible part starts), so the pieces' centres slide along the wall. Those tracks
     would chase the vehicle; pieces of a wall are still. A compact mover beside it keeps its velocity."""
-    from companion.perception.tracker import Tracker, TrackerConfig, cluster, cluster_runs, wall_pieces
+    from companion.perception.clusters import cluster, cluster_runs, wall_pieces
+    from companion.perception.tracker import Tracker, TrackerConfig
 
     cfg = TrackerConfig()
     tr = Tracker(cfg)

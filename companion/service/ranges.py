@@ -25,6 +25,7 @@ import numpy as np
 from companion.core import frames
 from companion.core.messages import DistanceSensor, Message, ObstacleDistance, ObstacleDistance3d
 from companion.core.wire import RangeImage
+from companion.perception.clusters import cluster, cluster_runs, improved_cones, wall_pieces
 from companion.perception.points import (
     DOWN,
     ORIENTATION_FRD,
@@ -37,7 +38,7 @@ from companion.perception.points import (
     obstacle_distance_points,
     scan_usable,
 )
-from companion.perception.tracker import cluster, cluster_runs, improved_cones, sighting, wall_pieces
+from companion.perception.sighting import sighting
 from companion.service.dense import fold_points
 from companion.service.depth import fold_depth
 from companion.service.inbox import Arrival, counted, store
