@@ -13,7 +13,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from companion.config import load_service_config
 from companion.core import signing
 from companion.mavlink.fake import FakeLink
-from companion.mavlink.link import MavlinkLink, unknown_header
+from companion.mavlink.frames import known_source, unknown_header
+from companion.mavlink.link import MavlinkLink
 from companion.perception.tracker import Tracker, TrackerConfig
 from companion.service.fusion import VehicleView
 
@@ -147,9 +148,9 @@ def test_an_older_pymavlinks_bad_data_for_an_unknown_id_is_read_the_same() -> No
     port = free_port()
     link = MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 196, 1, 1)
     try:
-        m = link._known_source(bad)
+        m = known_source(link._rx, bad)
         assert m is not None and m.get_type() == "UNKNOWN_410" and (m.get_srcSystem(), m.get_srcComponent()) == (1, 1)
-        assert link._known_source(M.MAVLink_bad_data(bytearray(b"\x01\x02"), "Bad prefix")) is None
+        assert known_source(link._rx, M.MAVLink_bad_data(bytearray(b"\x01\x02"), "Bad prefix")) is None
     finally:
         link.close()
 

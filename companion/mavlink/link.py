@@ -17,23 +17,17 @@ HEARTBEAT proves nothing about who sent it); with signing on, another address ta
 peer has been silent for `takeover_after_s`, and only with a verified signed HEARTBEAT. State stays
 bounded whatever arrives.
 
-Frames of message ids the dialect does not know (PX4 streams some of its own: 410, 411, 436, 380, 8
-with ardupilotmega) cannot be decoded nor their CRC checked (that needs the message's CRC extra), and
-pymavlink hands them over with a blank header, system 0, component 0 (MAVLink_unknown, or BAD_DATA in
-versions that refuse them). Their header is still in the frame's bytes: `unknown_header` reads it, and the
-link puts it back on the message, so the service can tell the autopilot's own frames from a stranger's.
-With signing on, such a frame is kept only with a verified signature (pymavlink checks none before it
-gives up on the id), else it is a bad frame.
-
+Frames of message ids the dialect does not know get their header back from their bytes, or are bad frames
+(companion.mavlink.frames). The UDP peer gate and the sink that batches a tick's frames are in
+companion.mavlink.udp; the URL, address and exclusive-bind helpers in companion.mavlink.address.
 `companion.mavlink.fake.FakeLink` feeds pymavlink-encoded bytes for tests, through the same decoding path,
-with no sockets. The URL, address and exclusive-bind helpers are in companion.mavlink.address.
+with no sockets.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import os
 import queue
 import socket
@@ -47,11 +41,11 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from companion.core import signing
-from companion.core.mavfast import datagrams
 from companion.mavlink.address import Address, bind_udp, parse_address, parse_url
+from companion.mavlink.frames import known_source
+from companion.mavlink.udp import PeerGate, UdpSink
 
 MAX_DATAGRAM = 65535
-MAX_BATCH = 1400          # a batch of frames stays within one Ethernet MTU
 DRAIN_DATAGRAMS = 64           # per readable event: a flood cannot starve the loop's other callbacks
 
 
@@ -89,65 +83,6 @@ class Link(Protocol):
 
 
 RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "OBSTACLE_DISTANCE_3D"})
-_UNKNOWN_ID = "unknown MAVLink message ID"       # how pymavlink versions that refuse an id say why
-
-
-def _raw_frame(msg: Any) -> bytes | None:
-    """The frame's bytes of a message pymavlink left undecoded for its id, None for any other."""
-    mtype = msg.get_type()
-    if mtype.startswith("UNKNOWN_") or (mtype == "BAD_DATA" and str(getattr(msg, "reason", "")).startswith(
-            _UNKNOWN_ID)):
-        data = getattr(msg, "data", None)
-        return bytes(data) if isinstance(data, bytes | bytearray) else None
-    return None
-
-
-def unknown_header(msg: Any) -> tuple[int, int, int] | None:
-    """(system, component, message id) from the header bytes of a frame whose message id the dialect does
-    not know (see the module's docstring); None for a decoded message or bytes that are no frame header."""
-    buf = _raw_frame(msg)
-    if buf is None:
-        return None
-    if len(buf) >= 10 and buf[0] == M.PROTOCOL_MARKER_V2:
-        return buf[5], buf[6], buf[7] | buf[8] << 8 | buf[9] << 16
-    if len(buf) >= 6 and buf[0] == M.PROTOCOL_MARKER_V1:
-        return buf[3], buf[4], buf[5]
-    return None
-
-
-@dataclass
-class PeerGate:
-    """Which one address a UDP link talks to (pure bookkeeping, bounded: one peer and counters)."""
-
-    takeover_after_s: float
-    fixed: Address | None = None
-    signed: bool = False          # signing on: a verified HEARTBEAT may move the peer after a silence
-    peer: Address | None = None
-    last_heard_s: float = -math.inf
-    strangers: int = 0            # datagrams from other addresses, dropped
-    takeovers: int = 0            # times a new address became the peer (the first included)
-
-    def __post_init__(self) -> None:
-        if self.fixed is not None:
-            self.peer = self.fixed
-
-    def is_peer(self, addr: Address) -> bool:
-        return addr == self.peer
-
-    def may_take_over(self, now_s: float) -> bool:
-        """True before the first contact; after it only with signing on (a verified HEARTBEAT is asked for)
-        and once the peer has been silent for takeover_after_s. A configured address never moves."""
-        if self.fixed is not None:
-            return False
-        return self.peer is None or (self.signed and now_s - self.last_heard_s > self.takeover_after_s)
-
-    def heard(self, now_s: float) -> None:
-        self.last_heard_s = now_s
-
-    def adopt(self, addr: Address, now_s: float) -> None:
-        if addr != self.peer:
-            self.takeovers += 1
-        self.peer, self.last_heard_s = addr, now_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,39 +95,6 @@ class LinkCounters:
     bad_frames: int               # garbage, wrong CRC, refused signature
     peer: Address | None
     signing: signing.SigningCounts
-
-
-class _UdpSink:
-    """pymavlink writes each encoded frame here; it goes to the peer, or nowhere before there is one.
-
-    While `held` (a tick, MavlinkLink.batch) the frames wait and then leave together, several to a datagram
-    (at most MAX_BATCH bytes, as PX4 packs its own): one send instead of one per message, and the
-    autopilot reads a tick's commands and setpoint at once (lockstep SITL relies on that before the first
-    stamped setpoint: a bridge that read them apart could step between them)."""
-
-    def __init__(self, sock: socket.socket, gate: PeerGate) -> None:
-        self.sock, self.gate = sock, gate
-        self.unsent = 0
-        self.held: list[bytes] | None = None
-
-    def write(self, buf: bytes) -> None:
-        if self.held is not None:
-            self.held.append(bytes(buf))
-            return
-        self._send(buf)
-
-    def _send(self, buf: bytes) -> None:
-        peer = self.gate.peer
-        if peer is None:
-            self.unsent += 1
-            return
-        with contextlib.suppress(OSError):        # full buffer or nobody listening: UDP drops it
-            self.sock.sendto(buf, peer)
-
-    def release(self) -> None:
-        frames, self.held = self.held or [], None
-        for d in datagrams(frames, MAX_BATCH):
-            self._send(d)
 
 
 @dataclass
@@ -222,7 +124,7 @@ class MavlinkLink:
     bad_frames: int = field(init=False, default=0)
     _rx: Any = field(init=False, default=None)
     _sock: socket.socket | None = field(init=False, default=None)
-    _sink: _UdpSink | None = field(init=False, default=None)
+    _sink: UdpSink | None = field(init=False, default=None)
     _out: queue.Queue[Any] = field(default_factory=queue.Queue)
     _stop: threading.Event = field(default_factory=threading.Event)
     _threads: list[threading.Thread] = field(default_factory=list)
@@ -273,7 +175,7 @@ class MavlinkLink:
             sock = bind_udp(host, port, f"mavlink.url={self.url}")
         self._sock = sock
         self.gate = PeerGate(self.takeover_after_s, fixed, signed=self.signing_key is not None)
-        self._sink = _UdpSink(sock, self.gate)
+        self._sink = UdpSink(sock, self.gate)
         table = signing.StreamTable()             # one timestamp table for what is sent and what is heard
         self.mav = signing.new_mav(self._sink, self.system_id, self.component_id, self.signing_key, self.link_id,
                                    table)
@@ -294,31 +196,9 @@ class MavlinkLink:
         finally:            # a cut frame's bytes never wait for the next datagram (nor hold memory)
             rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, M.HEADER_LEN_V1 + 2
             rx.have_prefix_error = False
-        good = [m for m in (self._known_source(m) for m in msgs) if m is not None]
+        good = [m for m in (known_source(rx, m) for m in msgs) if m is not None]
         self.bad_frames += len(msgs) - len(good)
         return good
-
-    def _known_source(self, msg: Any) -> Any | None:
-        """msg, where pymavlink did not know its id with its header put back from the frame's bytes (kept
-        only when signing is off or its signature verifies); None for a bad frame."""
-        if msg is None:
-            return None
-        head = unknown_header(msg)
-        if head is None:
-            return None if msg.get_type() == "BAD_DATA" else msg
-        buf = _raw_frame(msg)
-        assert buf is not None
-        rx = self._rx
-        if rx.signing.secret_key is not None:
-            signed = buf[0] == M.PROTOCOL_MARKER_V2 and buf[2] & M.MAVLINK_IFLAG_SIGNED \
-                and len(buf) >= M.HEADER_LEN_V2 + 2 + M.MAVLINK_SIGNATURE_BLOCK_LEN
-            if not (signed and rx.check_signature(bytearray(buf), head[0], head[1])):
-                return None
-        unknown = msg if msg.get_type().startswith("UNKNOWN_") else M.MAVLink_unknown(head[2], bytearray(buf))
-        v2 = buf[0] == M.PROTOCOL_MARKER_V2
-        unknown._header = M.MAVLink_header(head[2], buf[2] if v2 else 0, buf[3] if v2 else 0, buf[1],
-                                           buf[4] if v2 else buf[2], head[0], head[1])
-        return unknown
 
     def _is_autopilot_heartbeat(self, msg: Any) -> bool:
         """A flight controller's HEARTBEAT (a ground station's says MAV_AUTOPILOT_INVALID), from the
@@ -402,7 +282,7 @@ class MavlinkLink:
                 continue
             if msg is None:
                 continue
-            known = self._known_source(msg)
+            known = known_source(self._rx, msg)
             if known is None:
                 self.bad_frames += 1
             else:
@@ -420,7 +300,7 @@ class MavlinkLink:
 
     @contextlib.contextmanager
     def batch(self) -> Iterator[None]:
-        """Within it, UDP frames wait and leave together at its end (_UdpSink); serial and TCP are unchanged."""
+        """Within it, UDP frames wait and leave together at its end (UdpSink); serial and TCP are unchanged."""
         sink = self._sink if self._sock is not None else None
         if sink is None or sink.held is not None:
             yield

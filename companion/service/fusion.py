@@ -11,7 +11,7 @@ Sources: everything is read from the autopilot's system/component; range message
 from the configured sensor sources (a depth camera or lidar driver on the companion sends from its
 own component); every other frame is counted in `ignored_source` and otherwise ignored. A frame whose
 message id this dialect does not know (PX4 streams some of its own) is still the autopilot's when its
-header says so (companion.mavlink.link.unknown_header reads the header pymavlink leaves unparsed): it
+header says so (companion.mavlink.frames.unknown_header reads the header pymavlink leaves unparsed): it
 counts as the autopilot heard and in `unknown_ids`, not as a foreign source.
 
 Range messages that come before the first position (every flight starts so: the scans stream before
@@ -76,7 +76,8 @@ from companion.core.ros2 import DepthFrame
 from companion.core.state import FloatArray, VehicleState
 from companion.core.wire import RangeImage
 from companion.mavlink.dialect import ARMED, PROXIMITY, Dialect, dialect_for
-from companion.mavlink.link import RANGE_TYPES, unknown_header
+from companion.mavlink.frames import unknown_header
+from companion.mavlink.link import RANGE_TYPES
 from companion.perception.tracker import Tracker
 from companion.service.depth import DepthInput, store_depth
 from companion.service.inbox import MAX_PENDING, Arrival, Bursts, ImageInbox, PeerMask, counted
