@@ -34,9 +34,10 @@ from companion.vehicle.loops import attitude_rates, clip, collective_n, pull_bac
 from companion.vehicle.model import AttitudeCommand, PositionController
 from companion.vehicle.profile import AutopilotProfile, load_profile
 from companion.vehicle.px4_control import NAN, Px4PositionControl, ThrustSetpoint, Vec3
+from hil_bridge.body import BODY_HEIGHT_M, Body, Contact, RigidState
 from hil_bridge.modes import ARMABLE_MODES, ENTRY_GUARDS, Mode
 from hil_bridge.params import ParamStore
-from hil_bridge.physics import BODY_HEIGHT_M, Body, Contact, Physics, RigidState
+from hil_bridge.physics import Physics
 
 CRASH_SPEED_MPS = 2.0     # touching the ground faster than this is a crash
 MAX_TAKEOFF_M = 100.0     # the bridge refuses a takeoff higher above home (PX4 leaves that to its geofence)

@@ -13,6 +13,7 @@ from companion.vehicle.airframe import Airframe, load_airframe
 from companion.vehicle.estimator import Estimator
 from companion.world.scenario import is_fleet, load_fleet, load_scenario
 from hil_bridge.autopilot import Autopilot
+from hil_bridge.body import Body, RigidState
 from hil_bridge.clock import SimClock
 from hil_bridge.config import BridgeConfig, ConfigError
 from hil_bridge.depth import DepthCamera
@@ -21,7 +22,7 @@ from hil_bridge.mavlink_face import M, MavlinkFace
 from hil_bridge.mavlink_link import Link, LinkConfig
 from hil_bridge.modes import Mode
 from hil_bridge.params import ParamStore, param_specs
-from hil_bridge.physics import Body, Physics, RigidState
+from hil_bridge.physics import Physics
 from hil_bridge.ports import MAX_REMOTE_SHIFT, bind_error, with_ports
 from hil_bridge.ros2_pub import DepthPublisher
 from hil_bridge.sensors import Scan, Sensors

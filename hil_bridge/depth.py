@@ -39,7 +39,7 @@ from companion.core.fields import bounded, check_bounds
 from companion.core.state import FloatArray
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
-    from hil_bridge.physics import RigidState
+    from hil_bridge.body import RigidState
 
 STAMP_CLOCKS = ("system", "sim")
 NO_DEPTH_M = 1e6            # no depth, as a number for the edges' differences

@@ -21,7 +21,7 @@ import numpy as np
 
 from companion.core.state import FloatArray
 from hil_bridge.autopilot import OffboardSetpoint
-from hil_bridge.physics import RigidState
+from hil_bridge.body import RigidState
 
 COLUMNS = ["t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_mps", "vy_mps", "vz_mps",
            "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s", "mode", "armed", "sp_kind", "sp_x_m", "sp_y_m",

@@ -19,13 +19,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core import frames, signing
 from hil_bridge.autopilot import Autopilot, OffboardSetpoint
+from hil_bridge.body import RigidState
 from hil_bridge.clock import SimClock
 from hil_bridge.health import sys_status_bits
 from hil_bridge.mavlink_handlers import HANDLERS
 from hil_bridge.mavlink_link import Link
 from hil_bridge.modes import ARMABLE_MODES, Mode, px4_custom_mode
 from hil_bridge.params import ParamStore
-from hil_bridge.physics import RigidState
 from hil_bridge.sensors import Scan
 from hil_bridge.streaming import DEFAULT_INTERVALS, link_defaults
 

@@ -4,7 +4,7 @@ A scan's rays leave one origin along unit directions, each between its own near 
 whose segment passes no body's bounding sphere and stays above the ground cannot hit: PyBullet would
 report no hit for it, so it is not cast. The 3-D scanner's 2665 rays cost PyBullet about 1.2 us each, and
 most of them (the upper half and whatever passes between the obstacles) hit nothing; the test costs a
-matrix product over (rays, bodies). The spheres are padded past Bullet's own reach (physics.RAY_BOX_PAD_M),
+matrix product over (rays, bodies). The spheres are padded past Bullet's own reach (body.RAY_BOX_PAD_M),
 so the rays that are cast are exactly those that could hit, and each one's result is PyBullet's own
 (a ray's hit does not depend on the others in its batch): the scan is the same to the bit.
 
@@ -14,7 +14,7 @@ a ray that meets no body's sphere can be stopped by nothing but the ground plane
 fraction to the bit; only the rays that meet a sphere go to PyBullet.
 
 Where the rays start (`box_exit_m`): outside the vehicle's own broadphase box when nothing else reaches into it
-(physics.Body.ray_starts), since PyBullet tests a ray that starts in a body's box against that body.
+(body.Body.ray_starts), since PyBullet tests a ray that starts in a body's box against that body.
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ from companion.core.state import FloatArray
 from hil_bridge import rays
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
-    from hil_bridge.physics import Body, Physics, RigidState
+    from hil_bridge.body import Body, RigidState
+    from hil_bridge.physics import Physics
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,7 +17,7 @@ from companion.core.fields import bounded, check_bounds
 from companion.core.wire import RangeImage, encode_json, ground_truth_key, range_image_key, zenoh_config
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
-    from hil_bridge.physics import RigidState
+    from hil_bridge.body import RigidState
 
 
 @dataclass(frozen=True, slots=True)

@@ -281,8 +281,8 @@ def test_command_int_gets_the_same_acks(bridge) -> None:  # type: ignore[no-unty
 
 def test_offboard_loss_lands_when_so_configured_and_a_crash_refuses_arming(bridge) -> None:  # type: ignore[no-untyped-def]
     from hil_bridge.autopilot import OffboardSetpoint
+    from hil_bridge.body import Contact
     from hil_bridge.modes import Mode
-    from hil_bridge.physics import Contact
 
     ap = bridge.autopilot
     assert ap.params.set("COM_OBL_ACT", 0) is None               # 0: land

@@ -118,7 +118,7 @@ def test_offboard_port_sends_the_stream_where_asked(tmp_path: Path) -> None:
 
 
 def _rows(log: GroundTruthLog, n: int, t0: float = 0.0) -> None:
-    from hil_bridge.physics import RigidState
+    from hil_bridge.body import RigidState
 
     for k in range(n):
         t = t0 + k / 240

@@ -14,10 +14,11 @@ from companion.core.errors import ConfigError
 from companion.core.frames import euler_to_quat, quat_to_rows
 from companion.vehicle.airframe import load_airframe
 from companion.world.scenario import parse_scenario
+from hil_bridge.body import RigidState
 from hil_bridge.cli import build_parser, config_from_args
 from hil_bridge.config import load_config
 from hil_bridge.depth import DepthCamera, DepthConfig
-from hil_bridge.physics import Physics, RigidState
+from hil_bridge.physics import Physics
 
 
 def _pose(pos: tuple[float, float, float], yaw: float, pitch: float = 0.0) -> RigidState:

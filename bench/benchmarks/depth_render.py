@@ -33,8 +33,9 @@ from companion.core.camera import optical_to_body  # noqa: E402
 from companion.core.frames import euler_to_quat, quat_to_rows  # noqa: E402
 from companion.vehicle.airframe import load_airframe  # noqa: E402
 from companion.world.scenario import load_scenario  # noqa: E402
+from hil_bridge.body import RigidState  # noqa: E402
 from hil_bridge.depth import DepthCamera, DepthConfig  # noqa: E402
-from hil_bridge.physics import Physics, RigidState  # noqa: E402
+from hil_bridge.physics import Physics  # noqa: E402
 from hil_bridge.sensors import cast  # noqa: E402
 
 

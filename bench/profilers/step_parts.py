@@ -40,9 +40,10 @@ import bridge_bench  # noqa: E402
 
 import hil_bridge.bridge as bridge_mod  # noqa: E402
 from hil_bridge.autopilot import Autopilot  # noqa: E402
+from hil_bridge.body import Body  # noqa: E402
 from hil_bridge.groundtruth import GroundTruthLog  # noqa: E402
 from hil_bridge.mavlink_face import MavlinkFace  # noqa: E402
-from hil_bridge.physics import Body, Physics  # noqa: E402
+from hil_bridge.physics import Physics  # noqa: E402
 from hil_bridge.sensors import Sensors  # noqa: E402
 
 # (class, method, the part's name): Bridge.step is the whole step; the rest run inside it but for poll
