@@ -15,30 +15,26 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, also, bounded
 
 Tensor = torch.Tensor
 
 
 @dataclass(frozen=True, slots=True)
-class GaConfig:
+class GaConfig(Checked):
+    WHERE = "ga"
+    RULES = (
+        Rule("population", lambda c: c.parents // 2 * c.children_per_pair == c.population,
+             "must equal parents / 2 * children_per_pair = {parents} / 2 * {children_per_pair}"),
+        Rule("elite", lambda c: c.elite <= c.parents, "must be at most parents={parents}"),
+    )
+
     population: int = bounded(2000, 1, 10**9)
-    parents: int = bounded(400, 1, 10**9)
+    parents: int = also(bounded(400, 1, 10**9), lambda p: p % 2 == 0, "must be even (they pair up)")
     children_per_pair: int = bounded(10, 1, 10**9)
     mutation_prob: float = bounded(0.02, 0, 1)
     mutation_sigma: float = bounded(0.25, 0, 1e6)
-    elite: int = bounded(0, 0, 10**9)   # at most parents
-
-    def validate(self) -> GaConfig:
-        check_bounds(self, "ga")
-        if self.parents % 2:
-            raise ValueError(f"ga.parents={self.parents} must be even (they pair up)")
-        if self.parents // 2 * self.children_per_pair != self.population:
-            raise ValueError(f"ga.parents / 2 * ga.children_per_pair = {self.parents // 2 * self.children_per_pair}"
-                             f" must equal ga.population = {self.population}")
-        if self.elite > self.parents:
-            raise ValueError(f"ga.elite={self.elite!r} must be an integer in [0, parents]")
-        return self
+    elite: int = bounded(0, 0, 10**9)
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 from companion.planning.gnn import Perceive, Policy, perceive, policy_step
 from companion.vehicle.batched import RateState, step, thrust_for
 from companion.world.batch import Worlds
@@ -30,7 +30,9 @@ Tensor = torch.Tensor
 
 
 @dataclass(frozen=True, slots=True)
-class SimConfig:
+class SimConfig(Checked):
+    WHERE = "sim"
+
     control_hz: float = bounded(20.0, 0, 240, unit="Hz", lo_open=True)
     substeps: int = bounded(6, 1, 1000)  # physics steps per control tick (120 Hz at 20 Hz)
     episode_s: float = bounded(120.0, 0, 120, unit="s", lo_open=True)   # the thesis's cap
@@ -39,10 +41,6 @@ class SimConfig:
     # the thesis's intrusion diverges as an obstacle reaches the vehicle (d -> 0): a collision is that
     # limit, charged once as this much intrusion (0 would make crashing early as cheap as hovering)
     collision_intrusion: float = bounded(1.0e5, 0, 1e12)
-
-    def validate(self) -> SimConfig:
-        check_bounds(self, "sim")
-        return self
 
 
 @dataclass(frozen=True, slots=True)

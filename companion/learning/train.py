@@ -28,7 +28,7 @@ from typing import Any
 
 import torch
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded, checked
 from companion.core.progress import bar
 from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.learning.evaluators import Evaluator, make_evaluator, resolve_device
@@ -47,47 +47,39 @@ class TrainError(ValueError):
     """A bad training config or checkpoint; the message names the field or file."""
 
 
+def _flies_on(device: str) -> bool:
+    """Whether the simulator flies on `device`: "auto", or a torch CPU or CUDA device."""
+    try:
+        return device == "auto" or torch.device(device).type in ("cpu", "cuda")
+    except RuntimeError:
+        return False
+
+
+_CPUS = os.cpu_count() or 1
+
+
 @dataclass(frozen=True, slots=True)
-class TrainConfig:
+class TrainConfig(Checked):
+    """threads and workers: at most 4 x this machine's CPUs."""
+
+    ERROR = TrainError
+
     seed: int = bounded(0, 0, 2**63 - 1)
     generations: int = bounded(100, 1, 1_000_000)
     worlds_per_generation: int = bounded(3, 1, 10_000)   # every member flies the same worlds in a generation
     chunk_members: int = bounded(500, 1, 10_000_000)     # members per simulator call (bounds memory)
-    airframe: str = "ardrone2-indoor"
-    threads: int = 0                  # torch threads; 0: torch's default
-    workers: int = 0                  # > 1: evaluate chunks in this many processes (one thread each)
+    airframe: str = checked("ardrone2-indoor", parse=lambda name, _: load_airframe(name))
+    threads: int = bounded(0, 0, 4 * _CPUS)     # torch threads; 0: torch's default
+    workers: int = bounded(0, 0, 4 * _CPUS)     # > 1: evaluate chunks in this many processes (one thread each)
     compile: bool = False             # fuse the DVZ with torch.compile (needs a C++ compiler)
     ray_address: str = ""
-    device: str = "auto"              # where members are flown: "auto" (CUDA when present), "cpu", "cuda:N"
+    # where members are flown: "auto" (CUDA when present), "cpu", "cuda:N"
+    device: str = checked("auto", _flies_on, 'is not a device the simulator flies on ("auto", "cpu", "cuda", "cuda:1")')
     ga: GaConfig = field(default_factory=GaConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     worlds: WorldConfig = field(default_factory=WorldConfig)
     dvz: DvzParams = field(default_factory=DvzParams)
     gnn: GnnArch = field(default_factory=GnnArch)
-
-    def validate(self) -> TrainConfig:
-        check_bounds(self, "", TrainError)           # the counts' bounds, declared above
-        try:
-            kind = torch.device(self.device).type if self.device != "auto" else "auto"
-        except RuntimeError:
-            kind = ""
-        if kind not in ("auto", "cpu", "cuda"):
-            raise TrainError(f"device={self.device!r} is not a device the simulator flies on "
-                             f"(\"auto\", \"cpu\", \"cuda\", \"cuda:1\")")
-        cpus = os.cpu_count() or 1
-        if not 0 <= self.threads <= 4 * cpus or not 0 <= self.workers <= 4 * cpus:
-            raise TrainError(f"threads={self.threads!r} and workers={self.workers!r} must lie in "
-                             f"[0, {4 * cpus}] (4 x this machine's {cpus} CPUs)")
-        try:
-            self.ga.validate()
-            self.sim.validate()
-            self.worlds.validate()
-            self.dvz.validate()
-            self.gnn.validate()
-            load_airframe(self.airframe)
-        except ValueError as exc:
-            raise TrainError(str(exc)) from exc
-        return self
 
 
 _RUNTIME = ("generations", "threads", "workers", "chunk_members", "compile", "ray_address", "device")

@@ -16,8 +16,7 @@ import numpy as np
 
 from companion.core import ros2
 from companion.core.camera import Intrinsics, deproject, optical_to_body
-from companion.core.errors import ConfigError
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, bounded, checked, one_of, vector
 from companion.core.state import FloatArray
 
 # how an image's header.stamp is read: the publisher's wall clock (ROS 2 drivers stamp with it), the
@@ -26,17 +25,24 @@ STAMP_CLOCKS = ("system", "autopilot", "arrival")
 
 
 @dataclass(frozen=True, slots=True)
-class DepthInputConfig:
+class DepthInputConfig(Checked):
     """[perception.depth]: a depth camera's ROS 2 topics on Zenoh (rmw_zenoh's keys), its mount in the body
     frame (FLU, m; roll, pitch, yaw in degrees as companion.core.camera says), and how its frames are placed."""
 
+    WHERE = "perception.depth"
+    RULES = (
+        Rule("min_range_m", lambda c: c.min_range_m < c.max_range_m, "must be below max_range_m={max_range_m!r}"),
+        Rule("forward_to_autopilot", lambda c: c.enabled or not c.forward_to_autopilot,
+             "needs enabled = true as well (no camera, nothing to forward)"),
+    )
+
     enabled: bool = False
     domain_id: int = bounded(0, 0, ros2.MAX_DOMAIN_ID)
-    image_topic: str = "/camera/camera/depth/image_rect_raw"
-    info_topic: str = "/camera/camera/depth/camera_info"
-    mount_m: tuple[float, float, float] = (0.1, 0.0, 0.0)
-    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    stamp_clock: str = "system"
+    image_topic: str = checked("/camera/camera/depth/image_rect_raw", problem=ros2.check_topic)
+    info_topic: str = checked("/camera/camera/depth/camera_info", problem=ros2.check_topic)
+    mount_m: tuple[float, float, float] = vector((0.1, 0.0, 0.0), 3, -360, 360, unit="m")
+    mount_rpy_deg: tuple[float, float, float] = vector((0.0, 0.0, 0.0), 3, -360, 360, unit="deg")
+    stamp_clock: str = one_of("system", STAMP_CLOCKS)
     # a frame older than this (its stamp against the clock it is read on) is dropped, not placed
     max_age_s: float = bounded(0.3, 0, 5, unit="s", lo_open=True)
     decimation: int = bounded(1, 1, 64)              # the least stride
@@ -50,26 +56,6 @@ class DepthInputConfig:
     # each frame folded in also goes to the autopilot: OBSTACLE_DISTANCE and OBSTACLE_DISTANCE_3D
     # (companion.service.forward), for its own collision prevention
     forward_to_autopilot: bool = False
-
-    def validate(self, where: str = "perception.depth") -> DepthInputConfig:
-        check_bounds(self, where)
-        if not self.min_range_m < self.max_range_m:
-            raise ConfigError(f"{where}.min_range_m={self.min_range_m!r} must be below "
-                              f"max_range_m={self.max_range_m!r}")
-        for name in ("image_topic", "info_topic"):
-            why = ros2.check_topic(getattr(self, name))
-            if why:
-                raise ConfigError(f"{where}.{name}={getattr(self, name)!r} {why}")
-        for name in ("mount_m", "mount_rpy_deg"):
-            v = getattr(self, name)
-            if len(v) != 3 or not all(math.isfinite(x) and abs(x) <= 360 for x in v):
-                raise ConfigError(f"{where}.{name}={v!r} must be 3 finite numbers (at most 360 each)")
-        if self.forward_to_autopilot and not self.enabled:
-            raise ConfigError(f"{where}.forward_to_autopilot=true needs {where}.enabled = true (no camera, "
-                              "nothing to forward)")
-        if self.stamp_clock not in STAMP_CLOCKS:
-            raise ConfigError(f"{where}.stamp_clock={self.stamp_clock!r} must be one of {', '.join(STAMP_CLOCKS)}")
-        return self
 
 
 def stride_for(cfg: DepthInputConfig, width_px: int, height_px: int) -> int:

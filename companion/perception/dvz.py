@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 from companion.perception.dvz_grid import MIN_N_PHI, MIN_N_THETA, parse_grid
 
 Tensor = torch.Tensor
@@ -28,23 +28,18 @@ MIN_RANGE_M = 1e-3            # ranges are clamped here, so I stays finite at co
 
 
 @dataclass(frozen=True, slots=True)
-class DvzGrid:
+class DvzGrid(Checked):
     """The ray grid: n_theta azimuth bins by n_phi elevation bins (default 5 degrees)."""
 
-    n_theta: int = 72
-    n_phi: int = 36
+    PREFIX = "DVZ grid: "
+
+    n_theta: int = bounded(72, MIN_N_THETA, math.inf)
+    n_phi: int = bounded(36, MIN_N_PHI, math.inf)
 
     @classmethod
     def parse(cls, text: str) -> DvzGrid:
         """"72x36" -> DvzGrid(72, 36); a clear ValueError otherwise."""
         return cls(*parse_grid(text)).validate()
-
-    def validate(self) -> DvzGrid:
-        if not (isinstance(self.n_theta, int) and isinstance(self.n_phi, int) and self.n_theta >= MIN_N_THETA
-                and self.n_phi >= MIN_N_PHI):
-            raise ValueError(f"DVZ grid must be integers n_theta >= {MIN_N_THETA}, n_phi >= {MIN_N_PHI}, got "
-                             f"{self.n_theta} x {self.n_phi}")
-        return self
 
     @property
     def cell_sr(self) -> float:
@@ -68,18 +63,17 @@ class DvzGrid:
 
 
 @dataclass(frozen=True, slots=True)
-class DvzParams:
-    """Zone size and shape. ratio_yz and offset are the thesis's sqrt(5)/3 and 2/3; a sphere is (1, 0)."""
+class DvzParams(Checked):
+    """Zone size and shape. ratio_yz and offset are the thesis's sqrt(5)/3 and 2/3; a sphere is (1, 0). offset
+    below 1: the vehicle must be inside the zone."""
+
+    WHERE = "dvz"
 
     lambda_s2_per_m: float = bounded(0.3, 0, 1e6)    # c_x = lambda V^2 + c_min
     c_min_m: float = bounded(0.8, 0, 1e6, unit="m", lo_open=True)
     ratio_yz: float = bounded(math.sqrt(5.0) / 3.0, 0, 1e6, lo_open=True)
     offset: float = bounded(2.0 / 3.0, 0, 1, hi_open=True)       # centre ahead by offset * c_x
     v_min_mps: float = bounded(0.2, 0, 1e6, unit="m/s")          # below this the main axis is the heading
-
-    def validate(self) -> DvzParams:
-        check_bounds(self, "dvz")        # offset below 1: the vehicle must be inside the zone
-        return self
 
     def shape_factor(self, p: Tensor) -> Tensor:
         """d_h / c_x along a ray whose cosine with the main axis is p (any shape).

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 from companion.core.state import FloatArray, Obstacles
 from companion.perception.depth import DepthInputConfig
 
@@ -52,7 +52,9 @@ EXTENT_HOLD_S = 3.0
 
 
 @dataclass(frozen=True, slots=True)
-class TrackerConfig:
+class TrackerConfig(Checked):
+    WHERE = "perception"
+
     gap_m: float = bounded(0.3, 0, 1e6, unit="m", lo_open=True)
     max_width_m: float = bounded(0.8, 0, 1e6, unit="m", lo_open=True)
     min_radius_m: float = bounded(0.05, 0, 1e6, unit="m", lo_open=True)
@@ -73,11 +75,6 @@ class TrackerConfig:
     # faster than what moves near a small multirotor: a clustering artefact
     max_obstacle_speed_mps: float = bounded(3.0, 0, 100, unit="m/s", lo_open=True)
     depth: DepthInputConfig = field(default_factory=DepthInputConfig)     # [perception.depth]
-
-    def validate(self) -> TrackerConfig:
-        check_bounds(self, "perception")
-        self.depth.validate()
-        return self
 
 
 Runs = tuple[NDArray[np.intp], NDArray[np.intp]]

@@ -104,8 +104,10 @@ def all_planner_names() -> list[str]:
 def all_param_names() -> list[str]:
     """Every --param name some planner takes: the APF planners' and the baselines' (their autopilots' names)."""
     from companion.planning.baselines import bendyruler, px4_cp
+    from companion.planning.baselines import params as baseline_params
 
-    return list(dict.fromkeys([*PARAM_NAMES, *(s.name for s in (*bendyruler.PARAMS, *px4_cp.PARAMS))]))
+    return list(dict.fromkeys([*PARAM_NAMES, *baseline_params.names(bendyruler.BendyRulerParams),
+                               *baseline_params.names(px4_cp.CollisionPreventionParams)]))
 
 
 def all_preset_names() -> list[str]:

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 from companion.core.frames import norm_xyz
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.vehicle.airframe import GRAVITY_MPS2, Airframe
@@ -46,18 +46,16 @@ BRAKE_TILT_FRACTION = 0.5     # plan braking at half the tilt-limited decelerati
 
 
 @dataclass(frozen=True, slots=True)
-class CruiseConfig:
+class CruiseConfig(Checked):
     """The governor's physics ([cruise] in the service config). decel_mps2 = 0: the airframe's (half its
     tilt-limited deceleration); latency_s: perception + link + the autopilot's response."""
+
+    WHERE = "cruise"
 
     decel_mps2: float = bounded(0.0, 0, 50, unit="m/s^2")
     latency_s: float = bounded(0.2, 0, 5, unit="s")
     stop_margin_m: float = bounded(0.1, 0, 10, unit="m")
     max_offset_m: float = bounded(1.0, 0, 10, unit="m")
-
-    def validate(self, where: str = "cruise") -> CruiseConfig:
-        check_bounds(self, where)
-        return self
 
 
 def stop_speed(clearance_m: FloatArray, decel_mps2: float, latency_s: float, margin_m: float) -> FloatArray:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 from companion.core.frames import norm_xyz
 from companion.core.state import FloatArray, Obstacles
 
@@ -29,17 +29,15 @@ GAP_S = 0.5     # updates further apart than this: the time between is not count
 
 
 @dataclass(frozen=True, slots=True)
-class EscapeConfig:
+class EscapeConfig(Checked):
     """[escape] in the service config; stall_s = 0 switches escape off."""
+
+    WHERE = "escape"
 
     stall_s: float = bounded(2.0, 0, 600, unit="s")
     progress_m: float = bounded(0.25, 0, 10, unit="m", lo_open=True)
     radius_m: float = bounded(0.4, 0, 10, unit="m", lo_open=True)
     max_virtual: int = bounded(32, 1, 1000)
-
-    def validate(self, where: str = "escape") -> EscapeConfig:
-        check_bounds(self, where)
-        return self
 
 
 class Escape:

@@ -32,7 +32,9 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from companion.core.fields import Checked, Rule, bounded
 from companion.perception.dvz import DvzGrid, DvzParams, zone
+from companion.perception.dvz_grid import MIN_N_PHI, MIN_N_THETA
 from companion.vehicle.airframe import Airframe
 from companion.world.raycast_torch import world_to_heading
 
@@ -47,30 +49,23 @@ class ModelError(ValueError):
 
 
 @dataclass(frozen=True, slots=True)
-class GnnArch:
-    n_theta: int = 72
-    n_phi: int = 36
-    history: int = 4
-    pool_theta: int = 18
-    pool_phi: int = 9
-    conv_channels: int = 4
-    hidden: int = 16
+class GnnArch(Checked):
+    """The network's shape: the DVZ grid (n_theta x n_phi, divided into pool_theta x pool_phi blocks), the
+    images it sees at once, the conv channels and the hidden layer's width."""
 
-    def validate(self) -> GnnArch:
-        for name in ("n_theta", "n_phi", "history", "pool_theta", "pool_phi", "conv_channels", "hidden"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"gnn.{name}={v!r} must be a positive integer")
-        try:
-            DvzGrid(self.n_theta, self.n_phi).validate()
-        except ValueError as exc:
-            raise ValueError(f"gnn.n_theta/n_phi: {exc}") from None
-        if self.pool_theta < 2 or self.pool_phi < 2:
-            raise ValueError("gnn.pool_theta and gnn.pool_phi must be >= 2")
-        if self.n_theta % self.pool_theta or self.n_phi % self.pool_phi:
-            raise ValueError(f"the DVZ grid {self.n_theta} x {self.n_phi} must divide into the pooled "
-                             f"{self.pool_theta} x {self.pool_phi} blocks")
-        return self
+    WHERE = "gnn"
+    RULES = (
+        Rule("n_theta", lambda a: a.n_theta % a.pool_theta == 0, "must divide into pool_theta={pool_theta} blocks"),
+        Rule("n_phi", lambda a: a.n_phi % a.pool_phi == 0, "must divide into pool_phi={pool_phi} blocks"),
+    )
+
+    n_theta: int = bounded(72, MIN_N_THETA, math.inf)
+    n_phi: int = bounded(36, MIN_N_PHI, math.inf)
+    history: int = bounded(4, 1, math.inf)
+    pool_theta: int = bounded(18, 2, math.inf)
+    pool_phi: int = bounded(9, 2, math.inf)
+    conv_channels: int = bounded(4, 1, math.inf)
+    hidden: int = bounded(16, 1, math.inf)
 
     @property
     def features(self) -> int:

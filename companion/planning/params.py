@@ -12,7 +12,7 @@ from importlib import resources
 from typing import Any
 
 from companion.core.compat import tomllib
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 
 PARAM_NAMES = ("k", "eta", "A", "C", "r", "d_rep", "G_discount", "robot_radius", "speed", "cone_cut")
 
@@ -27,7 +27,7 @@ def _canonical_ratio(k: float, eta: float) -> float:
 
 
 @dataclass(frozen=True, slots=True)
-class APFParams:
+class APFParams(Checked):
     """Parameters of the multipoint APF(-CC) core.
 
     A: attraction / repulsion ratio k / eta. eta: repulsion coefficient (only scales the potentials).
@@ -39,6 +39,8 @@ class APFParams:
     the goal, which the thesis's "obstacle behind the goal" case oscillates in front of, has none);
     0 is the thesis's cone.
     """
+
+    ERROR = ParamError
 
     A: float = bounded(100.0, 0, math.inf, lo_open=True, name="planner parameter A")
     eta: float = bounded(1.0, 0, math.inf, lo_open=True, name="planner parameter eta")
@@ -57,10 +59,6 @@ class APFParams:
     @property
     def mu(self) -> float:
         return self.eta * self.C
-
-    def validate(self) -> APFParams:
-        check_bounds(self, "", ParamError)         # each parameter's bounds, declared above
-        return self
 
     def as_dict(self) -> dict[str, float]:
         return {"k": self.k, "eta": self.eta, "A": self.A, "C": self.C, "r": self.r_m,

@@ -52,14 +52,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 from companion.core.state import FloatArray, Obstacles
 
 BoolArray = NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)
-class ReciprocalConfig:
+class ReciprocalConfig(Checked):
     """How a vehicle uses its peers' shared states.
 
     peer_timeout_s: a peer whose last message is older than this is dropped from sharing (it falls back
@@ -73,16 +73,14 @@ class ReciprocalConfig:
     (tie, horizon and lookahead: the best of a sweep over the fleet scenarios, docs/fleet.md.)
     """
 
+    WHERE = "reciprocal"
+
     peer_timeout_s: float = bounded(0.5, 0, 60, unit="s", lo_open=True)
     tie_mps: float = bounded(10.0, 0, 10, unit="m/s")
     margin_m: float = bounded(0.1, 0, 10, unit="m")
     peer_share: float = bounded(0.5, 0, 1)
     horizon_s: float = bounded(2.0, 0, 60, unit="s")
     lookahead_s: float = bounded(0.3, 0, 5, unit="s")
-
-    def validate(self, where: str = "reciprocal") -> ReciprocalConfig:
-        check_bounds(self, where)
-        return self
 
 
 @dataclass(frozen=True, slots=True)

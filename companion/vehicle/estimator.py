@@ -26,15 +26,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 
 _BLOCK = 2048          # steps drawn at once (9 normals a step)
 _STREAM = 0x45_53_54   # keeps these draws apart from anything else seeded with the scenario seed
 
 
 @dataclass(frozen=True, slots=True)
-class EstimatorConfig:
+class EstimatorConfig(Checked):
     """The estimate's error (SI units); all zero is the truth."""
+
+    WHERE = "estimator"
 
     drift_m: float = bounded(0.2, 0, 10, unit="m")          # stationary spread of the horizontal drift, per axis
     drift_z_m: float = bounded(0.1, 0, 10, unit="m")        # of the vertical drift
@@ -43,10 +45,6 @@ class EstimatorConfig:
     drift_max_m: float = bounded(0.5, 0, 50, unit="m")      # never further from the truth than this, per axis
     noise_m: float = bounded(0.01, 0, 5, unit="m")         # white noise on the position estimate
     noise_mps: float = bounded(0.01, 0, 5, unit="m/s")     # white noise on the velocity estimate
-
-    def validate(self, where: str = "estimator") -> EstimatorConfig:
-        check_bounds(self, where)
-        return self
 
     @property
     def is_truth(self) -> bool:

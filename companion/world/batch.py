@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, bounded
 from companion.world.random_worlds import box, clearance_m, pole, sphere
 from companion.world.raycast_torch import BOX, SPHERE, Shapes
 from companion.world.shapes import Motion, WorldObstacle
@@ -25,33 +25,29 @@ Tensor = torch.Tensor
 
 
 @dataclass(frozen=True, slots=True)
-class WorldConfig:
+class WorldConfig(Checked):
+    """The training worlds: a few metres across (the DVZ reaches a few metres), flown above 0.3 m (clear of the
+    ground); each min at most its max."""
+
+    WHERE = "worlds"
+    RULES = (
+        Rule("min_goal_m", lambda c: c.min_goal_m <= c.max_goal_m, "must be at most max_goal_m={max_goal_m!r}"),
+        Rule("min_alt_m", lambda c: c.min_alt_m <= c.max_alt_m, "must be at most max_alt_m={max_alt_m!r}"),
+        Rule("min_speed_mps", lambda c: c.min_speed_mps <= c.max_speed_mps,
+             "must be at most max_speed_mps={max_speed_mps!r}"),
+    )
+
     n_obstacles: int = bounded(8, 0, 10_000)
     on_line_fraction: float = bounded(0.4, 0, 1)
     moving_fraction: float = bounded(0.25, 0, 1)
-    min_goal_m: float = 4.0
-    max_goal_m: float = 10.0
-    min_alt_m: float = 0.8
-    max_alt_m: float = 1.5
+    min_goal_m: float = bounded(4.0, 0, math.inf, unit="m")
+    max_goal_m: float = bounded(10.0, 0, 100, unit="m")
+    min_alt_m: float = bounded(0.8, 0.3, math.inf, unit="m", lo_open=True)
+    max_alt_m: float = bounded(1.5, 0, 20, unit="m")
     half_width_m: float = bounded(3.0, 0, 50, unit="m")
     clear_m: float = bounded(1.0, 0, 50, unit="m")
-    min_speed_mps: float = 0.2
-    max_speed_mps: float = 0.6
-
-    def validate(self) -> WorldConfig:
-        check_bounds(self, "worlds")
-        pairs = (("min_goal_m", "max_goal_m"), ("min_alt_m", "max_alt_m"), ("min_speed_mps", "max_speed_mps"))
-        for lo, hi in pairs:
-            a, b = getattr(self, lo), getattr(self, hi)
-            if not (math.isfinite(a) and math.isfinite(b) and 0 <= a <= b):
-                raise ValueError(f"worlds.{lo}={a!r} and worlds.{hi}={b!r} need 0 <= {lo} <= {hi}")
-        if not self.min_alt_m > 0.3:
-            raise ValueError("worlds.min_alt_m must be > 0.3 m (clear of the ground)")
-        for name, top in (("max_goal_m", 100.0), ("max_alt_m", 20.0), ("max_speed_mps", 10.0)):
-            if getattr(self, name) > top:
-                raise ValueError(f"worlds.{name}={getattr(self, name)!r} must be <= {top:g} (the training "
-                                 f"worlds are a few metres across; the DVZ reaches a few metres)")
-        return self
+    min_speed_mps: float = bounded(0.2, 0, math.inf, unit="m/s")
+    max_speed_mps: float = bounded(0.6, 0, 10, unit="m/s")
 
 
 @dataclass(frozen=True, slots=True)

@@ -113,7 +113,7 @@ def _obstacle(d: dict[str, Any], where: str) -> WorldObstacle:
         speed_mps=float(m.get("speed_mps", 0.0)),
     )
     try:
-        motion.validate(where)
+        motion.validate(f"{where}.motion")
     except ValueError as e:
         raise ScenarioError(str(e)) from None
     return WorldObstacle(shape, (centre[0], centre[1], centre[2]), half, motion, str(d.get("name", "")))

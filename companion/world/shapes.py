@@ -15,6 +15,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.core.fields import Checked, Rule, one_of
 from companion.core.state import FloatArray
 
 
@@ -40,27 +41,28 @@ def _polyline(kind: str, waypoints_m: tuple[tuple[float, float, float], ...]) ->
     return pts, cum
 
 
+WALKS = ("pingpong", "loop")       # the motions that walk their waypoints
+
+
 @dataclass(frozen=True, slots=True)
-class Motion:
+class Motion(Checked):
     """Scripted centre path: constant velocity, or back-and-forth / looped waypoints at a speed.
 
     waypoints_m (W, 3) are offsets added to the start; kind 'linear' uses vel_mps, 'pingpong' walks
     the waypoints forward and back, 'loop' walks them and jumps back to the first.
     """
 
-    kind: str = "static"           # static | linear | pingpong | loop
+    WHERE = "motion"
+    RULES = (
+        Rule("waypoints_m", lambda m: m.kind not in WALKS or len(m.waypoints_m) >= 2,
+             "needs at least 2 points for {kind}"),
+        Rule("speed_mps", lambda m: m.kind not in WALKS or m.speed_mps > 0, "must be > 0 for {kind}"),
+    )
+
+    kind: str = one_of("static", ("static", "linear", "pingpong", "loop"))
     vel_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     waypoints_m: tuple[tuple[float, float, float], ...] = ()
     speed_mps: float = 0.0
-
-    def validate(self, where: str) -> None:
-        if self.kind not in ("static", "linear", "pingpong", "loop"):
-            raise ValueError(f"{where}.motion.kind={self.kind!r} must be static, linear, pingpong or loop")
-        if self.kind in ("pingpong", "loop"):
-            if len(self.waypoints_m) < 2:
-                raise ValueError(f"{where}.motion.waypoints needs at least 2 points for {self.kind}")
-            if not self.speed_mps > 0:
-                raise ValueError(f"{where}.motion.speed_mps must be > 0 for {self.kind}")
 
     def _polyline(self) -> tuple[FloatArray, FloatArray]:
         return _polyline(self.kind, self.waypoints_m)

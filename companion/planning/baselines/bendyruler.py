@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from companion.core.fields import Checked, bounded
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning.baselines import params as baseline_params
 from companion.planning.baselines.geometry import (
@@ -37,8 +38,7 @@ from companion.planning.baselines.geometry import (
     segment_margins,
     wrap_pi,
 )
-from companion.planning.baselines.params import ParamSpec
-from companion.planning.params import APFParams
+from companion.planning.params import APFParams, ParamError
 
 NAME = "bendyruler"
 BEARING_STEP_DEG = 5.0          # ArduPilot probes every 5 degrees
@@ -50,7 +50,7 @@ LOW_SPEED_MPS = 0.2             # below this ground speed the heading stands in 
 
 
 @dataclass(frozen=True, slots=True)
-class BendyRulerParams:
+class BendyRulerParams(Checked):
     """ArduPilot's names and shipped defaults (AP_OABendyRuler, AP_OAPathPlanner); speed and r are ours.
 
     lookahead_m: OA_BR_LOOKAHEAD. margin_max_m: OA_MARGIN_MAX, the clearance a probe must keep from
@@ -59,28 +59,18 @@ class BendyRulerParams:
     r_m: distance of the position setpoint ahead along it (as APFParams.r).
     """
 
-    lookahead_m: float = 15.0
-    margin_max_m: float = 5.0
-    cont_ratio: float = 1.5
-    cont_angle_deg: float = 75.0
-    speed_mps: float = APFParams().speed_mps
-    r_m: float = APFParams().r_m
+    PREFIX = f"planner {NAME}: parameter "
+    ERROR = ParamError
 
-    def validate(self) -> BendyRulerParams:
-        return baseline_params.check(self, PARAMS, NAME)
+    lookahead_m: float = bounded(15.0, 1, 100, name="OA_BR_LOOKAHEAD")
+    margin_max_m: float = bounded(5.0, 0, 100, name="OA_MARGIN_MAX")
+    cont_ratio: float = bounded(1.5, 0, 10, name="OA_BR_CONT_RATIO")
+    cont_angle_deg: float = bounded(75.0, 0, 180, name="OA_BR_CONT_ANGLE")
+    speed_mps: float = bounded(APFParams().speed_mps, 0, 50, lo_open=True, name="speed")
+    r_m: float = bounded(APFParams().r_m, 0, 100, lo_open=True, name="r")
 
     def as_dict(self) -> dict[str, float]:
-        return baseline_params.as_dict(self, PARAMS)
-
-
-PARAMS = (
-    ParamSpec("OA_BR_LOOKAHEAD", "lookahead_m", 1.0, 100.0),
-    ParamSpec("OA_MARGIN_MAX", "margin_max_m", 0.0, 100.0),
-    ParamSpec("OA_BR_CONT_RATIO", "cont_ratio", 0.0, 10.0),
-    ParamSpec("OA_BR_CONT_ANGLE", "cont_angle_deg", 0.0, 180.0),
-    ParamSpec("speed", "speed_mps", 0.0, 50.0, lo_open=True),
-    ParamSpec("r", "r_m", 0.0, 100.0, lo_open=True),
-)
+        return baseline_params.as_dict(self)
 
 
 def _deltas() -> FloatArray:
@@ -107,7 +97,7 @@ class BendyRuler:
     def build(cls, preset: str | None = None, overrides: dict[str, float] | None = None) -> BendyRuler:
         """From ArduPilot's defaults, an optional preset (baselines/presets.toml) and NAME=VALUE overrides on top."""
         values = {**(baseline_params.preset(NAME, preset) if preset else {}), **(overrides or {})}
-        return cls(baseline_params.with_overrides(BendyRulerParams(), PARAMS, values, NAME))
+        return cls(baseline_params.with_overrides(BendyRulerParams(), values, NAME))
 
     @property
     def name(self) -> str:

@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.core.fields import Checked, bounded
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning.baselines import params as baseline_params
 from companion.planning.baselines.geometry import arrived, check_inputs, in_band, wrap_pi
-from companion.planning.baselines.params import ParamSpec
-from companion.planning.params import APFParams
+from companion.planning.params import APFParams, ParamError
 
 NAME = "px4-cp"
 BIN_DEG = 10.0                   # PX4's internal map resolution
@@ -40,7 +40,7 @@ MIN_PROJECTION = 0.01            # bins this nearly square to the direction do n
 
 
 @dataclass(frozen=True, slots=True)
-class CollisionPreventionParams:
+class CollisionPreventionParams(Checked):
     """PX4's names and shipped defaults (CP_*, MPC_*), except CP_DIST (see the module doc); speed, r ours.
 
     cp_dist_m: CP_DIST, the distance to keep. cp_delay_s: CP_DELAY, sensor plus tracking latency.
@@ -50,34 +50,21 @@ class CollisionPreventionParams:
     position setpoint lies r_m * (speed allowed / speed) ahead (as APFParams.r, shorter when limited).
     """
 
-    cp_dist_m: float = 0.5
-    cp_delay_s: float = 0.4
-    guide_ang_deg: float = 30.0
-    xy_p_per_s: float = 0.95
-    acc_hor_mps2: float = 3.0
-    jerk_max_mps3: float = 8.0
-    scan_range_m: float = 40.0
-    speed_mps: float = APFParams().speed_mps
-    r_m: float = APFParams().r_m
+    PREFIX = f"planner {NAME}: parameter "
+    ERROR = ParamError
 
-    def validate(self) -> CollisionPreventionParams:
-        return baseline_params.check(self, PARAMS, NAME)
+    cp_dist_m: float = bounded(0.5, -1, 15, name="CP_DIST")
+    cp_delay_s: float = bounded(0.4, 0, 1, name="CP_DELAY")
+    guide_ang_deg: float = bounded(30.0, 0, 90, name="CP_GUIDE_ANG")
+    xy_p_per_s: float = bounded(0.95, 0, 2, name="MPC_XY_P")
+    acc_hor_mps2: float = bounded(3.0, 0, 15, lo_open=True, name="MPC_ACC_HOR")
+    jerk_max_mps3: float = bounded(8.0, 0, 500, lo_open=True, name="MPC_JERK_MAX")
+    scan_range_m: float = bounded(40.0, 0, 655, lo_open=True, name="scan_range")
+    speed_mps: float = bounded(APFParams().speed_mps, 0, 50, lo_open=True, name="speed")
+    r_m: float = bounded(APFParams().r_m, 0, 100, lo_open=True, name="r")
 
     def as_dict(self) -> dict[str, float]:
-        return baseline_params.as_dict(self, PARAMS)
-
-
-PARAMS = (
-    ParamSpec("CP_DIST", "cp_dist_m", -1.0, 15.0),
-    ParamSpec("CP_DELAY", "cp_delay_s", 0.0, 1.0),
-    ParamSpec("CP_GUIDE_ANG", "guide_ang_deg", 0.0, 90.0),
-    ParamSpec("MPC_XY_P", "xy_p_per_s", 0.0, 2.0),
-    ParamSpec("MPC_ACC_HOR", "acc_hor_mps2", 0.0, 15.0, lo_open=True),
-    ParamSpec("MPC_JERK_MAX", "jerk_max_mps3", 0.0, 500.0, lo_open=True),
-    ParamSpec("scan_range", "scan_range_m", 0.0, 655.0, lo_open=True),
-    ParamSpec("speed", "speed_mps", 0.0, 50.0, lo_open=True),
-    ParamSpec("r", "r_m", 0.0, 100.0, lo_open=True),
-)
+        return baseline_params.as_dict(self)
 
 
 def braking_speed(jerk_mps3: float, acc_mps2: float, room_m: FloatArray) -> FloatArray:
@@ -103,7 +90,7 @@ class CollisionPrevention:
     def build(cls, preset: str | None = None, overrides: dict[str, float] | None = None) -> CollisionPrevention:
         """From PX4's defaults, an optional preset (baselines/presets.toml) and NAME=VALUE overrides on top."""
         values = {**(baseline_params.preset(NAME, preset) if preset else {}), **(overrides or {})}
-        return cls(baseline_params.with_overrides(CollisionPreventionParams(), PARAMS, values, NAME))
+        return cls(baseline_params.with_overrides(CollisionPreventionParams(), values, NAME))
 
     @property
     def name(self) -> str:
