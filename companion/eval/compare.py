@@ -10,7 +10,6 @@ counts scaled. compare_report.py turns the result into docs/comparison.md, its J
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import tempfile
@@ -24,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from companion.core.compat import tomllib
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, bounded, checked, one_of, vector
 from companion.core.tomlio import write_toml
 from companion.eval.dispatch import run_all
 from companion.eval.sitl import SENSORS
@@ -57,39 +56,42 @@ class Job:
     sensors: str = "scan"              # SITL: what the vehicle carries (companion.eval.sitl.SENSORS)
 
 
+def _planners_problem(specs: tuple[str, ...]) -> str | None:
+    """Why --planners names no planners it can fly (None: it does): none, or one unknown (split_spec)."""
+    if not specs:
+        return "needs at least one planner"
+    for spec in specs:
+        try:
+            split_spec(spec)
+        except CompareError as e:
+            return f": {e}"
+    return None
+
+
+def _scenarios_problem(names: tuple[str, ...]) -> str | None:
+    known = scenario_names()
+    unknown = [sc for sc in names if sc not in known]
+    return f"names unknown scenario {unknown[0]!r}; known: {known}" if unknown else None
+
+
 @dataclass(frozen=True, slots=True)
-class CompareConfig:
-    sim: str = "kinematic"
+class CompareConfig(Checked):
+    ERROR = CompareError
+    RULES = (Rule("sensors", lambda c: c.sensors == "scan" or c.sim == "sitl",
+                  "needs --sim sitl: the kinematic harness has no sensors (it knows every obstacle exactly)"),)
+
+    sim: str = one_of("kinematic", ("kinematic", "sitl"), name="--sim")
     seeds: int = bounded(10, 1, 10_000, name="--seeds")
-    planners: tuple[str, ...] = DEFAULT_PLANNERS
-    scenarios: tuple[str, ...] = ()                  # () = every shipped scenario
-    densities: tuple[float, ...] = DEFAULT_DENSITIES
+    planners: tuple[str, ...] = checked(DEFAULT_PLANNERS, problem=_planners_problem, name="--planners")
+    # () = every shipped scenario
+    scenarios: tuple[str, ...] = checked((), problem=_scenarios_problem, name="--scenarios")
+    densities: tuple[float, ...] = vector(DEFAULT_DENSITIES, None, 0, 10, lo_open=True, name="--densities")
     jobs: int = bounded(os.cpu_count() or 1, 1, 256, name="--jobs")
     max_time_s: float | None = bounded(None, 0, 1e6, lo_open=True, unit="s", name="--max-time", optional=True)
     quiet: bool = False
     ray_address: str = ""                            # fly on a Ray cluster's workers (the ray extra)
-    sensors: str = "scan"                            # SITL: what the vehicle carries (companion.eval.sitl.SENSORS)
-
-    def validate(self) -> CompareConfig:
-        if self.sim not in ("kinematic", "sitl"):
-            raise CompareError(f"--sim {self.sim!r} must be kinematic or sitl")
-        if self.sensors not in SENSORS:
-            raise CompareError(f"--sensors {self.sensors!r} must be one of {', '.join(SENSORS)}")
-        if self.sensors != "scan" and self.sim != "sitl":
-            raise CompareError(f"--sensors {self.sensors} needs --sim sitl: the kinematic harness has no sensors "
-                               "(it knows every obstacle exactly)")
-        check_bounds(self, "", CompareError)          # --seeds, --jobs, --max-time: their bounds above
-        if not self.planners:
-            raise CompareError("--planners needs at least one planner")
-        for spec in self.planners:
-            split_spec(spec)
-        known = scenario_names()
-        for sc in self.scenarios:
-            if sc not in known:
-                raise CompareError(f"unknown scenario {sc!r}; known: {known}")
-        if any(not (math.isfinite(d) and 0 < d <= 10) for d in self.densities):
-            raise CompareError(f"--densities {list(self.densities)} must each be in (0, 10]")
-        return self
+    # SITL: what the vehicle carries
+    sensors: str = one_of("scan", SENSORS, name="--sensors")
 
 
 def split_spec(spec: str) -> tuple[str, str | None]:

@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import FleetConfig as ServiceFleetConfig
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, bounded
 from companion.core.state import FloatArray, Obstacles, Setpoint, concat_obstacles
 from companion.eval.harness import HarnessConfig, contacts, obstacle_view
 from companion.eval.metrics import Metrics, compute_metrics
@@ -61,30 +61,27 @@ FLEET_HARNESS = HarnessConfig(planner_hz=50.0, cruise_speed_mps=ServiceFleetConf
 
 
 @dataclass(frozen=True, slots=True)
-class FleetConfig:
+class FleetConfig(Checked):
     """share: peers broadcast state and intent (False: scan-only). share_hz: broadcast rate (the service's
     tick rate); scan_hz: how often sensing refreshes a scanned peer (the service's scan_hz)."""
 
+    WHERE = "fleet"
+    RULES = (
+        Rule("harness.setpoint_mode", lambda c: c.harness.setpoint_mode == CRUISE,
+             "must be cruise: fleets fly cruise only"),
+        Rule("share_hz", lambda c: c.share_hz <= c.harness.physics_hz,
+             "must be at most harness.physics_hz={harness.physics_hz:g}"),
+        Rule("scan_hz", lambda c: c.scan_hz <= c.harness.physics_hz,
+             "must be at most harness.physics_hz={harness.physics_hz:g}"),
+    )
+
     harness: HarnessConfig = field(default_factory=lambda: FLEET_HARNESS)
     share: bool = True
-    share_hz: float = 50.0
+    share_hz: float = bounded(50.0, 0, math.inf, unit="Hz", lo_open=True)
     share_latency_s: float = bounded(0.0, 0, 10, unit="s")
-    scan_hz: float = 20.0
+    scan_hz: float = bounded(20.0, 0, math.inf, unit="Hz", lo_open=True)
     reciprocal: ReciprocalConfig = field(default_factory=ReciprocalConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
-
-    def validate(self) -> FleetConfig:
-        self.harness.validate()
-        if self.harness.setpoint_mode != CRUISE:
-            raise ValueError(f"fleet: setpoint_mode={self.harness.setpoint_mode!r}: fleets fly cruise only")
-        for name, hi in (("share_hz", self.harness.physics_hz), ("scan_hz", self.harness.physics_hz)):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and 0 < v <= hi):
-                raise ValueError(f"fleet.{name}={v!r} must be in (0, physics_hz={hi:g}]")
-        check_bounds(self, "fleet")
-        self.reciprocal.validate()
-        self.tracker.validate()
-        return self
 
 
 @dataclass(slots=True)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, bounded, one_of
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.eval.metrics import Metrics, compute_metrics
 from companion.guidance.guidance import RATES, Command, Failed, Guidance, GuidanceConfig
@@ -78,33 +78,24 @@ def obstacle_view(world: World, piece_m: float | None) -> Callable[[FloatArray, 
 
 
 @dataclass(frozen=True, slots=True)
-class HarnessConfig:
+class HarnessConfig(Checked):
+    WHERE = "harness"
+    RULES = (Rule("planner_hz", lambda c: c.planner_hz <= c.physics_hz, "must be at most physics_hz={physics_hz:g}"),)
+
     physics_hz: float = bounded(240.0, 0, 1e5, unit="Hz", lo_open=True)
-    planner_hz: float = 240.0
-    setpoint_mode: str = CRUISE
+    planner_hz: float = bounded(240.0, 0, math.inf, unit="Hz", lo_open=True)
+    setpoint_mode: str = one_of(CRUISE, SETPOINT_MODES)
     airframe: str = "ardrone2-indoor"
-    max_time_s: float | None = None   # None: the scenario's own limit
-    cruise_speed_mps: float | None = None   # cruise mode; None: the airframe's
+    # None: the scenario's own limit
+    max_time_s: float | None = bounded(None, 0, math.inf, unit="s", lo_open=True, optional=True)
+    # cruise mode; None: the airframe's
+    cruise_speed_mps: float | None = bounded(None, 0, math.inf, unit="m/s", lo_open=True, optional=True)
     escape: EscapeConfig = field(default_factory=EscapeConfig)    # cruise mode: virtual obstacles where progress stalls
     cruise: CruiseConfig = field(default_factory=CruiseConfig)    # the cruise's physics and the guard's response
     guard: bool = True              # the clearance guard (off only to fly the thesis's method alone)
     # the planner sees a box longer than this as pieces (as the service's tracker cuts a sensed wall); None:
     # one bounding cylinder per obstacle, the thesis's perfect knowledge
     piece_m: float | None = TrackerConfig().max_width_m
-
-    def validate(self) -> HarnessConfig:
-        check_bounds(self, "harness")
-        if not (math.isfinite(self.planner_hz) and 0 < self.planner_hz <= self.physics_hz):
-            raise ValueError(f"planner_hz={self.planner_hz!r} must be in (0, physics_hz={self.physics_hz}]")
-        if self.setpoint_mode not in SETPOINT_MODES:
-            raise ValueError(f"setpoint_mode={self.setpoint_mode!r} must be one of {SETPOINT_MODES}")
-        if self.max_time_s is not None and not self.max_time_s > 0:
-            raise ValueError(f"max_time_s={self.max_time_s!r} must be > 0")
-        if self.cruise_speed_mps is not None and not (math.isfinite(self.cruise_speed_mps)
-                                                      and self.cruise_speed_mps > 0):
-            raise ValueError(f"cruise_speed_mps={self.cruise_speed_mps!r} must be > 0")
-        self.cruise.validate()
-        return self
 
     def guidance(self) -> GuidanceConfig:
         """What the harness's Guidance flies: the service's pipeline with this config's settings."""

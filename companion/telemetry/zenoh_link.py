@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from companion.core import ros2
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded, checked
 from companion.core.state import Obstacles, Setpoint, VehicleState
 from companion.core.wire import (
     STATE_KEYS,
@@ -61,42 +61,47 @@ def _alive_name(sample: Any) -> str | None:
     return parts[1] if len(parts) == 3 and parts[1] else None
 
 
-@dataclass(frozen=True, slots=True)
-class TelemetryConfig:
-    enabled: bool = False
-    rate_hz: float = bounded(10.0, 0, 240, unit="Hz", lo_open=True)
-    listen: tuple[str, ...] = ()
-    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    # a Zenoh goal farther from home (the ENU origin) is refused
-    goal_max_dist_m: float = bounded(200.0, 0, 100_000, unit="m", lo_open=True)
-    goal_box_m: tuple[tuple[str, float], ...] = ()   # optional bounds, e.g. { x_min = -20, x_max = 20, z_max = 5 }
-    zenoh_config_file: str = ""     # access control and user/password auth from a Zenoh JSON5 file (deploy/)
-
-    def validate(self) -> TelemetryConfig:
-        check_bounds(self, "telemetry")
-        if self.zenoh_config_file and not Path(self.zenoh_config_file).is_file():
-            raise ValueError(f"telemetry.zenoh_config_file={self.zenoh_config_file!r} is not a file")
-        if not all(isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) and is_number(kv[1])
-                   for kv in self.goal_box_m):
-            raise ValueError(f"telemetry.goal_box_m={_short(self.goal_box_m)} must be [x_min, y_min, z_min, "
-                             f"x_max, y_max, z_max] (ENU m) or a table of {', '.join(BOX_KEYS)} = number")
-        box = dict(self.goal_box_m)
-        for k, v in self.goal_box_m:
-            if k not in BOX_KEYS or not math.isfinite(v):
-                raise ValueError(f"telemetry.goal_box_m.{k}={v!r}: keys are {', '.join(BOX_KEYS)}, values finite m")
-        for axis in "xyz":
-            lo, hi = box.get(f"{axis}_min", -math.inf), box.get(f"{axis}_max", math.inf)
-            if not lo < hi:
-                raise ValueError(f"telemetry.goal_box_m: {axis}_min={lo} must be below {axis}_max={hi}")
-        for ep in (*self.listen, *self.connect):
-            if not ep.startswith(("tcp/", "udp/", "unixsock-stream/")):
-                raise ValueError(f"telemetry endpoint {ep!r} must look like tcp/127.0.0.1:PORT")
-        return self
-
-
 BOX_KEYS = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
 LIST_BOX_KEYS = ("x_min", "y_min", "z_min", "x_max", "y_max", "z_max")     # the list form's order
 SECURITY_KEYS = ("access_control", "transport/auth/usrpwd")
+ENDPOINT_KINDS = ("tcp/", "udp/", "unixsock-stream/")
+ENDPOINTS = "must be endpoints like tcp/127.0.0.1:PORT"
+
+
+def _box_problem(box: tuple[tuple[str, float], ...]) -> str | None:
+    """Why goal_box_m is no box (None: it is one): (key, number) pairs of BOX_KEYS, finite, each min below its max."""
+    if not all(isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) and is_number(kv[1]) for kv in box):
+        return (f"must be [x_min, y_min, z_min, x_max, y_max, z_max] (ENU m) or a table of {', '.join(BOX_KEYS)} "
+                "= number")
+    for k, v in box:
+        if k not in BOX_KEYS or not math.isfinite(v):
+            return f"has {k}={v!r}: keys are {', '.join(BOX_KEYS)}, values finite m"
+    bounds = dict(box)
+    for axis in "xyz":
+        lo, hi = bounds.get(f"{axis}_min", -math.inf), bounds.get(f"{axis}_max", math.inf)
+        if not lo < hi:
+            return f"has {axis}_min={lo} not below {axis}_max={hi}"
+    return None
+
+
+def _endpoints(eps: tuple[str, ...]) -> bool:
+    return all(isinstance(ep, str) and ep.startswith(ENDPOINT_KINDS) for ep in eps)
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryConfig(Checked):
+    WHERE = "telemetry"
+
+    enabled: bool = False
+    rate_hz: float = bounded(10.0, 0, 240, unit="Hz", lo_open=True)
+    listen: tuple[str, ...] = checked((), _endpoints, ENDPOINTS)
+    connect: tuple[str, ...] = checked(("tcp/127.0.0.1:7447",), _endpoints, ENDPOINTS)
+    # a Zenoh goal farther from home (the ENU origin) is refused
+    goal_max_dist_m: float = bounded(200.0, 0, 100_000, unit="m", lo_open=True)
+    # optional bounds, e.g. { x_min = -20, x_max = 20, z_max = 5 }
+    goal_box_m: tuple[tuple[str, float], ...] = checked((), problem=_box_problem)
+    # access control and user/password auth from a Zenoh JSON5 file (deploy/)
+    zenoh_config_file: str = checked("", lambda f: not f or Path(f).is_file(), "is not a file")
 
 
 def session_config(cfg: TelemetryConfig) -> Any:
