@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.core.errors import ConfigError as ConfigError
-from companion.core.fields import bounded, check_bounds  # the one ConfigError, named here too
+from companion.core.fields import Checked, Rule, also, bounded, checked, like, one_of
 from companion.core.signing import load_key
 from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.vehicle.estimator import EstimatorConfig
@@ -22,29 +22,43 @@ DEFAULT_LINKS = (
     LinkConfig("offboard", local_port=14580, remote_port=14540, lockstep_client=True),
     LinkConfig("gcs", local_port=18570, remote_port=14550, profile="gcs"),
 )
-
-
-
-
 ESTIMATOR_CHOICES = ("profile", "on", "off")
-_EST = EstimatorConfig()
+SPAWNS = ("ground", "start")
+MOTION_STARTS = ("start", "offboard")
+
+
+def _signing_key(path: str, name: str) -> None:
+    if path:
+        load_key(path, name, warn=False)
+
+
+def _links_problem(links: tuple[LinkConfig, ...]) -> str | None:
+    """Why the links cannot be flown (None: they can): none at all, or two on one local port."""
+    if not links:
+        return "needs at least one [[link]] (the offboard API's)"
+    ports = [lk.local_port for lk in links]
+    return f"bind the same local port twice: {ports}" if len(set(ports)) != len(ports) else None
 
 
 @dataclass(frozen=True, slots=True)
-class AutopilotConfig:
+class AutopilotConfig(Checked):
     """[autopilot]: the profile the emulated autopilot flies (companion/vehicle/profiles: px4, ardupilot,
     ardrone, or a profile file's path) and its estimate's error (companion.vehicle.estimator): `estimator`
     "profile" errs as the profile says (px4, ardupilot: yes; ardrone: the truth), "on" or "off" either way."""
 
-    profile: str = "px4"
-    estimator: str = "profile"
-    drift_m: float = _EST.drift_m
-    drift_z_m: float = _EST.drift_z_m
-    drift_tau_s: float = _EST.drift_tau_s
-    drift_smooth_s: float = _EST.drift_smooth_s
-    drift_max_m: float = _EST.drift_max_m
-    noise_m: float = _EST.noise_m
-    noise_mps: float = _EST.noise_mps
+    WHERE = "autopilot"
+    PREFIX = "bridge config: "
+
+    profile: str = also(checked("px4", lambda p: isinstance(p, str) and bool(p), "must name a profile"),
+                        parse=lambda p, _: load_profile(p))
+    estimator: str = one_of("profile", ESTIMATOR_CHOICES)
+    drift_m: float = like(EstimatorConfig, "drift_m")
+    drift_z_m: float = like(EstimatorConfig, "drift_z_m")
+    drift_tau_s: float = like(EstimatorConfig, "drift_tau_s")
+    drift_smooth_s: float = like(EstimatorConfig, "drift_smooth_s")
+    drift_max_m: float = like(EstimatorConfig, "drift_max_m")
+    noise_m: float = like(EstimatorConfig, "noise_m")
+    noise_mps: float = like(EstimatorConfig, "noise_mps")
 
     def load(self) -> AutopilotProfile:
         """The profile; an unknown name or a bad file is a ConfigError naming autopilot.profile."""
@@ -59,26 +73,17 @@ class AutopilotConfig:
         cfg = self._errors()
         return cfg if on and not cfg.is_truth else None
 
-    def validate(self) -> AutopilotConfig:
-        if not isinstance(self.profile, str) or not self.profile:
-            raise ConfigError(f"bridge config: autopilot.profile={self.profile!r} must name a profile")
-        self.load()
-        if self.estimator not in ESTIMATOR_CHOICES:
-            raise ConfigError(f"bridge config: autopilot.estimator={self.estimator!r} must be one of "
-                              f"{', '.join(ESTIMATOR_CHOICES)}")
-        try:
-            self._errors().validate("bridge config: autopilot")
-        except ValueError as e:
-            raise ConfigError(str(e)) from None
-        return self
-
     def _errors(self) -> EstimatorConfig:
         return EstimatorConfig(self.drift_m, self.drift_z_m, self.drift_tau_s, self.drift_smooth_s, self.drift_max_m,
                                self.noise_m, self.noise_mps)
 
 
 @dataclass(frozen=True, slots=True)
-class BridgeConfig:
+class BridgeConfig(Checked):
+    PREFIX = "bridge config: "
+    RULES = (Rule("depth.enabled", lambda c: not c.depth.enabled or c.zenoh.enabled,
+                  "publishes on Zenoh: it needs zenoh.enabled = true"),)
+
     scenario: str = "single-static"
     seed: int | None = None
     airframe: str = "ardrone2-indoor"
@@ -88,23 +93,25 @@ class BridgeConfig:
     lockstep_spin_ms: float = bounded(2.0, 0, 50, unit="ms")
     speed: float = bounded(1.0, 0, 1e6, lo_open=True)   # outside lockstep: simulated seconds per wall second
     gui: bool = False
-    spawn: str = "ground"            # ground: below the scenario start; start: hovering at it
-    motion_start: str = "start"      # when scripted obstacles start moving: "start" or "offboard" (first entry)
+    spawn: str = one_of("ground", SPAWNS)       # ground: below the scenario start; start: hovering at it
+    # when scripted obstacles start moving: "start" or "offboard" (first entry)
+    motion_start: str = one_of("start", MOTION_STARTS)
     ground_truth: str | None = "out/ground_truth.csv"
     # written out every N rows (12: 50 ms at 240 Hz) and at exit; 1: every row
     ground_truth_flush_rows: int = bounded(12, 1, 100_000)
     # at this size the CSV becomes FILE.1 (the one before is dropped) and restarts
     ground_truth_max_mb: float = bounded(50.0, 0.001, 1e6, unit="MB")
-    duration_s: float | None = None
+    duration_s: float | None = bounded(None, 0, math.inf, unit="s", lo_open=True, optional=True)
     home_lat_deg: float = bounded(47.397742, -90, 90, unit="deg")
     home_lon_deg: float = bounded(8.545594, -180, 180, unit="deg")
     home_alt_m: float = bounded(488.0, -500, 10_000, unit="m")
-    links: tuple[LinkConfig, ...] = DEFAULT_LINKS
+    links: tuple[LinkConfig, ...] = checked(DEFAULT_LINKS, problem=_links_problem)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     params: tuple[tuple[str, float], ...] = ()
-    signing_key_file: str = ""       # MAVLink 2 signing for every link that names no key of its own
+    # MAVLink 2 signing for every link that names no key of its own
+    signing_key_file: str = checked("", parse=_signing_key)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
 
     def __post_init__(self) -> None:
@@ -112,49 +119,6 @@ class BridgeConfig:
             object.__setattr__(self, "links", tuple(lk if lk.signing_key_file else
                                                     replace(lk, signing_key_file=self.signing_key_file)
                                                     for lk in self.links))
-
-    def validate(self) -> BridgeConfig:
-        def bad(name: str, why: str) -> ConfigError:
-            return ConfigError(f"bridge config: {name}={getattr(self, name)!r} {why}")
-
-        try:
-            check_bounds(self, "")            # every field's declared bounds (companion.core.fields)
-        except ConfigError as e:
-            raise ConfigError(f"bridge config: {e}") from None
-        if self.spawn not in ("ground", "start"):
-            raise bad("spawn", "must be 'ground' or 'start'")
-        if self.motion_start not in ("start", "offboard"):
-            raise bad("motion_start", "must be 'start' or 'offboard'")
-        if self.duration_s is not None and not self.duration_s > 0:
-            raise bad("duration_s", "must be > 0")
-        if self.duration_s is not None and not math.isfinite(self.duration_s):
-            raise bad("duration_s", "must be finite")
-        if self.signing_key_file:
-            try:
-                load_key(self.signing_key_file, "bridge config: signing_key_file", warn=False)
-            except ValueError as e:
-                raise ConfigError(str(e)) from None
-        if not self.links:
-            raise ConfigError("bridge config: at least one [[link]] is needed (the offboard API's)")
-        ports = [lk.local_port for lk in self.links]
-        if len(set(ports)) != len(ports):
-            raise ConfigError(f"bridge config: links bind the same local port twice: {ports}")
-        try:
-            for lk in self.links:
-                lk.validate()
-                if lk.host != "127.0.0.1" and not lk.host:
-                    raise ConfigError(f"bridge config: links.{lk.name}.host is empty")
-            self.sensors.validate()
-            self.zenoh.validate()
-            self.depth.validate()
-        except ValueError as e:
-            raise ConfigError(f"bridge config: {e}") from None
-        if self.depth.enabled and not self.zenoh.enabled:
-            raise ConfigError("bridge config: depth.enabled = true publishes on Zenoh: it needs zenoh.enabled = true")
-        if not isinstance(self.autopilot, AutopilotConfig):
-            raise ConfigError("bridge config: [autopilot] must be a table")
-        self.autopilot.validate()
-        return self
 
 
 def load_config(path: str | Path | None, **overrides: Any) -> BridgeConfig:

@@ -34,8 +34,7 @@ from numpy.typing import NDArray
 
 from companion.core import ros2
 from companion.core.camera import Intrinsics, optical_to_body
-from companion.core.errors import ConfigError
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, bounded, checked, one_of, vector
 from companion.core.state import FloatArray
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
@@ -47,8 +46,15 @@ FAR_PLANE = 1.0 - 1e-6      # a depth-buffer value from here on is the far plane
 
 
 @dataclass(frozen=True, slots=True)
-class DepthConfig:
+class DepthConfig(Checked):
     """[depth]: the simulated depth camera and the ROS 2 topics it publishes on (rmw_zenoh's keys)."""
+
+    WHERE = "depth"
+    RULES = (
+        Rule("min_range_m", lambda c: c.min_range_m < c.max_range_m, "must be below max_range_m={max_range_m!r}"),
+        Rule("width_px", lambda c: c.width_px >= c.decimation, "must be at least decimation={decimation}"),
+        Rule("height_px", lambda c: c.height_px >= c.decimation, "must be at least decimation={decimation}"),
+    )
 
     enabled: bool = False
     rate_hz: float = bounded(30.0, 1, 90, unit="Hz")
@@ -59,40 +65,20 @@ class DepthConfig:
     vfov_deg: float = bounded(58.0, 10, 170, unit="deg")
     min_range_m: float = bounded(0.2, 0.01, 10, unit="m")
     max_range_m: float = bounded(10.0, 0.1, 65, unit="m")      # 16UC1 in mm holds 65.535 m
-    mount_m: tuple[float, float, float] = (0.1, 0.0, 0.0)     # body FLU
-    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mount_m: tuple[float, float, float] = vector((0.1, 0.0, 0.0), 3, -360, 360, unit="m")     # body FLU
+    mount_rpy_deg: tuple[float, float, float] = vector((0.0, 0.0, 0.0), 3, -360, 360, unit="deg")
     noise_per_m: float = bounded(0.004, 0, 1, unit="1/m")     # depth std = noise_per_m * z^2
     dropout: float = bounded(0.02, 0, 1, hi_open=True)
     edge_m: float = bounded(0.5, 0, 100, unit="m")            # 0: no occlusion shadow
     seed: int = 0
     domain_id: int = bounded(0, 0, ros2.MAX_DOMAIN_ID)
-    image_topic: str = "/camera/camera/depth/image_rect_raw"
-    info_topic: str = "/camera/camera/depth/camera_info"
-    points_topic: str = ""                                    # "" publishes no PointCloud2
-    frame_id: str = "camera_depth_optical_frame"
-    stamp_clock: str = "system"       # header.stamp: "system" (the wall clock, as a ROS 2 driver) or "sim"
-
-    def validate(self) -> DepthConfig:
-        check_bounds(self, "depth")
-        if not self.min_range_m < self.max_range_m:
-            raise ConfigError(f"depth.min_range_m={self.min_range_m!r} must be below max_range_m={self.max_range_m!r}")
-        for name in ("width_px", "height_px"):
-            if getattr(self, name) < self.decimation:
-                raise ConfigError(f"depth.{name}={getattr(self, name)!r} must be at least decimation={self.decimation}")
-        for name in ("mount_m", "mount_rpy_deg"):
-            v = getattr(self, name)
-            if len(v) != 3 or not all(math.isfinite(x) and abs(x) <= 360 for x in v):
-                raise ConfigError(f"depth.{name}={v!r} must be 3 finite numbers (at most 360 each)")
-        for name in ("image_topic", "info_topic", "points_topic"):
-            v = getattr(self, name)
-            why = ros2.check_topic(v) if v or name != "points_topic" else None
-            if why:
-                raise ConfigError(f"depth.{name}={v!r} {why}")
-        if not self.frame_id:
-            raise ConfigError("depth.frame_id must not be empty")
-        if self.stamp_clock not in STAMP_CLOCKS:
-            raise ConfigError(f"depth.stamp_clock={self.stamp_clock!r} must be one of {', '.join(STAMP_CLOCKS)}")
-        return self
+    image_topic: str = checked("/camera/camera/depth/image_rect_raw", problem=ros2.check_topic)
+    info_topic: str = checked("/camera/camera/depth/camera_info", problem=ros2.check_topic)
+    # "" publishes no PointCloud2
+    points_topic: str = checked("", problem=lambda t: ros2.check_topic(t) if t else None)
+    frame_id: str = checked("camera_depth_optical_frame", bool, "must not be empty")
+    # header.stamp: "system" (the wall clock, as a ROS 2 driver) or "sim"
+    stamp_clock: str = one_of("system", STAMP_CLOCKS)
 
     @property
     def intrinsics(self) -> Intrinsics:

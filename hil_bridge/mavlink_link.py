@@ -12,6 +12,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core import signing
+from companion.core.fields import REQUIRED, Checked, also, bounded, checked, one_of
 from companion.core.mavfast import datagrams
 
 MAX_DATAGRAM = 65535
@@ -19,27 +20,19 @@ MAX_PAYLOAD = 1400    # frames sent together stay within one Ethernet MTU, as PX
 
 
 @dataclass(frozen=True, slots=True)
-class LinkConfig:
-    name: str
-    local_port: int
-    remote_port: int
-    host: str = "127.0.0.1"
-    lockstep_client: bool = False     # this client's messages pace lockstep
-    profile: str = "onboard"          # stream rates: onboard (state at 50 Hz) or gcs (PX4 normal mode)
-    signing_key_file: str = ""        # MAVLink 2 signing key (32 bytes, raw or hex): sign all, refuse unsigned
+class LinkConfig(Checked):
+    WHERE = "links.{name}"
 
-    def validate(self) -> LinkConfig:
-        for field_name in ("local_port", "remote_port"):
-            v = getattr(self, field_name)
-            if not isinstance(v, int) or not 1 <= v <= 65535:
-                raise ValueError(f"links.{self.name}.{field_name}={v!r} must be a port number 1-65535")
-        if self.profile not in ("onboard", "gcs"):
-            raise ValueError(f"links.{self.name}.profile={self.profile!r} must be 'onboard' or 'gcs'")
-        if not isinstance(self.signing_key_file, str):
-            raise ValueError(f"links.{self.name}.signing_key_file={self.signing_key_file!r} must be a path")
-        if self.signing_key_file:
-            signing.load_key(self.signing_key_file, f"links.{self.name}.signing_key_file", warn=False)
-        return self
+    name: str
+    local_port: int = bounded(REQUIRED, 1, 65535, integer=True)
+    remote_port: int = bounded(REQUIRED, 1, 65535, integer=True)
+    host: str = checked("127.0.0.1", bool, "must not be empty")
+    lockstep_client: bool = False     # this client's messages pace lockstep
+    # stream rates: onboard (state at 50 Hz) or gcs (PX4 normal mode)
+    profile: str = one_of("onboard", ("onboard", "gcs"))
+    # MAVLink 2 signing key (32 bytes, raw or hex): sign all, refuse unsigned
+    signing_key_file: str = also(checked("", lambda p: isinstance(p, str), "must be a path"),
+                                 parse=lambda p, name: signing.load_key(p, name, warn=False) if p else None)
 
 
 class _Sink:

@@ -18,8 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.errors import ConfigError
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, Rule, bounded
 from companion.core.frames import euler_to_quat
 from companion.core.state import FloatArray
 from hil_bridge import rays
@@ -29,7 +28,15 @@ if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config
 
 
 @dataclass(frozen=True, slots=True)
-class SensorConfig:
+class SensorConfig(Checked):
+    WHERE = "sensors"
+    RULES = (  # no sector empty
+        Rule("scan3d_sectors_az", lambda c: c.scan3d_sectors_az <= c.scan3d_az_bins,
+             "must be at most scan3d_az_bins={scan3d_az_bins} (the bins it splits)"),
+        Rule("scan3d_sectors_el", lambda c: c.scan3d_sectors_el <= c.scan3d_el_bins,
+             "must be at most scan3d_el_bins={scan3d_el_bins} (the bins it splits)"),
+    )
+
     rate_hz: float = bounded(20.0, 0, 1000, unit="Hz", lo_open=True)
     scan: bool = True            # the 360-degree scanner's OBSTACLE_DISTANCE is sent (false: a camera alone)
     scan_bins: int = bounded(72, 1, 72)
@@ -44,19 +51,11 @@ class SensorConfig:
     scan3d_az_bins: int = bounded(72, 4, 3600)
     scan3d_el_bins: int = bounded(36, 2, 1800)
     scan3d_range_m: float = bounded(20.0, 0, 655, unit="m", lo_open=True)
-    scan3d_sectors_az: int = 8
-    scan3d_sectors_el: int = 3
+    scan3d_sectors_az: int = bounded(8, 1, math.inf)
+    scan3d_sectors_el: int = bounded(3, 1, math.inf)
     noise_std_m: float = bounded(0.0, 0, 10, unit="m")
     dropout: float = bounded(0.0, 0, 1, hi_open=True)
     seed: int = 0
-
-    def validate(self) -> SensorConfig:
-        check_bounds(self, "sensors")
-        for name, bins in (("scan3d_sectors_az", self.scan3d_az_bins), ("scan3d_sectors_el", self.scan3d_el_bins)):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and 1 <= v <= bins):           # no sector empty
-                raise ConfigError(f"sensors.{name}={v!r} must be in [1, {bins}] (the bins it splits)")
-        return self
 
 
 @dataclass(frozen=True, slots=True)

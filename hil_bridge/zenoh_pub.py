@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded, checked
 from companion.core.wire import RangeImage, encode_json, ground_truth_key, range_image_key, zenoh_config
 
 if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config (a clean error first)
@@ -21,18 +21,15 @@ if TYPE_CHECKING:      # PyBullet loads with the simulation, not with the config
 
 
 @dataclass(frozen=True, slots=True)
-class ZenohConfig:
+class ZenohConfig(Checked):
+    WHERE = "zenoh"
+
     enabled: bool = False
-    vehicle: str = "sim"
+    vehicle: str = checked("sim", lambda v: isinstance(v, str) and bool(v) and "/" not in v,
+                           "must be a non-empty name without '/'")
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
     ground_truth_every: int = bounded(1, 1, 1_000_000)       # publish ground truth every N physics steps
-
-    def validate(self) -> ZenohConfig:
-        if not self.vehicle or "/" in self.vehicle:
-            raise ValueError(f"zenoh.vehicle={self.vehicle!r} must be a non-empty name without '/'")
-        check_bounds(self, "zenoh")
-        return self
 
 
 class ZenohPublisher:
