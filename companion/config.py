@@ -1,6 +1,7 @@
 """The service's one config model: frozen dataclasses from one TOML file, CLI overrides on top.
 
-Every field is validated with a message that names it (deploy/companion.toml is the example).
+Every field declares what it may hold and each config what must hold between its fields (companion.core.fields);
+a wrong value is a ConfigError that names it (deploy/companion.toml is the example).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 
 from companion.core.errors import ConfigError as ConfigError
 from companion.core.extras import require
-from companion.core.fields import bounded, check_bounds  # the one ConfigError, named here too
+from companion.core.fields import Checked, Rule, bounded, checked, like, one_of, vector
 from companion.core.signing import load_key
 from companion.core.tomlio import dataclass_from_table, read_toml
 from companion.mavlink.address import parse_address, parse_url
@@ -32,12 +33,74 @@ from companion.telemetry.zenoh_link import (
     is_number,
     session_config,
 )
-from companion.vehicle.airframe import AirframeError, load_airframe
+from companion.vehicle.airframe import load_airframe
+
+GOAL_FRAMES = ("home", "local")
+
+
+def _is_name(v: object) -> bool:
+    return isinstance(v, str) and bool(v) and "/" not in v
+
+
+def _is_ip(text: str) -> bool:
+    try:
+        ipaddress.ip_address(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _signing_key(path: str, name: str) -> None:
+    if path:
+        load_key(path, name, warn=False)
+
+
+def _autopilot_address(text: str, name: str) -> None:
+    if text:
+        parse_address(text, name)
+
+
+def _sources(pairs: tuple[tuple[int, int], ...]) -> bool:
+    return all(len(p) == 2 and 1 <= p[0] <= 255 and 1 <= p[1] <= 255 for p in pairs)
+
+
+def _params_problem(params: tuple[tuple[str, float], ...]) -> str | None:
+    """Why planner.params are no NAME = number table of known parameters (None: they are one)."""
+    if not all(isinstance(item, tuple) and len(item) == 2 for item in params):
+        return "must be a table of NAME = number, e.g. params = { A = 50.0, C = 40.0 }"
+    unknown = [k for k, _ in params if k not in all_param_names()]
+    return f"names {unknown[0]!r}, which is not a parameter; known: {all_param_names()}" if unknown else None
+
+
+def _log_path_problem(path: str) -> str | None:
+    """Why the flight log could not be written at `path` (None: it can), checked before anything opens."""
+    if not path:
+        return "is empty (the flight log needs a file)"
+    p = Path(path)
+    if p.is_dir():
+        return "is a directory, not a file"
+    if p.exists():
+        return None if os.access(p, os.W_OK) else "is not writable"
+    if p.parent.is_dir():
+        return None if os.access(p.parent, os.W_OK | os.X_OK) else f"cannot be created: {str(p.parent)!r} is " \
+            "not writable"
+    for parent in p.parents:       # a missing directory is made at start (or by systemd's LogsDirectory=), but
+        if parent.exists():        # not through a file
+            return None if parent.is_dir() else f"cannot be created: {str(parent)!r} is not a directory"
+    return None
+
+
+def _peers(names: tuple[str, ...]) -> bool:
+    return all(_is_name(p) and "*" not in p for p in names) and len(set(names)) == len(names)
 
 
 @dataclass(frozen=True, slots=True)
-class MavlinkConfig:
-    url: str = "udpin:127.0.0.1:14540"
+class MavlinkConfig(Checked):
+    WHERE = "mavlink"
+    RULES = (Rule("autopilot_address", lambda m: not m.autopilot_address or m.url.startswith(("udpin:", "udp:")),
+                  "is for udpin: URLs only (mavlink.url={url!r} has one peer already)"),)
+
+    url: str = checked("udpin:127.0.0.1:14540", parse=lambda url, _: parse_url(url))
     system_id: int = bounded(1, 1, 255)
     component_id: int = bounded(196, 1, 255)  # MAV_COMP_ID_OBSTACLE_AVOIDANCE (191: ONBOARD_COMPUTER)
     autopilot_system: int = bounded(1, 1, 255)
@@ -45,12 +108,15 @@ class MavlinkConfig:
     heartbeat_hz: float = bounded(1.0, 0.1, 500, unit="Hz")
     state_hz: float = bounded(50.0, 0.1, 500, unit="Hz")
     scan_hz: float = bounded(20.0, 0.1, 500, unit="Hz")
-    signing_key_file: str = ""           # MAVLink 2 signing: a 32-byte key (raw or hex); "" = unsigned
-    autopilot_address: str = ""          # udpin: talk only to HOST:PORT ("" = learn it from the first HEARTBEAT)
+    # MAVLink 2 signing: a 32-byte key (raw or hex); "" = unsigned
+    signing_key_file: str = checked("", parse=_signing_key)
+    # udpin: talk only to HOST:PORT ("" = learn it from the first HEARTBEAT)
+    autopilot_address: str = checked("", parse=_autopilot_address)
     # besides the autopilot, who may send range messages (DISTANCE_SENSOR, OBSTACLE_DISTANCE[_3D]):
     # None = the companion's own system_id with MAV_COMP_ID_PERIPHERAL (158) and OBSTACLE_AVOIDANCE (196),
     # where depth-camera and lidar drivers send from; TOML: sensor_sources = [[1, 158], [1, 196]]
-    sensor_sources: tuple[tuple[int, int], ...] | None = None
+    sensor_sources: tuple[tuple[int, int], ...] | None = checked(
+        None, _sources, "must be [system, component] pairs, each 1-255", optional=True)
 
     def range_sources(self) -> frozenset[tuple[int, int]]:
         """The (system, component) pairs whose range messages are read, the autopilot's own aside."""
@@ -60,17 +126,25 @@ class MavlinkConfig:
 
 
 @dataclass(frozen=True, slots=True)
-class PlannerConfig:
-    name: str = AUTO                     # auto: apf-cc on planar range data, apf-cc-3d once 3-D data is heard
+class PlannerConfig(Checked):
+    WHERE = "planner"
+    RULES = (Rule("grid", lambda p: not p.grid or p.name == "gnn", "is a gnn setting"),)
+
+    # auto: apf-cc on planar range data, apf-cc-3d once 3-D data is heard
+    name: str = one_of(AUTO, planner_choices)
     preset: str = ""
-    params: tuple[tuple[str, float], ...] = ()
-    setpoint_mode: str = "cruise"        # cruise | position | position+velocity | velocity
-    model: str = ""                      # gnn: the trained model file ("" -> models/gnn-72x36.pt)
-    grid: str = ""                       # gnn: the DVZ grid the model must have ("" -> 72x36), e.g. "360x180"
+    params: tuple[tuple[str, float], ...] = checked((), problem=_params_problem)
+    setpoint_mode: str = one_of("cruise", SETPOINT_MODES)
+    # gnn: the trained model file ("" -> models/gnn-72x36.pt)
+    model: str = checked("", lambda m: not m or Path(m).is_file(), "is not a file")
+    # gnn: the DVZ grid the model must have ("" -> 72x36), e.g. "360x180"
+    grid: str = checked("", parse=lambda g, _: parse_grid(g) if g else None)
 
 
 @dataclass(frozen=True, slots=True)
-class EngageConfig:
+class EngageConfig(Checked):
+    WHERE = "engage"
+
     auto: bool = False                   # SITL/bench: arm, take off, stream, switch mode ourselves
     takeoff_alt_m: float = bounded(1.0, 0.2, 50, unit="m")    # above home
     # after this long climbing, a climb that has stopped short is done
@@ -78,7 +152,9 @@ class EngageConfig:
 
 
 @dataclass(frozen=True, slots=True)
-class FailsafeConfig:
+class FailsafeConfig(Checked):
+    WHERE = "failsafe"
+
     # (a failsafe cannot be switched off by a huge timeout)
     state_timeout_s: float = bounded(0.3, 0, 60, unit="s", lo_open=True)
     range_timeout_s: float = bounded(0.5, 0, 60, unit="s", lo_open=True)
@@ -91,47 +167,71 @@ class FailsafeConfig:
 
 
 @dataclass(frozen=True, slots=True)
-class LogConfig:
-    path: str = "out/flight.jsonl"
+class LogConfig(Checked):
+    WHERE = "log"
+
+    path: str = checked("out/flight.jsonl", problem=_log_path_problem)
     max_bytes: int = bounded(50_000_000, 10_000, 10**15, unit="bytes")
     backups: int = bounded(3, 0, 1000)
     mcap: bool = False          # also write the flight for Foxglove beside it (PATH with .mcap; the review extra)
     foxglove_port: int = bounded(0, 0, 65535)      # > 0: serve the flight live to Foxglove on this port
-    foxglove_host: str = "127.0.0.1"               # ... bound here (loopback: a tunnel or your own address)
+    # ... bound here (loopback: a tunnel or your own address)
+    foxglove_host: str = checked("127.0.0.1", _is_ip, "must be an IP address to bind the live view to, e.g. 127.0.0.1")
 
 
 @dataclass(frozen=True, slots=True)
-class FleetConfig:
+class FleetConfig(Checked):
     """Sharing state and intent with the other vehicles of a fleet over Zenoh ([telemetry] carries it).
 
     On, the service publishes its position, chosen velocity and hull every tick on companion/<vehicle>/state
     and plans around every other vehicle's (companion.service.peers, companion.planning.reciprocal: each
     takes its half of an avoidance). A peer silent for peer_timeout_s is left to the rangefinders."""
 
+    WHERE = "fleet"
+
     enabled: bool = False
-    peer_timeout_s: float = 0.5
-    margin_m: float = 0.1                # added to a peer's radius (the best of 0-0.3 m in the fleet harness)
-    peer_share: float = 0.5              # the part of an avoidance a yielding peer is expected to take
-    match_m: float = 0.3                 # a sensed obstacle this near a fresh peer's hull is that peer
+    peer_timeout_s: float = like(ReciprocalConfig, "peer_timeout_s")
+    # added to a peer's radius (the best of 0-0.3 m in the fleet harness)
+    margin_m: float = like(ReciprocalConfig, "margin_m")
+    # the part of an avoidance a yielding peer is expected to take
+    peer_share: float = like(ReciprocalConfig, "peer_share")
+    # a sensed obstacle this near a fresh peer's hull is that peer
+    match_m: float = bounded(0.3, 0, 5, unit="m")
     # the cruise speed while sharing, where the top-level cruise_speed_mps is 0 (the airframe's): 1.2 m/s was
     # the best of 1.0/1.2/1.5 over the fleet scenarios (docs/fleet.md); the fleet harness flies it too
-    cruise_speed_mps: float = 1.2
+    cruise_speed_mps: float = bounded(1.2, 0, 20, unit="m/s", lo_open=True)
     # where this vehicle's local frame (its autopilot's origin, usually home) lies in the fleet's shared ENU
     # frame: states are shared in that frame. 0 where every vehicle has one frame (motion capture); the SITL
     # fleet sets each vehicle's spawn point (the bridge's local frames start at each vehicle's home)
-    origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    origin_m: tuple[float, float, float] = vector((0.0, 0.0, 0.0), 3, -1e5, 1e5, unit="m")
     # the fleet's other vehicles by name, where they are known up front (a SITL fleet): in lockstep the service
     # answers its first state only once each one's Zenoh session is up, and every tick waits for each one's
     # state of the tick before (companion.service.peers: the same flight every run). Others are heard as they come
-    peers: tuple[str, ...] = ()
+    peers: tuple[str, ...] = checked((), _peers, "must be distinct vehicle names without '/' or '*'")
 
     def reciprocal(self) -> ReciprocalConfig:
         return ReciprocalConfig(self.peer_timeout_s, margin_m=self.margin_m, peer_share=self.peer_share)
 
 
 @dataclass(frozen=True, slots=True)
-class ServiceConfig:
-    vehicle: str = "sim"
+class ServiceConfig(Checked):
+    PREFIX = "service config: "
+    RULES = (
+        Rule("goal_m", problem=lambda c: None if c.goal_m is None else goal_problem(c, c.goal_m)),
+        Rule("goal_release_m", lambda c: c.goal_release_m > c.goal_tolerance_m,
+             "must be above goal_tolerance_m={goal_tolerance_m:g}"),
+        Rule("mavlink.sensor_sources", lambda c: not c.perception.depth.forward_to_autopilot
+             or (c.mavlink.system_id, c.mavlink.component_id) not in {tuple(p) for p in c.mavlink.sensor_sources or ()},
+             "holds the service's own id, which perception.depth.forward_to_autopilot sends the camera's "
+             "OBSTACLE_DISTANCE from: it would hear itself"),
+        Rule("fleet.peers", lambda c: c.vehicle not in c.fleet.peers, "must not name this vehicle ({vehicle!r})"),
+        Rule("fleet.enabled", lambda c: not c.fleet.enabled or c.telemetry.enabled,
+             "needs telemetry.enabled = true (the fleet's states travel on Zenoh)"),
+        Rule("perception.depth.enabled", lambda c: not c.perception.depth.enabled or c.telemetry.enabled,
+             "needs telemetry.enabled = true (the camera's images travel on Zenoh)"),
+    )
+
+    vehicle: str = checked("sim", _is_name, "must be a name without '/'")
     rate_hz: float = bounded(50.0, 1, 240, unit="Hz")
     lockstep: bool = False               # SITL: tick on each state message, stamp setpoints with its time
     # lockstep only: poll this long before the event loop blocks (core/spin.py)
@@ -139,14 +239,16 @@ class ServiceConfig:
     goal_m: tuple[float, float, float] | None = None
     # goal_m's frame: x, y in the autopilot's local frame (east, north of its origin) and z the height above
     # home ("home"), or z in the local frame as the estimator has it ("local"); Zenoh goals likewise
-    goal_frame: str = "home"
+    goal_frame: str = one_of("home", GOAL_FRAMES)
     # no goal (config, CLI or Zenoh) lower than this above home is flown
     min_altitude_m: float = bounded(0.5, 0, 100, unit="m")
     # arrived within this of the goal (PX4 and ArduCopter hold no tighter)...
     goal_tolerance_m: float = bounded(0.3, 0, 10, unit="m", lo_open=True)
     arrive_speed_mps: float = bounded(0.3, 0, 10, unit="m/s", lo_open=True)  # ... and no faster than this
-    goal_release_m: float = 1.0          # once arrived, the goal is held until the vehicle is pushed this far
-    airframe: str = "ardrone2-indoor"    # braking deceleration and default cruise speed (companion/vehicle/airframes)
+    # once arrived, the goal is held until the vehicle is pushed this far
+    goal_release_m: float = bounded(1.0, 0, 100, unit="m", lo_open=True)
+    # braking deceleration and default cruise speed (companion/vehicle/airframes)
+    airframe: str = checked("ardrone2-indoor", parse=lambda name, _: load_airframe(name))
     cruise_speed_mps: float = bounded(0.0, 0, 30, unit="m/s")  # 0: the airframe's cruise_speed_mps
     cruise: CruiseConfig = field(default_factory=CruiseConfig)
     escape: EscapeConfig = field(default_factory=EscapeConfig)
@@ -165,98 +267,6 @@ class ServiceConfig:
         m = self.mavlink
         own = {(m.system_id, m.component_id)} if self.perception.depth.forward_to_autopilot else set()
         return m.range_sources() - own
-
-    def validate(self) -> ServiceConfig:
-        def need(ok: bool, name: str, value: object, why: str) -> None:
-            if not ok:
-                raise ConfigError(f"service config: {name}={value!r} {why}")
-
-        for where, part in (("", self), ("mavlink", self.mavlink), ("engage", self.engage),
-                            ("failsafe", self.failsafe), ("log", self.log)):
-            try:
-                check_bounds(part, where)     # every field's declared bounds (companion.core.fields)
-            except ConfigError as e:
-                raise ConfigError(f"service config: {e}") from None
-
-        need(bool(self.vehicle) and "/" not in self.vehicle, "vehicle", self.vehicle, "must be a name without '/'")
-        need(self.goal_frame in GOAL_FRAMES, "goal_frame", self.goal_frame, f"must be one of {', '.join(GOAL_FRAMES)}")
-        if self.goal_m is not None:
-            try:
-                self.telemetry.validate()         # the goal is bounded by its goal_max_dist_m and goal_box_m
-            except ValueError as e:
-                raise ConfigError(f"service config: {e}") from None
-            why = goal_problem(self, self.goal_m)
-            need(why is None, "goal_m", self.goal_m, why or "")
-        m = self.mavlink
-        try:
-            parse_url(m.url)
-        except ValueError as e:
-            raise ConfigError(f"service config: {e}") from None
-        for pair in m.sensor_sources or ():
-            need(len(pair) == 2 and 1 <= pair[0] <= 255 and 1 <= pair[1] <= 255, "mavlink.sensor_sources", pair,
-                 "must be [system, component], each 1-255")
-            need(not self.perception.depth.forward_to_autopilot or tuple(pair) != (m.system_id, m.component_id),
-                 "mavlink.sensor_sources", pair, "is the service's own id, which perception.depth."
-                 "forward_to_autopilot sends the camera's OBSTACLE_DISTANCE from: it would hear itself")
-        try:
-            if m.signing_key_file:
-                load_key(m.signing_key_file, "mavlink.signing_key_file", warn=False)
-            if m.autopilot_address:
-                parse_address(m.autopilot_address, "mavlink.autopilot_address")
-        except ValueError as e:
-            raise ConfigError(f"service config: {e}") from None
-        need(not m.autopilot_address or m.url.startswith(("udpin:", "udp:")), "mavlink.autopilot_address",
-             m.autopilot_address, f"is for udpin: URLs only (mavlink.url={m.url!r} has one peer already)")
-        p = self.planner
-        need(p.name in planner_choices(), "planner.name", p.name, f"must be one of {planner_choices()}")
-        need(not p.model or Path(p.model).is_file(), "planner.model", p.model, "is not a file")
-        need(not p.grid or p.name == "gnn", "planner.grid", p.grid, "is a gnn setting")
-        if p.grid:
-            try:
-                parse_grid(p.grid)
-            except ValueError as e:
-                raise ConfigError(f"service config: planner.grid: {e}") from None
-        need(p.setpoint_mode in SETPOINT_MODES, "planner.setpoint_mode", p.setpoint_mode,
-             f"must be one of {', '.join(SETPOINT_MODES)}")
-        need(math.isfinite(self.goal_release_m) and self.goal_tolerance_m < self.goal_release_m <= 100,
-             "goal_release_m", self.goal_release_m, "must be above goal_tolerance_m and at most 100 m")
-        try:
-            load_airframe(self.airframe)
-        except AirframeError as e:
-            raise ConfigError(f"service config: airframe: {e}") from None
-        need(all(isinstance(item, tuple) and len(item) == 2 for item in p.params), "planner.params", list(p.params),
-             "must be a table of NAME = number, e.g. params = { A = 50.0, C = 40.0 }")
-        for k, _ in p.params:
-            need(k in all_param_names(), "planner.params", k, f"is not a parameter; known: {all_param_names()}")
-        why = _log_path_problem(self.log.path)
-        need(why is None, "log.path", self.log.path, why or "")
-        need(_is_ip(self.log.foxglove_host), "log.foxglove_host", self.log.foxglove_host,
-             "must be an IP address to bind the live view to, e.g. 127.0.0.1")
-        try:
-            self.perception.validate()
-            self.telemetry.validate()
-            self.cruise.validate()
-            self.escape.validate()
-            self.fleet.reciprocal().validate("fleet")
-        except ValueError as e:
-            raise ConfigError(f"service config: {e}") from None
-        fl = self.fleet
-        need(math.isfinite(fl.match_m) and 0 <= fl.match_m <= 5, "fleet.match_m", fl.match_m, "must be in [0, 5] m")
-        need(math.isfinite(fl.cruise_speed_mps) and 0 < fl.cruise_speed_mps <= 20, "fleet.cruise_speed_mps",
-             fl.cruise_speed_mps, "must be in (0, 20] m/s")
-        need(len(fl.origin_m) == 3 and all(math.isfinite(v) and abs(v) <= 1e5 for v in fl.origin_m), "fleet.origin_m",
-             fl.origin_m, "must be 3 finite numbers (ENU, m)")
-        need(all(p and "/" not in p and "*" not in p for p in fl.peers) and len(set(fl.peers)) == len(fl.peers)
-             and self.vehicle not in fl.peers, "fleet.peers", fl.peers,
-             "must be distinct vehicle names without '/' or '*', not this vehicle's own")
-        need(not fl.enabled or self.telemetry.enabled, "fleet.enabled", fl.enabled,
-             "needs telemetry.enabled = true (the fleet's states travel on Zenoh)")
-        need(not self.perception.depth.enabled or self.telemetry.enabled, "perception.depth.enabled", True,
-             "needs telemetry.enabled = true (the camera's images travel on Zenoh)")
-        return self
-
-
-GOAL_FRAMES = ("home", "local")
 
 
 def goal_problem(cfg: ServiceConfig, goal_m: tuple[float, float, float] | list[float]) -> str | None:
@@ -306,38 +316,12 @@ def _sensor_sources(raw: Any, where: str) -> tuple[tuple[int, int], ...]:
     return tuple((int(p[0]), int(p[1])) for p in raw)
 
 
-def _is_ip(text: str) -> bool:
-    try:
-        ipaddress.ip_address(text)
-    except ValueError:
-        return False
-    return True
-
-
 def _device_problem(device: str) -> str | None:
     """Why the serial device could not be opened by this user (None: it can)."""
     if not os.path.exists(device):
         return "does not exist (is the flight controller plugged in, the UART enabled?)"
     if not os.access(device, os.R_OK | os.W_OK):
         return "is not readable and writable by this user (add it to the dialout group)"
-    return None
-
-
-def _log_path_problem(path: str) -> str | None:
-    """Why the flight log could not be written at `path` (None: it can), checked before anything opens."""
-    if not path:
-        return "is empty (the flight log needs a file)"
-    p = Path(path)
-    if p.is_dir():
-        return "is a directory, not a file"
-    if p.exists():
-        return None if os.access(p, os.W_OK) else "is not writable"
-    if p.parent.is_dir():
-        return None if os.access(p.parent, os.W_OK | os.X_OK) else f"cannot be created: {str(p.parent)!r} is " \
-            "not writable"
-    for parent in p.parents:       # a missing directory is made at start (or by systemd's LogsDirectory=), but
-        if parent.exists():        # not through a file
-            return None if parent.is_dir() else f"cannot be created: {str(parent)!r} is not a directory"
     return None
 
 

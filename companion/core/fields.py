@@ -312,6 +312,3 @@ def check(obj: Any, where: str = "", error: type[ValueError] = ConfigError, pref
             named = next((s.name for s in _specs(type(obj)) if s.attr == head), head)
             value = functools.reduce(getattr, rule.field.split("."), obj)
             raise error(_say(prefix, _join(where, named + ("." + rest if rest else "")), value, why))
-
-
-check_bounds = check       # the name the configs not yet converted call it by
