@@ -61,7 +61,9 @@ def _autopilot_address(text: str, name: str) -> None:
 
 
 def _sources(pairs: tuple[tuple[int, int], ...]) -> bool:
-    return all(len(p) == 2 and 1 <= p[0] <= 255 and 1 <= p[1] <= 255 for p in pairs)
+    return isinstance(pairs, tuple | list) and all(
+        isinstance(p, tuple | list) and len(p) == 2 and all(isinstance(x, int) and 1 <= x <= 255 for x in p)
+        for p in pairs)
 
 
 def _params_problem(params: tuple[tuple[str, float], ...]) -> str | None:
