@@ -62,7 +62,7 @@ def _autopilot_address(text: str, name: str) -> None:
 
 def _sources(pairs: tuple[tuple[int, int], ...]) -> bool:
     return isinstance(pairs, tuple | list) and all(
-        isinstance(p, tuple | list) and len(p) == 2 and all(isinstance(x, int) and 1 <= x <= 255 for x in p)
+        isinstance(p, tuple | list) and len(p) == 2 and all(is_number(x) and 1 <= x <= 255 for x in p)
         for p in pairs)
 
 

@@ -12,11 +12,15 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core import signing
-from companion.core.fields import REQUIRED, Checked, also, bounded, checked, one_of
+from companion.core.fields import REQUIRED, Checked, also, checked, one_of
 from companion.core.mavfast import datagrams
 
 MAX_DATAGRAM = 65535
 MAX_PAYLOAD = 1400    # frames sent together stay within one Ethernet MTU, as PX4 packs its UDP datagrams
+
+
+def _is_port(v: object) -> bool:
+    return isinstance(v, int) and 1 <= v <= 65535
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,8 +28,8 @@ class LinkConfig(Checked):
     WHERE = "links.{name}"
 
     name: str
-    local_port: int = bounded(REQUIRED, 1, 65535, integer=True)
-    remote_port: int = bounded(REQUIRED, 1, 65535, integer=True)
+    local_port: int = checked(REQUIRED, _is_port, "must be a port number 1-65535")
+    remote_port: int = checked(REQUIRED, _is_port, "must be a port number 1-65535")
     host: str = checked("127.0.0.1", bool, "must not be empty")
     lockstep_client: bool = False     # this client's messages pace lockstep
     # stream rates: onboard (state at 50 Hz) or gcs (PX4 normal mode)
