@@ -92,6 +92,7 @@ def test_a_damaged_line_is_named_and_a_cut_last_line_skipped(tmp_path: Path) -> 
 
 @given(st.lists(st.floats(-100, 100), min_size=3, max_size=3).filter(lambda v: math.hypot(*v) > 1e-3))
 @example([-1.0, 0.0, 9.790940803206855e-157])       # nearly -x: the parts' squares are subnormal
+@example([-1.0, 2.2250738585e-313, 2.2250738585e-313])   # ... and the parts themselves
 def test_arrows_point_where_the_vectors_do(v: list[float]) -> None:
     for d in ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 1e-5], [-1.0, 1e-9, 0.0], v):
         q = turn_onto(d)

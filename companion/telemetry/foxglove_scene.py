@@ -45,11 +45,18 @@ def turn_onto(d: list[float]) -> tuple[float, float, float, float] | None:
     if not math.isfinite(n) or n < 1e-9:
         return None
     x, y, z = (v / n for v in d)
-    # 1 + x without cancellation where d is nearly -x: (1 - x^2) / (1 - x) = (y^2 + z^2) / (1 - x)
-    w, qy, qz = (1.0 + x) if x >= 0 else (y * y + z * z) / (1.0 - x), -z, y
-    m = math.hypot(w, qy, qz)           # scaled: squares of a near -x direction's tiny parts underflow
-    if m == 0.0:
-        return 0.0, 0.0, 1.0, 0.0
+    if x >= 0:
+        w, qy, qz = 1.0 + x, -z, y
+    else:
+        # 1 + x without cancellation where d is nearly -x: (1 - x^2) / (1 - x) = (y^2 + z^2) / (1 - x), with
+        # the whole quaternion divided by s = max(|y|, |z|) first: a near -x direction's parts can be so small
+        # (subnormal) that their squares underflow and their quotients lose digits
+        s = max(abs(y), abs(z))
+        if s == 0.0:
+            return 0.0, 0.0, 1.0, 0.0
+        ys, zs = y / s, z / s
+        w, qy, qz = s * (ys * ys + zs * zs) / (1.0 - x), -zs, ys
+    m = math.hypot(w, qy, qz)
     return 0.0, qy / m, qz / m, w / m
 
 
