@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -93,6 +93,7 @@ def test_a_command_within_the_seen_view_is_unchanged() -> None:
 @settings(max_examples=200, deadline=None)
 @given(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi), st.floats(-0.6, 0.6), st.floats(0.0, 4.0),
        st.floats(0.3, 10.0), st.integers(0, 3), st.integers(0, 2**31 - 1))
+@example(1.6405968478756705, 1.6405968478756705, 0.0, 3.0, 3.0, 0, 46593)    # out / s and the command 1e-16 apart
 def test_no_command_goes_faster_into_unseen_space_than_the_seen_range_stops(
         cam_yaw: float, cmd_yaw: float, cmd_elev: float, speed: float, wall_m: float, n_obstacles: int,
         seed: int) -> None:
@@ -106,11 +107,15 @@ def test_no_command_goes_faster_into_unseen_space_than_the_seen_range_stops(
     obstacles = Obstacles(pos, np.zeros((n_obstacles, 3)), rng.uniform(0.1, 0.5, n_obstacles),
                           np.full(n_obstacles, 1.5))
     guard = ClearanceGuard(RADIUS_M, MARGIN_M, ground=False)
-    g = guard.check(0.0, _at_rest(), obstacles, None, speed * _heading(cmd_yaw, cmd_elev), RESP, TICK_S, view)
+    cmd = _heading(cmd_yaw, cmd_elev)
+    g = guard.check(0.0, _at_rest(), obstacles, None, speed * cmd, RESP, TICK_S, view)
     out = g.demanded_mps
     s = float(np.linalg.norm(out))
-    if s > 1e-9:          # (to within a sample of the view: out / s is the guard's direction up to rounding)
-        assert s <= _cap(view, out / s, RAY_STEP_M) + 1e-6
+    if s > 1e-9:
+        # the guard's own direction: out / s is it only up to rounding, and a ray that grazes a hole's pixel edge
+        # sees a different depth for a direction 1e-16 aside (hence also a sample of slack)
+        d = cmd if float(np.linalg.norm(out / s - cmd)) < 1e-9 else out / s
+        assert s <= _cap(view, d, RAY_STEP_M) + 1e-6
 
 
 def test_a_sensor_that_sees_all_around_leaves_the_guard_as_it_was() -> None:
