@@ -107,14 +107,16 @@ def test_no_command_goes_faster_into_unseen_space_than_the_seen_range_stops(
     obstacles = Obstacles(pos, np.zeros((n_obstacles, 3)), rng.uniform(0.1, 0.5, n_obstacles),
                           np.full(n_obstacles, 1.5))
     guard = ClearanceGuard(RADIUS_M, MARGIN_M, ground=False)
-    cmd = _heading(cmd_yaw, cmd_elev)
-    g = guard.check(0.0, _at_rest(), obstacles, None, speed * cmd, RESP, TICK_S, view)
+    cmd = speed * _heading(cmd_yaw, cmd_elev)
+    g = guard.check(0.0, _at_rest(), obstacles, None, cmd, RESP, TICK_S, view)
     out = g.demanded_mps
     s = float(np.linalg.norm(out))
     if s > 1e-9:
-        # the guard's own direction: out / s is it only up to rounding, and a ray that grazes a hole's pixel edge
-        # sees a different depth for a direction 1e-16 aside (hence also a sample of slack)
-        d = cmd if float(np.linalg.norm(out / s - cmd)) < 1e-9 else out / s
+        # along the guard's own direction: where it kept the command's, that is cmd / |cmd| as the guard divides
+        # it (out / s is 1e-16 aside, and a ray grazing a hole's pixel edge sees another depth for that);
+        # where it turned the command, out / s to within a sample of the view
+        own = cmd / float(np.sqrt(cmd @ cmd))
+        d = own if float(np.linalg.norm(out / s - own)) < 1e-9 else out / s
         assert s <= _cap(view, d, RAY_STEP_M) + 1e-6
 
 
