@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.fields import bounded, check_bounds
+from companion.core.fields import Checked, bounded
 from companion.core.frames import norm_xyz
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.planning.escape import way_blocked
@@ -56,9 +56,11 @@ STRAIGHT_CLEAR_M = 0.5
 
 
 @dataclass(frozen=True, slots=True)
-class CruiseConfig:
+class CruiseConfig(Checked):
     """The governor's physics ([cruise] in the service config). decel_mps2 = 0: the airframe's (half its
     tilt-limited deceleration); latency_s: perception + link + the autopilot's response."""
+
+    WHERE = "cruise"
 
     decel_mps2: float = bounded(0.0, 0, 50, unit="m/s^2")
     latency_s: float = bounded(0.2, 0, 5, unit="s")
@@ -68,10 +70,6 @@ class CruiseConfig:
     bias_window_s: float = bounded(0.5, 0, 60, unit="s")       # 0: off
     bias_deadband_mps: float = bounded(0.1, 0, 10, unit="m/s")
     bias_max_mps: float = bounded(0.5, 0, 10, unit="m/s")
-
-    def validate(self, where: str = "cruise") -> CruiseConfig:
-        check_bounds(self, where)
-        return self
 
 
 def stop_speed(clearance_m: FloatArray, decel_mps2: float, latency_s: float, margin_m: float) -> FloatArray:
