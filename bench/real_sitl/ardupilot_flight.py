@@ -292,6 +292,7 @@ def fly(course: Course, mode: str, out: Path, limit_s: float, hold_s: float, mar
         "modes": [[round(t - t_launch, 2), m, a] for t, m, a in v.modes],
         "metrics": fk.metrics(course, truth, t_start, arrived_t, t_end),
         "estimator": fk.estimator_error(truth, v.est),
+        "lateral": fk.lateral_split(truth, v.est, course.goal, t_start, arrived_t) if not course.poles else {},
         "est_height_above_home_m": fk.height_stats([(t, u) for t, _, _, u in est3], t_start, t_end),
         "host": {"start": load_start, "end": fk.host_load()},
         "realtime": fk.realtime_factor(v.boot, t_start, t_end),

@@ -258,6 +258,36 @@ def estimator_error(truth: Track, est: Track) -> dict[str, Any]:
     return {"est_err_max_m": round(max(errs), 3), "est_err_mean_m": round(sum(errs) / len(errs), 3)}
 
 
+def lateral_split(truth: Track, est: Track, goal: tuple[float, float, float], t_start: float | None,
+                  t_arrived: float | None) -> dict[str, Any]:
+    """The free course's sideways error, split by who can see it, from t_start to the arrival: the estimate
+    from its own line (its position at t_start to the goal: what the service steers, on what it knows), the
+    truth from its own line (its position at t_start to the goal), and the estimator's own error across the
+    course (truth less estimate, perpendicular to the line home->goal), which no one flying the estimate sees."""
+    seg = [s for s in est if t_start is not None and s[0] >= t_start and (t_arrived is None or s[0] <= t_arrived)]
+    if not seg or not truth:
+        return {}
+    gx, gy = goal[0], goal[1]
+
+    def off_line(p: tuple[float, float], a: tuple[float, float]) -> float:
+        dx, dy = gx - a[0], gy - a[1]
+        return abs((p[0] - a[0]) * dy - (p[1] - a[1]) * dx) / max(math.hypot(dx, dy), 1e-9)
+
+    ux, uy = gx / math.hypot(gx, gy), gy / math.hypot(gx, gy)
+    est_dev, true_dev, cross, j, t0 = [], [], [], 0, None
+    for t, e, n in seg:
+        while j + 1 < len(truth) and truth[j + 1][0] <= t:
+            j += 1
+        te, tn = truth[j][1], truth[j][2]
+        t0 = t0 or ((e, n), (te, tn))
+        est_dev.append(off_line((e, n), t0[0]))
+        true_dev.append(off_line((te, tn), t0[1]))
+        cross.append(abs((te - e) * uy - (tn - n) * ux))
+    return {"est_lateral_dev_m": round(max(est_dev), 3), "truth_lateral_from_start_m": round(max(true_dev), 3),
+            "est_cross_err_max_m": round(max(cross), 3),
+            "est_cross_err_rms_m": round(math.sqrt(sum(c * c for c in cross) / len(cross)), 3)}
+
+
 def host_load() -> dict[str, Any]:
     """The machine's load (real-time SITLs on 2 cores): /proc/loadavg and the busiest processes right now."""
     try:

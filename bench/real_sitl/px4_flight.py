@@ -10,6 +10,9 @@ by GPS_GLOBAL_ORIGIN exactly as the feed converts it) and the service with its d
 (`companion run --url udpin:127.0.0.1:14540 --goal X Y Z --auto-engage`, cwd = the out dir, so its flight log
 is OUT/out/flight.jsonl). Waits for the service's "arrived at goal" (then --hold-s more) or --limit-s, stops
 everything, and writes OUT/result.json.
+
+--mode goto flies the peer instead of the service: PX4's own Go-to (px4_goto.py: take off, one
+MAV_CMD_DO_REPOSITION to the goal), judged the same way from the same truth.
 """
 
 from __future__ import annotations
@@ -114,7 +117,7 @@ def read_poslog(path: Path, up: list[tuple[float, float]] | None = None,
     return track, modes
 
 
-def fly(course: Course, out: Path, limit_s: float, hold_s: float) -> dict[str, Any]:
+def fly(course: Course, out: Path, limit_s: float, hold_s: float, mode: str = "companion") -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     busy = [f"{p}/{n}" for p, n in PORTS if fk.port_busy(p, n)]
     if busy:
@@ -134,7 +137,9 @@ def fly(course: Course, out: Path, limit_s: float, hold_s: float) -> dict[str, A
         feed = feed_cmd(course, out / "poslog.csv", limit_s + 90)
         commands["feed"] = " ".join(feed)
         procs.start("feed", feed, out, out / "feed.log")
-        cmd = fk.service_cmd("udpin:127.0.0.1:14540", course.goal)
+        cmd = (fk.service_cmd("udpin:127.0.0.1:14540", course.goal) if mode == "companion" else
+               [str(fk.VENV_BIN / "python"), str(Path(__file__).resolve().parent / "px4_goto.py"),
+                "--goal", *(f"{g:g}" for g in course.goal)])
         commands["service"] = f"cd {out} && " + " ".join(cmd)
         svc = procs.start("service", cmd, out, None)
         assert svc.stdout is not None
@@ -177,7 +182,7 @@ def fly(course: Course, out: Path, limit_s: float, hold_s: float) -> dict[str, A
     faults = sorted({t.split(": ", 1)[-1].strip() for t in texts
                      if "No valid data from" in t or "Battery unhealthy" in t})
     res: dict[str, Any] = {
-        "autopilot": "px4", "mode": "companion",
+        "autopilot": "px4", "mode": mode,
         "sitl_fault": faults or None, "course": course.name, "goal": course.goal,
         "poles": [[p.x, p.y, p.r] for p in course.poles], "out": str(out), "commands": commands,
         "reached": watch.arrived_t is not None,
@@ -193,6 +198,8 @@ def fly(course: Course, out: Path, limit_s: float, hold_s: float) -> dict[str, A
         "host": {"start": load_start, "end": fk.host_load()},
         "realtime": fk.realtime_factor(boot, t_start, t_end),
         "estimator": fk.estimator_error(true_track, est),
+        "lateral": fk.lateral_split(true_track, est, course.goal, t_start, watch.arrived_t) if not course.poles
+        else {},
         "service": watch.notable(), "flight_log": fk.flight_log_summary(out / "out" / "flight.jsonl"),
         "px4_statustext": [ln.split(" ", 2)[2] for ln in feed_log.splitlines() if "STATUSTEXT" in ln][:60],
         "returncodes": rcs, "git": fk.git_state(),
@@ -207,8 +214,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--limit-s", type=float, default=240.0, help="from the service's start to giving up")
     ap.add_argument("--hold-s", type=float, default=10.0, help="kept flying after the arrival (to see it stay)")
+    ap.add_argument("--mode", choices=("companion", "goto"), default="companion",
+                    help="goto: PX4's own Go-to to the goal, no service (the free course's peer)")
     a = ap.parse_args()
-    r = fly(COURSES[a.course], a.out.resolve(), a.limit_s, a.hold_s)
+    r = fly(COURSES[a.course], a.out.resolve(), a.limit_s, a.hold_s, a.mode)
     m = r["metrics"]
     print(f"px4 {a.course}: reached={r['reached']} t={r['t_offboard_to_arrival_s']} contacts={m.get('contacts')} "
           f"min_hull_clearance={m.get('min_hull_clearance_m')} circled={r['goal_approach']['circled']}")

@@ -3,10 +3,11 @@
     .venv/bin/python bench/real_sitl/run_all.py                       # the full campaign, 3 repeats
     .venv/bin/python bench/real_sitl/run_all.py --repeats 1 --flights px4:companion:slalom ardupilot:sectors:slalom
 
-A flight is AUTOPILOT:MODE:COURSE; modes: px4 companion; ardupilot companion, sectors, bendyruler-m2,
-bendyruler-m5 (OA_MARGIN_MAX). Each flight runs as its own process (px4_flight.py / ardupilot_flight.py) with
-its files in OUT_ROOT/<flight>-<repeat>/. Writes --json (bench/real-sitl-latest.json) and --md
-(bench/real-sitl-latest.md): a row per flight, a summary per group, and the exact commands.
+A flight is AUTOPILOT:MODE:COURSE; modes: px4 companion, goto (PX4's own Go-to, no service); ardupilot
+companion, sectors, bendyruler-m2, bendyruler-m5 (OA_MARGIN_MAX). Each flight runs as its own process
+(px4_flight.py / ardupilot_flight.py) with its files in OUT_ROOT/<flight>-<repeat>/. Writes --json
+(bench/real-sitl-latest.json) and --md (bench/real-sitl-latest.md): a row per flight, a summary per group,
+and the exact commands.
 
     --repeats-of bendyruler-m5=1          # a mode (or AP:MODE:COURSE) flown fewer/more times than --repeats
     --flights ardupilot:sectors:slalom --first-repeat 2 --repeats 1 --merge   # rerun one flight into the files
@@ -44,9 +45,9 @@ CAMPAIGN = [f"{ap}:{mode}:{c}" for c in COURSES for ap, mode in
 def flight_cmd(spec: str, out: Path) -> list[str]:
     ap, mode, course = spec.split(":")
     if ap == "px4":
-        if mode != "companion":
-            raise SystemExit(f"{spec}: PX4 flies the companion mode only")
-        return [PY, str(HERE / "px4_flight.py"), "--course", course, "--out", str(out)]
+        if mode not in ("companion", "goto"):
+            raise SystemExit(f"{spec}: PX4 flies the companion and goto (its own Go-to) modes only")
+        return [PY, str(HERE / "px4_flight.py"), "--course", course, "--out", str(out), "--mode", mode]
     cmd = [PY, str(HERE / "ardupilot_flight.py"), "--course", course, "--out", str(out)]
     if mode.startswith("bendyruler"):
         return [*cmd, "--mode", "bendyruler", "--margin", mode.removeprefix("bendyruler-m") or "2"]
@@ -64,6 +65,8 @@ def row(spec: str, rep: int, r: dict[str, Any] | None, wall_s: float, out: Path)
     return {"flight": spec, "repeat": rep, "reached": r["reached"], "time_s": t, "t_truth_s": m.get("t_truth_s"),
             "contacts": m.get("contacts"), "min_hull_clearance_m": m.get("min_hull_clearance_m"),
             "max_lateral_dev_m": m.get("max_lateral_dev_m"),
+            **{k: (r.get("lateral") or {}).get(k) for k in ("est_lateral_dev_m", "truth_lateral_from_start_m",
+                                                            "est_cross_err_max_m")},
             "circled": g.get("circled") if g else None,
             "arrived_without_circling": bool(r["reached"]) and not g.get("circled", False),
             "truth_to_goal_at_arrival_m": m.get("truth_to_goal_at_arrival_m"),
@@ -92,6 +95,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     for spec, rs in groups.items():
         ok = [r for r in rs if not r.get("failed")]
         clr, t, lat = nums(ok, "min_hull_clearance_m"), nums(ok, "time_s"), nums(ok, "max_lateral_dev_m")
+        est_lat, cross = nums(ok, "est_lateral_dev_m"), nums(ok, "est_cross_err_max_m")
         tt = nums(ok, "t_truth_s")
         cut = nums(ok, "guard_cut_share")
         out[spec] = {
@@ -104,6 +108,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "median_min_hull_clearance_m": statistics.median(clr) if clr else None,
             "max_lateral_dev_m": max(lat) if lat else None,
             "mean_lateral_dev_m": round(statistics.mean(lat), 3) if lat else None,
+            "max_est_lateral_dev_m": max(est_lat) if est_lat else None,
+            "max_est_cross_err_m": max(cross) if cross else None,
             "mean_time_s": round(statistics.mean(t), 2) if t else None,
             "median_time_s": statistics.median(t) if t else None, "time_range_s": [min(t), max(t)] if t else None,
             "mean_t_truth_s": round(statistics.mean(tt), 2) if tt else None, "t_truth_n": len(tt),
@@ -126,29 +132,35 @@ def fmt(v: Any) -> str:
 
 def markdown(data: dict[str, Any]) -> str:
     cols = ["flight", "repeat", "reached", "time_s", "t_truth_s", "contacts", "min_hull_clearance_m",
-            "max_lateral_dev_m", "circled", "truth_to_goal_at_arrival_m", "height_median_m", "height_min_m",
+            "max_lateral_dev_m", "est_lateral_dev_m", "truth_lateral_from_start_m", "est_cross_err_max_m",
+            "circled", "truth_to_goal_at_arrival_m", "height_median_m", "height_min_m",
             "ground_touches", "px4_est_height_median_m", "goal_z_range_m", "guard_cut_share", "failsafe_lines",
             "est_err_max_m", "sitl_realtime_worst_5s", "load1_start", "commit"]
     lines = [f"# Real-SITL flights ({data['started']})", "",
              "PX4 SIH and ArduCopter SITL with the service's default config; clearance and contacts from the true "
              "track (hull radius 0.2 m: contact when the centre comes within 0.2 m of a pole's surface); time from "
              "OFFBOARD (PX4) / the service's engagement after its GUIDED takeoff (ArduPilot) / BendyRuler's position "
-             "target, to the arrival; lateral deviation (free course only) from the line home->goal up to the "
-             "arrival (each mode's own arrival: the service's 'arrived at goal' line; BendyRuler's pilot: within "
-             "0.3 m and below 0.3 m/s); truth time: one definition for all, from the true track alone, leaving the "
-             "start (0.2 m) to the first true horizontal distance to the goal under 0.3 m; circled: within 0.3 m"
-             " of the goal then beyond 0.5 m again (or said arrived twice, pushed off, near but never arrived). "
+             "target, to the arrival; lateral deviation (free course only) of the truth from the line home->goal up "
+             "to the arrival, beside it the estimate's from its own line (where it was at the start to the goal: "
+             "what the service steers) and the estimator's error across the course (truth less estimate: what "
+             "nothing flying the estimate can see) (each mode's own arrival: the service's 'arrived at goal' line; "
+             "BendyRuler's and PX4 Go-to's pilots: within 0.3 m and below 0.3 m/s); truth time: one definition for"
+             " all, from the true track alone, leaving the start (0.2 m) to the first true horizontal distance to "
+             "the goal under 0.3 m; circled: within 0.3 m of the goal then beyond 0.5 m again (or said arrived "
+             "twice, pushed off, near but never arrived). "
              "Service commit per flight in the last column (with --pin-service the copy every flight ran); the "
              "campaign's: " + data.get("git", {}).get("commit", "?") + ".", "",
              "## Per group", "",
              "| flight | n | failed | reached | circled | contacts (flights) | min clearance m (median) "
-             "| max lateral dev m | time s mean (range) | truth time s mean (n) | guard cut share | failsafe lines |",
+             "| max lateral dev m (estimate's own; estimator's cross error) | time s mean (range) "
+             "| truth time s mean (n) | guard cut share | failsafe lines |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for spec, s in data["summary"].items():
         lines.append(f"| {spec} | {s['flights']} | {s['failed_runs']} | {s['reached']} | {s['circled']} | "
                      f"{s['contacts']} ({s['flights_with_contact']}) | "
                      f"{fmt(s['min_hull_clearance_m'])} ({fmt(s['median_min_hull_clearance_m'])}) | "
-                     f"{fmt(s['max_lateral_dev_m'])} | {fmt(s['mean_time_s'])} ({fmt(s['time_range_s'])}) | "
+                     f"{fmt(s['max_lateral_dev_m'])} ({fmt(s.get('max_est_lateral_dev_m'))}; "
+                     f"{fmt(s.get('max_est_cross_err_m'))}) | {fmt(s['mean_time_s'])} ({fmt(s['time_range_s'])}) | "
                      f"{fmt(s['mean_t_truth_s'])} ({s['t_truth_n']}) | "
                      f"{fmt(s['mean_guard_cut_share'])} | {s['failsafe_lines']} |")
     lines += ["", "## Per flight", "", "height: PX4 SIH's true height above its start; ArduPilot the estimate above "
