@@ -15,6 +15,7 @@ from companion.guidance.guidance import Command, Guidance, GuidanceConfig
 from companion.planning import make_planner
 from companion.planning.cruise import CruiseConfig
 from companion.vehicle.airframe import load_airframe
+from companion.vehicle.estimator import Estimator, EstimatorConfig
 
 DT = 0.02
 
@@ -51,6 +52,33 @@ def test_an_estimate_that_agrees_with_itself_changes_nothing() -> None:
     vb = VelocityBias(0.5, 0.1, 0.5)
     _fly_estimate(vb, (1.2, -0.4), (0.0, 0.0), 2.0)
     assert vb.correction() is None
+
+
+def test_a_healthy_drifting_estimate_is_flown_as_it_is_at_the_defaults() -> None:
+    """The bridge's estimator model (a wandering position, an unbiased velocity, a little noise) seen at 50 Hz
+    along a 1.5 m/s flight and a hover: at the default window and deadband the correction stays (almost) silent,
+    so a healthy EKF is not steered; a 0.1 m/s deadband would have corrected its noise."""
+    c = CruiseConfig()
+    for seed in range(4):
+        for speed in (1.5, 0.0):
+            est, dt = Estimator(EstimatorConfig(), 1 / 250, seed), 1 / 250
+            vb = VelocityBias(c.bias_window_s, c.bias_deadband_mps, c.bias_max_mps)
+            loose = VelocityBias(c.bias_window_s, 0.1, c.bias_max_mps)
+            fired, loose_fired, worst = 0, 0, 0.0
+            for k in range(250 * 40):
+                p, v = est.step((0.0, speed * k * dt, 1.0), (0.0, speed, 0.0))
+                if k % 5:
+                    continue
+                state = VehicleState.at(p, v, t_s=k * dt)
+                vb.update(k * dt, state)
+                loose.update(k * dt, state)
+                corr = vb.correction()
+                if corr is not None and np.any(corr):
+                    fired += 1
+                    worst = max(worst, float(np.hypot(*corr[:2])))
+                loose_fired += loose.correction() is not None
+            assert fired <= 20 and worst < 0.05, (seed, speed, fired, worst)   # of 2000 ticks
+            assert loose_fired > 2 * fired
 
 
 def test_a_reset_of_the_position_is_not_taken_for_a_bias() -> None:
@@ -96,6 +124,6 @@ def _fly_biased_autopilot(window_s: float, bias_e_mps: float) -> float:
 def test_a_biased_velocity_estimate_is_flown_out_of_the_path() -> None:
     """0.4 m/s of bias (PX4 SIH's rms): without the correction the position loop alone holds the vehicle about
     bias / gain off its line; with it, about the deadband's share of that."""
-    without, with_it = _fly_biased_autopilot(0.0, 0.4), _fly_biased_autopilot(0.5, 0.4)
+    without, with_it = _fly_biased_autopilot(0.0, 0.4), _fly_biased_autopilot(CruiseConfig().bias_window_s, 0.4)
     assert without > 0.3
-    assert with_it < 0.55 * without and with_it < 0.2
+    assert with_it < 0.6 * without and with_it < 0.2

@@ -67,8 +67,8 @@ class CruiseConfig(Checked):
     stop_margin_m: float = bounded(0.1, 0, 10, unit="m")
     max_offset_m: float = bounded(1.0, 0, 10, unit="m")
     # the velocity estimate's bias against its own position's motion, sent as a correction (guidance/bias.py)
-    bias_window_s: float = bounded(0.0, 0, 60, unit="s")       # 0: off (0.5: PX4 SIH's biased EKF2)
-    bias_deadband_mps: float = bounded(0.1, 0, 10, unit="m/s")
+    bias_window_s: float = bounded(0.5, 0, 60, unit="s")       # 0: off
+    bias_deadband_mps: float = bounded(0.15, 0, 10, unit="m/s")
     bias_max_mps: float = bounded(0.5, 0, 10, unit="m/s")
 
 
