@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from companion.cli import main
-from companion.eval.compare import CompareConfig, CompareError, aggregate, density_file, plan_jobs
+from companion.eval.compare import CompareConfig, CompareError, aggregate, density_file, fly_job, plan_jobs
 from companion.eval.compare_report import CLAIMS, markdown
 from companion.world.scenario import load_scenario
 
@@ -64,6 +65,21 @@ def test_jobs_fly_fixed_scenarios_once_and_generated_ones_per_seed(tmp_path: Pat
     assert labels.count("head-on") == 1 and labels.count("forest-fast") == 3 and labels.count("random-dense") == 3
     assert labels.count("random-dense-x2") == 3 and "random-dense-x1" not in labels   # 1x reuses random-dense
     assert [j.keep_trajectory for j in jobs if j.label == "forest-fast"] == [True, False, False]
+
+
+def test_the_airframe_and_cruise_speed_reach_every_kinematic_flight(tmp_path: Path) -> None:
+    cfg = CompareConfig(seeds=1, planners=("apf-cc",), scenarios=("head-on",), densities=(),
+                        airframe="ardrone2-outdoor", cruise_speed_mps=3.0)
+    (job,) = plan_jobs(cfg, tmp_path)
+    assert (job.airframe, job.cruise_speed_mps) == ("ardrone2-outdoor", 3.0)
+    fast, slow = fly_job(job), fly_job(replace(job, cruise_speed_mps=1.0))
+    assert fast["success"] and slow["success"] and fast["time_s"] < slow["time_s"]
+    with pytest.raises(CompareError, match="--airframe.*unknown airframe 'glider'"):
+        CompareConfig(airframe="glider").validate()
+    with pytest.raises(CompareError, match="--cruise-speed.*needs --sim kinematic"):
+        CompareConfig(sim="sitl", cruise_speed_mps=3.0).validate()
+    with pytest.raises(CompareError, match="--airframe.*needs --sim kinematic"):
+        CompareConfig(sim="sitl", airframe="ardrone2-outdoor").validate()
 
 
 def test_density_files_scale_the_obstacle_counts(tmp_path: Path) -> None:

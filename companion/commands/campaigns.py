@@ -40,7 +40,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     cfg = CompareConfig(sim=args.sim, seeds=args.seeds, planners=planners, scenarios=tuple(args.scenarios or ()),
                         densities=tuple(args.densities), jobs=args.jobs or CompareConfig().jobs,
                         max_time_s=args.max_time, quiet=args.quiet, ray_address=args.ray_address,
-                        sensors=args.sensors)
+                        sensors=args.sensors, airframe=args.airframe, cruise_speed_mps=args.cruise_speed)
     result = compare(cfg)
     paths = write_report(result, args.out, _compare_command(args))
     print(f"{result['flights_flown']} flights in {result['wall_s']:.0f} s; wrote {paths[0]}, {paths[1]} "
@@ -57,6 +57,8 @@ def _compare_command(args: argparse.Namespace) -> str:
     parts += [f"--scenarios {' '.join(args.scenarios)}"] if args.scenarios else []
     parts += [f"--densities {' '.join(f'{d:g}' for d in args.densities)}"]
     parts += [f"--max-time {args.max_time:g}"] if args.max_time else []
+    parts += [f"--airframe {args.airframe}"] if args.airframe != "ardrone2-indoor" else []
+    parts += [f"--cruise-speed {args.cruise_speed:g}"] if args.cruise_speed else []
     parts += [f"--out {args.out}"]
     return " ".join(parts)
 
@@ -84,6 +86,10 @@ def add_compare(sub: Any) -> None:
     co.add_argument("--ray-address", default="", metavar="ADDR",
                     help="fly on a Ray cluster's workers instead (ADDR as `ray start` prints it; the ray extra)")
     co.add_argument("--max-time", type=float, default=None, help="cap every flight's time limit (s)")
+    co.add_argument("--airframe", default="ardrone2-indoor",
+                    help="--sim kinematic: the vehicle flown (default ardrone2-indoor; ardrone2-outdoor tilts 20 deg)")
+    co.add_argument("--cruise-speed", type=float, default=None, metavar="MPS",
+                    help="--sim kinematic: every planner's cruise speed (default: the airframe's)")
     co.add_argument("--out", default="docs/comparison.md", help="markdown path; JSON and PNGs go beside it")
     co.add_argument("--quiet", action="store_true", help="no progress bar")
     co.set_defaults(func=_cmd_compare)

@@ -28,6 +28,7 @@ from companion.core.tomlio import write_toml
 from companion.eval.dispatch import run_all
 from companion.eval.sitl import SENSORS
 from companion.planning import BASELINES, all_planner_names
+from companion.vehicle.airframe import AirframeError, load_airframe
 from companion.world.scenario import load_scenario, scenario_names
 
 SEEDED = ("random-dense", "forest-fast")           # generated scenarios: flown once per seed
@@ -54,6 +55,17 @@ class Job:
     max_time_s: float | None = None
     scenario_toml: str = ""            # a generated scenario's file itself: the job flies on any machine (Ray)
     sensors: str = "scan"              # SITL: what the vehicle carries (companion.eval.sitl.SENSORS)
+    airframe: str = "ardrone2-indoor"  # kinematic: the vehicle flown (companion/vehicle/airframes)
+    cruise_speed_mps: float | None = None   # kinematic: the cruise speed; None: the airframe's
+
+
+def _airframe_problem(name: str) -> str | None:
+    """Why --airframe names no shipped airframe (None: it does)."""
+    try:
+        load_airframe(name)
+    except AirframeError as e:
+        return str(e)
+    return None
 
 
 def _planners_problem(specs: tuple[str, ...]) -> str | None:
@@ -78,7 +90,11 @@ def _scenarios_problem(names: tuple[str, ...]) -> str | None:
 class CompareConfig(Checked):
     ERROR = CompareError
     RULES = (Rule("sensors", lambda c: c.sensors == "scan" or c.sim == "sitl",
-                  "needs --sim sitl: the kinematic harness has no sensors (it knows every obstacle exactly)"),)
+                  "needs --sim sitl: the kinematic harness has no sensors (it knows every obstacle exactly)"),
+             Rule("airframe", lambda c: c.sim == "kinematic" or c.airframe == "ardrone2-indoor",
+                  "needs --sim kinematic: in SITL the bridge's vehicle is its own airframe"),
+             Rule("cruise_speed_mps", lambda c: c.sim == "kinematic" or c.cruise_speed_mps is None,
+                  "needs --sim kinematic: in SITL the service flies its own config's cruise"))
 
     sim: str = one_of("kinematic", ("kinematic", "sitl"), name="--sim")
     seeds: int = bounded(10, 1, 10_000, name="--seeds")
@@ -92,6 +108,10 @@ class CompareConfig(Checked):
     ray_address: str = ""                            # fly on a Ray cluster's workers (the ray extra)
     # SITL: what the vehicle carries
     sensors: str = one_of("scan", SENSORS, name="--sensors")
+    # kinematic: the vehicle and its cruise speed (None: the airframe's)
+    airframe: str = checked("ardrone2-indoor", problem=_airframe_problem, name="--airframe")
+    cruise_speed_mps: float | None = bounded(None, 0, 100, lo_open=True, unit="m/s", name="--cruise-speed",
+                                             optional=True)
 
 
 def split_spec(spec: str) -> tuple[str, str | None]:
@@ -140,13 +160,13 @@ def plan_jobs(cfg: CompareConfig, workdir: Path) -> list[Job]:
             seeds: Iterable[int | None] = range(cfg.seeds) if sc in SEEDED else (None,)
             for s in seeds:
                 jobs.append(Job(spec, sc, sc, s, cfg.sim, keep_trajectory=s in (None, 0), max_time_s=cfg.max_time_s,
-                                sensors=cfg.sensors))
+                                sensors=cfg.sensors, airframe=cfg.airframe, cruise_speed_mps=cfg.cruise_speed_mps))
         for d in cfg.densities:
             if d == 1.0 and "random-dense" in scenarios:
                 continue                      # the same flights as random-dense itself: reused, not flown twice
             path = density_file(d, workdir)
             jobs += [Job(spec, str(path), f"random-dense-x{d:g}", s, cfg.sim, False, d, cfg.max_time_s,
-                         path.read_text(), cfg.sensors)
+                         path.read_text(), cfg.sensors, cfg.airframe, cfg.cruise_speed_mps)
                      for s in range(cfg.seeds)]
     return jobs
 
@@ -157,7 +177,7 @@ def fly_job(job: Job) -> dict[str, Any]:
     from companion.eval.harness import HarnessConfig
 
     name, preset = split_spec(job.planner)
-    harness = HarnessConfig(max_time_s=job.max_time_s)
+    harness = HarnessConfig(max_time_s=job.max_time_s, airframe=job.airframe, cruise_speed_mps=job.cruise_speed_mps)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="companion-job-") as tmp:
         scenario = job.scenario
