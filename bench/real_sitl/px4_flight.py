@@ -186,7 +186,8 @@ def fly(course: Course, out: Path, limit_s: float, hold_s: float, mode: str = "c
         "sitl_fault": faults or None, "course": course.name, "goal": course.goal,
         "poles": [[p.x, p.y, p.r] for p in course.poles], "out": str(out), "commands": commands,
         "reached": watch.arrived_t is not None,
-        "t_offboard_to_arrival_s": round(watch.arrived_t - t_offboard, 2) if watch.arrived_t and t_offboard else None,
+        # from OFFBOARD (the service) or the Go-to sent (PX4's own)
+        "t_offboard_to_arrival_s": round(watch.arrived_t - t_start, 2) if watch.arrived_t and t_start else None,
         "t_launch_to_offboard_s": round(t_offboard - t_launch, 2) if t_offboard else None,
         "truth_origin": origin, "feed_origin": feed_origin,
         "modes": [[round(t - t_launch, 2), m, a] for t, m, a in modes],
