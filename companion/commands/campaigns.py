@@ -55,7 +55,7 @@ def _compare_command(args: argparse.Namespace) -> str:
     parts += [f"--planners {' '.join(args.planners)}"] if args.planners else []
     parts += ["--gnn"] if args.gnn else []
     parts += [f"--scenarios {' '.join(args.scenarios)}"] if args.scenarios else []
-    parts += [f"--densities {' '.join(f'{d:g}' for d in args.densities)}"]
+    parts += [" ".join(["--densities", *(f"{d:g}" for d in args.densities)])]
     parts += [f"--max-time {args.max_time:g}"] if args.max_time else []
     parts += [f"--airframe {args.airframe}"] if args.airframe != "ardrone2-indoor" else []
     parts += [f"--cruise-speed {args.cruise_speed:g}"] if args.cruise_speed else []
