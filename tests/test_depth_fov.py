@@ -22,7 +22,7 @@ from companion.guidance.guard import ClearanceGuard
 from companion.guidance.look import Look, turn_toward, wrap_pi
 from companion.guidance.response import Response
 from companion.perception.depth import DepthInputConfig
-from companion.perception.view import RAY_STEP_M, SeenView
+from companion.perception.view import RAY_STEP_M, SeenSpace, SeenView
 from companion.planning.cruise import stop_speed
 from companion.vehicle.airframe import load_airframe
 from tests.camera_helpers import camera_service
@@ -67,6 +67,27 @@ def test_the_view_is_seen_to_the_depth_within_the_field_and_not_at_all_outside_i
     assert view.seen_m(np.array([0.0, 0.0, 1.0]), _heading(0.0, math.radians(45))) <= 0.1   # above the 29 degrees
     assert _view(0.0).seen_m(np.array([0.0, 0.0, 1.0]), _heading(0.0)) >= 10.0      # no return: nothing within range
     assert SeenView.nothing().seen_m(np.zeros(3), _heading(0.0)) == 0.0
+
+
+def test_the_recent_frames_together_see_beside_where_the_vehicle_is_now() -> None:
+    """Flying east with nothing in view: the frame from 1 m back covers the space beside the vehicle now (its
+    87 degrees reach about 0.95 m to either side there), the newest frame alone covers none of it."""
+    here, north = np.array([1.0, 0.0, 1.0]), _heading(math.pi / 2)
+    space = SeenSpace(memory_s=1.0, every_s=0.25)
+    for k in range(11):                                      # 0.1 s apart, 0.1 m apart
+        space.add(0.1 * k, _view(0.0, pos=(0.1 * k, 0.0, 1.0)))
+    newest = _view(0.0, pos=(1.0, 0.0, 1.0))
+    assert newest.seen_m(here, north) <= 0.1
+    assert 0.85 <= space.seen_m(here, north) <= 1.0          # the frame from x = 0: tan(43.5 deg) x 0.9 m
+    assert space.seen_m(here, _heading(-math.pi / 2)) == pytest.approx(space.seen_m(here, north), abs=0.06)
+    assert len(space.views) <= 1.0 / 0.25 + 1
+    alone = SeenSpace(memory_s=0.0)
+    for k in range(11):
+        alone.add(0.1 * k, _view(0.0, pos=(0.1 * k, 0.0, 1.0)))
+    assert alone.seen_m(here, north) == newest.seen_m(here, north)
+    space.add(2.5, newest)                                   # 1.5 s later: the older frames are forgotten
+    assert space.views == [newest] and space.seen_m(here, north) <= 0.1
+    assert SeenSpace().seen_m(here, north) == 0.0            # no frame yet: nothing seen
 
 
 def test_a_command_into_unseen_space_is_slowed_to_the_stop_speed() -> None:

@@ -43,7 +43,7 @@ import numpy as np
 
 from companion.core.state import FloatArray, Obstacles, VehicleState
 from companion.guidance.response import Response
-from companion.perception.view import SeenView
+from companion.perception.view import Sight
 from companion.planning.cruise import project_below, stop_speed, toward
 
 _DOWN = np.array([[0.0, 0.0, -1.0]])
@@ -88,7 +88,7 @@ class ClearanceGuard:
         self._sent.clear()
 
     def check(self, t_s: float, state: VehicleState, obstacles: Obstacles, pos_m: FloatArray | None,
-              vel_mps: FloatArray | None, response: Response, tick_s: float, view: SeenView | None = None) -> Guarded:
+              vel_mps: FloatArray | None, response: Response, tick_s: float, view: Sight | None = None) -> Guarded:
         """The command to send at t_s for the wanted position target and velocity (either None where the
         command has none; both None: a rate planner's command, judged by the vehicle's own velocity). view: what
         a limited field of view has seen (None: a sensor that sees all around, no bound on unseen space)."""
@@ -144,7 +144,7 @@ class ClearanceGuard:
         out: FloatArray = np.maximum(w, 0.0)
         return out
 
-    def _unseen(self, t_s: float, state: VehicleState, vel_mps: FloatArray, view: SeenView, response: Response,
+    def _unseen(self, t_s: float, state: VehicleState, vel_mps: FloatArray, view: Sight, response: Response,
                 tick_s: float, rates: bool) -> FloatArray | None:
         """vel_mps cut to the stop speed for the space seen along its own direction, the edge of the seen region
         taken as an obstacle's surface (None: it is within that already). A rate planner's command brakes to a

@@ -29,7 +29,7 @@ from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState, 
 from companion.guidance.bias import VelocityBias
 from companion.guidance.guard import ClearanceGuard
 from companion.guidance.response import Response, conservative
-from companion.perception.view import SeenView
+from companion.perception.view import Sight
 from companion.planning.base import Planner, PlannerInputError, RatePlanner, Shaped
 from companion.planning.cruise import BRAKE_TILT_FRACTION, CRUISE, Cruise, CruiseConfig
 from companion.planning.escape import Escape, EscapeConfig
@@ -209,7 +209,7 @@ class Guidance:
     # ---- one tick ----------------------------------------------------------------------------------------
     def step(self, t_s: float, state: VehicleState, world: Obstacles, goal_m: FloatArray, prev: Setpoint | None,
              points_m: FloatArray | None = None, peers: PeerView | None = None,
-             view: SeenView | None = None) -> Command | Failed:
+             view: Sight | None = None) -> Command | Failed:
         """This tick's command from the vehicle's state, the tracked obstacles (`world`), the goal and the
         planner's previous setpoint. points_m (K, 3): the sensed points a rate planner's DVZ is cast on (None:
         it is cast on the obstacles, as a harness's perfect knowledge has them). view: what a limited field of

@@ -51,6 +51,8 @@ class DepthInputConfig(Checked):
     max_range_m: float = bounded(10.0, 0, 100, unit="m", lo_open=True)
     # the view is limited: the guard bounds the speed into space the last frame did not see (companion.perception.view)
     limit_unseen: bool = True
+    # ... what the frames of this long saw together (companion.perception.view.SeenSpace); 0: the last frame's
+    seen_memory_s: float = bounded(1.0, 0, 10, unit="s")
     # the heading setpoint turns toward the planner's direction, at most at the airframe's yaw rate
     yaw_to_look: bool = True
     # each frame folded in also goes to the autopilot: OBSTACLE_DISTANCE and OBSTACLE_DISTANCE_3D

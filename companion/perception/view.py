@@ -12,12 +12,20 @@ offset from it at the frame), so a vehicle that has not moved sees its whole vie
 of parallax from the vehicle's centre are left to the guard's radius and margin; a ball of APEX_SLACK_M about
 the lens counts as seen, so that a vehicle drifting a little behind the lens still sees ahead. A view of
 nothing (no frame yet) has seen nothing in any direction.
+
+`SeenSpace` holds the views of the recent frames together (`[perception.depth] seen_memory_s`): a line is seen
+as far as the view that sees it furthest. A forward camera's older frames, taken from further back, cover the
+space beside where the vehicle is now (a D435's 87 degrees, from 1 m back, reach 0.95 m to either side), so the
+vehicle can step aside from a mover without first yawing toward the side. Standing obstacles do not move into
+space once seen free; moving ones are the tracker's, remembered as long.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -96,3 +104,39 @@ class SeenView:
             return float(s[-1])
         k = int(unseen[0])
         return float(s[k - 1]) if k > 0 else 0.0
+
+
+class Sight(Protocol):
+    """What the guard asks of a limited field of view: how far a line from pos_m along dir_unit was seen."""
+
+    def seen_m(self, pos_m: FloatArray, dir_unit: FloatArray) -> float: ...
+
+
+class SeenSpace:
+    """The views of the frames of the last `memory_s` together: the newest always, older ones at least
+    `every_s` apart (so at most about memory_s / every_s + 1 views are asked). memory_s 0: the newest alone."""
+
+    __slots__ = ("_kept", "_newest", "every_s", "memory_s")
+
+    def __init__(self, memory_s: float = 1.0, every_s: float = 0.25) -> None:
+        self.memory_s, self.every_s = float(memory_s), float(every_s)
+        self._kept: deque[tuple[float, SeenView]] = deque()      # (taken at, view), oldest first
+        self._newest: SeenView = SeenView.nothing()
+
+    def add(self, t_s: float, view: SeenView) -> None:
+        """A frame's view, taken at t_s (the service's clock)."""
+        self._newest = view
+        kept = self._kept
+        if self.memory_s > 0 and (not kept or t_s - kept[-1][0] >= self.every_s):
+            kept.append((t_s, view))
+        while kept and t_s - kept[0][0] > self.memory_s:
+            kept.popleft()
+
+    @property
+    def views(self) -> list[SeenView]:
+        """The views asked, the newest last."""
+        return [v for _, v in self._kept if v is not self._newest] + [self._newest]
+
+    def seen_m(self, pos_m: FloatArray, dir_unit: FloatArray) -> float:
+        """How far the line from pos_m along the unit direction runs through one of the views (m)."""
+        return max(v.seen_m(pos_m, dir_unit) for v in self.views)

@@ -30,7 +30,7 @@ from companion.core.camera import Intrinsics
 from companion.core.ros2 import DepthFrame
 from companion.core.state import FloatArray
 from companion.perception.depth import DepthInputConfig, body_points, stride_for
-from companion.perception.view import SeenView
+from companion.perception.view import SeenSpace, SeenView
 from companion.service.dense import fold_points
 from companion.service.inbox import Arrival, DepthTaken, store
 
@@ -90,8 +90,11 @@ class DepthInput:
     wall: Callable[[], float] = time.time
     intr: Intrinsics | None = None
     poses: PoseHistory = field(default_factory=PoseHistory)
-    seen: SeenView = field(default_factory=SeenView.nothing)     # what the last frame placed saw
+    seen: SeenSpace = field(init=False)                         # what the recent frames placed saw
     forward: Callable[[DepthFold], None] | None = None          # told of each frame folded in
+
+    def __post_init__(self) -> None:
+        self.seen = SeenSpace(self.cfg.seen_memory_s)
 
     def capture_t(self, v: VehicleView, stamp_s: float) -> float:
         """When a frame stamped stamp_s was taken, on the service's clock."""
@@ -132,9 +135,9 @@ def fold_depth(v: VehicleView, a: Arrival) -> bool:
     rot = frames.quat_to_matrix(quat)
     c = d.cfg
     h, w = frame.depth_m.shape
-    d.seen = SeenView.of_frame(frame.depth_m, intr, stride_for(c, w, h), pos, rot, c.mount_m, c.mount_rpy_deg,
-                               c.max_range_m)
-    centres, radii, half = fold_points(v, pos + body @ rot.T, t, "depth_image", a.peers)
+    d.seen.add(t, SeenView.of_frame(frame.depth_m, intr, stride_for(c, w, h), pos, rot, c.mount_m,
+                                    c.mount_rpy_deg, c.max_range_m))
+    centres, radii, half = fold_points(v, pos + body @ rot.T, t, "depth_image", a.peers, pos)
     v.range_t = max(v.range_t, t)
     v.received["depth_image"] += 1
     if d.forward is not None:

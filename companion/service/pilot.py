@@ -25,7 +25,7 @@ from companion.guidance.guidance import Command, Failed, Guidance, GuidanceConfi
 from companion.guidance.look import Look
 from companion.guidance.response import Response, ResponseMeter, from_limits
 from companion.mavlink.dialect import Dialect
-from companion.perception.view import SeenView
+from companion.perception.view import SeenView, Sight
 from companion.planning import AUTO, BY_DATA, make_planner, resolve_planner
 from companion.planning.base import CollectiveThrust, Planner, StatefulPlanner
 from companion.service.decision import Planned, Reason
@@ -181,7 +181,7 @@ class Pilot:
             log.log(logging.INFO if loud else logging.DEBUG, "braking model: %s", now.describe())
 
     # ---- one tick ------------------------------------------------------------------------------------------
-    def _seen(self, view: VehicleView) -> SeenView | None:
+    def _seen(self, view: VehicleView) -> Sight | None:
         """What the depth camera has seen, where the guard bounds unseen space (None: it does not)."""
         if not self.limit_unseen:
             return None
