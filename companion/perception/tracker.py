@@ -67,9 +67,9 @@ class TrackerConfig(Checked):
     # a horizontal scan says nothing of height: assume it spans the flight level
     half_height_m: float = bounded(1.5, 0, 1e6, unit="m", lo_open=True)
     ground_clear_m: float = bounded(0.15, 0, 10, unit="m")  # points this close to the ground are the ground
-    # ... and, for a dense sensor's points (depth camera, range image), this much more per metre of horizontal
-    # distance from the sensor: a degree of attitude error, or a stereo camera's depth noise at a grazing
-    # angle, lifts flat ground 10 m away by decimetres
+    # ... and, for a depth camera's points, this much more per metre of horizontal distance from the camera: a
+    # degree of attitude error, or stereo's depth noise at a grazing angle, lifts flat ground 10 m away by
+    # decimetres
     ground_rise_per_m: float = bounded(0.035, 0, 1)
     improved_cone: bool = False       # build each obstacle's cone from its points (Alsaab and Bicker)
     vehicle_radius_m: float = bounded(0.2, 0, 10, unit="m")  # points are grown by this for the improved cone

@@ -18,11 +18,11 @@ if TYPE_CHECKING:
 
 def fold_points(v: VehicleView, pts: FloatArray, t: float, source: str, peers: PeerMask | None = None,
                 origin_m: FloatArray | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """World points (K, 3) seen at t from origin_m into the tracker: those at or below ground_clear_m, plus
-    ground_rise_per_m for each metre they lie from origin_m horizontally, are ground; those on a fleet's peer
-    (peers, as they were when the frame arrived) are the peer's; the rest are clustered, folded in and kept as
-    the source's latest points (the GNN's). Returns the obstacles folded in: centres (M, 3), radii (M,),
-    half-heights (M,)."""
+    """World points (K, 3) seen at t into the tracker: those at or below ground_clear_m (a depth camera's, seen
+    from origin_m: plus ground_rise_per_m for each metre they lie from it horizontally) are ground; those on a
+    fleet's peer (peers, as they were when the frame arrived) are the peer's; the rest are clustered, folded in
+    and kept as the source's latest points (the GNN's). Returns the obstacles folded in: centres (M, 3), radii
+    (M,), half-heights (M,)."""
     cfg = v.tracker.cfg
     clear: float | FloatArray = cfg.ground_clear_m
     if origin_m is not None and cfg.ground_rise_per_m > 0 and len(pts):

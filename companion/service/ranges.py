@@ -215,7 +215,7 @@ def _fold_image(v: VehicleView, a: Arrival) -> bool:
     d = np.stack([np.cos(el) * np.cos(az), -np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
     pts_body = d[ok] * r[ok][:, None]
     pts = img.pos_m + pts_body @ frames.quat_to_matrix(img.quat).T
-    fold_points(v, pts, t, "range_image", a.peers, img.pos_m)
+    fold_points(v, pts, t, "range_image", a.peers)
     return True
 
 
