@@ -104,17 +104,6 @@ def test_a_command_into_unseen_space_is_slowed_to_the_stop_speed() -> None:
     assert g.vel_mps is not None and g.vel_mps[0] == pytest.approx(top) and np.allclose(g.vel_mps[1:], 0.0)
 
 
-def test_the_guard_says_where_it_meant_to_go_before_the_bound_on_unseen_space() -> None:
-    """Looking east, told north: nothing goes out, and meant_mps is north, so the heading can turn there."""
-    guard = ClearanceGuard(RADIUS_M, MARGIN_M, ground=False)
-    north = np.array([0.0, 1.5, 0.0])
-    g = guard.check(0.0, _at_rest(), NONE, None, north, RESP, TICK_S, _view(0.0, 2.0))
-    assert g.cut and np.allclose(g.vel_mps, 0.0)
-    assert g.meant_mps is not None and np.allclose(g.meant_mps, north)
-    guard.reset()
-    assert guard.check(0.0, _at_rest(), NONE, None, north, RESP, TICK_S).meant_mps is None   # no view: no bound
-
-
 def test_a_command_within_the_seen_view_is_unchanged() -> None:
     guard = ClearanceGuard(RADIUS_M, MARGIN_M, ground=False)
     pos, vel = np.array([1.0, 0.2, 1.0]), np.array([1.0, 0.3, 0.0])

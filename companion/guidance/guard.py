@@ -61,15 +61,13 @@ class Guarded:
     pos_m None: no position target, so the autopilot's position loop adds nothing); otherwise they are the
     command as given (None where it had none). room_m: the
     least predicted room beyond the margin over what it checked (inf with nothing near); demanded_mps: the
-    velocity the autopilot is expected to fly; meant_mps: with a limited view, the velocity the guard would
-    let out before its bound on unseen space (where to look so as to go on; None without a view)."""
+    velocity the autopilot is expected to fly."""
 
     pos_m: FloatArray | None
     vel_mps: FloatArray | None
     cut: bool
     room_m: float
     demanded_mps: FloatArray
-    meant_mps: FloatArray | None = None
 
 
 class ClearanceGuard:
@@ -96,15 +94,14 @@ class ClearanceGuard:
         a limited field of view has seen (None: a sensor that sees all around, no bound on unseen space)."""
         demanded = _demanded(state, pos_m, vel_mps, response.pos_gain_per_s)
         u, room, closing = self._constraints(state, obstacles)
-        meant = None if view is None else demanded
         if not len(u):
             if view is not None:
                 capped = self._unseen(t_s, state, demanded, view, response, tick_s, pos_m is None and vel_mps is None)
                 if capped is not None:
                     self._remember(t_s, capped, response.latency_s + tick_s)
-                    return Guarded(None, capped, True, math.inf, capped, meant)
+                    return Guarded(None, capped, True, math.inf, capped)
             self._remember(t_s, demanded, response.latency_s + tick_s)
-            return Guarded(pos_m, vel_mps, False, math.inf, demanded, meant)
+            return Guarded(pos_m, vel_mps, False, math.inf, demanded)
         tau, a = response.latency_s, response.decel_mps2
         # what the vehicle flies until this command acts: its own velocity and the commands still in flight
         # (the one being followed now was sent up to a tick before the latency: the vehicle may still be
@@ -118,9 +115,9 @@ class ClearanceGuard:
                 capped = self._unseen(t_s, state, demanded, view, response, tick_s, pos_m is None and vel_mps is None)
                 if capped is not None:
                     self._remember(t_s, capped, ahead)
-                    return Guarded(None, capped, True, least, capped, meant)
+                    return Guarded(None, capped, True, least, capped)
             self._remember(t_s, demanded, ahead)
-            return Guarded(pos_m, vel_mps, False, least, demanded, meant)
+            return Guarded(pos_m, vel_mps, False, least, demanded)
         if pos_m is None and vel_mps is None:          # a rate planner's: brake to a hover (module docstring)
             safe = project_below(np.zeros(3), u, bound)
         else:
@@ -132,11 +129,10 @@ class ClearanceGuard:
         if speed > limit:
             safe = safe * (limit / speed)
         if view is not None:
-            meant = safe
             capped = self._unseen(t_s, state, safe, view, response, tick_s, pos_m is None and vel_mps is None)
             safe = safe if capped is None else capped
         self._remember(t_s, safe, ahead)
-        return Guarded(None, safe, True, least, safe, meant)
+        return Guarded(None, safe, True, least, safe)
 
     def _in_flight(self, t_s: float, state: VehicleState, u: FloatArray, ahead_s: float) -> FloatArray:
         """The most the vehicle flies toward each u (N,) until a command sent now acts (>= 0): its own

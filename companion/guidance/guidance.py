@@ -83,8 +83,6 @@ class Command:
     demanded_mps: FloatArray
     planned_obstacles: Obstacles
     compute_us: float
-    # with a limited view: the velocity meant before the bound on unseen space (guard.Guarded.meant_mps)
-    meant_mps: FloatArray | None = None
 
     @property
     def rates(self) -> bool:
@@ -277,4 +275,4 @@ class Guidance:
             if sp.arrived:
                 mode = HOLD_CORRECTED
         return Command(sp, pos, vel, mode, g.cut, g.room_m, g.demanded_mps, planned,
-                       (time.perf_counter_ns() - c0) / 1000.0, g.meant_mps)
+                       (time.perf_counter_ns() - c0) / 1000.0)

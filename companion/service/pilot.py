@@ -19,8 +19,6 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from companion.config import ServiceConfig
 from companion.core.state import FloatArray, Obstacles, Setpoint, VehicleState
 from companion.guidance.guidance import Command, Failed, Guidance, GuidanceConfig, PeerView
@@ -41,7 +39,6 @@ log = logging.getLogger("companion")
 SNAPSHOT_EVERY_S = 1.0      # a planner with memory logs its state this often: a rotated log replays from there
 MEASURE_EVERY_S = 1.0       # the measured response is worked out again this often
 LOG_BRAKING_EVERY_S = 10.0  # a measured braking model's changes are logged at INFO at most this often
-LOOK_MIN_MPS = 0.05         # a meant velocity slower than this says nothing of where to look
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,15 +188,10 @@ class Pilot:
         return view.depth.seen if view.depth is not None else SeenView.nothing()
 
     def heading(self, t_s: float, yaw_rad: float, cmd: Command | None) -> float:
-        """The heading (ENU, rad) to hold after a tick that flew cmd: turned toward where the vehicle means to
-        go when the heading looks there (companion.guidance.look), else yaw_rad as it was. Where it means to go
-        is the velocity the guard would let out but for unseen space (the straight way, a step aside from an
-        obstacle), or the planner's direction where that is (nearly) still."""
+        """The heading (ENU, rad) to hold after a tick that flew cmd: turned toward the planner's direction
+        when the heading looks where the vehicle goes (companion.guidance.look), else yaw_rad as it was."""
         if self.look is None or cmd is None or cmd.rates:
             return yaw_rad
-        meant = cmd.meant_mps
-        if meant is not None and float(np.hypot(meant[0], meant[1])) > LOOK_MIN_MPS:
-            return self.look.yaw(t_s, yaw_rad, meant / float(np.sqrt(meant @ meant)))
         return self.look.yaw(t_s, yaw_rad, cmd.sp.dir)
 
     def fly(self, snap: Snapshot, view: VehicleView, goal_m: FloatArray, prev: Setpoint | None,
