@@ -16,7 +16,7 @@ nothing (no frame yet) has seen nothing in any direction.
 `SeenSpace` holds the views of the recent frames together (`[perception.depth] seen_memory_s`): a line is seen
 as far as the view that sees it furthest. A forward camera's older frames, taken from further back, cover the
 space beside where the vehicle is now (a D435's 87 degrees, from 1 m back, reach 0.95 m to either side), so the
-vehicle can step aside from a mover without first yawing toward the side. Standing obstacles do not move into
+vehicle can step aside without first yawing toward the side. Standing obstacles do not move into
 space once seen free; moving ones are the tracker's, remembered as long.
 """
 
