@@ -74,11 +74,11 @@ def test_the_airframe_and_cruise_speed_reach_every_kinematic_flight(tmp_path: Pa
     assert (job.airframe, job.cruise_speed_mps) == ("ardrone2-outdoor", 3.0)
     fast, slow = fly_job(job), fly_job(replace(job, cruise_speed_mps=1.0))
     assert fast["success"] and slow["success"] and fast["time_s"] < slow["time_s"]
-    with pytest.raises(CompareError, match="--airframe.*unknown airframe 'glider'"):
+    with pytest.raises(CompareError, match=r"--airframe.*unknown airframe 'glider'"):
         CompareConfig(airframe="glider").validate()
-    with pytest.raises(CompareError, match="--cruise-speed.*needs --sim kinematic"):
+    with pytest.raises(CompareError, match=r"--cruise-speed.*needs --sim kinematic"):
         CompareConfig(sim="sitl", cruise_speed_mps=3.0).validate()
-    with pytest.raises(CompareError, match="--airframe.*needs --sim kinematic"):
+    with pytest.raises(CompareError, match=r"--airframe.*needs --sim kinematic"):
         CompareConfig(sim="sitl", airframe="ardrone2-outdoor").validate()
 
 

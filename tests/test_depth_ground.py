@@ -23,8 +23,8 @@ LENS_M = 1.0          # the lens's true height above the ground
 def _ground(pitch_down_rad: float, box_at_m: float | None = None, box_top_m: float = 0.5) -> np.ndarray:
     """What a level-mounted camera pitched down pitch_down_rad at LENS_M sees of flat ground (depth along the
     optical axis, 0: nothing), and optionally of a wall box_at_m ahead, box_top_m tall."""
-    u, v = np.meshgrid(np.arange(INTR.width_px) + 0.5, np.arange(INTR.height_px) + 0.5)
-    x, y = (u - INTR.cx_px) / INTR.fx_px, (v - INTR.cy_px) / INTR.fy_px      # optical ray per unit depth
+    _, v = np.meshgrid(np.arange(INTR.width_px) + 0.5, np.arange(INTR.height_px) + 0.5)
+    y = (v - INTR.cy_px) / INTR.fy_px          # the optical ray's fall per unit depth (level: the row alone)
     c, s = math.cos(pitch_down_rad), math.sin(pitch_down_rad)
     down, ahead = y * c + s, c - y * s          # the ray's fall and its forward run per unit depth
     depth = np.where(down > 1e-6, LENS_M / np.maximum(down, 1e-6), 0.0)
