@@ -166,21 +166,24 @@ def test_progress_only_on_a_terminal_and_never_quiet() -> None:
     assert "apf on head-on:" in tty.getvalue() and "/10.0 sim s" in tty.getvalue()
 
 
-def test_ctrl_c_is_one_line_and_status_130() -> None:
-    """SIGINT once the progress bar is drawn on a (pseudo) terminal: no traceback, exit status 130."""
+def test_ctrl_c_is_one_line_and_status_130(tmp_path: Path) -> None:
+    """SIGINT once the progress bar is drawn on a (pseudo) terminal: no traceback, exit status 130. The run is a
+    comparison of 500 flights, minutes long, so the signal always lands while it flies (`reproduce`, 3 s in all,
+    could finish first on a busy machine)."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
-    p = subprocess.Popen([sys.executable, "-m", "companion", "reproduce"], stdout=subprocess.DEVNULL,
-                         stderr=slave, env=_env())
+    p = subprocess.Popen([sys.executable, "-m", "companion", "compare", "--planners", "apf-cc", "--scenarios",
+                          "random-dense", "--seeds", "500", "--densities", "--jobs", "1",
+                          "--out", str(tmp_path / "c.md")], stdout=subprocess.DEVNULL, stderr=slave, env=_env())
     os.close(slave)
     seen = b""
     deadline = time.monotonic() + 120
     try:
-        while b"reproduce:" not in seen and time.monotonic() < deadline:
+        while b"compare [" not in seen and time.monotonic() < deadline:
             ready, _, _ = select.select([master], [], [], 1.0)
             if ready:
                 seen += os.read(master, 4096)
-        assert b"reproduce:" in seen, seen
+        assert b"compare [" in seen, seen
         p.send_signal(signal.SIGINT)
         assert p.wait(60) == 130
         while select.select([master], [], [], 0.5)[0]:
