@@ -166,26 +166,24 @@ def test_progress_only_on_a_terminal_and_never_quiet() -> None:
     assert "apf on head-on:" in tty.getvalue() and "/10.0 sim s" in tty.getvalue()
 
 
-def test_ctrl_c_is_one_line_and_status_130(tmp_path: Path) -> None:
-    """SIGINT once the progress bar is drawn on a (pseudo) terminal: no traceback, exit status 130. The run is a
-    comparison of 500 flights, minutes long, so the signal always lands while it flies (`reproduce`, 3 s in all,
-    could finish first on a busy machine)."""
+def _interrupt_reproduce() -> tuple[int, str]:
+    """`companion reproduce` on a (pseudo) terminal, SIGINT once its progress bar is drawn: its exit status and
+    what it wrote."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
-    p = subprocess.Popen([sys.executable, "-m", "companion", "compare", "--planners", "apf-cc", "--scenarios",
-                          "random-dense", "--seeds", "500", "--densities", "--jobs", "1",
-                          "--out", str(tmp_path / "c.md")], stdout=subprocess.DEVNULL, stderr=slave, env=_env())
+    p = subprocess.Popen([sys.executable, "-m", "companion", "reproduce"], stdout=subprocess.DEVNULL,
+                         stderr=slave, env=_env())
     os.close(slave)
     seen = b""
     deadline = time.monotonic() + 120
     try:
-        while b"compare [" not in seen and time.monotonic() < deadline:
+        while b"reproduce:" not in seen and time.monotonic() < deadline:
             ready, _, _ = select.select([master], [], [], 1.0)
             if ready:
                 seen += os.read(master, 4096)
-        assert b"compare [" in seen, seen
+        assert b"reproduce:" in seen, seen
         p.send_signal(signal.SIGINT)
-        assert p.wait(60) == 130
+        code = p.wait(60)
         while select.select([master], [], [], 0.5)[0]:
             try:
                 chunk = os.read(master, 4096)
@@ -199,7 +197,17 @@ def test_ctrl_c_is_one_line_and_status_130(tmp_path: Path) -> None:
             p.kill()
             p.wait()
         os.close(master)
-    text = seen.decode(errors="replace")
+    return code, seen.decode(errors="replace")
+
+
+def test_ctrl_c_is_one_line_and_status_130() -> None:
+    """SIGINT once the progress bar is drawn: no traceback, exit status 130. reproduce takes 3 s in all, so on a
+    busy machine it can finish (status 0) before the signal lands: such a run is flown again, up to 3 times."""
+    for _ in range(3):
+        code, text = _interrupt_reproduce()
+        if code != 0:
+            break
+    assert code == 130, text
     assert "Traceback" not in text and "KeyboardInterrupt" not in text
     assert text.rstrip().endswith("companion: interrupted")
 
