@@ -171,8 +171,10 @@ def _interrupt_reproduce() -> tuple[int, str]:
     what it wrote."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+    # SIGINT at its default: a disposition of "ignore" left in this process by anything before (a library, a test)
+    # would be inherited across exec, and the child would never see the signal
     p = subprocess.Popen([sys.executable, "-m", "companion", "reproduce"], stdout=subprocess.DEVNULL,
-                         stderr=slave, env=_env())
+                         stderr=slave, env=_env(), preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     os.close(slave)
     seen = b""
     deadline = time.monotonic() + 120
@@ -202,7 +204,7 @@ def _interrupt_reproduce() -> tuple[int, str]:
 
 def test_ctrl_c_is_one_line_and_status_130() -> None:
     """SIGINT once the progress bar is drawn: no traceback, exit status 130. reproduce takes 3 s in all, so on a
-    busy machine it can finish (status 0) before the signal lands: such a run is flown again, up to 3 times."""
+    busy machine it could finish (status 0) before the signal lands: such a run is flown again, up to 3 times."""
     for _ in range(3):
         code, text = _interrupt_reproduce()
         if code != 0:
