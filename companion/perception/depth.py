@@ -49,7 +49,7 @@ class DepthInputConfig(Checked):
     max_pixels: int = bounded(8000, 100, 1_000_000)  # a frame's pixels after the stride, at most
     min_range_m: float = bounded(0.2, 0, 100, unit="m")
     max_range_m: float = bounded(10.0, 0, 100, unit="m", lo_open=True)
-    # the view is limited: the guard bounds the speed into space the last frame did not see (companion.perception.view)
+    # the view is limited: the guard bounds the speed into space the recent frames did not see (perception.view)
     limit_unseen: bool = True
     # ... what the frames of this long saw together (companion.perception.view.SeenSpace); 0: the last frame's
     seen_memory_s: float = bounded(1.0, 0, 10, unit="s")
